@@ -3,8 +3,9 @@
 //!
 //! Requests from the script (or the monitor) arrive as [`Command`]s through a
 //! lock-free channel and are applied at the start of a tick; state leaves as
-//! a copied [`Snapshot`]. Nothing here allocates, locks or does I/O per tick:
-//! telemetry rows and events go to the recorder thread as inline messages.
+//! a copied [`Snapshot`]. Nothing here allocates, locks or does I/O per tick
+//! in real time: telemetry rows are gathered in pre-allocated blocks and
+//! events travel inline, both to the recorder thread.
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
@@ -12,7 +13,7 @@ use crate::device::{
     Activity, Controller, DeviceKind, Notices, Plant, TickIo, MAX_ACTUATORS, MAX_ARGS,
     MAX_CHANNELS, MAX_PARAMS, MAX_SENSORS,
 };
-use crate::record::{Event, EventKind, Origin, RecordMsg, MAX_DEVICES, ROW_MAX};
+use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, MAX_DEVICES};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
     ClampEvent, Envelope, Fault, StopCause, StopProgress, StopState, Supervisor,
@@ -190,6 +191,8 @@ pub struct ControlLoop {
     tick: u64,
     dt: f64,
     sink: Sender<RecordMsg>,
+    pool: RowPool,
+    block: Option<Box<RowBlock>>,
     blocking_sink: bool,
     telemetry_every: u64,
     stop: Option<StopCause>,
@@ -200,14 +203,15 @@ pub struct ControlLoop {
 
 impl ControlLoop {
     /// A loop over `slots` at `rate_hz`, writing a telemetry row every
-    /// `telemetry_every` ticks. With `blocking_sink` (virtual time) the loop
-    /// waits for the recorder rather than drop anything; in real time it never
-    /// waits and counts what it could not hand over.
+    /// `telemetry_every` ticks into blocks from `pool`. With `blocking_sink`
+    /// (virtual time) the loop waits for the recorder, and makes a new block
+    /// when none is free, rather than drop anything; in real time it never
+    /// waits nor allocates, and counts what it could not hand over.
     pub fn new(
         slots: Vec<Slot>,
         rate_hz: f64,
         telemetry_every: u64,
-        sink: Sender<RecordMsg>,
+        (sink, pool): (Sender<RecordMsg>, RowPool),
         blocking_sink: bool,
         max_duration_s: f64,
     ) -> ControlLoop {
@@ -216,6 +220,8 @@ impl ControlLoop {
             tick: 0,
             dt: 1.0 / rate_hz,
             sink,
+            pool,
+            block: None,
             blocking_sink,
             telemetry_every: telemetry_every.max(1),
             stop: None,
@@ -266,16 +272,58 @@ impl ControlLoop {
             let _ = self.sink.send(msg);
         } else if let Err(TrySendError::Full(m)) = self.sink.try_send(msg) {
             match m {
-                RecordMsg::Row { .. } => self.stats.dropped_rows += 1,
+                RecordMsg::Rows(b) => {
+                    self.stats.dropped_rows += b.len() as u64;
+                    // Back to the pool rather than freed on the control thread.
+                    let _ = self.pool.recycler().try_send(b);
+                }
                 _ => self.stats.dropped_events += 1,
             }
         }
     }
 
-    /// Record an event now.
+    /// Record an event now. Before an urgent event (safety, stop, end) the
+    /// rows held so far go to the recorder, which flushes after the event.
     pub fn emit(&mut self, kind: EventKind) {
+        if kind.is_urgent() {
+            self.flush_rows();
+        }
         let t = self.t();
         self.send(RecordMsg::Event(Event { t, kind }));
+    }
+
+    /// Hand the telemetry rows held so far to the recorder.
+    pub fn flush_rows(&mut self) {
+        if let Some(b) = self.block.take() {
+            if b.is_empty() {
+                self.block = Some(b);
+            } else {
+                self.send(RecordMsg::Rows(b));
+            }
+        }
+    }
+
+    /// Append this tick's telemetry row.
+    fn record_row(&mut self, t: f64) {
+        if self.block.is_none() {
+            self.block = self.pool.take(self.blocking_sink);
+        }
+        let slots = &self.slots;
+        let Some(b) = self.block.as_mut() else {
+            self.stats.dropped_rows += 1;
+            return;
+        };
+        b.push(t, |row| {
+            let mut k = 0;
+            for s in slots {
+                let n = s.spec.telemetry_len();
+                row[k..k + n].copy_from_slice(&s.tel[..n]);
+                k += n;
+            }
+        });
+        if b.is_full() {
+            self.flush_rows();
+        }
     }
 
     /// Start the protective stop of every device (SAFE-013); the first cause wins.
@@ -412,14 +460,7 @@ impl ControlLoop {
             self.control_device(i, t);
         }
         if self.tick % self.telemetry_every == 0 {
-            let mut values = [0.0; ROW_MAX];
-            let mut k = 0;
-            for s in &self.slots {
-                let n = s.spec.telemetry_len();
-                values[k..k + n].copy_from_slice(&s.tel[..n]);
-                k += n;
-            }
-            self.send(RecordMsg::Row { t, values });
+            self.record_row(t);
         }
         self.tick += 1;
     }
@@ -472,18 +513,17 @@ impl ControlLoop {
             }
         }
         // Notices raised by the controller.
-        let notices: [Option<crate::device::Notice>; crate::device::MAX_NOTICES] = {
+        if !self.slots[i].notices.is_empty() {
             let mut out = [None; crate::device::MAX_NOTICES];
             for (k, n) in self.slots[i].notices.drain().enumerate() {
                 out[k] = Some(n);
             }
-            out
-        };
-        for n in notices.into_iter().flatten() {
-            self.emit(EventKind::Notice {
-                device: i,
-                notice: n,
-            });
+            for n in out.into_iter().flatten() {
+                self.emit(EventKind::Notice {
+                    device: i,
+                    notice: n,
+                });
+            }
         }
         // Stop bookkeeping (SAFE-010).
         match self.slots[i].sup.stop_progress(t, safe) {
@@ -547,6 +587,24 @@ impl ControlLoop {
         }
     }
 
+    /// Copy the session's state into `out` (only this session's devices).
+    pub fn snapshot_into(&self, out: &mut Snapshot) {
+        for (d, s) in out.devices.iter_mut().zip(&self.slots) {
+            d.telemetry = s.tel;
+            d.params = s.params;
+            d.mode = s.mode;
+            d.busy = s.ctl.busy();
+            d.stop = s.sup.stop_state().copied();
+            d.envelope = s.sup.envelope;
+        }
+        out.t = self.t();
+        out.tick = self.tick;
+        out.applied_seq = self.applied_seq;
+        out.stop = self.stop;
+        out.all_safe = self.all_safe();
+        out.n = self.slots.len();
+    }
+
     /// The session's state.
     pub fn snapshot(&self) -> Snapshot {
         let blank = DeviceSnapshot {
@@ -561,23 +619,23 @@ impl ControlLoop {
                 .map(|s| s.sup.envelope)
                 .unwrap_or_else(|| Envelope::hardware(&crate::spec::EMPTY_SPEC)),
         };
-        let mut devices = [blank; MAX_DEVICES];
-        for (d, s) in devices.iter_mut().zip(&self.slots) {
-            d.telemetry = s.tel;
-            d.params = s.params;
-            d.mode = s.mode;
-            d.busy = s.ctl.busy();
-            d.stop = s.sup.stop_state().copied();
-            d.envelope = s.sup.envelope;
-        }
-        Snapshot {
-            t: self.t(),
-            tick: self.tick,
-            applied_seq: self.applied_seq,
-            stop: self.stop,
-            all_safe: self.all_safe(),
-            devices,
-            n: self.slots.len(),
-        }
+        let mut out = Snapshot {
+            t: 0.0,
+            tick: 0,
+            applied_seq: 0,
+            stop: None,
+            all_safe: false,
+            devices: [blank; MAX_DEVICES],
+            n: 0,
+        };
+        self.snapshot_into(&mut out);
+        out
+    }
+}
+
+impl Drop for ControlLoop {
+    /// Rows still held go to the recorder, however the loop ends.
+    fn drop(&mut self) {
+        self.flush_rows();
     }
 }

@@ -112,6 +112,10 @@ impl Notices {
             *slot = Some(n);
         }
     }
+    /// No notice is pending (notices fill from the front).
+    pub fn is_empty(&self) -> bool {
+        self.items[0].is_none()
+    }
     /// Take every notice, leaving the list empty.
     pub fn drain(&mut self) -> impl Iterator<Item = Notice> + '_ {
         self.items.iter_mut().filter_map(|s| s.take())

@@ -9,14 +9,20 @@
 //! - `telemetry.csv`: `t[s]` then every channel as `device.channel[unit]`.
 //!
 //! The control path only sends messages; a recorder thread formats and writes
-//! them, flushing at least once per second of session time and at once after a
-//! safety event, so a crash loses at most the last second.
+//! them. Telemetry travels in [`RowBlock`]s of at most a quarter of a second
+//! of session time, taken from a pre-allocated [`RowPool`] and handed back by
+//! the recorder once written, so the control loop neither allocates nor wakes
+//! the recorder on every row. The recorder flushes at least every half second
+//! of wall time and at once after a safety event (the loop hands over the
+//! rows it holds before any such event), so a crash loses less than a second.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use crossbeam::channel::Receiver;
+use crossbeam::channel::{bounded, Receiver, Sender};
+
+use crate::clock::Stopwatch;
 use serde_json::{json, Value};
 
 use crate::device::{Notice, MAX_ARGS, MAX_CHANNELS};
@@ -27,6 +33,122 @@ use crate::supervisor::{Fault, StopCause};
 pub const MAX_DEVICES: usize = 4;
 /// Widest telemetry row.
 pub const ROW_MAX: usize = MAX_DEVICES * MAX_CHANNELS;
+/// Session time one [`RowBlock`] covers at most, s.
+pub const BLOCK_S: f64 = 0.25;
+
+/// Consecutive telemetry rows of one session, `width` values per row.
+#[derive(Debug, Clone)]
+pub struct RowBlock {
+    width: usize,
+    capacity: usize,
+    t: Vec<f64>,
+    values: Vec<f64>,
+}
+
+impl RowBlock {
+    /// An empty block for `capacity` rows of `width` values (allocates).
+    pub fn new(width: usize, capacity: usize) -> Box<RowBlock> {
+        let capacity = capacity.max(1);
+        Box::new(RowBlock {
+            width,
+            capacity,
+            t: Vec::with_capacity(capacity),
+            values: Vec::with_capacity(capacity * width),
+        })
+    }
+
+    /// Append one row; `fill` writes its `width` values. Never reallocates:
+    /// the caller hands the block over once [`RowBlock::is_full`].
+    pub fn push(&mut self, t: f64, fill: impl FnOnce(&mut [f64])) {
+        debug_assert!(!self.is_full());
+        let start = self.values.len();
+        self.values.resize(start + self.width, 0.0);
+        fill(&mut self.values[start..]);
+        self.t.push(t);
+    }
+
+    /// Rows held.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    /// No rows held.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    /// The block holds `capacity` rows.
+    pub fn is_full(&self) -> bool {
+        self.t.len() >= self.capacity
+    }
+
+    /// Time of the first row.
+    pub fn first_t(&self) -> Option<f64> {
+        self.t.first().copied()
+    }
+
+    /// The rows: time and values.
+    pub fn rows(&self) -> impl Iterator<Item = (f64, &[f64])> {
+        self.t
+            .iter()
+            .copied()
+            .zip(self.values.chunks_exact(self.width.max(1)))
+    }
+
+    /// Forget the rows, keep the memory.
+    pub fn clear(&mut self) {
+        self.t.clear();
+        self.values.clear();
+    }
+}
+
+/// Row blocks allocated when a session starts and recycled by the recorder.
+#[derive(Debug)]
+pub struct RowPool {
+    free_tx: Sender<Box<RowBlock>>,
+    free_rx: Receiver<Box<RowBlock>>,
+    width: usize,
+    rows_per_block: usize,
+}
+
+impl RowPool {
+    /// `blocks` empty blocks of `rows_per_block` rows of `width` values.
+    pub fn new(width: usize, rows_per_block: usize, blocks: usize) -> RowPool {
+        let (free_tx, free_rx) = bounded(blocks.max(1));
+        for _ in 0..blocks.max(1) {
+            let _ = free_tx.try_send(RowBlock::new(width, rows_per_block));
+        }
+        RowPool {
+            free_tx,
+            free_rx,
+            width,
+            rows_per_block,
+        }
+    }
+
+    /// Rows per block for telemetry at `rows_per_s`: a quarter of a second's worth.
+    pub fn rows_for(rows_per_s: f64) -> usize {
+        (rows_per_s * BLOCK_S).floor().max(1.0) as usize
+    }
+
+    /// Where the recorder hands written blocks back.
+    pub fn recycler(&self) -> Sender<Box<RowBlock>> {
+        self.free_tx.clone()
+    }
+
+    /// A free block. With `may_allocate` (virtual time) a new one is made when
+    /// none is free; in real time `None` means the rows must be dropped.
+    pub fn take(&self, may_allocate: bool) -> Option<Box<RowBlock>> {
+        match self.free_rx.try_recv() {
+            Ok(mut b) => {
+                b.clear();
+                Some(b)
+            }
+            Err(_) if may_allocate => Some(RowBlock::new(self.width, self.rows_per_block)),
+            Err(_) => None,
+        }
+    }
+}
 
 /// Who asked for a change.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -225,6 +347,18 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// Events after which the recording is flushed at once (and before which
+    /// the control loop hands over the telemetry rows it holds).
+    pub fn is_urgent(&self) -> bool {
+        matches!(
+            self,
+            EventKind::Safety { .. }
+                | EventKind::StopBegin { .. }
+                | EventKind::StopReached { .. }
+                | EventKind::SessionEnd { .. }
+        )
+    }
+
     /// The event's `type` in `events.jsonl`.
     pub fn code(&self) -> &'static str {
         match self {
@@ -252,19 +386,11 @@ impl EventKind {
     }
 }
 
-/// A message to the recorder thread. Rows are kept inline (not boxed) on
-/// purpose: the control path must not allocate, and the channel's slots are
-/// allocated once when it is created.
+/// A message to the recorder thread.
 #[derive(Debug)]
-#[allow(clippy::large_enum_variant)]
 pub enum RecordMsg {
-    /// One telemetry row.
-    Row {
-        /// Session time, s.
-        t: f64,
-        /// Values, in column order (inline: nothing is allocated on the control path).
-        values: [f64; ROW_MAX],
-    },
+    /// Telemetry rows, in column order; the block goes back to its pool once written.
+    Rows(Box<RowBlock>),
     /// One event.
     Event(Event),
     /// Close the files; the thread returns.
@@ -480,7 +606,8 @@ fn round6(x: f64) -> f64 {
     }
 }
 
-/// Append `v` with `decimals` fixed decimals, quickly and deterministically.
+/// Append `v` with `decimals` fixed decimals, quickly and deterministically
+/// (digits written by hand: this runs for every telemetry value).
 pub fn push_fixed(out: &mut String, v: f64, decimals: u8) {
     use std::fmt::Write as _;
     const P: [f64; 7] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6];
@@ -490,16 +617,23 @@ pub fn push_fixed(out: &mut String, v: f64, decimals: u8) {
         let _ = write!(out, "{v}");
         return;
     }
-    let mut n = scaled as i64;
-    if n < 0 {
+    let mut n = scaled.abs() as u64;
+    if scaled < 0.0 && n != 0 {
         out.push('-');
-        n = -n;
     }
-    let int = n / P[d] as i64;
-    let frac = n % P[d] as i64;
-    let _ = write!(out, "{int}");
-    if d > 0 {
-        let _ = write!(out, ".{frac:0width$}", width = d);
+    // Digits, least significant first, at least d + 1 of them.
+    let mut digits = [0u8; 20];
+    let mut len = 0;
+    while n > 0 || len <= d {
+        digits[len] = b'0' + (n % 10) as u8;
+        n /= 10;
+        len += 1;
+    }
+    for k in (0..len).rev() {
+        if k + 1 == d {
+            out.push('.');
+        }
+        out.push(char::from(digits[k]));
     }
 }
 
@@ -510,8 +644,6 @@ pub struct RecorderStats {
     pub rows: u64,
     /// Events written.
     pub events: u64,
-    /// Flushes done.
-    pub flushes: u64,
     /// Every event, in order, for the report.
     pub event_log: Vec<Event>,
 }
@@ -549,11 +681,16 @@ pub fn write_manifest(dir: &Path, value: &Value) -> std::io::Result<()> {
     std::fs::rename(&tmp, dir.join("manifest.json"))
 }
 
+/// Longest wall time between two flushes, s.
+pub const FLUSH_EVERY_S: f64 = 0.5;
+
 /// The recorder: runs on its own thread until `Finish` or the channel closes.
+/// Written row blocks go back through `recycle` when given.
 pub fn run_recorder(
     dir: &Path,
     layout: Layout,
     rx: Receiver<RecordMsg>,
+    recycle: Option<Sender<Box<RowBlock>>>,
 ) -> std::io::Result<RecorderStats> {
     let mut tel = BufWriter::with_capacity(1 << 16, File::create(dir.join("telemetry.csv"))?);
     let mut ev = BufWriter::new(File::create(dir.join("events.jsonl"))?);
@@ -564,57 +701,57 @@ pub fn run_recorder(
         .iter()
         .flat_map(|(_, s)| (0..s.telemetry_len()).map(|i| s.telemetry_column(i).2))
         .collect();
-    let width = layout.width();
     let mut stats = RecorderStats::default();
-    let mut last_flush = 0.0;
-    let mut line = String::with_capacity(1024);
-    let flush = |tel: &mut BufWriter<File>,
-                 ev: &mut BufWriter<File>,
-                 stats: &mut RecorderStats|
-     -> std::io::Result<()> {
-        tel.flush()?;
-        ev.flush()?;
-        stats.flushes += 1;
-        Ok(())
-    };
-    for msg in rx.iter() {
+    let mut since_flush = Stopwatch::start();
+    let mut line = String::with_capacity(1 << 14);
+    let mut dirty = false;
+    loop {
+        let msg = match rx.recv_timeout(std::time::Duration::from_secs_f64(FLUSH_EVERY_S / 2.0)) {
+            Ok(m) => Some(m),
+            Err(crossbeam::channel::RecvTimeoutError::Timeout) => None,
+            Err(crossbeam::channel::RecvTimeoutError::Disconnected) => break,
+        };
+        let mut urgent = false;
         match msg {
-            RecordMsg::Row { t, values } => {
+            None => {}
+            Some(RecordMsg::Rows(block)) => {
                 line.clear();
-                push_fixed(&mut line, t, 3);
-                for (v, d) in values.iter().take(width).zip(&decimals) {
-                    line.push(',');
-                    push_fixed(&mut line, *v, *d);
+                for (t, values) in block.rows() {
+                    push_fixed(&mut line, t, 3);
+                    for (v, d) in values.iter().zip(&decimals) {
+                        line.push(',');
+                        push_fixed(&mut line, *v, *d);
+                    }
+                    line.push('\n');
                 }
-                line.push('\n');
                 tel.write_all(line.as_bytes())?;
-                stats.rows += 1;
-                if t - last_flush >= 1.0 {
-                    last_flush = t;
-                    flush(&mut tel, &mut ev, &mut stats)?;
+                stats.rows += block.len() as u64;
+                dirty = true;
+                if let Some(r) = &recycle {
+                    // A full pool (or a finished loop) simply drops the block.
+                    let _ = r.try_send(block);
                 }
             }
-            RecordMsg::Event(e) => {
+            Some(RecordMsg::Event(e)) => {
                 let v = layout.event_json(&e);
                 serde_json::to_writer(&mut ev, &v).map_err(std::io::Error::other)?;
                 ev.write_all(b"\n")?;
                 stats.events += 1;
-                let urgent = matches!(
-                    e.kind,
-                    EventKind::Safety { .. }
-                        | EventKind::StopBegin { .. }
-                        | EventKind::StopReached { .. }
-                        | EventKind::SessionEnd { .. }
-                );
+                dirty = true;
+                urgent = e.kind.is_urgent();
                 stats.event_log.push(e);
-                if urgent {
-                    flush(&mut tel, &mut ev, &mut stats)?;
-                }
             }
-            RecordMsg::Finish => break,
+            Some(RecordMsg::Finish) => break,
+        }
+        if dirty && (urgent || since_flush.elapsed_s() >= FLUSH_EVERY_S) {
+            tel.flush()?;
+            ev.flush()?;
+            dirty = false;
+            since_flush = Stopwatch::start();
         }
     }
-    flush(&mut tel, &mut ev, &mut stats)?;
+    tel.flush()?;
+    ev.flush()?;
     tel.get_ref().sync_all()?;
     ev.get_ref().sync_all()?;
     Ok(stats)

@@ -1,13 +1,56 @@
 //! A small deterministic random source for simulated bodies and sensor noise.
-//! SplitMix64 (Steele, Lea & Flood 2014) for the integers, Box–Muller for
-//! Gaussian samples: the same seed gives the same stream on every run, which
-//! dry-run determinism (contract 3) relies on.
+//! SplitMix64 (Steele, Lea & Flood 2014) for the integers; Gaussian samples by
+//! the ziggurat method of Marsaglia & Tsang (2000, J. Stat. Softw. 5(8)) in
+//! the floating-point form of Doornik (2005), 128 layers: nearly every sample
+//! costs one 64-bit draw and a multiply, which matters because every simulated
+//! sensor draws noise on every control tick. The same seed gives the same
+//! stream on every run, which dry-run determinism (contract 3) relies on.
+
+use std::sync::OnceLock;
+
+/// Number of ziggurat layers.
+const LAYERS: usize = 128;
+/// Start of the tail, R, for 128 layers (Marsaglia & Tsang 2000).
+const TAIL: f64 = 3.442_619_855_899;
+/// Area of every layer, V, for 128 layers (Marsaglia & Tsang 2000).
+const AREA: f64 = 9.912_563_035_262_17e-3;
+
+/// Unnormalised standard normal density, exp(−x²/2).
+fn density(x: f64) -> f64 {
+    (-0.5 * x * x).exp()
+}
+
+/// Layer edges x[0..=LAYERS] and the density at each, built once.
+/// x[0] = V/f(R) is the width of the base layer's rectangle of area V (the
+/// part beyond R is the tail), x[1] = R, x[i+1] = f⁻¹(V/x[i] + f(x[i])),
+/// x[LAYERS] = 0.
+struct Ziggurat {
+    x: [f64; LAYERS + 1],
+    f: [f64; LAYERS + 1],
+}
+
+fn ziggurat() -> &'static Ziggurat {
+    static TABLE: OnceLock<Ziggurat> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut x = [0.0; LAYERS + 1];
+        x[0] = AREA / density(TAIL);
+        x[1] = TAIL;
+        for i in 1..LAYERS - 1 {
+            x[i + 1] = (-2.0 * (AREA / x[i] + density(x[i])).ln()).sqrt();
+        }
+        x[LAYERS] = 0.0;
+        let mut f = [0.0; LAYERS + 1];
+        for (fi, xi) in f.iter_mut().zip(&x) {
+            *fi = density(*xi);
+        }
+        Ziggurat { x, f }
+    })
+}
 
 /// Deterministic pseudo-random generator.
 #[derive(Debug, Clone)]
 pub struct Rng {
     state: u64,
-    spare: Option<f64>,
 }
 
 impl Rng {
@@ -15,7 +58,6 @@ impl Rng {
     pub fn new(seed: u64) -> Rng {
         Rng {
             state: seed ^ 0x9E37_79B9_7F4A_7C15,
-            spare: None,
         }
     }
 
@@ -40,17 +82,36 @@ impl Rng {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Standard normal sample.
+    /// Standard normal sample (ziggurat, see the module docs).
+    #[inline]
     pub fn gauss(&mut self) -> f64 {
-        if let Some(s) = self.spare.take() {
-            return s;
+        let z = ziggurat();
+        loop {
+            let bits = self.next_u64();
+            // Bits 0..7 pick the layer, bits 11..64 the position in it.
+            let i = (bits as usize) & (LAYERS - 1);
+            let u = 2.0 * ((bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) - 1.0;
+            let x = u * z.x[i];
+            if x.abs() < z.x[i + 1] {
+                // Inside the rectangle that lies wholly under the curve.
+                return x;
+            }
+            if i == 0 {
+                // The tail beyond R (Marsaglia 1964).
+                loop {
+                    let a = -(self.uniform().max(f64::MIN_POSITIVE)).ln() / TAIL;
+                    let b = -(self.uniform().max(f64::MIN_POSITIVE)).ln();
+                    if 2.0 * b > a * a {
+                        return if u < 0.0 { -(TAIL + a) } else { TAIL + a };
+                    }
+                }
+            }
+            // The wedge between the rectangle and the curve.
+            let y = z.f[i + 1] + self.uniform() * (z.f[i] - z.f[i + 1]);
+            if y < density(x) {
+                return x;
+            }
         }
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let th = std::f64::consts::TAU * u2;
-        self.spare = Some(r * th.sin());
-        r * th.cos()
     }
 }
 
@@ -59,21 +120,48 @@ mod tests {
     use super::*;
 
     #[test]
-    fn same_seed_same_stream_and_sane_moments() {
+    fn ziggurat_table_closes_at_the_top() {
+        let z = ziggurat();
+        // Each layer has the same area V: x[i]·(f[i+1] − f[i]) for the upper
+        // layers; the recursion must land at the mode (x ≈ 0) after 127 steps.
+        for i in 1..LAYERS - 1 {
+            let area = z.x[i] * (z.f[i + 1] - z.f[i]);
+            assert!((area - AREA).abs() < 1e-9, "layer {i}: {area}");
+        }
+        assert!(z.x[LAYERS - 1] < 0.3, "{}", z.x[LAYERS - 1]);
+        assert!((z.x[LAYERS - 1] * (1.0 - z.f[LAYERS - 1]) - AREA).abs() < 1e-6);
+    }
+
+    #[test]
+    fn same_seed_same_stream_and_normal_distribution() {
         let mut a = Rng::new(7);
         let mut b = Rng::new(7);
-        let n = 20_000;
-        let mut sum = 0.0;
-        let mut sq = 0.0;
+        let n = 1_000_000;
+        let (mut sum, mut sq) = (0.0, 0.0);
+        // Counts of |x| below 0.5, 1, 2 and beyond 3 and 3.5 (the tail).
+        let mut counts = [0u32; 5];
         for _ in 0..n {
             let x = a.gauss();
             assert_eq!(x.to_bits(), b.gauss().to_bits());
             sum += x;
             sq += x * x;
+            let m = x.abs();
+            counts[0] += u32::from(m < 0.5);
+            counts[1] += u32::from(m < 1.0);
+            counts[2] += u32::from(m < 2.0);
+            counts[3] += u32::from(m > 3.0);
+            counts[4] += u32::from(m > 3.5);
         }
         let mean = sum / n as f64;
         let var = sq / n as f64 - mean * mean;
-        assert!(mean.abs() < 0.03, "mean {mean}");
-        assert!((var - 1.0).abs() < 0.05, "var {var}");
+        assert!(mean.abs() < 0.005, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.005, "var {var}");
+        // Normal probabilities (2Φ(k) − 1 and tails), within 5 binomial σ.
+        let expect = [0.382_925, 0.682_689, 0.954_500, 0.002_700, 0.000_465];
+        for (c, p) in counts.iter().zip(expect) {
+            let got = *c as f64 / n as f64;
+            let sigma = (p * (1.0 - p) / n as f64).sqrt();
+            assert!((got - p).abs() < 5.0 * sigma, "expected {p}, got {got}");
+        }
     }
 }

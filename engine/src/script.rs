@@ -65,8 +65,8 @@ pub const SCRIPT_STACK_BYTES: usize = 256 * 1024 * 1024;
 pub trait Backend {
     /// Hand a request over (virtual time: applied at once).
     fn send(&mut self, seq: u64, cmd: Command);
-    /// Let one script period of session time pass and return the new state.
-    fn step(&mut self, period: f64) -> Result<Snapshot, String>;
+    /// Let one script period of session time pass and write the new state to `out`.
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String>;
     /// The newest state without letting time pass.
     fn refresh(&mut self) -> Snapshot;
     /// The backend itself, to take back what it owns at the end of a session.
@@ -200,11 +200,8 @@ impl Host {
     /// Let one script period pass and take the new state. A lost control loop
     /// is recorded as the halt reason and returned.
     fn advance(&mut self) -> Result<(), String> {
-        match self.backend.step(self.period) {
-            Ok(s) => {
-                self.snap = s;
-                Ok(())
-            }
+        match self.backend.step(self.period, &mut self.snap) {
+            Ok(()) => Ok(()),
             Err(e) => {
                 self.halt = Some(Halt::ControlLost(e.clone()));
                 Err(e)
@@ -635,6 +632,32 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
                 h.borrow_mut().set_prop(*d, &prop, v)
             },
         );
+        // The same properties as named getters and setters: Rhai finds a named
+        // property by its hash at once, where the indexer is its fallback
+        // after a failed lookup (a condition read 100 times a second pays
+        // for that). The indexer stays for the error on an unknown name.
+        let mut names: Vec<&'static str> = vec!["mode", "stopped"];
+        for k in kinds {
+            let spec = k.spec();
+            names.extend(spec.channels.iter().map(|c| c.name));
+            names.extend(spec.actuators.iter().map(|a| a.name));
+            names.extend(spec.params.iter().map(|p| p.name));
+        }
+        names.sort_unstable();
+        names.dedup();
+        for name in names {
+            let h = host.clone();
+            engine.register_get(name, move |d: &mut DeviceHandle| -> RResult<Dynamic> {
+                h.borrow().get_prop(*d, name)
+            });
+            let h = host.clone();
+            engine.register_set(
+                name,
+                move |d: &mut DeviceHandle, v: Dynamic| -> RResult<()> {
+                    h.borrow_mut().set_prop(*d, name, v)
+                },
+            );
+        }
     }
 
     // limit(channel, min, max)

@@ -19,7 +19,9 @@ use crate::clock::{ClockKind, RealtimeClock, RealtimeReport};
 use crate::control::{Command, ControlLoop, Slot, Snapshot};
 use crate::device::{DeviceKind, Registry, SummaryItem};
 use crate::patient::PatientProfile;
-use crate::record::{self, EventKind, Layout, Origin, RecordMsg, RecorderStats, MAX_DEVICES};
+use crate::record::{
+    self, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, MAX_DEVICES,
+};
 use crate::report::{Outcome, Report};
 use crate::script::{self, Backend, Halt, Host, ProtocolParam, ScriptLimits};
 use crate::supervisor::{Envelope, StopCause};
@@ -303,10 +305,11 @@ impl Backend for VirtualBackend {
     fn send(&mut self, seq: u64, cmd: Command) {
         self.control.apply(seq, cmd);
     }
-    fn step(&mut self, period: f64) -> Result<Snapshot, String> {
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String> {
         let t = self.control.t() + period;
         self.control.run_until(t);
-        Ok(self.control.snapshot())
+        self.control.snapshot_into(out);
+        Ok(())
     }
     fn refresh(&mut self) -> Snapshot {
         self.control.snapshot()
@@ -327,14 +330,15 @@ impl Backend for RealtimeBackend {
         // A closed channel means the control thread is gone: the next step reports it.
         let _ = self.tx.send((seq, cmd));
     }
-    fn step(&mut self, _period: f64) -> Result<Snapshot, String> {
+    fn step(&mut self, _period: f64, out: &mut Snapshot) -> Result<(), String> {
         match self.snaps.recv_timeout(Duration::from_secs(2)) {
             Ok(s) => {
                 self.latest = s;
                 while let Ok(s) = self.snaps.try_recv() {
                     self.latest = s;
                 }
-                Ok(self.latest)
+                *out = self.latest;
+                Ok(())
             }
             Err(_) => Err("the control thread stopped responding".into()),
         }
@@ -607,17 +611,24 @@ pub fn run_session(
 
     let realtime = opts.clock == ClockKind::Realtime;
     let (rec_tx, rec_rx) = bounded::<RecordMsg>(if realtime { 65_536 } else { 4096 });
+    let telemetry_every = (opts.control_rate_hz / telemetry_rate_hz).round().max(1.0) as u64;
+    // Real time: 16 s of telemetry in flight before rows are dropped.
+    let pool = RowPool::new(
+        layout.width(),
+        RowPool::rows_for(opts.control_rate_hz / telemetry_every as f64),
+        if realtime { 64 } else { 8 },
+    );
+    let recycle = pool.recycler();
     let rec_dir = dir.clone();
     let rec_layout = layout.clone();
     let recorder = std::thread::Builder::new()
         .name("thera-recorder".into())
-        .spawn(move || record::run_recorder(&rec_dir, rec_layout, rec_rx))
+        .spawn(move || record::run_recorder(&rec_dir, rec_layout, rec_rx, Some(recycle)))
         .map_err(|source| SessionError::Io {
             what: "cannot start the recorder thread".into(),
             source,
         })?;
 
-    let telemetry_every = (opts.control_rate_hz / telemetry_rate_hz).round().max(1.0) as u64;
     let ticks_per_script = (opts.control_rate_hz / opts.script_rate_hz)
         .round()
         .max(1.0) as u64;
@@ -639,7 +650,7 @@ pub fn run_session(
         loop_slots,
         opts.control_rate_hz,
         telemetry_every,
-        rec_tx.clone(),
+        (rec_tx.clone(), pool),
         !realtime,
         opts.max_duration_s,
     );
@@ -754,7 +765,6 @@ pub fn run_session(
         "ticks": control_out.ticks,
         "telemetry_rows": stats.rows,
         "events": stats.events,
-        "flushes": stats.flushes,
         "dropped_rows": control_out.dropped_rows,
         "dropped_events": control_out.dropped_events,
         "deadline_overruns": control_out.overruns,
@@ -824,9 +834,9 @@ impl Backend for ExternalStopBackend {
     fn send(&mut self, seq: u64, cmd: Command) {
         self.inner.send(seq, cmd)
     }
-    fn step(&mut self, period: f64) -> Result<Snapshot, String> {
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String> {
         self.check();
-        self.inner.step(period)
+        self.inner.step(period, out)
     }
     fn refresh(&mut self) -> Snapshot {
         self.check();

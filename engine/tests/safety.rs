@@ -11,7 +11,7 @@ use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{
     Activity, Controller, DeviceKind, PlanNote, Plant, PlantFault, SenseStatus, SummaryItem, TickIo,
 };
-use thera_engine::record::{EventKind, Origin, RecordMsg};
+use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
 use thera_engine::spec::*;
 use thera_engine::supervisor::{Envelope, Fault, StopCause};
 
@@ -213,7 +213,14 @@ fn rig(n: usize, want: f64, stubborn: bool) -> (ControlLoop, Vec<Script>, Receiv
         scripts.push(s);
     }
     (
-        ControlLoop::new(slots, 1000.0, 10, tx, true, 3600.0),
+        ControlLoop::new(
+            slots,
+            1000.0,
+            10,
+            (tx, RowPool::new(n * MOCK.telemetry_len(), 25, 2)),
+            true,
+            3600.0,
+        ),
         scripts,
         rx,
     )
@@ -493,7 +500,54 @@ fn session_time_limit_starts_the_stop() {
         Box::new(MockPlant { s: st, seq: 0 }),
         Envelope::hardware(&MOCK),
     );
-    let mut c = ControlLoop::new(vec![slot], 1000.0, 10, tx, true, 0.5);
+    let mut c = ControlLoop::new(
+        vec![slot],
+        1000.0,
+        10,
+        (tx, RowPool::new(MOCK.telemetry_len(), 25, 2)),
+        true,
+        0.5,
+    );
     c.run_until(0.6);
     assert_eq!(c.stop_cause(), Some(StopCause::SessionTimeLimit));
+}
+
+/// Contract 7 with batched telemetry: every row up to a safety event is handed
+/// to the recorder before the event (which makes the recorder flush), and the
+/// rows still held when the loop ends are handed over too.
+#[test]
+fn rows_held_by_the_loop_reach_the_recorder_before_a_safety_event() {
+    let (mut c, s, rx) = rig(1, 0.0, false);
+    // 37 ticks: rows at ticks 0, 10, 20, 30 — fewer than a block holds (25).
+    for _ in 0..37 {
+        c.tick();
+    }
+    assert_eq!(rx.try_iter().count(), 0, "nothing handed over yet");
+    s[0].angle.lock().unwrap().0 = 95.0;
+    c.tick();
+    let msgs: Vec<RecordMsg> = rx.try_iter().collect();
+    let rows_at = msgs
+        .iter()
+        .position(|m| matches!(m, RecordMsg::Rows(b) if b.len() == 4))
+        .expect("the held rows were handed over");
+    let safety_at = msgs
+        .iter()
+        .position(
+            |m| matches!(m, RecordMsg::Event(e) if matches!(e.kind, EventKind::Safety { .. })),
+        )
+        .expect("the safety event");
+    assert!(rows_at < safety_at, "rows come before the safety event");
+    // Rows after the event are held until the loop is dropped.
+    for _ in 0..20 {
+        c.tick();
+    }
+    drop(c);
+    let rest: usize = rx
+        .try_iter()
+        .map(|m| match m {
+            RecordMsg::Rows(b) => b.len(),
+            _ => 0,
+        })
+        .sum();
+    assert_eq!(rest, 2, "rows at ticks 40 and 50 arrive when the loop ends");
 }

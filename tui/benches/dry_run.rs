@@ -17,7 +17,7 @@ use thera_devices::SimRegistry;
 use thera_engine::clock::Stopwatch;
 use thera_engine::device::{Controller, Notices, Plant, TickIo};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::{self, Layout, RecordMsg, ROW_MAX};
+use thera_engine::record::{self, Layout, RecordMsg, RowPool};
 use thera_engine::session::{run_session, SessionControls, SessionOptions};
 use thera_engine::supervisor::Envelope;
 
@@ -61,8 +61,12 @@ fn bare(sim_s: f64) -> f64 {
         devices: vec![("knee".into(), &SPEC)],
     };
     let (tx, rx) = bounded::<RecordMsg>(4096);
+    let width = SPEC.telemetry_len();
+    let pool = RowPool::new(width, RowPool::rows_for(100.0), 8);
+    let recycle = pool.recycler();
     let d2 = dir.clone();
-    let rec = std::thread::spawn(move || record::run_recorder(&d2, layout, rx));
+    let rec = std::thread::spawn(move || record::run_recorder(&d2, layout, rx, Some(recycle)));
+    let mut block = pool.take(true).expect("block");
     let profile =
         PatientProfile::load(&root().join("protocols/patients/stiff_knee.toml")).expect("patient");
     let mut plant = KneeBody::from_profile(&profile, 1).expect("body");
@@ -102,11 +106,14 @@ fn bare(sim_s: f64) -> f64 {
         tel[SPEC.channels.len()] = cmd[0];
         plant.actuate(&cmd, dt);
         if k % 10 == 0 {
-            let mut values = [0.0; ROW_MAX];
-            values[..SPEC.telemetry_len()].copy_from_slice(&tel[..SPEC.telemetry_len()]);
-            let _ = tx.send(RecordMsg::Row { t, values });
+            block.push(t, |row| row.copy_from_slice(&tel[..width]));
+            if block.is_full() {
+                let full = std::mem::replace(&mut block, pool.take(true).expect("block"));
+                let _ = tx.send(RecordMsg::Rows(full));
+            }
         }
     }
+    let _ = tx.send(RecordMsg::Rows(block));
     let _ = tx.send(RecordMsg::Finish);
     let _ = rec.join();
     let wall = w.elapsed_s();

@@ -133,14 +133,24 @@ pub struct KneeBody {
     activity: Activity,
     seq: u64,
     gait_t0: f64,
+    /// exp((θ_e − θ_f)/s): turns the flexion-end exponential into a division.
+    end_ratio: f64,
 }
 
-/// Smooth bump centred at `c` of width `w` on the gait cycle phase.
-fn bump(phase: f64, c: f64, w: f64) -> f64 {
+/// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
+/// at rest (the algebraic sigmoid, cheaper per tick than tanh).
+pub fn smooth_sign(x: f64) -> f64 {
+    x / (1.0 + x * x).sqrt()
+}
+
+/// Smooth bump centred at `c` of width `w` on the gait cycle phase, and its
+/// slope per unit phase.
+fn bump(phase: f64, c: f64, w: f64) -> (f64, f64) {
     // Wrap the phase distance so the curve is periodic.
     let mut d = phase - c;
     d -= d.round();
-    (-(d * d) / (2.0 * w * w)).exp()
+    let b = (-(d * d) / (2.0 * w * w)).exp();
+    (b, -b * d / (w * w))
 }
 
 impl KneeBody {
@@ -152,7 +162,9 @@ impl KneeBody {
     /// The leg from explicit values.
     pub fn new(prm: KneeBodyParams, seed: u64) -> KneeBody {
         let theta = prm.initial_deg.to_radians();
+        let end_ratio = ((prm.extension_end_deg - prm.flexion_end_deg) / prm.end_width_deg).exp();
         KneeBody {
+            end_ratio,
             prm,
             rng: Rng::fork(seed, 2),
             theta,
@@ -171,10 +183,15 @@ impl KneeBody {
     }
 
     /// Passive joint moment, Nm (Riener & Edrich structure, see module docs).
+    /// With e = exp((θ_e − θ)/s), the flexion-end term exp((θ − θ_f)/s) is
+    /// exp((θ_e − θ_f)/s)/e: one exponential per call.
     pub fn passive_moment(&self, theta_deg: f64) -> f64 {
         let p = &self.prm;
-        let ext = p.end_moment_nm * ((p.extension_end_deg - theta_deg) / p.end_width_deg).exp();
-        let flex = p.end_moment_nm * ((theta_deg - p.flexion_end_deg) / p.end_width_deg).exp();
+        let e = ((p.extension_end_deg - theta_deg) / p.end_width_deg)
+            .clamp(-700.0, 700.0)
+            .exp();
+        let ext = p.end_moment_nm * e;
+        let flex = p.end_moment_nm * self.end_ratio / e;
         (ext - flex).clamp(-500.0, 500.0)
     }
 
@@ -191,20 +208,24 @@ impl KneeBody {
     /// Desired knee angle of the gait pattern at time `t`, deg, and its rate.
     pub fn gait_target(&self, t: f64) -> (f64, f64) {
         let phase = ((t - self.gait_t0) / self.prm.stride_s).rem_euclid(1.0);
-        let curve = |ph: f64| match self.prm.gait {
-            Gait::Normal => 5.0 + 13.0 * bump(ph, 0.15, 0.06) + 57.0 * bump(ph, 0.72, 0.10),
-            Gait::Crouch => 30.0 + 8.0 * bump(ph, 0.15, 0.06) + 25.0 * bump(ph, 0.74, 0.10),
-            Gait::StiffKnee => 10.0 + 4.0 * bump(ph, 0.15, 0.06) + 25.0 * bump(ph, 0.78, 0.08),
+        // Base angle and (amplitude, centre, width) of the loading-response
+        // and swing bumps.
+        let (base, bumps) = match self.prm.gait {
+            Gait::Normal => (5.0, [(13.0, 0.15, 0.06), (57.0, 0.72, 0.10)]),
+            Gait::Crouch => (30.0, [(8.0, 0.15, 0.06), (25.0, 0.74, 0.10)]),
+            Gait::StiffKnee => (10.0, [(4.0, 0.15, 0.06), (25.0, 0.78, 0.08)]),
         };
-        let h = 1e-4;
-        let rate = (curve((phase + h).rem_euclid(1.0)) - curve((phase - h).rem_euclid(1.0)))
-            / (2.0 * h)
-            / self.prm.stride_s;
-        (curve(phase), rate)
+        let (mut angle, mut slope) = (base, 0.0);
+        for (a, c, w) in bumps {
+            let (b, db) = bump(phase, c, w);
+            angle += a * b;
+            slope += a * db;
+        }
+        (angle, slope / self.prm.stride_s)
     }
 
-    /// Voluntary knee torque, Nm.
-    fn voluntary(&self) -> f64 {
+    /// Voluntary knee torque, Nm, given the gravity moment at the current angle.
+    fn voluntary(&self, gravity: f64) -> f64 {
         let (target, rate) = match self.activity {
             Activity::Seated => return 0.0,
             Activity::Standing => (5.0, 0.0),
@@ -213,7 +234,7 @@ impl KneeBody {
         // A PD on the intended angle, rates in deg/s, limited by strength.
         let tau = 1.2 * (target - self.theta.to_degrees())
             + 0.15 * (rate - self.omega.to_degrees())
-            - self.gravity_moment(self.theta) * 0.8;
+            - gravity * 0.8;
         tau.clamp(-self.prm.strength_nm, self.prm.strength_nm)
     }
 
@@ -241,7 +262,9 @@ impl Plant for KneeBody {
         };
         out[2] = q2;
         out[3] = super::chain::Q4_NOMINAL - 0.02 * (flex / 120.0).min(1.2);
-        out[4] = 5.0 * (std::f64::consts::PI * (flex / 140.0).min(1.0)).sin();
+        // Varus/valgus: a parabolic arc peaking at 5° mid-range (70°).
+        let u = (flex / 140.0).min(1.0);
+        out[4] = 20.0 * u * (1.0 - u);
         self.seq += 1;
         SenseStatus {
             sample_seq: self.seq,
@@ -251,11 +274,10 @@ impl Plant for KneeBody {
 
     fn actuate(&mut self, command: &[f64], dt: f64) {
         let js = self.inertia();
-        let leg = self.passive_moment(self.theta.to_degrees())
-            + self.gravity_moment(self.theta)
-            + self.voluntary()
+        let gravity = self.gravity_moment(self.theta);
+        let leg = self.passive_moment(self.theta.to_degrees()) + gravity + self.voluntary(gravity)
             - self.prm.damping * self.omega;
-        let dev = command[0] - FRICTION * (self.omega / 0.02).tanh() - VISCOUS * self.omega;
+        let dev = command[0] - FRICTION * smooth_sign(self.omega / 0.02) - VISCOUS * self.omega;
         let acc = (dev + leg) / (js + J_DEVICE);
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.
@@ -318,5 +340,40 @@ mod tests {
         }
         assert!((4.0..8.0).contains(&lo), "{lo}");
         assert!((58.0..66.0).contains(&hi), "{hi}");
+    }
+
+    #[test]
+    fn gait_rate_is_the_derivative_of_the_gait_angle() {
+        for gait in [Gait::Normal, Gait::Crouch, Gait::StiffKnee] {
+            let mut prm = params();
+            prm.gait = gait;
+            let b = KneeBody::new(prm, 1);
+            for i in 0..260 {
+                let t = i as f64 * 5e-3;
+                let h = 1e-6;
+                let fd = (b.gait_target(t + h).0 - b.gait_target(t - h).0) / (2.0 * h);
+                let (_, rate) = b.gait_target(t);
+                assert!(
+                    (rate - fd).abs() < 1e-3 * (1.0 + fd.abs()),
+                    "{gait:?} t={t}: {rate} vs {fd}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn one_exponential_passive_moment_matches_the_two_exponential_form() {
+        let b = KneeBody::new(params(), 1);
+        let p = params();
+        for i in -20..=160 {
+            let th = i as f64;
+            let two = p.end_moment_nm * ((p.extension_end_deg - th) / p.end_width_deg).exp()
+                - p.end_moment_nm * ((th - p.flexion_end_deg) / p.end_width_deg).exp();
+            let want = two.clamp(-500.0, 500.0);
+            assert!(
+                (b.passive_moment(th) - want).abs() < 1e-9 * (1.0 + want.abs()),
+                "{th}"
+            );
+        }
     }
 }

@@ -38,19 +38,29 @@ pub fn jw1(q2: f64) -> Matrix3<f64> {
     )
 }
 
+/// det J(O) and the distance from singularity, sharing one sine/cosine of
+/// each angle (this runs on every control tick).
+pub fn evaluate(q2: f64, q4: f64, q5: f64) -> (f64, f64) {
+    let c2 = q2.cos();
+    let (s5, c5) = q5.sin_cos();
+    let third = -q4 * s5 + X_H * c5 + X_B;
+    let det = -q4 * c2 * third;
+    let f1 = (q4 / Q4_NOMINAL).abs();
+    let f2 = c2.abs();
+    let f3 = third / (X_H + X_B);
+    (det, f1.min(f2).min(f3.max(0.0)).clamp(0.0, 1.0))
+}
+
 /// det J(O) from the paper's closed form (angles in rad, q4 in m), m².
 pub fn det_j(q2: f64, q4: f64, q5: f64) -> f64 {
-    -q4 * q2.cos() * (-q4 * q5.sin() + X_H * q5.cos() + X_B)
+    evaluate(q2, q4, q5).0
 }
 
 /// Distance from singularity in [0, 1]: the smallest of the three factors,
 /// each normalised by its value in the nominal configuration (1 = nominal,
 /// 0 = singular).
 pub fn singularity_margin(q2: f64, q4: f64, q5: f64) -> f64 {
-    let f1 = (q4 / Q4_NOMINAL).abs();
-    let f2 = q2.cos().abs();
-    let f3 = (-q4 * q5.sin() + X_H * q5.cos() + X_B) / (X_H + X_B);
-    f1.min(f2).min(f3.max(0.0)).clamp(0.0, 1.0)
+    evaluate(q2, q4, q5).1
 }
 
 #[cfg(test)]

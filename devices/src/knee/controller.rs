@@ -41,6 +41,8 @@ pub mod sensor {
 
 /// Velocity estimate low-pass cut-off, Hz.
 const VELOCITY_CUTOFF_HZ: f64 = 20.0;
+/// The same cut-off in rad/s.
+const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * VELOCITY_CUTOFF_HZ;
 /// Inner velocity loop: proportional gain, Nm per deg/s.
 const KV: f64 = 0.25;
 /// Inner velocity loop: integral gain, Nm per deg.
@@ -143,15 +145,14 @@ impl KneeController {
             None => 0.0,
         };
         self.prev_angle = Some(angle);
-        let tau = 1.0 / (std::f64::consts::TAU * VELOCITY_CUTOFF_HZ);
-        let alpha = io.dt / (io.dt + tau);
+        // First-order low-pass, α = dt/(dt + 1/(2π f_c)).
+        let alpha = io.dt * VELOCITY_CUTOFF_RAD / (io.dt * VELOCITY_CUTOFF_RAD + 1.0);
         self.velocity += alpha * (raw - self.velocity);
 
         let q2 = io.sensors[sensor::Q2];
         let q4 = io.sensors[sensor::Q4];
         let q5 = io.sensors[sensor::Q5];
-        let det = chain::det_j(q2.to_radians(), q4, q5.to_radians());
-        let margin = chain::singularity_margin(q2.to_radians(), q4, q5.to_radians());
+        let (det, margin) = chain::evaluate(q2.to_radians(), q4, q5.to_radians());
         if margin < chain::WARN_MARGIN && !self.warned {
             self.warned = true;
             io.notices.push(Notice {
@@ -184,7 +185,7 @@ impl KneeController {
     fn torque_loop(&mut self, tau_ref: f64, measured: f64, dt: f64, limit: f64) -> f64 {
         let e = tau_ref - measured;
         self.torque_integral = (self.torque_integral + KT_I * e * dt).clamp(-limit, limit);
-        let ff = FRICTION_FF * (self.velocity / 2.0).tanh();
+        let ff = FRICTION_FF * super::body::smooth_sign(self.velocity / 2.0);
         tau_ref + KT * e + self.torque_integral + ff
     }
 
