@@ -5,7 +5,9 @@
 //! | folder | kind | paper (shared/seeds) |
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
+//! | `balance/` | `balance` | 003 — Vallery, Bögel, O'Brien, Riener, feed-forward uprighting during gait |
 
+pub mod balance;
 pub mod knee;
 
 use thera_engine::device::{DeviceKind, DeviceParts, Registry};
@@ -17,7 +19,7 @@ pub struct SimRegistry;
 
 impl Registry for SimRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![&knee::KNEE]
+        vec![&knee::KNEE, &balance::BALANCE]
     }
 
     fn build_simulated(
@@ -28,6 +30,7 @@ impl Registry for SimRegistry {
     ) -> Result<DeviceParts, String> {
         match kind {
             "knee" => knee::build_simulated(patient, seed),
+            "balance" => balance::build_simulated(patient, seed),
             other => Err(format!("no device kind `{other}`")),
         }
     }

@@ -165,6 +165,11 @@ impl Slot {
         }
     }
 
+    /// Set a parameter before the session starts (a patient's value); returns the old one.
+    pub fn set_param(&mut self, param: usize, value: f64) -> f64 {
+        std::mem::replace(&mut self.params[param], value)
+    }
+
     /// The controller, for the report.
     pub fn controller(&self) -> &dyn Controller {
         self.ctl.as_ref()

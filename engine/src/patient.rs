@@ -212,4 +212,31 @@ impl PatientProfile {
         }
         Ok(out)
     }
+
+    /// The `[KIND.params]` entries as (parameter, value): device parameters
+    /// that belong to the patient (e.g. body mass for a balance model). The
+    /// session checks each name and range against the device kind.
+    pub fn params(&self, kind: &str) -> Result<Vec<(String, f64)>, PatientError> {
+        let mut out = Vec::new();
+        let Some(t) = self.section(kind, "params") else {
+            return Ok(out);
+        };
+        for (k, v) in t {
+            let x = match v {
+                toml::Value::Float(f) => *f,
+                toml::Value::Integer(i) => *i as f64,
+                other => {
+                    return Err(PatientError::Field {
+                        path: self.origin(),
+                        message: format!(
+                            "[{kind}.params] {k} must be a number, got {}",
+                            other.type_str()
+                        ),
+                    })
+                }
+            };
+            out.push((k.clone(), x));
+        }
+        Ok(out)
+    }
 }

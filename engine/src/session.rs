@@ -289,6 +289,42 @@ pub fn patient_envelope(
     Ok((env, applied))
 }
 
+/// Parameter values a patient profile sets (`[KIND.params]`), checked
+/// against the device kind: (index, value).
+pub fn patient_params(
+    kind: &dyn DeviceKind,
+    patient: &PatientProfile,
+) -> Result<Vec<(usize, f64)>, SessionError> {
+    let spec = kind.spec();
+    let mut out = Vec::new();
+    let entries = patient
+        .params(spec.kind)
+        .map_err(|e| SessionError::Setup(e.to_string()))?;
+    for (name, v) in entries {
+        let Some(i) = spec.param_index(&name) else {
+            return Err(SessionError::Setup(format!(
+                "patient profile {}: [{}.params] {name}: no such parameter; accepted: {}",
+                patient.origin(),
+                spec.kind,
+                crate::spec::DeviceSpec::names(spec.params, |p| p.name)
+            )));
+        };
+        let p = &spec.params[i];
+        if !(v.is_finite() && v >= p.min && v <= p.max) {
+            return Err(SessionError::Setup(format!(
+                "patient profile {}: [{}.params] {name} = {v} is out of range: accepts {} to {} {}",
+                patient.origin(),
+                spec.kind,
+                p.min,
+                p.max,
+                p.unit
+            )));
+        }
+        out.push((i, v));
+    }
+    Ok(out)
+}
+
 /// What a finished session gives back.
 pub struct SessionResult {
     /// The report.
@@ -514,6 +550,7 @@ pub fn run_session(
     let mut device_manifest = Vec::new();
     for (i, (name, kind)) in prepared.devices.iter().enumerate() {
         let (env, applied) = patient_envelope(*kind, &opts.patient)?;
+        let from_patient = patient_params(*kind, &opts.patient)?;
         let parts = registry
             .build_simulated(
                 kind.spec().kind,
@@ -532,10 +569,13 @@ pub fn run_session(
                 json!({"channel": l.channel, "hardware": [l.hw_min, l.hw_max], "in_force": [lo, hi]})
             }).collect::<Vec<_>>(),
             "actuators": spec.actuators.iter().map(|a| json!({"name": a.name, "unit": a.unit, "max": a.max})).collect::<Vec<_>>(),
-            "parameters_at_start": spec.params.iter().map(|p| json!({"name": p.name, "unit": p.unit, "value": p.default})).collect::<Vec<_>>(),
+            "parameters_at_start": spec.params.iter().enumerate().map(|(k, p)| {
+                let value = from_patient.iter().find(|(j, _)| *j == k).map_or(p.default, |(_, v)| *v);
+                json!({"name": p.name, "unit": p.unit, "value": value})
+            }).collect::<Vec<_>>(),
             "protective_stop": {"safe_state": spec.stop.doc, "bound_s": spec.stop.bound_s},
         }));
-        slots.push((name.clone(), *kind, parts, env, applied));
+        slots.push((name.clone(), *kind, parts, env, applied, from_patient));
     }
 
     // The recording.
@@ -634,7 +674,7 @@ pub fn run_session(
         .max(1.0) as u64;
     let mut loop_slots = Vec::new();
     let mut initial_events = Vec::new();
-    for (i, (name, kind, parts, env, applied)) in slots.into_iter().enumerate() {
+    for (i, (name, kind, parts, env, applied, from_patient)) in slots.into_iter().enumerate() {
         for (limit, requested, applied) in applied {
             initial_events.push(EventKind::Limit {
                 device: i,
@@ -644,7 +684,18 @@ pub fn run_session(
                 by: Origin::Patient,
             });
         }
-        loop_slots.push(Slot::new(name, kind, parts.controller, parts.plant, env));
+        let mut slot = Slot::new(name, kind, parts.controller, parts.plant, env);
+        for (param, value) in from_patient {
+            let old = slot.set_param(param, value);
+            initial_events.push(EventKind::Param {
+                device: i,
+                param,
+                old,
+                new: value,
+                by: Origin::Patient,
+            });
+        }
+        loop_slots.push(slot);
     }
     let mut control = ControlLoop::new(
         loop_slots,

@@ -77,7 +77,16 @@ fn every_protocol_dry_runs_clean_with_every_patient() {
                 !ev.iter().any(|e| e["type"] == "safety"),
                 "{proto:?} × {patient:?}: {ev:?}"
             );
-            assert!(peak(&s, "knee.motor_torque[Nm]") <= 40.0);
+            // Every actuator stayed within its hardware limit.
+            let (header, _) = telemetry(&s);
+            for (col, max) in [
+                ("knee.motor_torque[Nm]", 40.0),
+                ("balance.lateral_force[N]", 250.0),
+            ] {
+                if header.iter().any(|h| h == col) {
+                    assert!(peak(&s, col) <= max, "{col}");
+                }
+            }
             assert_eq!(manifest(&s)["outcome"]["code"], "completed");
         }
     }
@@ -372,4 +381,41 @@ fn devices_and_api_describe_the_knee() {
     let o = run(&["api"]);
     let (so, _) = out_str(&o);
     assert!(so.contains("wait_until") && so.contains("knee.move_to(target_deg, duration_s)"));
+}
+
+/// Seed 003: the unsteady walker loses balance on the beam, gets uprighting
+/// interventions, and most of them succeed; the steady walker needs few.
+#[test]
+fn beam_walking_uprights_the_unsteady_walker() {
+    let mut counts = Vec::new();
+    for patient in ["steady_walker", "unsteady_walker"] {
+        let (o, out) = dry_run(
+            &format!("beam-{patient}"),
+            &[
+                "protocols/balance_beam_walking.rhai",
+                "--patient",
+                &format!("protocols/patients/{patient}.toml"),
+            ],
+        );
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let (header, rows) = telemetry(&only_session(&out));
+        let last = rows.last().expect("rows");
+        let get = |c: &str| last[column(&header, &format!("balance.{c}[1]"))];
+        counts.push((
+            get("interventions"),
+            get("success"),
+            get("too_weak"),
+            get("too_strong"),
+        ));
+    }
+    let (steady, unsteady) = (counts[0], counts[1]);
+    assert!(unsteady.0 >= 20.0, "unsteady walker: {unsteady:?}");
+    assert!(unsteady.0 > 3.0 * steady.0, "{steady:?} vs {unsteady:?}");
+    let judged = unsteady.1 + unsteady.2 + unsteady.3;
+    assert!(unsteady.1 / judged > 0.8, "most succeed: {unsteady:?}");
 }

@@ -1,0 +1,482 @@
+//! The balance controller: XCoM from the measured pelvis position and
+//! velocity every tick, the trigger when it leaves the base of support, the
+//! feed-forward trapezoid of [`super::uprighting`], the finite state machine
+//! of §2.2 (no retrigger before the profile is complete, then a refractory
+//! pause), the outcome of each intervention at t = 2T_r + T_c, and the
+//! protective stop.
+//!
+//! The lateral drive closes its own force loop on the force sensor (13 N RMS
+//! in the study), so the controller's output is the force set-point: zero in
+//! transparent mode and between interventions (zero-force control), the
+//! trapezoid during one.
+
+use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
+use thera_engine::spec::DeviceSpec;
+
+use super::uprighting::{self, Lipm, Outcome, Plan, Refusal};
+use super::{ch, mode, p, SPEC};
+
+/// Raw sensor indexes (see `walker.rs`).
+pub mod sensor {
+    /// Lateral pelvis position, m.
+    pub const POSITION: usize = 0;
+    /// Interaction force, N.
+    pub const FORCE: usize = 1;
+}
+
+/// Virtual end stops (§2.2: "virtual and mechanical endstops would stop the
+/// subject's lateral excursion in case the assistance failed"): braking
+/// starts where the pelvis, moving outwards, could no longer stop before the
+/// position envelope less [`END_STOP_MARGIN_M`] at [`END_STOP_DECEL`].
+const END_STOP_DECEL: f64 = 1.0;
+/// Distance kept from the position envelope by the virtual end stops, m.
+pub const END_STOP_MARGIN_M: f64 = 0.01;
+/// Stiffness of the virtual end stops, N/m of predicted overrun.
+const END_STOP_STIFFNESS: f64 = 5000.0;
+
+/// Velocity estimate low-pass cut-off, rad/s (30 Hz).
+const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 30.0;
+
+/// The state machine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Phase {
+    /// Waiting for the XCoM to leave the base of support.
+    Idle,
+    /// Applying `plan`, started at `t0`.
+    Active {
+        /// Start, s.
+        t0: f64,
+        /// The intervention.
+        plan: Plan,
+        /// Counted in the evaluation window.
+        window: bool,
+    },
+    /// No trigger before `until`.
+    Refractory {
+        /// End of the pause, s.
+        until: f64,
+    },
+    /// Ramping the force from `f0` to zero over `ramp_s` after leaving
+    /// uprighting mode mid-intervention.
+    Fading {
+        /// Start, s.
+        t0: f64,
+        /// Force at the start, N.
+        f0: f64,
+        /// Ramp duration, s.
+        ramp_s: f64,
+    },
+}
+
+/// Counts of one set of interventions.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Counts {
+    /// Started.
+    pub interventions: u32,
+    /// Judged successful.
+    pub success: u32,
+    /// Judged too weak.
+    pub too_weak: u32,
+    /// Judged too strong.
+    pub too_strong: u32,
+    /// Refused triggers.
+    pub refused: u32,
+    /// Σ|XCoM after| and Σ|XCoM after|², m and m², over judged interventions.
+    pub after_sum: f64,
+    /// See `after_sum`.
+    pub after_sq: f64,
+    /// Time with a force profile applied, s.
+    pub assisted_s: f64,
+    /// Largest |force reference|, N.
+    pub peak_force: f64,
+}
+
+impl Counts {
+    fn judged(&self) -> u32 {
+        self.success + self.too_weak + self.too_strong
+    }
+
+    fn record(&mut self, outcome: Outcome, xcom_after: f64) {
+        match outcome {
+            Outcome::Success => self.success += 1,
+            Outcome::TooWeak => self.too_weak += 1,
+            Outcome::TooStrong => self.too_strong += 1,
+        }
+        self.after_sum += xcom_after.abs();
+        self.after_sq += xcom_after * xcom_after;
+    }
+
+    /// Mean and sample SD of |XCoM after|, m.
+    pub fn after_mean_sd(&self) -> Option<(f64, f64)> {
+        let n = self.judged() as f64;
+        if n < 1.0 {
+            return None;
+        }
+        let mean = self.after_sum / n;
+        let var = if n > 1.0 {
+            ((self.after_sq - n * mean * mean) / (n - 1.0)).max(0.0)
+        } else {
+            0.0
+        };
+        Some((mean, var.sqrt()))
+    }
+}
+
+/// The balance controller.
+#[derive(Debug, Clone)]
+pub struct BalanceController {
+    mode: usize,
+    phase: Phase,
+    prev_position: Option<f64>,
+    velocity: f64,
+    force_ref: f64,
+    last_f_c: f64,
+    last_t_c: f64,
+    xcom_after: f64,
+    state_code: f64,
+    last_duration: f64,
+    xcom: f64,
+    /// Every intervention of the session.
+    pub all: Counts,
+    /// Interventions started while `evaluate` = 1.
+    pub window: Counts,
+    window_s: f64,
+    stop_f0: Option<f64>,
+}
+
+impl Default for BalanceController {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl BalanceController {
+    /// A controller in transparent mode.
+    pub fn new() -> BalanceController {
+        BalanceController {
+            mode: mode::TRANSPARENT,
+            phase: Phase::Idle,
+            prev_position: None,
+            velocity: 0.0,
+            force_ref: 0.0,
+            last_f_c: 0.0,
+            last_t_c: 0.0,
+            xcom_after: 0.0,
+            state_code: 0.0,
+            last_duration: 0.0,
+            xcom: 0.0,
+            all: Counts::default(),
+            window: Counts::default(),
+            window_s: 0.0,
+            stop_f0: None,
+        }
+    }
+
+    /// The state machine's state.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// Duration 2T_r + T_c of the last planned intervention, s.
+    pub fn last_plan_duration(&self) -> f64 {
+        self.last_duration
+    }
+
+    /// The XCoM of the last tick, m.
+    pub fn last_xcom(&self) -> f64 {
+        self.xcom
+    }
+
+    fn model(params: &[f64]) -> Lipm {
+        Lipm {
+            human_mass: params[p::SUBJECT_MASS],
+            robot_mass: params[p::ROBOT_MASS],
+            length: params[p::PENDULUM_LENGTH],
+        }
+    }
+
+    /// Velocity and XCoM from the sensors; fills the measurement channels.
+    fn estimate(&mut self, io: &mut TickIo<'_>) -> (Lipm, f64) {
+        let x = io.sensors[sensor::POSITION];
+        let raw = match self.prev_position {
+            Some(a) => (x - a) / io.dt,
+            None => 0.0,
+        };
+        self.prev_position = Some(x);
+        let alpha = io.dt * VELOCITY_CUTOFF_RAD / (io.dt * VELOCITY_CUTOFF_RAD + 1.0);
+        self.velocity += alpha * (raw - self.velocity);
+        let model = Self::model(io.params);
+        let xcom = model.xcom(x, self.velocity);
+        self.xcom = xcom;
+        let t = &mut *io.telemetry;
+        t[ch::POSITION] = x;
+        t[ch::VELOCITY] = self.velocity;
+        t[ch::XCOM] = xcom;
+        t[ch::FORCE] = io.sensors[sensor::FORCE];
+        t[ch::OMEGA] = model.omega();
+        (model, xcom)
+    }
+
+    fn publish(&self, t: &mut [f64]) {
+        t[ch::FORCE_REF] = self.force_ref;
+        t[ch::STATE] = self.state_code;
+        t[ch::F_C] = self.last_f_c;
+        t[ch::T_C] = self.last_t_c;
+        t[ch::INTERVENTIONS] = self.all.interventions as f64;
+        t[ch::SUCCESS] = self.all.success as f64;
+        t[ch::TOO_WEAK] = self.all.too_weak as f64;
+        t[ch::TOO_STRONG] = self.all.too_strong as f64;
+        t[ch::REFUSED] = self.all.refused as f64;
+        t[ch::XCOM_AFTER] = self.xcom_after;
+    }
+
+    /// One tick of the state machine in uprighting mode; returns the force set-point.
+    fn uprighting(&mut self, io: &mut TickIo<'_>, model: &Lipm, xcom: f64) -> f64 {
+        let t = io.t;
+        let bos = io.params[p::BOS_WIDTH];
+        let evaluating = io.params[p::EVALUATE] >= 0.5;
+        if let Phase::Refractory { until } = self.phase {
+            if t + 1e-9 >= until {
+                self.phase = Phase::Idle;
+            }
+        }
+        if self.phase == Phase::Idle && xcom.abs() > bos / 2.0 {
+            // The XCoM has left the base of support: plan the trapezoid.
+            // The plateau may not exceed the actuator nor the force envelope.
+            let (f_lo, f_hi) = io.envelope.limit(2);
+            let limit = io.envelope.actuator_max(0).min(f_lo.abs()).min(f_hi.abs());
+            match uprighting::plan(
+                model,
+                xcom,
+                io.params[p::PREFERRED_FORCE],
+                io.params[p::RAMP_TIME],
+                limit,
+            ) {
+                Ok(plan) => {
+                    self.all.interventions += 1;
+                    if evaluating {
+                        self.window.interventions += 1;
+                    }
+                    self.last_f_c = plan.f_c;
+                    self.last_t_c = plan.t_c;
+                    self.last_duration = plan.duration();
+                    self.phase = Phase::Active {
+                        t0: t,
+                        plan,
+                        window: evaluating,
+                    };
+                }
+                Err(r) => {
+                    self.all.refused += 1;
+                    if evaluating {
+                        self.window.refused += 1;
+                    }
+                    let (what, value) = match r {
+                        Refusal::NoFall => (
+                            "uprighting refused: XCoM = 0, eq. (5) has no solution",
+                            xcom,
+                        ),
+                        Refusal::ForceLimit { needed, .. } => (
+                            "uprighting refused: F_min of eq. (7) exceeds the force envelope",
+                            needed,
+                        ),
+                    };
+                    io.notices.push(Notice {
+                        code: "uprighting_refused",
+                        what,
+                        value,
+                    });
+                    self.phase = Phase::Refractory {
+                        until: t + io.params[p::REFRACTORY],
+                    };
+                }
+            }
+        }
+        match self.phase {
+            Phase::Active { t0, plan, window } => {
+                let since = t - t0;
+                if since + 1e-9 >= plan.duration() {
+                    // t = 2 T_r + T_c: judge the intervention (section 2.2).
+                    let outcome = uprighting::classify(plan.xcom0, xcom, bos);
+                    self.xcom_after = xcom;
+                    self.all.record(outcome, xcom);
+                    if window {
+                        self.window.record(outcome, xcom);
+                    }
+                    self.phase = Phase::Refractory {
+                        until: t + io.params[p::REFRACTORY],
+                    };
+                    self.state_code = 4.0;
+                    0.0
+                } else {
+                    self.state_code = if since < plan.ramp_s {
+                        1.0
+                    } else if since < plan.ramp_s + plan.t_c {
+                        2.0
+                    } else {
+                        3.0
+                    };
+                    self.all.assisted_s += io.dt;
+                    if window {
+                        self.window.assisted_s += io.dt;
+                    }
+                    plan.applied_force(since)
+                }
+            }
+            Phase::Refractory { .. } => {
+                self.state_code = 4.0;
+                0.0
+            }
+            _ => {
+                self.state_code = 0.0;
+                0.0
+            }
+        }
+    }
+}
+
+/// The virtual end stops' force, N (0 away from them): proportional to the
+/// predicted overrun x + v²/(2a) past the envelope less its margin, towards
+/// the centre, limited by the actuator.
+fn end_stop_force(io: &TickIo<'_>) -> f64 {
+    let x = io.telemetry[ch::POSITION];
+    let v = io.telemetry[ch::VELOCITY];
+    let (lo, hi) = io.envelope.limit(0);
+    let limit = io.envelope.actuator_max(0);
+    let outward_v = |toward_hi: bool| if toward_hi { v.max(0.0) } else { (-v).max(0.0) };
+    let over_hi = x + outward_v(true).powi(2) / (2.0 * END_STOP_DECEL) - (hi - END_STOP_MARGIN_M);
+    let over_lo =
+        (lo + END_STOP_MARGIN_M) - (x - outward_v(false).powi(2) / (2.0 * END_STOP_DECEL));
+    if over_hi > 0.0 {
+        -(END_STOP_STIFFNESS * over_hi).min(limit)
+    } else if over_lo > 0.0 {
+        (END_STOP_STIFFNESS * over_lo).min(limit)
+    } else {
+        0.0
+    }
+}
+
+impl Controller for BalanceController {
+    fn spec(&self) -> &'static DeviceSpec {
+        &SPEC
+    }
+
+    fn set_mode(&mut self, mode: usize, _telemetry: &[f64]) {
+        if self.mode == mode::UPRIGHTING && mode != mode::UPRIGHTING {
+            if let Phase::Active { plan, .. } = self.phase {
+                // Leaving uprighting mid-intervention: no jolt, fade out.
+                self.phase = Phase::Fading {
+                    // Set at the next tick, which knows the session time.
+                    t0: f64::NAN,
+                    f0: self.force_ref,
+                    ramp_s: plan.ramp_s,
+                };
+            } else {
+                self.phase = Phase::Idle;
+            }
+        }
+        self.mode = mode;
+    }
+
+    fn start_primitive(&mut self, _primitive: usize, _args: &[f64], _telemetry: &[f64]) {}
+
+    fn busy(&self) -> bool {
+        false
+    }
+
+    fn update(&mut self, io: &mut TickIo<'_>) {
+        let (model, xcom) = self.estimate(io);
+        let force = match (self.mode, self.phase) {
+            (_, Phase::Fading { t0, f0, ramp_s }) => {
+                let t0 = if t0.is_nan() { io.t } else { t0 };
+                let k = 1.0 - (io.t - t0) / ramp_s;
+                if k <= 0.0 {
+                    self.phase = Phase::Idle;
+                    self.state_code = 0.0;
+                    0.0
+                } else {
+                    self.phase = Phase::Fading { t0, f0, ramp_s };
+                    self.state_code = 5.0;
+                    f0 * k
+                }
+            }
+            (mode::UPRIGHTING, _) => self.uprighting(io, &model, xcom),
+            _ => {
+                self.state_code = 0.0;
+                0.0
+            }
+        };
+        let force = force + end_stop_force(io);
+        self.force_ref = force;
+        self.all.peak_force = self.all.peak_force.max(force.abs());
+        if io.params[p::EVALUATE] >= 0.5 {
+            self.window.peak_force = self.window.peak_force.max(force.abs());
+            self.window_s += io.dt;
+        }
+        io.command[0] = force;
+        self.publish(io.telemetry);
+    }
+
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+        self.estimate(io);
+        let f0 = *self.stop_f0.get_or_insert(self.force_ref);
+        let bound = SPEC.stop.bound_s;
+        let force = if since < bound - 1e-9 {
+            f0 * (1.0 - since / bound)
+        } else {
+            0.0
+        };
+        self.phase = Phase::Idle;
+        self.state_code = 0.0;
+        self.force_ref = force;
+        io.command[0] = force;
+        self.publish(io.telemetry);
+        since >= bound - 1e-9
+    }
+
+    fn summary(&self) -> Vec<SummaryItem> {
+        let item = |label: &str, value: String| SummaryItem {
+            label: label.to_string(),
+            value,
+        };
+        let mut out = Vec::new();
+        let table = |c: &Counts| -> String {
+            let n = c.judged();
+            if c.interventions == 0 && c.refused == 0 {
+                return "none".into();
+            }
+            let pct = |k: u32| {
+                if n == 0 {
+                    0.0
+                } else {
+                    100.0 * k as f64 / n as f64
+                }
+            };
+            let after = match c.after_mean_sd() {
+                Some((m, sd)) => format!("{:.1} +- {:.1} cm", m * 100.0, sd * 100.0),
+                None => "-".into(),
+            };
+            format!(
+                "{} interventions: success {:.0} %, too weak {:.0} %, too strong {:.0} %; XCoM after {after}; {} refused",
+                c.interventions,
+                pct(c.success),
+                pct(c.too_weak),
+                pct(c.too_strong),
+                c.refused
+            )
+        };
+        if self.window_s > 0.0 {
+            out.push(item(
+                &format!("evaluation window ({:.0} s)", self.window_s),
+                table(&self.window),
+            ));
+        }
+        out.push(item("whole session", table(&self.all)));
+        out.push(item("peak force", format!("{:.1} N", self.all.peak_force)));
+        out.push(item(
+            "time assisted",
+            format!("{:.2} s", self.all.assisted_s),
+        ));
+        out
+    }
+}
