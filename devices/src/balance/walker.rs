@@ -312,3 +312,47 @@ impl Plant for Walker {
         true
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> WalkerParams {
+        WalkerParams::from_profile(&PatientProfile::default_patient()).unwrap()
+    }
+
+    fn simulate(w: &mut Walker, secs: f64) -> f64 {
+        let mut s = [0.0; 2];
+        let mut peak: f64 = 0.0;
+        for _ in 0..(secs / 1e-3) as usize {
+            w.sense(&mut s);
+            w.actuate(&[0.0], 1e-3);
+            peak = peak.max(w.state().0.abs());
+        }
+        peak
+    }
+
+    #[test]
+    fn the_default_walker_stands_and_sways_on_the_line_without_help() {
+        let mut w = Walker::new(params(), 3);
+        assert!(
+            simulate(&mut w, 20.0) < 0.03,
+            "quiet standing stays near the line"
+        );
+        w.set_activity(Activity::Walking);
+        let peak = simulate(&mut w, 60.0);
+        assert!((0.005..0.15).contains(&peak), "sway of a few cm: {peak}");
+    }
+
+    #[test]
+    fn perturbations_arrive_at_the_profile_rate() {
+        let mut prm = params();
+        prm.perturb_per_min = 30.0;
+        prm.perturb_n = 1.0; // tiny: count arrivals, not their effect
+        let mut w = Walker::new(prm, 5);
+        w.set_activity(Activity::Walking);
+        simulate(&mut w, 60.0);
+        // Poisson with mean 30 (less the pulse dead time): within ±4 σ.
+        assert!((8..=52).contains(&w.perturbations), "{}", w.perturbations);
+    }
+}
