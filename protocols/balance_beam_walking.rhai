@@ -30,6 +30,8 @@ phase("evaluation", || wait(min(window, walk)));
 pelvis.evaluate = 0.0;
 log(`interventions ${fmt(pelvis.interventions, 0)}: ${fmt(pelvis.success, 0)} successful, ${fmt(pelvis.too_weak, 0)} too weak, ${fmt(pelvis.too_strong, 0)} too strong`);
 
+// Step off the beam with the assistance still on; transparent only once standing.
 activity("standing");
-pelvis.mode = "transparent";
 phase("cool-down", || wait(5.0));
+pelvis.mode = "transparent";
+wait(1.0);

@@ -28,11 +28,13 @@ pub mod sensor {
 /// subject's lateral excursion in case the assistance failed"): braking
 /// starts where the pelvis, moving outwards, could no longer stop before the
 /// position envelope less [`END_STOP_MARGIN_M`] at [`END_STOP_DECEL`].
-const END_STOP_DECEL: f64 = 1.0;
+const END_STOP_DECEL: f64 = 2.5;
 /// Distance kept from the position envelope by the virtual end stops, m.
 pub const END_STOP_MARGIN_M: f64 = 0.01;
 /// Stiffness of the virtual end stops, N/m of predicted overrun.
-const END_STOP_STIFFNESS: f64 = 5000.0;
+const END_STOP_STIFFNESS: f64 = 20000.0;
+/// Damping of the virtual end stops, N per m/s of outward speed.
+const END_STOP_DAMPING: f64 = 800.0;
 
 /// Velocity estimate low-pass cut-off, rad/s (30 Hz).
 const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 30.0;
@@ -335,25 +337,32 @@ impl BalanceController {
     }
 }
 
-/// The virtual end stops' force, N (0 away from them): proportional to the
-/// predicted overrun x + v²/(2a) past the envelope less its margin, towards
-/// the centre, limited by the actuator.
+/// The virtual end stops' force, N (0 away from them): where the pelvis,
+/// moving outwards, is predicted to overrun the envelope less its margin
+/// (x + v²/(2a)), a spring on the predicted overrun plus a damper on the
+/// outward speed, towards the centre, limited by the actuator. Nothing pushes
+/// a pelvis that is not moving outwards, nor one in the inner half of the
+/// range, so the stops neither bounce it back nor fight an intervention.
 fn end_stop_force(io: &TickIo<'_>) -> f64 {
     let x = io.telemetry[ch::POSITION];
     let v = io.telemetry[ch::VELOCITY];
     let (lo, hi) = io.envelope.limit(0);
     let limit = io.envelope.actuator_max(0);
-    let outward_v = |toward_hi: bool| if toward_hi { v.max(0.0) } else { (-v).max(0.0) };
-    let over_hi = x + outward_v(true).powi(2) / (2.0 * END_STOP_DECEL) - (hi - END_STOP_MARGIN_M);
-    let over_lo =
-        (lo + END_STOP_MARGIN_M) - (x - outward_v(false).powi(2) / (2.0 * END_STOP_DECEL));
-    if over_hi > 0.0 {
-        -(END_STOP_STIFFNESS * over_hi).min(limit)
-    } else if over_lo > 0.0 {
-        (END_STOP_STIFFNESS * over_lo).min(limit)
-    } else {
-        0.0
-    }
+    let brake = |x: f64, v_out: f64, edge: f64| -> f64 {
+        // Only moving outwards, and only in the outer half of the range.
+        if v_out <= 0.0 || x < 0.5 * edge {
+            return 0.0;
+        }
+        let over = x + v_out * v_out / (2.0 * END_STOP_DECEL) - (edge - END_STOP_MARGIN_M);
+        if over <= 0.0 {
+            return 0.0;
+        }
+        (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out).min(limit)
+    };
+    // Distances measured outwards from the centre on each side.
+    let right = brake(x, v, hi);
+    let left = brake(-x, -v, -lo);
+    left - right
 }
 
 impl Controller for BalanceController {

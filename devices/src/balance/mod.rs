@@ -199,7 +199,7 @@ mod tests {
 
     /// Step controller and walker together from a falling state; returns the
     /// controller and the XCoM trace.
-    pub(super) fn run(
+    fn run(
         walker: &mut Walker,
         ctl: &mut BalanceController,
         params: &[f64],
@@ -241,7 +241,9 @@ mod tests {
         prm.position_noise_m = 0.0;
         prm.sway_m = 0.0;
         prm.cop_range_m = 0.04;
-        Walker::new(prm, 1)
+        let mut w = Walker::new(prm, 1);
+        w.set_activity(thera_engine::device::Activity::Walking);
+        w
     }
 
     #[test]

@@ -110,6 +110,10 @@ pub fn trapezoid(t: f64, f_c: f64, ramp_s: f64, t_c: f64) -> f64 {
 /// F_min keeps T_c = ln(a(1 + δ)/δ)/ω near 0.4 s for a typical walker.
 pub const F_MIN_MARGIN: f64 = 0.25;
 
+/// The least margin above F_min accepted when the force envelope, not the
+/// preference, sets F_c (T_c stays finite).
+pub const F_MIN_SLIVER: f64 = 0.01;
+
 /// A planned intervention.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
@@ -181,9 +185,12 @@ pub fn plan(
         adjusted = true;
     }
     if f_c > force_limit {
-        if floor > force_limit {
+        // The limit still solves eq. (9) if it lies above F_min (with a
+        // sliver of margin for a finite T_c); below that there is no solution.
+        let least = lo * (1.0 + F_MIN_SLIVER);
+        if least > force_limit {
             return Err(Refusal::ForceLimit {
-                needed: floor,
+                needed: least,
                 limit: force_limit,
             });
         }
@@ -358,6 +365,9 @@ mod tests {
             plan(&model, xi, 100.0, ramp, lo),
             Err(Refusal::ForceLimit { .. })
         ));
+        // The limit between F_min and the preferred floor: F_c = the limit.
+        let p = plan(&model, xi, 10.0, ramp, lo * 1.1).expect("plan");
+        assert!((p.f_c - lo * 1.1).abs() < 1e-9 && p.t_c.is_finite());
         // The limit inside [F_min, F_max]: capped there, still a solution.
         let cap = lo * 1.5;
         let p = plan(&model, xi, hi, ramp, cap).expect("plan");

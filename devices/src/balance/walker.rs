@@ -15,6 +15,8 @@
 //!   27:112, the paper's ref. [6]); τ ≈ 200 ms is the latency of lateral
 //!   balance responses (Hof, Vermerris & Gjaltema 2010, J. Exp. Biol.
 //!   213:2655). With the CoP at its limit the XCoM runs away: balance is lost.
+//! - Standing (before and after the walk) the feet are apart and the CoP
+//!   range is ±10 cm; only walking puts the feet on the line.
 //! - Walking sway: the CoM oscillates laterally once per stride, a few cm
 //!   (about ±2 cm; Orendurff et al. 2004, J. Rehabil. Res. Dev. 41:829), at
 //!   0.8 strides/s, the cadence of slow treadmill walking near 3 km/h (about
@@ -26,14 +28,16 @@
 //!   `yield_n` (after a 60 ms proprioceptive latency, that of the
 //!   short-latency stretch responses), it stops fighting the
 //!   fall and lets its CoP return to the middle of the foot, resuming its
-//!   ankle strategy once the push has gone. This is the paper's premise for
+//!   ankle strategy one latency after the push has gone, when what it
+//!   perceives is no longer older than the push. This is the paper's premise for
 //!   the open-loop profile — a passive, falling pendulum while the robot acts
 //!   (§2.1: robot and human must not close two loops on the same plant).
 //! - A walker whose XCoM passes its step-out distance leaves the line with a
 //!   side step: for one step (0.6 s) the CoP may move much further and is
 //!   placed beyond the XCoM so as to bring it back towards the line, as a
 //!   person stepping off the beam and back would; the robot's end stops
-//!   catch anything beyond.
+//!   catch anything beyond. A walker being pushed back by the robot keeps its
+//!   feet on the line (the study's instruction): a felt push cancels a step.
 //! - The force sensor reads the drive's force, which follows its set-point
 //!   with a first-order lag (10 ms) and noise; the position encoder has noise.
 //!
@@ -55,6 +59,11 @@ const FORCE_LAG_S: f64 = 0.010;
 const PULSE_S: f64 = 0.2;
 /// Duration of a side step off the line, s.
 const STEP_S: f64 = 0.6;
+/// CoP range standing with the feet apart, m (half width: about half the
+/// stance width of a quiet standing adult).
+const STANCE_COP_M: f64 = 0.10;
+/// Swing time of a side step: the new foot placement takes effect over it, s.
+const STEP_SWING_S: f64 = 0.25;
 /// CoP gain of a side step (the foot placed beyond the XCoM, back towards the line).
 const STEP_GAIN: f64 = 0.4;
 /// CoP range during a side step, m (half width).
@@ -141,6 +150,8 @@ pub struct Walker {
     force: f64,
     /// Felt force, one per tick, ring buffer (same head as `history`).
     felt: [f64; HISTORY],
+    /// Last time a push above `yield_n` was felt, s.
+    felt_until: f64,
     activity: Activity,
     walk_t0: f64,
     pulse: Option<(f64, f64)>,
@@ -172,6 +183,7 @@ impl Walker {
             cop_noise: 0.0,
             force: 0.0,
             felt: [0.0; HISTORY],
+            felt_until: f64::NEG_INFINITY,
             activity: Activity::Standing,
             walk_t0: 0.0,
             pulse: None,
@@ -214,25 +226,43 @@ impl Walker {
     }
 
     /// The walker's CoP, m: Hof's rule on the delayed XCoM error.
-    fn cop(&self, delay_ticks: usize, dt: f64) -> f64 {
+    fn cop(&mut self, delay_ticks: usize, dt: f64) -> f64 {
         let lag = delay_ticks.min(self.filled.saturating_sub(1));
         let idx = (self.head + HISTORY - 1 - lag) % HISTORY;
         let err = self.history[idx];
         let perceived = err + self.sway_xcom(self.t - lag as f64 * dt);
         let felt_lag = ((YIELD_LATENCY_S / dt).round() as usize).min(self.filled.saturating_sub(1));
         let felt = self.felt[(self.head + HISTORY - 1 - felt_lag) % HISTORY];
+        // Yield while the push is felt, and for one latency after it, until
+        // what the walker perceives postdates the push.
+        let yielding =
+            felt.abs() > self.prm.yield_n || self.t < self.felt_until + self.prm.latency_s;
+        if felt.abs() > self.prm.yield_n {
+            self.felt_until = self.t;
+            // Pushed back towards the line, the walker keeps its feet on it.
+            self.step_until = self.step_until.min(self.t);
+        }
         let stepping = self.t < self.step_until;
         // A side step aims the XCoM back at the line, firmly.
         let gain = if stepping { STEP_GAIN } else { self.prm.gain };
-        let p = if felt.abs() > self.prm.yield_n {
+        let p = if yielding {
             self.cop_noise
         } else {
             perceived + gain * err + self.cop_noise
         };
-        let half = if stepping {
-            STEP_COP_M
-        } else {
+        // Standing, the feet are apart (the beam is only walked on).
+        let foot = if self.activity == Activity::Walking {
             self.prm.cop_range_m / 2.0
+        } else {
+            STANCE_COP_M
+        };
+        let half = if stepping {
+            // The swing foot lands STEP_SWING_S after the step starts; the
+            // CoP range widens as it does.
+            let landed = ((self.t - (self.step_until - STEP_S)) / STEP_SWING_S).clamp(0.0, 1.0);
+            foot + (STEP_COP_M - foot).max(0.0) * landed
+        } else {
+            foot
         };
         p.clamp(-half, half)
     }
@@ -286,7 +316,8 @@ impl Plant for Walker {
             }
         }
         // Stepping off the line when the XCoM is out of reach.
-        if xi.abs() > self.prm.step_out_m && self.t >= self.step_until {
+        let assisted = self.t < self.felt_until + self.prm.latency_s;
+        if xi.abs() > self.prm.step_out_m && self.t >= self.step_until && !assisted {
             self.step_until = self.t + STEP_S;
             self.step_outs += 1;
         }
