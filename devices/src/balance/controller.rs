@@ -444,47 +444,58 @@ impl Controller for BalanceController {
     }
 
     fn summary(&self) -> Vec<SummaryItem> {
+        // The study's table (section 3.2): interventions, % successful / too
+        // weak / too strong, XCoM after intervention; for the evaluation
+        // window and for the whole session side by side.
         let item = |label: &str, value: String| SummaryItem {
             label: label.to_string(),
             value,
         };
-        let mut out = Vec::new();
-        let table = |c: &Counts| -> String {
+        let pct = |c: &Counts, k: u32| -> String {
             let n = c.judged();
-            if c.interventions == 0 && c.refused == 0 {
-                return "none".into();
+            if n == 0 {
+                "-".into()
+            } else {
+                format!("{:.0} % ({k} of {n})", 100.0 * k as f64 / n as f64)
             }
-            let pct = |k: u32| {
-                if n == 0 {
-                    0.0
-                } else {
-                    100.0 * k as f64 / n as f64
-                }
-            };
-            let after = match c.after_mean_sd() {
-                Some((m, sd)) => format!("{:.1} +- {:.1} cm", m * 100.0, sd * 100.0),
-                None => "-".into(),
-            };
-            format!(
-                "{} interventions: success {:.0} %, too weak {:.0} %, too strong {:.0} %; XCoM after {after}; {} refused",
-                c.interventions,
-                pct(c.success),
-                pct(c.too_weak),
-                pct(c.too_strong),
-                c.refused
-            )
         };
-        if self.window_s > 0.0 {
-            out.push(item(
-                &format!("evaluation window ({:.0} s)", self.window_s),
-                table(&self.window),
-            ));
-        }
-        out.push(item("whole session", table(&self.all)));
-        out.push(item("peak force", format!("{:.1} N", self.all.peak_force)));
+        let after = |c: &Counts| match c.after_mean_sd() {
+            Some((m, sd)) => format!("{:.1} +- {:.1} cm", m * 100.0, sd * 100.0),
+            None => "-".into(),
+        };
+        let windowed = self.window_s > 0.0;
+        let row = |f: &dyn Fn(&Counts) -> String| -> String {
+            if windowed {
+                format!("{:<18} | {}", f(&self.window), f(&self.all))
+            } else {
+                f(&self.all)
+            }
+        };
+        let mut out = Vec::new();
+        out.push(item(
+            "",
+            if windowed {
+                format!(
+                    "{:<18} | whole session",
+                    format!("last {:.0} s", self.window_s)
+                )
+            } else {
+                "whole session".into()
+            },
+        ));
+        out.push(item("interventions", row(&|c| c.interventions.to_string())));
+        out.push(item("successful", row(&|c| pct(c, c.success))));
+        out.push(item("too weak", row(&|c| pct(c, c.too_weak))));
+        out.push(item("too strong", row(&|c| pct(c, c.too_strong))));
+        out.push(item("XCoM after (|mean| +- SD)", row(&after)));
+        out.push(item("refused", row(&|c| c.refused.to_string())));
+        out.push(item(
+            "peak force",
+            row(&|c| format!("{:.1} N", c.peak_force)),
+        ));
         out.push(item(
             "time assisted",
-            format!("{:.2} s", self.all.assisted_s),
+            row(&|c| format!("{:.2} s", c.assisted_s)),
         ));
         out
     }
