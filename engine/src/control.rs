@@ -70,6 +70,8 @@ pub enum Command {
     Activity(Activity),
     /// Record a script event, stamped with the session time it arrives.
     Event(EventKind),
+    /// Pause (true) or resume (false): devices hold, script time stands still.
+    Pause(bool),
     /// Start the protective stop of every device.
     Stop(StopCause),
 }
@@ -96,6 +98,11 @@ pub struct DeviceSnapshot {
 pub struct Snapshot {
     /// Session time, s.
     pub t: f64,
+    /// Script time, s: session time less the time spent paused. Waits,
+    /// timeouts and `now()` run on it.
+    pub script_t: f64,
+    /// The operator has paused the session.
+    pub paused: bool,
     /// Ticks run.
     pub tick: u64,
     /// Sequence number of the last command applied.
@@ -204,6 +211,8 @@ pub struct ControlLoop {
     applied_seq: u64,
     max_duration_s: f64,
     stats: LoopStats,
+    paused: bool,
+    paused_ticks: u64,
 }
 
 impl ControlLoop {
@@ -233,6 +242,8 @@ impl ControlLoop {
             applied_seq: 0,
             max_duration_s,
             stats: LoopStats::default(),
+            paused: false,
+            paused_ticks: 0,
         }
     }
 
@@ -351,6 +362,18 @@ impl ControlLoop {
         match cmd {
             Command::Event(kind) => self.emit(kind),
             Command::Stop(cause) => self.latch_all(cause),
+            Command::Pause(p) => {
+                if p != self.paused && !(p && stopped) {
+                    self.paused = p;
+                    for s in &mut self.slots {
+                        s.ctl.set_paused(p);
+                    }
+                    self.emit(EventKind::Pause {
+                        paused: p,
+                        by: Origin::Operator,
+                    });
+                }
+            }
             Command::Activity(a) => {
                 for s in &mut self.slots {
                     s.plant.set_activity(a);
@@ -466,6 +489,9 @@ impl ControlLoop {
         }
         if self.tick % self.telemetry_every == 0 {
             self.record_row(t);
+        }
+        if self.paused {
+            self.paused_ticks += 1;
         }
         self.tick += 1;
     }
@@ -603,6 +629,8 @@ impl ControlLoop {
             d.envelope = s.sup.envelope;
         }
         out.t = self.t();
+        out.script_t = (self.tick - self.paused_ticks) as f64 * self.dt;
+        out.paused = self.paused;
         out.tick = self.tick;
         out.applied_seq = self.applied_seq;
         out.stop = self.stop;
@@ -626,6 +654,8 @@ impl ControlLoop {
         };
         let mut out = Snapshot {
             t: 0.0,
+            script_t: 0.0,
+            paused: false,
             tick: 0,
             applied_seq: 0,
             stop: None,

@@ -166,6 +166,10 @@ pub trait Controller: Send {
     fn start_primitive(&mut self, primitive: usize, args: &[f64], telemetry: &[f64]);
     /// True while a primitive started by `start_primitive` is still running.
     fn busy(&self) -> bool;
+    /// The operator paused (true) or resumed (false) the session: go to the
+    /// device's hold state — motion primitives freeze where they are, nothing
+    /// new is triggered — until resumed. Document the hold state per device.
+    fn set_paused(&mut self, _paused: bool) {}
     /// One control tick in normal operation.
     fn update(&mut self, io: &mut TickIo<'_>);
     /// One control tick of the protective stop, `since` seconds after it began.

@@ -164,7 +164,8 @@ pub enum Origin {
 }
 
 impl Origin {
-    fn name(self) -> &'static str {
+    /// The name recorded in `by` fields.
+    pub fn name(self) -> &'static str {
         match self {
             Origin::Script => "script",
             Origin::Patient => "patient",
@@ -323,6 +324,13 @@ pub enum EventKind {
         /// What was ignored.
         what: &'static str,
     },
+    /// The operator paused or resumed the session.
+    Pause {
+        /// True when paused, false when resumed.
+        paused: bool,
+        /// Who asked.
+        by: Origin,
+    },
     /// The script called `abort(reason)`.
     Abort {
         /// Reason given.
@@ -379,6 +387,8 @@ impl EventKind {
             EventKind::StopBegin { .. } => "stop_begin",
             EventKind::StopReached { .. } => "stop_reached",
             EventKind::IgnoredAfterStop { .. } => "ignored_after_stop",
+            EventKind::Pause { paused: true, .. } => "pause",
+            EventKind::Pause { paused: false, .. } => "resume",
             EventKind::Abort { .. } => "abort",
             EventKind::ScriptError { .. } => "script_error",
             EventKind::SessionEnd { .. } => "session_end",
@@ -491,6 +501,125 @@ impl Layout {
         }
     }
 
+    /// An event as one line of text, for the monitor's event log and the
+    /// report's safety section.
+    pub fn event_text(&self, e: &Event) -> String {
+        let dev = |d: &usize| self.dev(*d).0;
+        match &e.kind {
+            EventKind::PhaseBegin { name } => format!("phase {name} begins"),
+            EventKind::PhaseEnd { name, status } => format!("phase {name} ends ({status})"),
+            EventKind::Log { msg } => msg.clone(),
+            EventKind::Mark { label } => format!("mark: {label}"),
+            EventKind::Activity { name } => format!("patient activity: {name}"),
+            EventKind::ProtocolParam {
+                name,
+                value,
+                source,
+            } => format!("protocol parameter {name} = {value} ({source})"),
+            EventKind::Param {
+                device,
+                param,
+                old,
+                new,
+                by,
+            } => {
+                let p = &self.dev(*device).1.params[*param];
+                format!(
+                    "{}.{} {old} -> {new} {} (by {})",
+                    dev(device),
+                    p.name,
+                    p.unit,
+                    by.name()
+                )
+            }
+            EventKind::Mode { device, mode, by } => format!(
+                "{}: mode {} (by {})",
+                dev(device),
+                self.dev(*device).1.modes[*mode].name,
+                by.name()
+            ),
+            EventKind::Limit {
+                device,
+                limit,
+                applied,
+                by,
+                ..
+            } => {
+                let l = &self.dev(*device).1.limits[*limit];
+                format!(
+                    "{}: {} limited to {} .. {} (by {})",
+                    dev(device),
+                    l.channel,
+                    applied.0,
+                    applied.1,
+                    by.name()
+                )
+            }
+            EventKind::Primitive {
+                device,
+                primitive,
+                args,
+                n,
+            } => format!(
+                "{}.{}({})",
+                dev(device),
+                self.dev(*device).1.primitives[*primitive].name,
+                args[..*n]
+                    .iter()
+                    .map(|a| format!("{a}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            EventKind::Clamped { device, what } => format!("{}: {what}", dev(device)),
+            EventKind::CommandClamp {
+                device,
+                actuator,
+                requested,
+                applied,
+            } => format!(
+                "{}: {} command clamped from {requested:.2} to {applied:.2}",
+                dev(device),
+                self.dev(*device).1.actuators[*actuator].name
+            ),
+            EventKind::Notice { device, notice } => {
+                format!("{}: {} ({:.3})", dev(device), notice.what, notice.value)
+            }
+            EventKind::Safety { device, fault } => {
+                format!("{}: {}", dev(device), self.fault_text(*device, fault))
+            }
+            EventKind::StopBegin { device, cause } => format!(
+                "{}: protective stop begins ({})",
+                dev(device),
+                self.cause_text(cause)
+            ),
+            EventKind::StopReached {
+                device,
+                after_s,
+                bound_s,
+            } => format!(
+                "{}: safe state reached after {after_s:.3} s (bound {bound_s} s)",
+                dev(device)
+            ),
+            EventKind::IgnoredAfterStop { device, what } => {
+                format!("{}: {what} ignored after the protective stop", dev(device))
+            }
+            EventKind::Pause { paused, by } => format!(
+                "session {} (by {})",
+                if *paused { "paused" } else { "resumed" },
+                by.name()
+            ),
+            EventKind::Abort { reason } => format!("abort: {reason}"),
+            EventKind::ScriptError {
+                message,
+                line,
+                column,
+            } => format!("script error at {line}:{column}: {message}"),
+            EventKind::SessionEnd { outcome, detail } => {
+                format!("session end: {outcome} — {detail}")
+            }
+        }
+    }
+
     /// An event as a JSON object.
     pub fn event_json(&self, e: &Event) -> Value {
         let t = round6(e.t);
@@ -582,6 +711,7 @@ impl Layout {
             EventKind::IgnoredAfterStop { device, what } => {
                 json!({"t": t, "type": ty, "device": self.dev(*device).0, "what": what})
             }
+            EventKind::Pause { by, .. } => json!({"t": t, "type": ty, "by": by.name()}),
             EventKind::Abort { reason } => json!({"t": t, "type": ty, "reason": reason}),
             EventKind::ScriptError {
                 message,
@@ -685,12 +815,14 @@ pub fn write_manifest(dir: &Path, value: &Value) -> std::io::Result<()> {
 pub const FLUSH_EVERY_S: f64 = 0.5;
 
 /// The recorder: runs on its own thread until `Finish` or the channel closes.
-/// Written row blocks go back through `recycle` when given.
+/// Written row blocks go back through `recycle` when given; every written
+/// event is copied to `tap` when given (a full tap drops the copy).
 pub fn run_recorder(
     dir: &Path,
     layout: Layout,
     rx: Receiver<RecordMsg>,
     recycle: Option<Sender<Box<RowBlock>>>,
+    tap: Option<Sender<Event>>,
 ) -> std::io::Result<RecorderStats> {
     let mut tel = BufWriter::with_capacity(1 << 16, File::create(dir.join("telemetry.csv"))?);
     let mut ev = BufWriter::new(File::create(dir.join("events.jsonl"))?);
@@ -739,6 +871,9 @@ pub fn run_recorder(
                 stats.events += 1;
                 dirty = true;
                 urgent = e.kind.is_urgent();
+                if let Some(tap) = &tap {
+                    let _ = tap.try_send(e.clone());
+                }
                 stats.event_log.push(e);
             }
             Some(RecordMsg::Finish) => break,

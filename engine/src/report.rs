@@ -207,47 +207,18 @@ impl Report {
                 _ => {}
             }
             let kind = e.kind.code().to_string();
-            let text = match &e.kind {
-                EventKind::Safety { device, fault } => Some(format!(
-                    "{}: {}",
-                    layout.devices[*device].0,
-                    layout.fault_text(*device, fault)
-                )),
-                EventKind::StopBegin { device, cause } => Some(format!(
-                    "{}: protective stop begins ({})",
-                    layout.devices[*device].0,
-                    layout.cause_text(cause)
-                )),
-                EventKind::StopReached {
-                    device,
-                    after_s,
-                    bound_s,
-                } => Some(format!(
-                    "{}: safe state reached after {:.3} s (bound {bound_s} s)",
-                    layout.devices[*device].0, after_s
-                )),
-                EventKind::Clamped { device, what } => {
-                    Some(format!("{}: {what}", layout.devices[*device].0))
-                }
-                EventKind::CommandClamp {
-                    device,
-                    actuator,
-                    requested,
-                    applied,
-                } => Some(format!(
-                    "{}: {} command clamped from {requested:.2} to {applied:.2}",
-                    layout.devices[*device].0, layout.devices[*device].1.actuators[*actuator].name
-                )),
-                EventKind::Notice { device, notice } => Some(format!(
-                    "{}: {} ({:.3})",
-                    layout.devices[*device].0, notice.what, notice.value
-                )),
-                EventKind::IgnoredAfterStop { device, what } => Some(format!(
-                    "{}: {what} ignored after the protective stop",
-                    layout.devices[*device].0
-                )),
-                _ => None,
-            };
+            let text = matches!(
+                e.kind,
+                EventKind::Safety { .. }
+                    | EventKind::StopBegin { .. }
+                    | EventKind::StopReached { .. }
+                    | EventKind::Clamped { .. }
+                    | EventKind::CommandClamp { .. }
+                    | EventKind::Notice { .. }
+                    | EventKind::IgnoredAfterStop { .. }
+                    | EventKind::Pause { .. }
+            )
+            .then(|| layout.event_text(e));
             if let Some(text) = text {
                 safety.push(SafetyLine { t: e.t, kind, text });
             }

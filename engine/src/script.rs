@@ -487,13 +487,13 @@ impl Host {
             n,
         });
         let expected = kind.primitive_duration(pi, &a[..n]);
-        let t_end = self.snap.t + expected + 5.0;
+        let t_end = self.snap.script_t + expected + 5.0;
         loop {
             let s = &self.snap;
             if s.applied_seq >= seq && !s.devices[h.index].busy {
                 return Ok(());
             }
-            if s.t > t_end {
+            if s.script_t > t_end {
                 return err(format!(
                     "{dev}.{name} did not complete within {:.1} s",
                     expected + 5.0
@@ -748,9 +748,9 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
                     "wait(secs): secs must be a finite number >= 0, got {secs}"
                 ));
             };
-            let t_end = h.borrow().snap.t + s;
+            let t_end = h.borrow().snap.script_t + s;
             loop {
-                let now = h.borrow().snap.t;
+                let now = h.borrow().snap.script_t;
                 if now + 1e-9 >= t_end {
                     return h.borrow_mut().check_stop();
                 }
@@ -770,7 +770,7 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
                         "wait_until(condition, timeout): timeout must be a finite number of seconds >= 0, got {timeout}"
                     ));
                 };
-                let t_end = h.borrow().snap.t + s;
+                let t_end = h.borrow().snap.script_t + s;
                 loop {
                     h.borrow_mut().check_stop()?;
                     let v = cond.call_within_context::<Dynamic>(&ctx, ())?;
@@ -783,7 +783,7 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
                     if b {
                         return Ok(true);
                     }
-                    if h.borrow().snap.t + 1e-9 >= t_end {
+                    if h.borrow().snap.script_t + 1e-9 >= t_end {
                         return Ok(false);
                     }
                     h.borrow_mut().step()?;
@@ -804,7 +804,7 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
             Ok(format!("{v:.d$}"))
         });
         let h = host.clone();
-        engine.register_fn("now", move || -> f64 { h.borrow().snap.t });
+        engine.register_fn("now", move || -> f64 { h.borrow().snap.script_t });
         let h = host.clone();
         engine.register_fn("log", move |msg: Dynamic| {
             h.borrow_mut().send(Command::Event(EventKind::Log {

@@ -20,7 +20,7 @@ use crate::control::{Command, ControlLoop, Slot, Snapshot};
 use crate::device::{DeviceKind, Registry, SummaryItem};
 use crate::patient::PatientProfile;
 use crate::record::{
-    self, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, MAX_DEVICES,
+    self, Event, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, MAX_DEVICES,
 };
 use crate::report::{Outcome, Report};
 use crate::script::{self, Backend, Halt, Host, ProtocolParam, ScriptLimits};
@@ -86,15 +86,47 @@ impl SessionOptions {
 }
 
 /// External controls of a running session (signals, the monitor).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct SessionControls {
     /// Set to request the protective stop.
     pub stop: Arc<AtomicBool>,
     /// Why: a signal number, or [`EXTERNAL_OPERATOR`].
     pub cause: Arc<AtomicI32>,
+    operator_tx: Sender<(u64, Command)>,
+    operator_rx: Receiver<(u64, Command)>,
+}
+
+impl Default for SessionControls {
+    fn default() -> Self {
+        let (operator_tx, operator_rx) = bounded(256);
+        SessionControls {
+            stop: Arc::default(),
+            cause: Arc::default(),
+            operator_tx,
+            operator_rx,
+        }
+    }
+}
+
+/// What a live view of a real-time session receives.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    /// Latest-value hand-off of snapshots (capacity 1: the control loop
+    /// replaces what the reader has not taken, it never waits).
+    pub snapshots: (Sender<Snapshot>, Receiver<Snapshot>),
+    /// Every recorded event, as the recorder writes it (never blocks the
+    /// recorder: a full channel drops the copy, the recording keeps it).
+    pub events: Option<Sender<Event>>,
 }
 
 impl SessionControls {
+    /// Hand an operator request (parameter step, pause) to the control loop
+    /// of a real-time session; it is applied at the start of the next tick.
+    /// Returns false if the request could not be queued.
+    pub fn operator(&self, cmd: Command) -> bool {
+        self.operator_tx.try_send((0, cmd)).is_ok()
+    }
+
     /// Request the protective stop for `cause` (first request wins).
     pub fn request_stop(&self, cause: i32) {
         if !self.stop.swap(true, Ordering::SeqCst) {
@@ -540,7 +572,7 @@ pub fn run_session(
     opts: &SessionOptions,
     registry: &dyn Registry,
     controls: &SessionControls,
-    observer: Option<(Sender<Snapshot>, Receiver<Snapshot>)>,
+    observer: Option<Observer>,
 ) -> Result<SessionResult, SessionError> {
     let prepared = prepare(opts, registry)?;
     let kinds = registry.kinds();
@@ -659,11 +691,12 @@ pub fn run_session(
         if realtime { 64 } else { 8 },
     );
     let recycle = pool.recycler();
+    let event_tap = observer.as_ref().and_then(|o| o.events.clone());
     let rec_dir = dir.clone();
     let rec_layout = layout.clone();
     let recorder = std::thread::Builder::new()
         .name("thera-recorder".into())
-        .spawn(move || record::run_recorder(&rec_dir, rec_layout, rec_rx, Some(recycle)))
+        .spawn(move || record::run_recorder(&rec_dir, rec_layout, rec_rx, Some(recycle), event_tap))
         .map_err(|source| SessionError::Io {
             what: "cannot start the recorder thread".into(),
             source,
@@ -913,7 +946,7 @@ fn run_realtime(
     mut control: ControlLoop,
     kinds: &[&'static dyn DeviceKind],
     controls: &SessionControls,
-    observer: Option<(Sender<Snapshot>, Receiver<Snapshot>)>,
+    observer: Option<Observer>,
     args: RtArgs,
 ) -> Result<(ScriptOutput, ControlOutput), SessionError> {
     let (devices, period, overrides, limits, settle_s, ticks_per_script) = args;
@@ -942,6 +975,8 @@ fn run_realtime(
                         script_gone = true;
                         control.latch_all(StopCause::ScriptLost);
                     }
+                    // Operator requests (the monitor); a closed channel is fine.
+                    control.apply_pending(&controls_ctl.operator_rx);
                     if controls_ctl.stop.load(Ordering::SeqCst) && control.stop_cause().is_none() {
                         control.latch_all(controls_ctl.stop_cause());
                     }
@@ -950,8 +985,8 @@ fn run_realtime(
                     if n % ticks_per_script == 0 {
                         let s = control.snapshot();
                         publish(&snap_tx, &snap_rx_ctl, s);
-                        if let Some((otx, orx)) = &observer {
-                            publish(otx, orx, s);
+                        if let Some(o) = &observer {
+                            publish(&o.snapshots.0, &o.snapshots.1, s);
                         }
                     }
                     if script_gone && control.all_safe() {

@@ -129,6 +129,9 @@ pub struct DeviceSpec {
     pub primitives: &'static [PrimitiveSpec],
     /// The protective stop.
     pub stop: StopSpec,
+    /// Telemetry channels the live monitor charts for this device, each
+    /// against its envelope limit when it has one (most important first).
+    pub monitor: &'static [&'static str],
 }
 
 impl DeviceSpec {
@@ -195,4 +198,5 @@ pub static EMPTY_SPEC: DeviceSpec = DeviceSpec {
         doc: "",
         bound_s: 0.0,
     },
+    monitor: &[],
 };

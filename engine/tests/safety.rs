@@ -89,6 +89,7 @@ static MOCK: DeviceSpec = DeviceSpec {
         doc: "ramp to zero in 50 ms",
         bound_s: 0.05,
     },
+    monitor: &["angle", "load"],
 };
 
 struct MockKind;
@@ -550,4 +551,48 @@ fn rows_held_by_the_loop_reach_the_recorder_before_a_safety_event() {
         })
         .sum();
     assert_eq!(rest, 2, "rows at ticks 40 and 50 arrive when the loop ends");
+}
+
+/// The operator's pause: session time runs on (devices are still controlled
+/// every tick), script time stands still, and both changes are recorded.
+#[test]
+fn pause_stops_script_time_and_is_recorded() {
+    let (mut c, _s, rx) = rig(1, 0.0, false);
+    for _ in 0..100 {
+        c.tick();
+    }
+    c.apply(0, thera_engine::control::Command::Pause(true));
+    for _ in 0..500 {
+        c.tick();
+    }
+    let s = c.snapshot();
+    assert!(s.paused);
+    assert!((s.t - 0.6).abs() < 1e-9, "{}", s.t);
+    assert!(
+        (s.script_t - 0.1).abs() < 1e-9,
+        "script time frozen: {}",
+        s.script_t
+    );
+    c.apply(0, thera_engine::control::Command::Pause(false));
+    for _ in 0..100 {
+        c.tick();
+    }
+    let s = c.snapshot();
+    assert!(!s.paused);
+    assert!((s.script_t - 0.2).abs() < 1e-9, "{}", s.script_t);
+    let ev = events(&rx);
+    assert!(ev.iter().any(|e| matches!(
+        e,
+        EventKind::Pause {
+            paused: true,
+            by: Origin::Operator
+        }
+    )));
+    assert!(ev
+        .iter()
+        .any(|e| matches!(e, EventKind::Pause { paused: false, .. })));
+    // No pausing a stopped session.
+    c.latch_all(StopCause::Operator);
+    c.apply(0, thera_engine::control::Command::Pause(true));
+    assert!(!c.snapshot().paused);
 }

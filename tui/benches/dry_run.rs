@@ -65,7 +65,8 @@ fn bare(sim_s: f64) -> f64 {
     let pool = RowPool::new(width, RowPool::rows_for(100.0), 8);
     let recycle = pool.recycler();
     let d2 = dir.clone();
-    let rec = std::thread::spawn(move || record::run_recorder(&d2, layout, rx, Some(recycle)));
+    let rec =
+        std::thread::spawn(move || record::run_recorder(&d2, layout, rx, Some(recycle), None));
     let mut block = pool.take(true).expect("block");
     let profile =
         PatientProfile::load(&root().join("protocols/patients/stiff_knee.toml")).expect("patient");

@@ -1,16 +1,16 @@
 //! `thera`: the command line of the Thera rehabilitation runtime. It wires
 //! the engine to the device registry: dry-runs protocols in virtual time,
 //! checks them, lists the device kinds and the script API, and runs sessions
-//! in real time (headless for now, with a status line; Ctrl-C or SIGTERM is a
-//! protective stop).
+//! in real time under the live monitor (`monitor/`), or headless with a
+//! status line; Space/Esc in the monitor, Ctrl-C or SIGTERM is a protective
+//! stop.
 
 mod catalog;
+mod monitor;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{anyhow, Context, Result};
@@ -20,8 +20,11 @@ use thera_engine::clock::{ClockKind, Stopwatch};
 use thera_engine::control::Snapshot;
 use thera_engine::device::Registry;
 use thera_engine::patient::PatientProfile;
+use thera_engine::record::Layout;
 use thera_engine::report::{exit, Report};
-use thera_engine::session::{prepare, run_session, SessionControls, SessionError, SessionOptions};
+use thera_engine::session::{
+    prepare, run_session, Observer, SessionControls, SessionError, SessionOptions,
+};
 
 const EXIT_CODES: &str = "Exit codes:
   0  completed: the protocol ran to its end and every device reached its safe state
@@ -54,7 +57,7 @@ enum Cmd {
     Run {
         #[command(flatten)]
         common: Common,
-        /// Plain status line instead of the live monitor (the only mode for now).
+        /// Plain status line on stderr instead of the live monitor (for scripts and CI).
         #[arg(long)]
         headless: bool,
         /// Skip the pre-flight dry-run (recorded in the manifest).
@@ -323,13 +326,23 @@ fn status_line(s: &Snapshot, registry: &SimRegistry, names: &[(String, String)])
     line
 }
 
-fn run(common: &Common, skip_preflight: bool, no_rt: bool) -> Result<ExitCode> {
+fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Result<ExitCode> {
+    use std::io::IsTerminal;
+    let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
+    if !headless && !tty {
+        eprintln!(
+            "error: the live monitor needs a terminal (stdin and stdout); use `thera run --headless` for scripts and CI"
+        );
+        return Ok(ExitCode::from(exit::SETUP as u8));
+    }
     let mut opts = options(common)?;
     let prepared = match prepare(&opts, &SimRegistry) {
         Ok(p) => p,
         Err(e) => return Ok(print_session_error(&e)),
     };
     // Pre-flight: the same protocol, patient and parameters in virtual time.
+    let mut plan = Vec::new();
+    let mut expected_s = None;
     if skip_preflight {
         eprintln!(
             "warning: pre-flight dry-run skipped (--skip-preflight); recorded in the manifest"
@@ -343,6 +356,17 @@ fn run(common: &Common, skip_preflight: bool, no_rt: bool) -> Result<ExitCode> {
         pre.out_root = None;
         match run_session(&pre, &SimRegistry, &SessionControls::default(), None) {
             Ok(r) if r.report.outcome.exit_code == 0 => {
+                plan = r
+                    .report
+                    .phases
+                    .iter()
+                    .map(|p| monitor::app::PlannedPhase {
+                        name: p.name.clone(),
+                        start_s: p.start_s,
+                        duration_s: p.duration_s,
+                    })
+                    .collect();
+                expected_s = Some(r.report.duration_s);
                 eprintln!(
                     "pre-flight dry-run: ok ({:.1} s simulated)",
                     r.report.duration_s
@@ -373,24 +397,71 @@ fn run(common: &Common, skip_preflight: bool, no_rt: bool) -> Result<ExitCode> {
         .map(|(n, k)| (n.clone(), k.spec().kind.to_string()))
         .collect();
     let (otx, orx) = crossbeam::channel::bounded::<Snapshot>(1);
-    let done = Arc::new(AtomicBool::new(false));
-    let done2 = done.clone();
-    let orx_reader = orx.clone();
-    let printer = std::thread::spawn(move || {
+    let (etx, erx) = crossbeam::channel::bounded(4096);
+    let (end_tx, end_rx) = crossbeam::channel::bounded::<String>(1);
+    let observer = Observer {
+        snapshots: (otx, orx.clone()),
+        events: if headless { None } else { Some(etx) },
+    };
+    let session = {
+        let opts = opts.clone();
+        let controls = controls.clone();
+        std::thread::Builder::new()
+            .name("thera-session".into())
+            .spawn(move || {
+                let r = run_session(&opts, &SimRegistry, &controls, Some(observer));
+                let line = match &r {
+                    Ok(r) => format!("{} — {}", r.report.outcome.code, r.report.outcome.detail),
+                    Err(e) => format!("not started: {e}"),
+                };
+                let _ = end_tx.send(line);
+                r
+            })
+            .context("cannot start the session thread")?
+    };
+    if headless {
         let watch = Stopwatch::start();
         let mut next = 0.0;
-        while !done2.load(Ordering::SeqCst) {
-            if let Ok(s) = orx_reader.recv_timeout(Duration::from_millis(100)) {
+        while !session.is_finished() {
+            if let Ok(s) = orx.recv_timeout(Duration::from_millis(100)) {
                 if watch.elapsed_s() >= next {
                     next = watch.elapsed_s() + 1.0;
                     eprintln!("{}", status_line(&s, &SimRegistry, &names));
                 }
             }
         }
-    });
-    let result = run_session(&opts, &SimRegistry, &controls, Some((otx, orx)));
-    done.store(true, Ordering::SeqCst);
-    let _ = printer.join();
+    } else {
+        let layout = Layout {
+            devices: prepared
+                .devices
+                .iter()
+                .map(|(n, k)| (n.clone(), k.spec()))
+                .collect(),
+        };
+        let app = monitor::app::App::new(
+            opts.protocol_path
+                .file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            opts.patient.name.clone(),
+            true,
+            layout,
+            plan,
+            expected_s,
+        );
+        let feeds = monitor::Feeds {
+            snapshots: orx,
+            events: erx,
+            ended: end_rx,
+        };
+        if let Err(e) = monitor::run(app, &controls, &feeds) {
+            eprintln!("error: the monitor failed ({e:#}); the session was stopped");
+        }
+        // Quitting is only possible once stopped; any other way out stopped it.
+    }
+    let result = session
+        .join()
+        .map_err(|_| anyhow::anyhow!("the session thread panicked"))?;
     let r = match result {
         Ok(r) => r,
         Err(e) => return Ok(print_session_error(&e)),
@@ -405,10 +476,10 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Cmd::Run {
             common,
-            headless: _,
+            headless,
             skip_preflight,
             no_rt,
-        } => run(common, *skip_preflight, *no_rt),
+        } => run(common, *headless, *skip_preflight, *no_rt),
         Cmd::DryRun { common, json } => dry_run(common, *json),
         Cmd::Check {
             protocols,

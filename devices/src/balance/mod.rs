@@ -7,6 +7,9 @@
 //! base of support). The interaction force is the force the robot applies to
 //! the pelvis.
 //!
+//! Pause (the monitor's `p`): the uprighting stays armed — it only ever
+//! pushes the walker back towards the line, so holding means carrying on.
+//!
 //! | file | what it holds |
 //! |------|---------------|
 //! | `mod.rs` | the device description: modes, parameters, channels, limits, stop |
@@ -147,6 +150,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "force set-point ramped linearly to zero within 100 ms, then zero-force control (transparent)",
         bound_s: 0.1,
     },
+    monitor: &["xcom", "position", "force", "lateral_force"],
 };
 
 /// The balance device's script-side checks.

@@ -76,6 +76,7 @@ pub struct KneeController {
     velocity: f64,
     reference: f64,
     ramp: Option<Ramp>,
+    paused: bool,
     pending: Option<(f64, f64)>,
     vel_integral: f64,
     torque_integral: f64,
@@ -114,6 +115,7 @@ impl KneeController {
             velocity: 0.0,
             reference: 0.0,
             ramp: None,
+            paused: false,
             pending: None,
             vel_integral: 0.0,
             torque_integral: 0.0,
@@ -190,6 +192,12 @@ impl KneeController {
     }
 
     fn position(&mut self, io: &mut TickIo<'_>) -> f64 {
+        if self.paused {
+            // Hold: the ramp stands still where it is.
+            if let Some(r) = &mut self.ramp {
+                r.t0 += io.dt;
+            }
+        }
         if self.hold_here {
             self.hold_here = false;
             self.reference = io.sensors[sensor::ANGLE];
@@ -251,7 +259,8 @@ impl KneeController {
             self.disp_flex += w * io.dt;
         }
         self.omega_last = w;
-        let trigger = self.disp_flex > io.params[p::FLEX_THRESHOLD]
+        let trigger = !self.paused
+            && self.disp_flex > io.params[p::FLEX_THRESHOLD]
             && w > io.params[p::FLEX_EPSILON]
             && angle < io.params[p::FLEX_MAX_ANGLE];
         let peak = io.params[p::FLEX_TORQUE];
@@ -344,6 +353,13 @@ impl Controller for KneeController {
         t[ch::TAU_REF] = self.tau_ref;
         t[ch::DISP_FLEX] = self.disp_flex;
         t[ch::ASSISTS] = self.assists as f64;
+    }
+
+    /// Hold state of the knee: in position mode the `move_to` ramp stands
+    /// still (the spring holds the reference reached); in assist mode no new
+    /// assist starts (transparent). Resuming continues the ramp.
+    fn set_paused(&mut self, paused: bool) {
+        self.paused = paused;
     }
 
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
@@ -503,5 +519,45 @@ mod tests {
             (peak - 6.0).abs() < 0.1,
             "triangle peaks at flex_torque: {peak}"
         );
+    }
+
+    /// Paused, the move_to ramp holds where it is; resumed, it carries on.
+    #[test]
+    fn pause_holds_the_ramp() {
+        use thera_engine::device::Controller;
+        let mut c = KneeController::new();
+        c.set_mode(mode::POSITION, &[0.0; 16]);
+        c.start_primitive(0, &[40.0, 2.0], &[0.0; 16]);
+        let reference = |c: &mut KneeController, t0: usize, n: usize| -> f64 {
+            let env = Envelope::hardware(&SPEC);
+            let params: Vec<f64> = SPEC.params.iter().map(|p| p.default).collect();
+            let sensors = [0.0, 0.0, 0.0, 0.25, 0.0];
+            let mut tel = [0.0; 16];
+            let mut cmd = [0.0; 1];
+            let mut notices = thera_engine::device::Notices::default();
+            for k in t0..t0 + n {
+                let mut io = TickIo {
+                    t: k as f64 * 1e-3,
+                    dt: 1e-3,
+                    sensors: &sensors,
+                    params: &params,
+                    mode: mode::POSITION,
+                    envelope: &env,
+                    telemetry: &mut tel[..SPEC.channels.len()],
+                    command: &mut cmd,
+                    notices: &mut notices,
+                };
+                c.update(&mut io);
+            }
+            tel[ch::REFERENCE]
+        };
+        let r1 = reference(&mut c, 0, 500);
+        assert!(r1 > 1.0, "{r1}");
+        c.set_paused(true);
+        let r2 = reference(&mut c, 500, 1000);
+        assert!((r2 - r1).abs() < 0.05, "held: {r1} -> {r2}");
+        c.set_paused(false);
+        let r3 = reference(&mut c, 1500, 500);
+        assert!(r3 > r2 + 1.0, "resumed: {r2} -> {r3}");
     }
 }

@@ -218,6 +218,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "motor torque ramped linearly to zero within 100 ms, then transparent (zero interaction torque) with the motor limited to 5 Nm",
         bound_s: 0.1,
     },
+    monitor: &["angle", "torque", "velocity", "motor_torque"],
 };
 
 /// The knee's script-side checks.

@@ -1,0 +1,129 @@
+//! The live monitor end to end, inside tmux (`.ci/run` installs it): start
+//! `thera run` on the simulated knee, wait for the monitor, press Space, and
+//! check that the recording ends in a protective stop reached within the
+//! device's bound, that `q` leaves, and that the terminal was restored.
+
+// Waiting on a real process needs the wall clock; unwrap is fine in a test.
+#![allow(clippy::unwrap_used, clippy::disallowed_methods)]
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use thera_tests::{events, manifest, only_session, root, scratch, thera_bin};
+
+/// A tmux session that is killed however the test ends.
+struct Tmux(String);
+
+impl Tmux {
+    fn cmd(&self, args: &[&str]) -> String {
+        let o = Command::new("tmux")
+            .args(args)
+            .output()
+            .expect("tmux runs (`.ci/run` installs it)");
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    }
+    fn screen(&self) -> String {
+        self.cmd(&["capture-pane", "-p", "-t", &self.0])
+    }
+    fn keys(&self, k: &str) {
+        self.cmd(&["send-keys", "-t", &self.0, k]);
+    }
+    fn wait_for(&self, what: &str, secs: u64) -> String {
+        let t0 = Instant::now();
+        loop {
+            let s = self.screen();
+            if s.contains(what) {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(secs),
+                "`{what}` did not appear within {secs} s; the pane shows:\n{s}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["kill-session", "-t", &self.0])
+            .output();
+    }
+}
+
+#[test]
+fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
+    let out = scratch("monitor");
+    let name = format!("thera-e2e-{}", std::process::id());
+    // After thera exits: its exit code, and whether the tty is back in
+    // canonical (cooked) mode.
+    let script = format!(
+        "cd '{}' && '{}' run protocols/knee_progressive_stretch.rhai --patient protocols/patients/stiff_knee.toml --no-rt --out '{}'; \
+         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
+        root().display(),
+        thera_bin().display(),
+        out.display()
+    );
+    let tmux = Tmux(name.clone());
+    let started = Command::new("tmux")
+        .args([
+            "new-session",
+            "-d",
+            "-s",
+            &name,
+            "-x",
+            "100",
+            "-y",
+            "32",
+            &script,
+        ])
+        .status()
+        .expect("tmux runs (`.ci/run` installs it)");
+    assert!(started.success());
+
+    // The pre-flight dry-run first, then the monitor with the knee moving.
+    let screen = tmux.wait_for("mode position", 180);
+    assert!(screen.contains("SIMULATED"), "{screen}");
+    assert!(screen.contains("RUNNING"), "{screen}");
+    assert!(screen.contains("approach"), "phase timeline:\n{screen}");
+    // q while running does not leave.
+    tmux.keys("q");
+    tmux.wait_for("stop it first", 10);
+    // One key, no confirmation.
+    tmux.keys("Space");
+    let screen = tmux.wait_for("STOPPED (operator)", 20);
+    assert!(screen.contains("safe state reached"), "{screen}");
+    tmux.keys("q");
+    let screen = tmux.wait_for("THERA-EXITED:", 30);
+    assert!(
+        screen.contains("THERA-EXITED:6"),
+        "exit code 6 (stopped):\n{screen}"
+    );
+    tmux.wait_for("TTY-COOKED", 10);
+    // Off the alternate screen: the report is on the normal screen.
+    assert!(screen.contains("outcome    operator_stop"), "{screen}");
+    assert_eq!(
+        tmux.cmd(&["display-message", "-p", "-t", &name, "#{alternate_on}"])
+            .trim(),
+        "0"
+    );
+
+    // The recording ends in the operator's protective stop, within the bound.
+    let s = only_session(&out);
+    let ev = events(&s);
+    let begin = ev
+        .iter()
+        .find(|e| e["type"] == "stop_begin")
+        .expect("stop_begin");
+    assert_eq!(begin["cause"], "operator");
+    let reached = ev
+        .iter()
+        .find(|e| e["type"] == "stop_reached")
+        .expect("stop_reached");
+    assert!(reached["after_s"].as_f64().unwrap() <= reached["bound_s"].as_f64().unwrap() + 1e-9);
+    let last = ev.last().unwrap();
+    assert_eq!(last["type"], "session_end");
+    assert_eq!(last["outcome"], "operator_stop");
+    assert_eq!(manifest(&s)["outcome"]["code"], "operator_stop");
+}

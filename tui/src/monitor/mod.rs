@@ -1,0 +1,320 @@
+//! The live session monitor of `thera run`: ratatui on crossterm.
+//!
+//! | file | what it holds |
+//! |------|---------------|
+//! | `app.rs` | the model fed by the runtime, and keys mapped to actions |
+//! | `view.rs` | pure render functions |
+//! | `mod.rs` | the terminal: set up, frame loop, always restored |
+//!
+//! The monitor never sits on the control path: it reads the newest snapshot
+//! from a latest-value hand-off the control loop overwrites without waiting,
+//! and the recorder's copies of events from a channel that drops rather than
+//! blocks. Stop (Space/Esc/Ctrl-C) sets the session's stop flag, which the
+//! control loop reads at the start of every tick: the protective stop begins
+//! within one control period. If the monitor fails or panics, the terminal is
+//! restored and the session stopped.
+
+pub mod app;
+pub mod view;
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use crossbeam::channel::Receiver;
+use ratatui::crossterm::event::{self, Event as TermEvent};
+use thera_engine::control::{Command, Snapshot};
+use thera_engine::record::{Event, Origin};
+use thera_engine::session::{SessionControls, EXTERNAL_OPERATOR};
+
+use app::{action_for, App, Effect};
+
+/// Frame period: 25 frames per second.
+pub const FRAME: Duration = Duration::from_millis(40);
+
+/// What the monitor reads.
+pub struct Feeds {
+    /// Newest snapshots.
+    pub snapshots: Receiver<Snapshot>,
+    /// Recorded events.
+    pub events: Receiver<Event>,
+    /// The session's outcome line, once it has ended.
+    pub ended: Receiver<String>,
+}
+
+/// Carry out an effect of a key on the session.
+fn apply(controls: &SessionControls, effect: Effect) {
+    match effect {
+        Effect::Stop => controls.request_stop(EXTERNAL_OPERATOR),
+        Effect::Pause(p) => {
+            controls.operator(Command::Pause(p));
+        }
+        Effect::SetParam {
+            device,
+            param,
+            value,
+        } => {
+            controls.operator(Command::SetParam {
+                device,
+                param,
+                value,
+                by: Origin::Operator,
+            });
+        }
+        Effect::None | Effect::Quit => {}
+    }
+}
+
+/// Take everything the runtime has reported since the last frame.
+fn drain(app: &mut App, feeds: &Feeds) {
+    while let Ok(s) = feeds.snapshots.try_recv() {
+        app.on_snapshot(s);
+    }
+    while let Ok(e) = feeds.events.try_recv() {
+        app.on_event(&e);
+    }
+    if let Ok(o) = feeds.ended.try_recv() {
+        app.on_end(o);
+    }
+}
+
+/// Run the monitor until the operator quits a stopped session (or a signal
+/// has ended it). The terminal is restored on every way out.
+pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()> {
+    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    // ratatui's hook restores the terminal on a panic; ours first stops the session.
+    let previous = std::panic::take_hook();
+    let c = controls.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        c.request_stop(EXTERNAL_OPERATOR);
+        previous(info);
+    }));
+    let result = (|| -> Result<()> {
+        loop {
+            drain(&mut app, feeds);
+            terminal
+                .draw(|f| view::render(f, &app))
+                .context("cannot draw the monitor")?;
+            // A signal stops the session; leave once it has ended.
+            let signalled = controls.stop.load(std::sync::atomic::Ordering::SeqCst)
+                && controls.cause.load(std::sync::atomic::Ordering::SeqCst) != EXTERNAL_OPERATOR;
+            if signalled && app.ended.is_some() {
+                return Ok(());
+            }
+            if event::poll(FRAME).context("cannot read the keyboard")? {
+                if let TermEvent::Key(k) = event::read().context("cannot read the keyboard")? {
+                    if let Some(a) = action_for(&k) {
+                        let effect = app.handle(a);
+                        if effect == Effect::Quit {
+                            return Ok(());
+                        }
+                        apply(controls, effect);
+                    }
+                }
+            }
+        }
+    })();
+    if result.is_err() {
+        // The monitor is gone: the session must not run on unwatched.
+        controls.request_stop(EXTERNAL_OPERATOR);
+    }
+    ratatui::restore();
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::app::{Action, App, PlannedPhase, State};
+    use super::view;
+    use ratatui::backend::TestBackend;
+    use ratatui::Terminal;
+    use thera_devices::knee;
+    use thera_engine::control::{ControlLoop, Slot};
+    use thera_engine::patient::PatientProfile;
+    use thera_engine::record::{Event, EventKind, Layout, RowPool};
+    use thera_engine::supervisor::{Envelope, StopCause};
+
+    fn knee_app() -> (App, ControlLoop) {
+        let layout = Layout {
+            devices: vec![("knee".into(), &knee::SPEC)],
+        };
+        let parts = knee::build_simulated(&PatientProfile::default_patient(), 1).unwrap();
+        let (tx, _rx) = crossbeam::channel::unbounded();
+        std::mem::forget(_rx);
+        let slot = Slot::new(
+            "knee".into(),
+            parts.kind,
+            parts.controller,
+            parts.plant,
+            Envelope::hardware(&knee::SPEC),
+        );
+        let mut c = ControlLoop::new(
+            vec![slot],
+            1000.0,
+            10,
+            (tx, RowPool::new(knee::SPEC.telemetry_len(), 25, 2)),
+            true,
+            100.0,
+        );
+        // Hold the seated leg with the spring (transparent would let it drop).
+        c.apply(
+            1,
+            thera_engine::control::Command::SetMode {
+                device: 0,
+                mode: knee::mode::POSITION,
+                by: thera_engine::record::Origin::Script,
+            },
+        );
+        let app = App::new(
+            "knee_progressive_stretch.rhai".into(),
+            "stiff knee".into(),
+            true,
+            layout,
+            vec![
+                PlannedPhase {
+                    name: "approach".into(),
+                    start_s: 0.0,
+                    duration_s: 6.0,
+                },
+                PlannedPhase {
+                    name: "stretch".into(),
+                    start_s: 6.0,
+                    duration_s: 100.0,
+                },
+            ],
+            Some(106.0),
+        );
+        (app, c)
+    }
+
+    fn text(t: &Terminal<TestBackend>) -> String {
+        let b = t.backend().buffer();
+        let mut s = String::new();
+        for y in 0..b.area.height {
+            for x in 0..b.area.width {
+                s.push_str(b[(x, y)].symbol());
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    #[test]
+    fn renders_the_full_monitor_at_80x24() {
+        let (mut app, mut c) = knee_app();
+        for _ in 0..50 {
+            for _ in 0..10 {
+                c.tick();
+            }
+            app.on_snapshot(c.snapshot());
+        }
+        app.on_event(&Event {
+            t: 0.0,
+            kind: EventKind::PhaseBegin {
+                name: "approach".into(),
+            },
+        });
+        let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        t.draw(|f| view::render(f, &app)).unwrap();
+        let s = text(&t);
+        assert!(s.contains("THERA"), "{s}");
+        assert!(s.contains("SIMULATED"), "{s}");
+        assert!(s.contains("RUNNING"), "{s}");
+        assert!(s.contains("approach"), "{s}");
+        assert!(s.contains("stiffness"), "live parameters listed:\n{s}");
+        assert!(s.contains("angle"), "{s}");
+        assert!(s.contains("phase approach begins"), "event log:\n{s}");
+        assert!(s.contains("Space/Esc stop"), "{s}");
+    }
+
+    #[test]
+    fn renders_something_sensible_when_tiny_and_never_panics() {
+        let (mut app, mut c) = knee_app();
+        c.tick();
+        app.on_snapshot(c.snapshot());
+        for (w, h) in [(20, 5), (1, 1), (59, 17), (200, 60), (80, 3)] {
+            let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+            t.draw(|f| view::render(f, &app)).unwrap();
+            if w >= 20 && h >= 3 {
+                let s = text(&t);
+                assert!(s.contains("THERA"), "{w}x{h}: {s}");
+            }
+        }
+        app.help = true;
+        let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        t.draw(|f| view::render(f, &app)).unwrap();
+        assert!(text(&t).contains("protective stop (no confirmation)"));
+    }
+
+    #[test]
+    fn stop_and_quit_and_parameter_steps() {
+        use super::app::Effect;
+        let (mut app, mut c) = knee_app();
+        c.tick();
+        app.on_snapshot(c.snapshot());
+        // q while running: refused with a message.
+        assert_eq!(app.handle(Action::Quit), Effect::None);
+        assert!(app
+            .message
+            .as_deref()
+            .unwrap_or("")
+            .contains("stop it first"));
+        // Parameter step within the range.
+        let (d, p) = app.selected.unwrap();
+        let spec = &knee::SPEC.params[p];
+        let cur = c.snapshot().devices[d].params[p];
+        match app.handle(Action::StepUp) {
+            Effect::SetParam { value, .. } => {
+                assert!(value > cur && value <= spec.max)
+            }
+            e => panic!("{e:?}"),
+        }
+        // Stepping never leaves the range.
+        let mut snap = c.snapshot();
+        snap.devices[d].params[p] = spec.max;
+        app.on_snapshot(snap);
+        assert_eq!(app.handle(Action::StepUp), Effect::None);
+        assert!(app.message.is_some());
+        // Space: stop, at once.
+        assert_eq!(app.handle(Action::Stop), Effect::Stop);
+        assert_eq!(app.handle(Action::TogglePause), Effect::Pause(true));
+        // Once stopped, q quits.
+        c.latch_all(StopCause::Operator);
+        for _ in 0..200 {
+            c.tick();
+        }
+        app.on_snapshot(c.snapshot());
+        assert!(matches!(app.state(), State::Stopped(StopCause::Operator)));
+        assert_eq!(app.handle(Action::Quit), Effect::Quit);
+    }
+
+    #[test]
+    fn keys_map_to_actions() {
+        use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+        let k = |c| KeyEvent::new(c, KeyModifiers::NONE);
+        assert_eq!(
+            super::action_for(&k(KeyCode::Char(' '))),
+            Some(Action::Stop)
+        );
+        assert_eq!(super::action_for(&k(KeyCode::Esc)), Some(Action::Stop));
+        assert_eq!(
+            super::action_for(&KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL)),
+            Some(Action::Stop)
+        );
+        assert_eq!(
+            super::action_for(&k(KeyCode::Char('p'))),
+            Some(Action::TogglePause)
+        );
+        assert_eq!(
+            super::action_for(&k(KeyCode::Char('q'))),
+            Some(Action::Quit)
+        );
+        assert_eq!(super::action_for(&k(KeyCode::Char('x'))), None);
+    }
+
+    #[test]
+    fn parameter_step_is_a_round_fiftieth_of_the_range() {
+        assert!((App::step(0.05, 2.0) - 0.04).abs() < 1e-12);
+        assert!((App::step(0.0, 250.0) - 5.0).abs() < 1e-12);
+        assert!((App::step(10.0, 250.0) - 5.0).abs() < 1e-12);
+    }
+}
