@@ -127,3 +127,61 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     assert_eq!(last["outcome"], "operator_stop");
     assert_eq!(manifest(&s)["outcome"]["code"], "operator_stop");
 }
+
+/// SIGTERM while the monitor is up: the session stops, the monitor leaves by
+/// itself once it has, and the terminal is restored.
+#[test]
+fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
+    let out = scratch("monitor-term");
+    let name = format!("thera-e2e-term-{}", std::process::id());
+    let script = format!(
+        "cd '{}' && '{}' run tests/fixtures/good/long_hold.rhai --no-rt --out '{}'; \
+         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
+        root().display(),
+        thera_bin().display(),
+        out.display()
+    );
+    let tmux = Tmux(name.clone());
+    let started = Command::new("tmux")
+        .args([
+            "new-session",
+            "-d",
+            "-s",
+            &name,
+            "-x",
+            "100",
+            "-y",
+            "32",
+            &script,
+        ])
+        .status()
+        .expect("tmux runs (`.ci/run` installs it)");
+    assert!(started.success());
+    tmux.wait_for("RUNNING", 180);
+    // This test's own session: its --out directory is unique.
+    let o = Command::new("pgrep")
+        .args(["-f", "--", &format!("--out {}", out.display())])
+        .output()
+        .unwrap();
+    let pids = String::from_utf8_lossy(&o.stdout).into_owned();
+    let pid = pids
+        .lines()
+        .map(str::trim)
+        .find(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == "thera")
+        })
+        .map(str::to_string)
+        .unwrap_or_default();
+    assert!(!pid.is_empty(), "no thera process among {pids:?}");
+    let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(killed.success());
+    let screen = tmux.wait_for("THERA-EXITED:", 30);
+    assert!(screen.contains("THERA-EXITED:6"), "{screen}");
+    tmux.wait_for("TTY-COOKED", 10);
+    let s = only_session(&out);
+    let ev = events(&s);
+    let begin = ev.iter().find(|e| e["type"] == "stop_begin").expect("stop");
+    assert_eq!(begin["cause"], "signal");
+    assert!(ev.iter().any(|e| e["type"] == "stop_reached"));
+    assert_eq!(ev.last().unwrap()["type"], "session_end");
+}

@@ -454,8 +454,20 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
             events: erx,
             ended: end_rx,
         };
-        if let Err(e) = monitor::run(app, &controls, &feeds) {
-            eprintln!("error: the monitor failed ({e:#}); the session was stopped");
+        // A failing or panicking monitor stops the session (and has restored
+        // the terminal); the session is then waited for as on any other way out.
+        let watched = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            monitor::run(app, &controls, &feeds)
+        }));
+        match watched {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                eprintln!("error: the monitor failed ({e:#}); the session was stopped")
+            }
+            Err(_) => {
+                controls.request_stop(thera_engine::session::EXTERNAL_OPERATOR);
+                eprintln!("error: the monitor panicked; the session was stopped");
+            }
         }
         // Quitting is only possible once stopped; any other way out stopped it.
     }
