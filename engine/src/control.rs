@@ -91,6 +91,8 @@ pub struct DeviceSnapshot {
     pub stop: Option<StopState>,
     /// The envelope in force.
     pub envelope: Envelope,
+    /// The plant is simulated (not hardware).
+    pub simulated: bool,
 }
 
 /// The session's state as seen from outside the control loop.
@@ -627,6 +629,7 @@ impl ControlLoop {
             d.busy = s.ctl.busy();
             d.stop = s.sup.stop_state().copied();
             d.envelope = s.sup.envelope;
+            d.simulated = s.plant.is_simulated();
         }
         out.t = self.t();
         out.script_t = (self.tick - self.paused_ticks) as f64 * self.dt;
@@ -651,6 +654,7 @@ impl ControlLoop {
                 .first()
                 .map(|s| s.sup.envelope)
                 .unwrap_or_else(|| Envelope::hardware(&crate::spec::EMPTY_SPEC)),
+            simulated: false,
         };
         let mut out = Snapshot {
             t: 0.0,

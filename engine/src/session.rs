@@ -772,18 +772,51 @@ pub fn run_session(
                     let host = Rc::new(RefCell::new(Host::new(
                         backend, devices, period, stop_flag, overrides, limits,
                     )));
-                    let out = run_script(&source, host.clone(), &kinds2, settle_s);
+                    // A panic on this thread (a bug in a device's script-side
+                    // checks or in the loop it steps) must still end in a
+                    // recorded protective stop: catch it, stop every device
+                    // and let the stop complete in virtual time.
+                    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        run_script(&source, host.clone(), &kinds2, settle_s)
+                    }));
                     let Ok(host) = Rc::try_unwrap(host) else {
                         return Err("the script host is still referenced".to_string());
                     };
-                    match host
+                    let mut b = match host
                         .into_inner()
                         .into_backend()
                         .downcast::<ExternalStopBackend>()
                     {
-                        Ok(b) => Ok((out, b)),
-                        Err(_) => Err("the virtual session lost its backend".to_string()),
-                    }
+                        Ok(b) => b,
+                        Err(_) => return Err("the virtual session lost its backend".to_string()),
+                    };
+                    let out = match out {
+                        Ok(out) => out,
+                        Err(_) => {
+                            let c = &mut b.inner.control;
+                            let settled =
+                                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                    c.latch_all(StopCause::ScriptLost);
+                                    let end = c.t() + settle_s;
+                                    while !c.all_safe() && c.t() < end {
+                                        c.tick();
+                                    }
+                                }));
+                            if settled.is_err() {
+                                return Err(
+                                    "the simulated session failed and could not complete its stop"
+                                        .to_string(),
+                                );
+                            }
+                            ScriptOutput {
+                                end: ScriptEnd::Halted(Halt::ControlLost(
+                                    "the script thread panicked".into(),
+                                )),
+                                params: Vec::new(),
+                            }
+                        }
+                    };
+                    Ok((out, b))
                 })
                 .map_err(|source| SessionError::Io {
                     what: "cannot start the script thread".into(),

@@ -92,10 +92,18 @@ static MOCK: DeviceSpec = DeviceSpec {
     monitor: &["angle", "load"],
 };
 
-struct MockKind;
+/// The mock's script-side checks; `panics` makes `check_mode` panic, as a
+/// bug in a device kind would, on the script thread.
+struct MockKind {
+    panics: bool,
+}
 impl DeviceKind for MockKind {
     fn spec(&self) -> &'static DeviceSpec {
         &MOCK
+    }
+    fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), String> {
+        assert!(!self.panics, "a bug in a device kind's mode check");
+        Ok(())
     }
     fn plan_primitive(
         &self,
@@ -111,7 +119,8 @@ impl DeviceKind for MockKind {
         0.0
     }
 }
-static MOCK_KIND: MockKind = MockKind;
+static MOCK_KIND: MockKind = MockKind { panics: false };
+static PANICKY_KIND: MockKind = MockKind { panics: true };
 
 /// angle, speed, load, stale, fault
 type Readings = (f64, f64, f64, bool, bool);
@@ -595,4 +604,75 @@ fn pause_stops_script_time_and_is_recorded() {
     c.latch_all(StopCause::Operator);
     c.apply(0, thera_engine::control::Command::Pause(true));
     assert!(!c.snapshot().paused);
+}
+
+/// A registry with the mock whose mode check panics.
+struct PanickyRegistry;
+impl thera_engine::device::Registry for PanickyRegistry {
+    fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
+        vec![&PANICKY_KIND]
+    }
+    fn build_simulated(
+        &self,
+        _kind: &str,
+        _patient: &thera_engine::patient::PatientProfile,
+        _seed: u64,
+    ) -> Result<thera_engine::device::DeviceParts, String> {
+        let s = Script::default();
+        *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+        Ok(thera_engine::device::DeviceParts {
+            kind: &PANICKY_KIND,
+            controller: Box::new(MockCtl {
+                want: 5.0,
+                stubborn: false,
+                at_stop: None,
+            }),
+            plant: Box::new(MockPlant { s, seq: 0 }),
+        })
+    }
+}
+
+/// Contract 5 in a dry-run: a panic on the script thread (here a device
+/// kind's check) still ends in a protective stop, reached and recorded.
+#[test]
+fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
+    let dir = std::env::temp_dir().join(format!("thera-panic-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("panics.rhai");
+    std::fs::write(
+        &path,
+        "let m = device(\"mock\");\nwait(0.5);\nm.mode = \"other\";\nwait(5.0);\n",
+    )
+    .unwrap();
+    let mut o = thera_engine::session::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    let r = thera_engine::session::run_session(
+        &o,
+        &PanickyRegistry,
+        &thera_engine::session::SessionControls::default(),
+        None,
+    )
+    .expect("the session ends with an outcome, not an error");
+    assert_ne!(r.report.outcome.exit_code, 0);
+    let rec = r.recording.expect("recorded");
+    let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
+    let ev: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let begin = ev
+        .iter()
+        .find(|e| e["type"] == "stop_begin")
+        .expect("a stop began");
+    assert_eq!(begin["cause"], "script_lost");
+    assert!(
+        ev.iter().any(|e| e["type"] == "stop_reached"),
+        "and was reached"
+    );
+    assert_eq!(ev.last().unwrap()["type"], "session_end");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap()).unwrap();
+    assert_ne!(m["outcome"]["code"], "interrupted");
+    let _ = std::fs::remove_dir_all(&dir);
 }

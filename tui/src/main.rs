@@ -444,6 +444,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
                 .map(|f| f.to_string_lossy().into_owned())
                 .unwrap_or_default(),
             opts.patient.name.clone(),
+            // Until the first snapshot says otherwise: the registry builds simulated plants.
             true,
             layout,
             plan,

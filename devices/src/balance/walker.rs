@@ -41,10 +41,11 @@
 //! - The force sensor reads the drive's force, which follows its set-point
 //!   with a first-order lag (10 ms) and noise; the position encoder has noise.
 //!
-//! Subject values come from `[balance.body]` of the patient profile (mass,
-//! height, pendulum length, foot width, latency, gain, sway, stride rate,
-//! noise, perturbation rate and strength); the model's own mass and length
-//! default to `[balance.params]` so one profile describes both.
+//! Subject values come from `[balance.body]` of the patient profile: mass,
+//! height (the pendulum length defaults to 55 % of it), pendulum length,
+//! lateral CoP range, latency, gain, sway, stride rate, noise, perturbation
+//! rate and strength. The mass and length default to the model's own values
+//! in `[balance.params]`, so one profile describes both.
 
 use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
@@ -74,6 +75,8 @@ const STEP_COP_M: f64 = 0.30;
 pub struct WalkerParams {
     /// Body mass m_h, kg.
     pub mass_kg: f64,
+    /// Body height, m.
+    pub height_m: f64,
     /// Pendulum length l (CoM height), m.
     pub pendulum_m: f64,
     /// Lateral range of the centre of pressure under the stance foot, m
@@ -107,10 +110,21 @@ impl WalkerParams {
     /// Read `[balance.body]` of a profile, each value with its accepted range.
     pub fn from_profile(p: &PatientProfile) -> Result<WalkerParams, PatientError> {
         let model_mass = p.number("balance", "params", "subject_mass", 75.0, (20.0, 200.0))?;
-        let model_len = p.number("balance", "params", "pendulum_length", 0.95, (0.4, 1.4))?;
         let n = |k: &str, d: f64, r: (f64, f64)| p.number("balance", "body", k, d, r);
+        let height_m = n("height_m", 1.73, (1.0, 2.2))?;
+        // The whole-body CoM sits at about 55 % of height (Winter 2009,
+        // Biomechanics and Motor Control of Human Movement, ch. 4); the model's
+        // own length, when the profile gives one, is the better guess.
+        let model_len = p.number(
+            "balance",
+            "params",
+            "pendulum_length",
+            0.55 * height_m,
+            (0.4, 1.4),
+        )?;
         Ok(WalkerParams {
             mass_kg: n("mass_kg", model_mass, (20.0, 200.0))?,
+            height_m,
             pendulum_m: n("pendulum_m", model_len, (0.4, 1.4))?,
             cop_range_m: n("cop_range_m", 0.06, (0.01, 0.4))?,
             latency_s: n("latency_s", 0.2, (0.0, 0.5))?,

@@ -133,7 +133,7 @@ pub struct App {
     pub protocol: String,
     /// Patient name.
     pub patient: String,
-    /// Every device is simulated.
+    /// Every device is simulated (as the control loop reports its plants).
     pub simulated: bool,
     /// Phases from the pre-flight dry-run.
     pub phases: Vec<PlannedPhase>,
@@ -248,6 +248,7 @@ impl App {
                 }
             }
         }
+        self.simulated = s.devices.iter().take(s.n).all(|d| d.simulated);
         self.snap = Some(s);
     }
 
