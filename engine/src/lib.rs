@@ -11,6 +11,7 @@
 //! | [`control`] | the control loop stepping every device with the supervisor between |
 //! | [`clock`] | real-time pacing, the stopwatch, wall-clock stamps (only place that reads the wall clock) |
 //! | [`script`] | the sandboxed Rhai host and the script API |
+//! | [`condition`] | `wait_until` conditions of the common shape, evaluated natively |
 //! | [`record`] | session directories: manifest, events, telemetry |
 //! | [`session`] | a session from validation to the final protective stop |
 //! | [`report`] | the dry-run report and the outcome / exit codes |
@@ -18,6 +19,7 @@
 //! | [`rng`] | deterministic random numbers for simulated bodies |
 
 pub mod clock;
+pub mod condition;
 pub mod control;
 pub mod device;
 pub mod patient;

@@ -24,6 +24,7 @@ fn density(x: f64) -> f64 {
 /// x[0] = V/f(R) is the width of the base layer's rectangle of area V (the
 /// part beyond R is the tail), x[1] = R, x[i+1] = f⁻¹(V/x[i] + f(x[i])),
 /// x[LAYERS] = 0.
+#[derive(Debug)]
 struct Ziggurat {
     x: [f64; LAYERS + 1],
     f: [f64; LAYERS + 1],
@@ -51,6 +52,7 @@ fn ziggurat() -> &'static Ziggurat {
 #[derive(Debug, Clone)]
 pub struct Rng {
     state: u64,
+    table: &'static Ziggurat,
 }
 
 impl Rng {
@@ -58,6 +60,7 @@ impl Rng {
     pub fn new(seed: u64) -> Rng {
         Rng {
             state: seed ^ 0x9E37_79B9_7F4A_7C15,
+            table: ziggurat(),
         }
     }
 
@@ -85,7 +88,7 @@ impl Rng {
     /// Standard normal sample (ziggurat, see the module docs).
     #[inline]
     pub fn gauss(&mut self) -> f64 {
-        let z = ziggurat();
+        let z = self.table;
         loop {
             let bits = self.next_u64();
             // Bits 0..7 pick the layer, bits 11..64 the position in it.

@@ -14,7 +14,7 @@
 
 use std::any::TypeId;
 use std::cell::{Cell, RefCell};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -130,6 +130,26 @@ pub struct Host {
     /// Why the script was halted, if it was.
     pub halt: Option<Halt>,
     limits: ScriptLimits,
+    /// Conditions evaluated natively, by closure name (see [`crate::condition`]).
+    conditions: HashMap<String, crate::condition::Compiled>,
+}
+
+impl crate::condition::Reader for Host {
+    fn number(&self, value: &Dynamic, prop: &str) -> Option<f64> {
+        let h = *value.read_lock::<DeviceHandle>()?;
+        let spec = self.devices.get(h.index)?.1.spec();
+        let d = &self.snap.devices[h.index];
+        match spec.channel_index(prop) {
+            Some(i) => Some(d.telemetry[i]),
+            None => spec.param_index(prop).map(|i| d.params[i]),
+        }
+    }
+
+    fn flag(&self, value: &Dynamic, prop: &str) -> Option<bool> {
+        let h = *value.read_lock::<DeviceHandle>()?;
+        (prop == "stopped" && h.index < self.devices.len())
+            .then(|| self.snap.devices[h.index].stop.is_some())
+    }
 }
 
 type RResult<T> = Result<T, Box<EvalAltResult>>;
@@ -177,6 +197,7 @@ impl Host {
             params: Vec::new(),
             halt: None,
             limits,
+            conditions: HashMap::new(),
         }
     }
 
@@ -207,6 +228,11 @@ impl Host {
                 Err(e)
             }
         }
+    }
+
+    /// Compile the script's conditions of the common shape (once, before it runs).
+    pub fn compile_conditions(&mut self, ast: &AST) {
+        self.conditions = crate::condition::compile_all(ast);
     }
 
     /// Give the backend back at the end of a session.
@@ -771,8 +797,32 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
                     ));
                 };
                 let t_end = h.borrow().snap.script_t + s;
+                // The native form of this closure, if it has one and Rhai
+                // passes exactly its captured variables.
+                let mut native = h
+                    .borrow()
+                    .conditions
+                    .get(cond.fn_name())
+                    .filter(|c| c.params == cond.curry().len())
+                    .map(|c| c.pred.clone());
                 loop {
                     h.borrow_mut().check_stop()?;
+                    if let Some(p) = &native {
+                        // (The borrow ends here, before the host steps.)
+                        let verdict = p.eval(cond.curry(), &*h.borrow());
+                        match verdict {
+                            Some(true) => return Ok(true),
+                            Some(false) => {
+                                if h.borrow().snap.script_t + 1e-9 >= t_end {
+                                    return Ok(false);
+                                }
+                                h.borrow_mut().step()?;
+                                continue;
+                            }
+                            // Not what the compiled form expects: Rhai decides from now on.
+                            None => native = None,
+                        }
+                    }
                     let v = cond.call_within_context::<Dynamic>(&ctx, ())?;
                     let Ok(b) = v.as_bool() else {
                         return err(format!(

@@ -459,7 +459,10 @@ fn run_script(
     // The AST is not `Send`: each script thread compiles its own (the source
     // was already validated by `prepare`).
     let result: Result<(), Box<EvalAltResult>> = match engine.compile(source) {
-        Ok(ast) => engine.run_ast(&ast),
+        Ok(ast) => {
+            host.borrow_mut().compile_conditions(&ast);
+            engine.run_ast(&ast)
+        }
         Err(e) => Err(e.into()),
     };
     drop(engine);

@@ -606,11 +606,11 @@ fn pause_stops_script_time_and_is_recorded() {
     assert!(!c.snapshot().paused);
 }
 
-/// A registry with the mock whose mode check panics.
-struct PanickyRegistry;
-impl thera_engine::device::Registry for PanickyRegistry {
+/// A registry with one mock kind (`PANICKY_KIND` makes its mode check panic).
+struct MockRegistry(&'static MockKind);
+impl thera_engine::device::Registry for MockRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![&PANICKY_KIND]
+        vec![self.0]
     }
     fn build_simulated(
         &self,
@@ -621,7 +621,7 @@ impl thera_engine::device::Registry for PanickyRegistry {
         let s = Script::default();
         *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
         Ok(thera_engine::device::DeviceParts {
-            kind: &PANICKY_KIND,
+            kind: self.0,
             controller: Box::new(MockCtl {
                 want: 5.0,
                 stubborn: false,
@@ -649,7 +649,7 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
     o.out_root = Some(dir.join("sessions"));
     let r = thera_engine::session::run_session(
         &o,
-        &PanickyRegistry,
+        &MockRegistry(&PANICKY_KIND),
         &thera_engine::session::SessionControls::default(),
         None,
     )
@@ -675,4 +675,61 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
         serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap()).unwrap();
     assert_ne!(m["outcome"]["code"], "interrupted");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Dry-run `src` on the mock; returns the report and the events.
+fn dry_run_mock(name: &str, src: &str) -> (thera_engine::report::Report, Vec<serde_json::Value>) {
+    let dir = std::env::temp_dir().join(format!("thera-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{name}.rhai"));
+    std::fs::write(&path, src).unwrap();
+    let mut o = thera_engine::session::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    let r = thera_engine::session::run_session(
+        &o,
+        &MockRegistry(&MOCK_KIND),
+        &thera_engine::session::SessionControls::default(),
+        None,
+    )
+    .unwrap();
+    let rec = r.recording.clone().unwrap();
+    let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
+    let ev = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let _ = std::fs::remove_dir_all(&dir);
+    (r.report, ev)
+}
+
+/// Conditions evaluated natively (`|| m.angle > lim`) and by Rhai (the same
+/// test in a block, which is not compiled) agree on the verdict and on when
+/// it came; a value the native form does not expect falls back to Rhai.
+#[test]
+fn native_and_rhai_conditions_agree() {
+    let body = |cond: &str| {
+        format!(
+            "let m = device(\"mock\");\nlet lim = 44.0;\nlet a = wait_until({cond}, 0.5);\nlog(`a ${{a}} ${{now()}}`);\nlim = 50;\nlet b = wait_until({cond}, 0.5);\nlog(`b ${{b}} ${{now()}}`);\n"
+        )
+    };
+    let logs = |ev: &[serde_json::Value]| -> Vec<String> {
+        ev.iter()
+            .filter(|e| e["type"] == "log")
+            .map(|e| e["message"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let (_, native) = dry_run_mock("native", &body("|| m.angle > lim"));
+    let (_, rhai) = dry_run_mock("rhai", &body("|| { let x = m.angle; x > lim }"));
+    assert_eq!(logs(&native), logs(&rhai));
+    assert_eq!(logs(&native), vec!["a true 0.01", "b false 0.51"]);
+    // A captured string: the native form declines and Rhai decides (it
+    // compares a number with a string as false).
+    let bad = |cond: &str| {
+        format!("let m = device(\"mock\");\nlet lim = \"x\";\nlet c = wait_until({cond}, 0.5);\nlog(`c ${{c}} ${{now()}}`);\n")
+    };
+    let (_, n) = dry_run_mock("bad-native", &bad("|| m.angle > lim"));
+    let (_, r) = dry_run_mock("bad-rhai", &bad("|| { let x = m.angle; x > lim }"));
+    assert_eq!(logs(&n), logs(&r));
+    assert_eq!(logs(&n), vec!["c false 0.5"]);
 }

@@ -135,6 +135,15 @@ pub struct KneeBody {
     gait_t0: f64,
     /// exp((θ_e − θ_f)/s): turns the flexion-end exponential into a division.
     end_ratio: f64,
+    /// Shank + foot inertia J_s and 1/(J_s + J_device), fixed per patient.
+    js: f64,
+    inv_total_inertia: f64,
+    /// 1/s of the end-range moment, 1/deg.
+    inv_end_width: f64,
+    /// cos θ and sin θ, carried along with θ (see [`KneeBody::advance_trig`]).
+    trig: (f64, f64),
+    /// Ticks since `trig` was last computed directly.
+    trig_age: u32,
 }
 
 /// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
@@ -163,8 +172,14 @@ impl KneeBody {
     pub fn new(prm: KneeBodyParams, seed: u64) -> KneeBody {
         let theta = prm.initial_deg.to_radians();
         let end_ratio = ((prm.extension_end_deg - prm.flexion_end_deg) / prm.end_width_deg).exp();
+        let js = prm.mass_kg * (prm.com_m.powi(2) + prm.gyration_m.powi(2));
         KneeBody {
             end_ratio,
+            js,
+            inv_total_inertia: 1.0 / (js + J_DEVICE),
+            inv_end_width: 1.0 / prm.end_width_deg,
+            trig: (theta.cos(), theta.sin()),
+            trig_age: 0,
             prm,
             rng: Rng::fork(seed, 2),
             theta,
@@ -179,7 +194,7 @@ impl KneeBody {
 
     /// Shank + foot inertia about the knee, kg·m².
     pub fn inertia(&self) -> f64 {
-        self.prm.mass_kg * (self.prm.com_m.powi(2) + self.prm.gyration_m.powi(2))
+        self.js
     }
 
     /// Passive joint moment, Nm (Riener & Edrich structure, see module docs).
@@ -187,7 +202,7 @@ impl KneeBody {
     /// exp((θ_e − θ_f)/s)/e: one exponential per call.
     pub fn passive_moment(&self, theta_deg: f64) -> f64 {
         let p = &self.prm;
-        let e = ((p.extension_end_deg - theta_deg) / p.end_width_deg)
+        let e = ((p.extension_end_deg - theta_deg) * self.inv_end_width)
             .clamp(-700.0, 700.0)
             .exp();
         let ext = p.end_moment_nm * e;
@@ -203,6 +218,40 @@ impl KneeBody {
             Activity::Seated => mgc * theta.cos(),
             Activity::Standing | Activity::Walking => -mgc * theta.sin(),
         }
+    }
+
+    /// Gravity moment at the current angle, from the carried cos θ / sin θ.
+    fn gravity_now(&self) -> f64 {
+        let mgc = self.prm.mass_kg * G * self.prm.com_m;
+        match self.activity {
+            Activity::Seated => mgc * self.trig.0,
+            Activity::Standing | Activity::Walking => -mgc * self.trig.1,
+        }
+    }
+
+    /// Rotate (cos θ, sin θ) by the step dθ just taken, with the 7th-order
+    /// series of sin/cos dθ (exact to rounding for |dθ| < 0.02 rad, i.e. up
+    /// to 20 rad/s at 1 kHz), renormalised; computed directly for larger
+    /// steps and every 4096 ticks, so rounding never accumulates.
+    fn advance_trig(&mut self, d: f64) {
+        self.trig_age += 1;
+        if d.abs() >= 0.02 || self.trig_age >= 4096 {
+            self.trig = (self.theta.cos(), self.theta.sin());
+            self.trig_age = 0;
+            return;
+        }
+        const S3: f64 = 1.0 / 6.0;
+        const S5: f64 = 1.0 / 20.0;
+        const S7: f64 = 1.0 / 42.0;
+        const C4: f64 = 1.0 / 12.0;
+        const C6: f64 = 1.0 / 30.0;
+        let d2 = d * d;
+        let sd = d * (1.0 - d2 * S3 * (1.0 - d2 * S5 * (1.0 - d2 * S7)));
+        let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * C4 * (1.0 - d2 * C6));
+        let (c, s) = self.trig;
+        let (c, s) = (c * cd - s * sd, s * cd + c * sd);
+        let k = 1.5 - 0.5 * (c * c + s * s);
+        self.trig = (c * k, s * k);
     }
 
     /// Desired knee angle of the gait pattern at time `t`, deg, and its rate.
@@ -273,16 +322,18 @@ impl Plant for KneeBody {
     }
 
     fn actuate(&mut self, command: &[f64], dt: f64) {
-        let js = self.inertia();
-        let gravity = self.gravity_moment(self.theta);
+        let js = self.js;
+        let gravity = self.gravity_now();
         let leg = self.passive_moment(self.theta.to_degrees()) + gravity + self.voluntary(gravity)
             - self.prm.damping * self.omega;
         let dev = command[0] - FRICTION * smooth_sign(self.omega / 0.02) - VISCOUS * self.omega;
-        let acc = (dev + leg) / (js + J_DEVICE);
+        let acc = (dev + leg) * self.inv_total_inertia;
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.
         self.omega += acc * dt;
-        self.theta += self.omega * dt;
+        let d = self.omega * dt;
+        self.theta += d;
+        self.advance_trig(d);
         self.t += dt;
     }
 
@@ -375,5 +426,21 @@ mod tests {
                 "{th}"
             );
         }
+    }
+
+    #[test]
+    fn carried_trig_matches_direct_cos_and_sin() {
+        let mut b = KneeBody::new(params(), 1);
+        let mut worst: f64 = 0.0;
+        for k in 0..50_000 {
+            // A swinging leg: steps of varying size and sign, some large.
+            let d = 0.015 * (k as f64 * 0.001).sin() + if k % 9973 == 0 { 0.05 } else { 0.0 };
+            b.theta += d;
+            b.advance_trig(d);
+            worst = worst
+                .max((b.trig.0 - b.theta.cos()).abs())
+                .max((b.trig.1 - b.theta.sin()).abs());
+        }
+        assert!(worst < 1e-12, "{worst}");
     }
 }
