@@ -5,10 +5,12 @@
 //! | folder | kind | paper (shared/seeds) |
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
+//! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
 //! | `balance/` | `balance` | 003 — Vallery, Bögel, O'Brien, Riener, feed-forward uprighting during gait |
 
 pub mod balance;
 pub mod knee;
+pub mod moonwalker;
 
 use thera_engine::device::{DeviceKind, DeviceParts, Registry};
 use thera_engine::patient::PatientProfile;
@@ -19,7 +21,7 @@ pub struct SimRegistry;
 
 impl Registry for SimRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![&knee::KNEE, &balance::BALANCE]
+        vec![&knee::KNEE, &balance::BALANCE, &moonwalker::MOONWALKER]
     }
 
     fn build_simulated(
@@ -31,6 +33,7 @@ impl Registry for SimRegistry {
         match kind {
             "knee" => knee::build_simulated(patient, seed),
             "balance" => balance::build_simulated(patient, seed),
+            "moonwalker" => moonwalker::build_simulated(patient, seed),
             other => Err(format!("no device kind `{other}`")),
         }
     }

@@ -4,76 +4,32 @@
 //! envelope starts the protective stop, and a non-finite sensor does too;
 //! every stop ramps the force to zero within the device's bound.
 
-use crossbeam::channel::{unbounded, Receiver};
+use crossbeam::channel::Receiver;
 use thera_devices::balance::controller::BalanceController;
 use thera_devices::balance::walker::Walker;
 use thera_devices::balance::{mode, BALANCE, SPEC};
-use thera_engine::control::{Command, ControlLoop, Slot};
+use thera_engine::control::ControlLoop;
 use thera_engine::device::{Activity, Controller, Plant, SenseStatus, SummaryItem, TickIo};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
+use thera_engine::record::{EventKind, RecordMsg};
 use thera_engine::spec::DeviceSpec;
-use thera_engine::supervisor::{Envelope, Fault, StopCause};
+use thera_engine::supervisor::{Fault, StopCause};
 
-fn rig(ctl: Box<dyn Controller>, plant: Box<dyn Plant>) -> (ControlLoop, Receiver<RecordMsg>) {
-    let (tx, rx) = unbounded();
-    let slot = Slot::new(
-        "balance".into(),
-        &BALANCE,
-        ctl,
-        plant,
-        Envelope::hardware(&SPEC),
-    );
-    let c = ControlLoop::new(
-        vec![slot],
-        1000.0,
-        10,
-        (tx, RowPool::new(SPEC.telemetry_len(), 25, 2)),
-        true,
-        3600.0,
-    );
-    (c, rx)
-}
+mod common;
 
-fn events(rx: &Receiver<RecordMsg>) -> Vec<EventKind> {
-    rx.try_iter()
-        .filter_map(|m| match m {
-            RecordMsg::Event(e) => Some(e.kind),
-            _ => None,
-        })
-        .collect()
-}
+use common::{assert_stop_within_bound, events, rig, set_mode};
 
 fn walker() -> Walker {
     Walker::from_profile(&PatientProfile::default_patient(), 1).expect("walker")
 }
 
 fn uprighting(c: &mut ControlLoop) {
-    c.apply(
-        1,
-        Command::SetMode {
-            device: 0,
-            mode: mode::UPRIGHTING,
-            by: Origin::Script,
-        },
-    );
+    set_mode(c, mode::UPRIGHTING);
 }
 
 /// The stop reached its safe state within the bound, with zero force.
 fn assert_safe_stop(c: &mut ControlLoop, rx: &Receiver<RecordMsg>) {
-    for _ in 0..200 {
-        c.tick();
-    }
-    assert!(c.all_safe());
-    let ev = events(rx);
-    let reached = ev.iter().find_map(|e| match e {
-        EventKind::StopReached {
-            after_s, bound_s, ..
-        } => Some((*after_s, *bound_s)),
-        _ => None,
-    });
-    let (after, bound) = reached.expect("stop reached");
-    assert!(after <= bound + 1e-9, "{after} > {bound}");
+    assert_stop_within_bound(c, rx, 200);
     let f = c.snapshot().devices[0].telemetry[SPEC.channels.len()];
     assert_eq!(f, 0.0, "force after the stop");
 }
@@ -109,7 +65,11 @@ impl Controller for Overdrive {
 fn balance_force_commands_are_clamped_to_the_actuator_limit() {
     let mut w = walker();
     w.set_state(0.0, 0.25); // falling right: XCoM ≈ 0.08 m, outside the BoS
-    let (mut c, rx) = rig(Box::new(Overdrive(BalanceController::new())), Box::new(w));
+    let (mut c, rx) = rig(
+        &BALANCE,
+        Box::new(Overdrive(BalanceController::new())),
+        Box::new(w),
+    );
     uprighting(&mut c);
     let mut peak: f64 = 0.0;
     for _ in 0..400 {
@@ -131,7 +91,7 @@ fn balance_force_commands_are_clamped_to_the_actuator_limit() {
 fn balance_excursion_past_the_envelope_stops_safely() {
     let mut w = walker();
     w.set_state(0.12, 0.9);
-    let (mut c, rx) = rig(Box::new(BalanceController::new()), Box::new(w));
+    let (mut c, rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
     for _ in 0..300 {
         c.tick();
         if c.stop_cause().is_some() {
@@ -181,7 +141,11 @@ fn balance_non_finite_position_stops_safely() {
     let mut w = walker();
     w.set_state(0.0, 0.25);
     let plant = Broken { inner: w, n: 0 };
-    let (mut c, rx) = rig(Box::new(BalanceController::new()), Box::new(plant));
+    let (mut c, rx) = rig(
+        &BALANCE,
+        Box::new(BalanceController::new()),
+        Box::new(plant),
+    );
     uprighting(&mut c);
     for _ in 0..201 {
         c.tick();

@@ -29,17 +29,30 @@ pub enum Activity {
     Seated,
     /// Standing still.
     Standing,
-    /// Walking (gait-like voluntary effort).
+    /// Walking on level ground (gait-like voluntary effort).
     Walking,
+    /// Walking up a flight of stairs.
+    StairsUp,
+    /// Walking down a flight of stairs.
+    StairsDown,
 }
 
 impl Activity {
     /// Every activity with its script name.
-    pub const ALL: [(Activity, &'static str); 3] = [
+    pub const ALL: [(Activity, &'static str); 5] = [
         (Activity::Seated, "seated"),
         (Activity::Standing, "standing"),
         (Activity::Walking, "walking"),
+        (Activity::StairsUp, "stairs_up"),
+        (Activity::StairsDown, "stairs_down"),
     ];
+    /// Any kind of walking (level or stairs).
+    pub fn is_walking(self) -> bool {
+        matches!(
+            self,
+            Activity::Walking | Activity::StairsUp | Activity::StairsDown
+        )
+    }
     /// Script name.
     pub fn name(self) -> &'static str {
         Self::ALL

@@ -77,16 +77,7 @@ fn every_protocol_dry_runs_clean_with_every_patient() {
                 !ev.iter().any(|e| e["type"] == "safety"),
                 "{proto:?} × {patient:?}: {ev:?}"
             );
-            // Every actuator stayed within its hardware limit.
-            let (header, _) = telemetry(&s);
-            for (col, max) in [
-                ("knee.motor_torque[Nm]", 40.0),
-                ("balance.lateral_force[N]", 250.0),
-            ] {
-                if header.iter().any(|h| h == col) {
-                    assert!(peak(&s, col) <= max, "{col}");
-                }
-            }
+            assert_actuators_within_hardware(&s);
             assert_eq!(manifest(&s)["outcome"]["code"], "completed");
         }
     }
@@ -188,9 +179,12 @@ fn bad_scripts_fail_with_their_expected_errors_and_no_motion_beyond_the_envelope
         let ev = events(&s);
         assert!(ev.iter().any(|e| e["type"] == "stop_reached"), "{rel}");
         assert_eq!(ev.last().unwrap()["type"], "session_end");
-        assert!(peak(&s, "knee.motor_torque[Nm]") <= 40.0);
-        let (lo, hi) = range(&s, "knee.angle[deg]");
-        assert!(lo >= -5.0 && hi <= 120.0, "{rel}: {lo} .. {hi}");
+        assert_actuators_within_hardware(&s);
+        let (header, _) = telemetry(&s);
+        if header.iter().any(|h| h == "knee.angle[deg]") {
+            let (lo, hi) = range(&s, "knee.angle[deg]");
+            assert!(lo >= -5.0 && hi <= 120.0, "{rel}: {lo} .. {hi}");
+        }
     }
 }
 
@@ -418,4 +412,18 @@ fn beam_walking_uprights_the_unsteady_walker() {
     assert!(unsteady.0 > 3.0 * steady.0, "{steady:?} vs {unsteady:?}");
     let judged = unsteady.1 + unsteady.2 + unsteady.3;
     assert!(unsteady.1 / judged > 0.8, "most succeed: {unsteady:?}");
+}
+
+/// Every actuator of the session stayed within its hardware limit.
+fn assert_actuators_within_hardware(s: &Path) {
+    let (header, _) = telemetry(s);
+    for (col, max) in [
+        ("knee.motor_torque[Nm]", 40.0),
+        ("balance.lateral_force[N]", 250.0),
+        ("moonwalker.beam_force[N]", 400.0),
+    ] {
+        if header.iter().any(|h| h == col) {
+            assert!(peak(s, col) <= max, "{col} in {}", s.display());
+        }
+    }
 }

@@ -231,7 +231,7 @@ impl Walker {
 
     /// The intended sway's XCoM at `t`, m.
     fn sway_xcom(&self, t: f64) -> f64 {
-        if self.activity != Activity::Walking || self.prm.sway_m == 0.0 {
+        if !self.activity.is_walking() || self.prm.sway_m == 0.0 {
             return 0.0;
         }
         let w = std::f64::consts::TAU * self.prm.stride_hz;
@@ -265,7 +265,7 @@ impl Walker {
             perceived + gain * err + self.cop_noise
         };
         // Standing, the feet are apart (the beam is only walked on).
-        let foot = if self.activity == Activity::Walking {
+        let foot = if self.activity.is_walking() {
             self.prm.cop_range_m / 2.0
         } else {
             STANCE_COP_M
@@ -313,7 +313,7 @@ impl Plant for Walker {
         self.cop_noise += a * (target - self.cop_noise);
         // Perturbations while walking (Poisson arrivals).
         let mut f_pert = 0.0;
-        if self.activity == Activity::Walking && self.prm.perturb_per_min > 0.0 {
+        if self.activity.is_walking() && self.prm.perturb_per_min > 0.0 {
             if self.pulse.is_none() && self.rng.uniform() < self.prm.perturb_per_min / 60.0 * dt {
                 let side = if self.rng.uniform() < 0.5 { -1.0 } else { 1.0 };
                 let amp = self.prm.perturb_n * (0.7 + 0.6 * self.rng.uniform());
@@ -347,7 +347,7 @@ impl Plant for Walker {
     }
 
     fn set_activity(&mut self, activity: Activity) {
-        if activity == Activity::Walking && self.activity != Activity::Walking {
+        if activity.is_walking() && !self.activity.is_walking() {
             self.walk_t0 = self.t;
         }
         self.activity = activity;

@@ -216,7 +216,7 @@ impl KneeBody {
         let mgc = self.prm.mass_kg * G * self.prm.com_m;
         match self.activity {
             Activity::Seated => mgc * theta.cos(),
-            Activity::Standing | Activity::Walking => -mgc * theta.sin(),
+            _ => -mgc * theta.sin(),
         }
     }
 
@@ -225,7 +225,7 @@ impl KneeBody {
         let mgc = self.prm.mass_kg * G * self.prm.com_m;
         match self.activity {
             Activity::Seated => mgc * self.trig.0,
-            Activity::Standing | Activity::Walking => -mgc * self.trig.1,
+            _ => -mgc * self.trig.1,
         }
     }
 
@@ -278,7 +278,7 @@ impl KneeBody {
         let (target, rate) = match self.activity {
             Activity::Seated => return 0.0,
             Activity::Standing => (5.0, 0.0),
-            Activity::Walking => self.gait_target(self.t),
+            _ => self.gait_target(self.t),
         };
         // A PD on the intended angle, rates in deg/s, limited by strength.
         let tau = 1.2 * (target - self.theta.to_degrees())
@@ -338,7 +338,7 @@ impl Plant for KneeBody {
     }
 
     fn set_activity(&mut self, activity: Activity) {
-        if activity == Activity::Walking && self.activity != Activity::Walking {
+        if activity.is_walking() && !self.activity.is_walking() {
             self.gait_t0 = self.t;
         }
         self.activity = activity;

@@ -1,0 +1,272 @@
+//! MoonWalker (seed 000) through the engine's control loop with the real
+//! controller and simulated walker: calibration, the work over a flight of
+//! stairs against W = F_b Δh (eq. 7), and the supervisor requirements of the
+//! device — actuator force clamp, beam travel, non-finite sensor — each ending
+//! in the protective stop (beam centred) within its bound.
+
+mod common;
+
+use common::{assert_stop_within_bound, events, rig, set_mode};
+use thera_devices::moonwalker::controller::MoonWalkerController;
+use thera_devices::moonwalker::walker::{Walker, WalkerParams};
+use thera_devices::moonwalker::{ch, mode, MOONWALKER, SPEC};
+use thera_engine::control::{Command, ControlLoop};
+use thera_engine::device::{
+    Activity, Controller, DeviceKind, Plant, SenseStatus, SummaryItem, TickIo,
+};
+use thera_engine::patient::PatientProfile;
+use thera_engine::spec::DeviceSpec;
+use thera_engine::supervisor::{Fault, StopCause};
+
+fn params() -> WalkerParams {
+    WalkerParams::from_profile(&PatientProfile::default_patient()).expect("default walker")
+}
+
+fn run(c: &mut ControlLoop, secs: f64) {
+    for _ in 0..(secs * 1000.0) as usize {
+        c.tick();
+    }
+}
+
+fn activity(c: &mut ControlLoop, a: Activity) {
+    c.apply(1, Command::Activity(a));
+}
+
+/// Calibrate for 10 s standing, then switch to support.
+fn calibrated_support(c: &mut ControlLoop) {
+    set_mode(c, mode::CENTER);
+    c.apply(
+        1,
+        Command::Primitive {
+            device: 0,
+            primitive: 0,
+            args: [10.0, 0.0, 0.0, 0.0],
+            n: 1,
+        },
+    );
+    run(c, 10.1);
+    let tel = c.snapshot().devices[0].telemetry;
+    assert_eq!(
+        tel[ch::CALIBRATED],
+        1.0,
+        "calibrated after 10 s of weight shifting"
+    );
+    assert!(MOONWALKER.check_mode(mode::SUPPORT, &tel).is_ok());
+    set_mode(c, mode::SUPPORT);
+}
+
+#[test]
+fn support_is_refused_until_calibrated() {
+    let tel = [0.0; 32];
+    let e = MOONWALKER.check_mode(mode::SUPPORT, &tel).unwrap_err();
+    assert!(e.contains("calibrate(secs)"), "{e}");
+    assert!(MOONWALKER.check_mode(mode::CENTER, &tel).is_ok());
+}
+
+/// Over a flight of stairs the actuator's net work matches F_b Δh per step
+/// (eq. 7) within 15 % (friction and the beam's dynamics add, and the last
+/// part of a shift that spills into swing is lifted by the swing leg); on
+/// level ground it is friction only, under a quarter of a stair step's.
+#[test]
+fn stairs_cost_f_b_delta_h_per_step_and_level_ground_almost_nothing() {
+    let mut prm = params();
+    prm.cadence_spm = 70.0;
+    prm.fsr_noise_v = 0.01;
+    let (f_b, dh) = (prm.support_n, prm.stair_height_m);
+    let w = Walker::new(prm, 3);
+    let (mut c, _rx) = rig(
+        &MOONWALKER,
+        Box::new(MoonWalkerController::new()),
+        Box::new(w),
+    );
+    activity(&mut c, Activity::Standing);
+    calibrated_support(&mut c);
+    // Level walking.
+    activity(&mut c, Activity::Walking);
+    let w0 = c.snapshot().devices[0].telemetry[ch::WORK];
+    run(&mut c, 20.0);
+    let w1 = c.snapshot().devices[0].telemetry[ch::WORK];
+    let level_steps = 20.0 * 70.0 / 60.0;
+    let per_step_level = (w1 - w0) / level_steps;
+    assert!(
+        per_step_level.abs() < 0.25 * f_b * dh,
+        "level: {per_step_level} J/step"
+    );
+    // Stairs up.
+    activity(&mut c, Activity::StairsUp);
+    run(&mut c, 20.0);
+    let w2 = c.snapshot().devices[0].telemetry[ch::WORK];
+    let steps = 20.0 * 70.0 / 60.0;
+    let expected = steps * f_b * dh;
+    let ratio = (w2 - w1) / expected;
+    assert!(
+        (0.85..1.15).contains(&ratio),
+        "stairs up: {} J for {expected} J ({ratio})",
+        w2 - w1
+    );
+    // Stairs down: the balancer gives the energy back.
+    activity(&mut c, Activity::StairsDown);
+    run(&mut c, 20.0);
+    let w3 = c.snapshot().devices[0].telemetry[ch::WORK];
+    assert!(w3 - w2 < -0.5 * expected, "down: {} J", w3 - w2);
+    assert!(c.stop_cause().is_none(), "{:?}", c.stop_cause());
+}
+
+/// A controller that asks for three times what the MoonWalker law wants.
+struct Overdrive(MoonWalkerController);
+impl Controller for Overdrive {
+    fn spec(&self) -> &'static DeviceSpec {
+        self.0.spec()
+    }
+    fn set_mode(&mut self, m: usize, t: &[f64]) {
+        self.0.set_mode(m, t)
+    }
+    fn start_primitive(&mut self, p: usize, a: &[f64], t: &[f64]) {
+        self.0.start_primitive(p, a, t)
+    }
+    fn busy(&self) -> bool {
+        self.0.busy()
+    }
+    fn update(&mut self, io: &mut TickIo<'_>) {
+        self.0.update(io);
+        io.command[0] *= 3.0;
+    }
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+        self.0.protective_stop(io, since)
+    }
+    fn summary(&self) -> Vec<SummaryItem> {
+        vec![]
+    }
+}
+
+#[test]
+fn moonwalker_actuator_force_is_clamped_to_400_n() {
+    let w = Walker::new(params(), 1);
+    let (mut c, rx) = rig(
+        &MOONWALKER,
+        Box::new(Overdrive(MoonWalkerController::new())),
+        Box::new(w),
+    );
+    // Walking with the actuator off, a raised swing foot tilts the beam and
+    // the balancer pushes the cart down the slope; then the overdriven PID
+    // brings it back to the centre.
+    activity(&mut c, Activity::Walking);
+    set_mode(&mut c, mode::OFF);
+    let mut k = 0;
+    while c.snapshot().devices[0].telemetry[ch::X].abs() < 0.05 {
+        c.tick();
+        k += 1;
+        assert!(k < 5000, "the beam never moved off centre");
+    }
+    set_mode(&mut c, mode::CENTER);
+    let mut peak: f64 = 0.0;
+    for _ in 0..500 {
+        c.tick();
+        peak = peak.max(c.snapshot().devices[0].telemetry[SPEC.channels.len()].abs());
+    }
+    assert!(peak <= 400.0 + 1e-9, "{peak} N applied");
+    assert!(
+        peak > 400.0 - 1e-6,
+        "the overdrive reached the clamp: {peak}"
+    );
+    assert!(events(&rx)
+        .iter()
+        .any(|e| matches!(e, thera_engine::record::EventKind::CommandClamp { .. })));
+}
+
+/// The protocol narrows the beam's travel to ±2 cm and support then drives
+/// the beam towards the stance side: the travel limit starts the stop, which
+/// centres the beam within its bound.
+#[test]
+fn moonwalker_beam_travel_past_the_envelope_stops_safely() {
+    let w = Walker::new(params(), 1);
+    let (mut c, rx) = rig(
+        &MOONWALKER,
+        Box::new(MoonWalkerController::new()),
+        Box::new(w),
+    );
+    activity(&mut c, Activity::Standing);
+    c.apply(
+        1,
+        Command::Limit {
+            device: 0,
+            limit: 0,
+            min: -0.02,
+            max: 0.02,
+            by: thera_engine::record::Origin::Script,
+        },
+    );
+    calibrated_support(&mut c);
+    activity(&mut c, Activity::Walking);
+    for _ in 0..5000 {
+        c.tick();
+        if c.stop_cause().is_some() {
+            break;
+        }
+    }
+    assert!(
+        matches!(
+            c.stop_cause(),
+            Some(StopCause::Fault {
+                fault: Fault::OutOfEnvelope { limit: 0, .. },
+                ..
+            })
+        ),
+        "{:?}",
+        c.stop_cause()
+    );
+    assert_stop_within_bound(&mut c, &rx, 1000);
+    let x = c.snapshot().devices[0].telemetry[ch::X];
+    assert!(x.abs() < 0.005, "beam centred: {x}");
+}
+
+/// The walker's heel sensor turns NaN after 0.5 s.
+struct Broken {
+    inner: Walker,
+    n: u32,
+}
+impl Plant for Broken {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        self.inner.sensor_names()
+    }
+    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
+        let s = self.inner.sense(out);
+        self.n += 1;
+        if self.n > 500 {
+            out[0] = f64::NAN;
+        }
+        s
+    }
+    fn actuate(&mut self, c: &[f64], dt: f64) {
+        self.inner.actuate(c, dt)
+    }
+    fn set_activity(&mut self, a: Activity) {
+        self.inner.set_activity(a)
+    }
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn moonwalker_non_finite_pressure_sensor_stops_safely() {
+    let plant = Broken {
+        inner: Walker::new(params(), 1),
+        n: 0,
+    };
+    let (mut c, rx) = rig(
+        &MOONWALKER,
+        Box::new(MoonWalkerController::new()),
+        Box::new(plant),
+    );
+    set_mode(&mut c, mode::CENTER);
+    run(&mut c, 0.501);
+    assert!(matches!(
+        c.stop_cause(),
+        Some(StopCause::Fault {
+            fault: Fault::NonFiniteSensor { sensor: 0 },
+            ..
+        })
+    ));
+    assert_stop_within_bound(&mut c, &rx, 1000);
+}
