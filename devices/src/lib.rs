@@ -8,6 +8,7 @@
 //! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
 //! | `balance/` | `balance` | 003 — Vallery, Bögel, O'Brien, Riener, feed-forward uprighting during gait |
 
+pub mod ankle;
 pub mod balance;
 pub mod knee;
 pub mod moonwalker;
