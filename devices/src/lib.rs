@@ -6,6 +6,7 @@
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
 //! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
+//! | `ankle/` | `ankle` | 004 — Syrseloudis & Emiris, tripod with a yaw axis for the ankle |
 //! | `balance/` | `balance` | 003 — Vallery, Bögel, O'Brien, Riener, feed-forward uprighting during gait |
 
 pub mod ankle;
@@ -22,7 +23,12 @@ pub struct SimRegistry;
 
 impl Registry for SimRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![&knee::KNEE, &balance::BALANCE, &moonwalker::MOONWALKER]
+        vec![
+            &knee::KNEE,
+            &balance::BALANCE,
+            &moonwalker::MOONWALKER,
+            &ankle::ANKLE,
+        ]
     }
 
     fn build_simulated(
@@ -35,6 +41,7 @@ impl Registry for SimRegistry {
             "knee" => knee::build_simulated(patient, seed),
             "balance" => balance::build_simulated(patient, seed),
             "moonwalker" => moonwalker::build_simulated(patient, seed),
+            "ankle" => ankle::build_simulated(patient, seed),
             other => Err(format!("no device kind `{other}`")),
         }
     }

@@ -17,7 +17,7 @@ pub const MAX_SENSORS: usize = 16;
 /// Most arguments of a motion primitive.
 pub const MAX_ARGS: usize = 4;
 /// Most envelope limits one device may declare.
-pub const MAX_LIMITS: usize = 8;
+pub const MAX_LIMITS: usize = 12;
 /// Most notices a controller may raise in one tick.
 pub const MAX_NOTICES: usize = 4;
 

@@ -421,6 +421,9 @@ fn assert_actuators_within_hardware(s: &Path) {
         ("knee.motor_torque[Nm]", 40.0),
         ("balance.lateral_force[N]", 250.0),
         ("moonwalker.beam_force[N]", 400.0),
+        ("ankle.leg1_cmd[m]", 0.42),
+        ("ankle.leg2_cmd[m]", 0.42),
+        ("ankle.leg3_cmd[m]", 0.42),
     ] {
         if header.iter().any(|h| h == col) {
             assert!(peak(s, col) <= max, "{col} in {}", s.display());

@@ -273,8 +273,19 @@ impl Foot {
             if det.abs() < 1e-18 {
                 break;
             }
-            dp += (b[0] * a[1][1] - b[1] * a[0][1]) / det;
-            ie += (a[0][0] * b[1] - a[1][0] * b[0]) / det;
+            // Damped: at most 0.2 rad per iteration.
+            let sdp = ((b[0] * a[1][1] - b[1] * a[0][1]) / det).clamp(-0.2, 0.2);
+            let sie = ((a[0][0] * b[1] - a[1][0] * b[0]) / det).clamp(-0.2, 0.2);
+            if !(sdp.is_finite() && sie.is_finite()) {
+                break;
+            }
+            dp += sdp;
+            ie += sie;
+            // A least-squares fit may keep a residual (an orientation the foot
+            // cannot take exactly): stop once the step is negligible.
+            if sdp.abs().max(sie.abs()) < 1e-10 {
+                break;
+            }
         }
         (dp, ie)
     }
@@ -442,6 +453,9 @@ impl Tripod {
             u -= step.x;
             v -= step.y;
             z -= step.z;
+            if step.norm() < 1e-12 {
+                break;
+            }
         }
         let (a, p) = to_pose(u, v);
         (f(u, v, z).norm() < 1e-9).then_some((a, p, z))

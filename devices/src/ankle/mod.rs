@@ -1,4 +1,234 @@
 //! The `ankle` device kind: the tripod with an extra yaw axis of seed 004
-//! (Syrseloudis & Emiris), for ankle range-of-motion exercises.
+//! (Syrseloudis & Emiris), moving the foot about the upper ankle and subtalar
+//! joints for range-of-motion exercises and assessment.
+//!
+//! Sign conventions (the paper's, clinical): dorsiflexion +, plantarflexion
+//! −, eversion +, inversion −; torques are those the platform applies to the
+//! foot, positive in the dorsiflexion and eversion directions.
+//!
+//! Pause (the monitor's `p`): the reference stands still (the legs hold).
+//!
+//! | file | what it holds |
+//! |------|---------------|
+//! | `mod.rs` | the device description: modes, parameters, channels, limits, `move_to`, stop |
+//! | `kinematics.rs` | eq. (1) 2R foot model (D-H), workspace, eqs. (2)–(5) tripod + yaw, pose mapping |
+//! | `controller.rs` | references, leg-length control, compliance, estimation, protective stop |
+//! | `body.rs` | the simulated foot and the leg actuators |
 
+pub mod body;
+pub mod controller;
 pub mod kinematics;
+
+use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
+use thera_engine::patient::{PatientError, PatientProfile};
+use thera_engine::spec::*;
+use thera_engine::supervisor::Envelope;
+
+use kinematics::FootAxes;
+
+/// Telemetry channel indexes.
+pub mod ch {
+    /// Dorsi/plantarflexion θ_dp, deg.
+    pub const DORSI: usize = 0;
+    /// Inversion/eversion θ_ie, deg.
+    pub const EVERSION: usize = 1;
+    /// Platform yaw, deg.
+    pub const YAW: usize = 2;
+    /// Leg lengths, m (three channels).
+    pub const LEG: usize = 3;
+    /// Torque about the UAJ, Nm.
+    pub const TORQUE_DP: usize = 6;
+    /// Torque about the STJ, Nm.
+    pub const TORQUE_IE: usize = 7;
+    /// Reference θ_dp, deg.
+    pub const REF_DORSI: usize = 8;
+    /// Reference θ_ie, deg.
+    pub const REF_EVERSION: usize = 9;
+    /// Angular velocity about the UAJ, deg/s.
+    pub const VEL_DP: usize = 10;
+    /// Angular velocity about the STJ, deg/s.
+    pub const VEL_IE: usize = 11;
+    /// Fastest leg speed this tick, m/s.
+    pub const LEG_SPEED: usize = 12;
+    /// |det J| of the tripod relative to neutral.
+    pub const SING: usize = 13;
+}
+
+/// Parameter indexes.
+pub mod p {
+    /// Speed limit of references, deg/s.
+    pub const MAX_SPEED: usize = 0;
+    /// Compliant mode: admittance, deg/s per Nm.
+    pub const ADMITTANCE: usize = 1;
+}
+
+/// Mode indexes.
+pub mod mode {
+    /// Track the ankle-angle reference by leg-length control.
+    pub const POSITION: usize = 0;
+    /// Follow the foot with low impedance.
+    pub const COMPLIANT: usize = 1;
+}
+
+/// Leg stroke of the simulated tripod, m (our design; the paper sizes none).
+pub const STROKE: (f64, f64) = (0.22, 0.42);
+/// Margin kept inside the angle envelope by `move_to` targets, deg.
+pub const TARGET_MARGIN: f64 = 1.0;
+
+/// The ankle platform's static description.
+pub static SPEC: DeviceSpec = DeviceSpec {
+    kind: "ankle",
+    doc: "ankle rehabilitation platform: tripod (pitch, roll, z) with a yaw axis (seed 004, Syrseloudis & Emiris)",
+    control_rate_hz: 1000.0,
+    modes: &[
+        ModeSpec { name: "position", doc: "track the (dorsi, eversion) reference by leg-length control; move_to ramps it" },
+        ModeSpec { name: "compliant", doc: "low-impedance following of the foot: the reference moves with the torque the foot applies (active range assessment)" },
+    ],
+    params: &[
+        ParamSpec { name: "max_speed", unit: "deg/s", min: 1.0, max: 120.0, default: 20.0, live: true, doc: "speed limit of the references (Table VI: the foot can reach about 10 rad/s)" },
+        ParamSpec { name: "admittance", unit: "deg/s/Nm", min: 0.5, max: 20.0, default: 4.0, live: true, doc: "compliant mode: reference speed per Nm the foot applies" },
+    ],
+    channels: &[
+        ChannelSpec { name: "dorsi", unit: "deg", decimals: 2, doc: "dorsiflexion + / plantarflexion -, from the leg lengths through the tripod and foot models" },
+        ChannelSpec { name: "eversion", unit: "deg", decimals: 2, doc: "eversion + / inversion -" },
+        ChannelSpec { name: "yaw", unit: "deg", decimals: 2, doc: "yaw axis of the moving platform" },
+        ChannelSpec { name: "leg1", unit: "m", decimals: 4, doc: "tripod leg 1 length" },
+        ChannelSpec { name: "leg2", unit: "m", decimals: 4, doc: "tripod leg 2 length" },
+        ChannelSpec { name: "leg3", unit: "m", decimals: 4, doc: "tripod leg 3 length" },
+        ChannelSpec { name: "torque_dp", unit: "Nm", decimals: 2, doc: "torque on the foot about the upper ankle joint; dorsiflexion +" },
+        ChannelSpec { name: "torque_ie", unit: "Nm", decimals: 2, doc: "torque on the foot about the subtalar joint; eversion +" },
+        ChannelSpec { name: "ref_dorsi", unit: "deg", decimals: 2, doc: "dorsi reference" },
+        ChannelSpec { name: "ref_eversion", unit: "deg", decimals: 2, doc: "eversion reference" },
+        ChannelSpec { name: "vel_dp", unit: "deg/s", decimals: 1, doc: "angular velocity about the UAJ" },
+        ChannelSpec { name: "vel_ie", unit: "deg/s", decimals: 1, doc: "angular velocity about the STJ" },
+        ChannelSpec { name: "leg_speed", unit: "m/s", decimals: 4, doc: "fastest leg this tick" },
+        ChannelSpec { name: "singularity", unit: "1", decimals: 3, doc: "|det J| of the tripod relative to the neutral posture (0 = singular)" },
+    ],
+    limits: &[
+        LimitSpec { channel: "dorsi", kind: LimitKind::Position, hw_min: -40.0, hw_max: 30.0, doc: "common ROM -40..30 deg (Nigg et al., the paper's [19])" },
+        LimitSpec { channel: "eversion", kind: LimitKind::Position, hw_min: -20.0, hw_max: 20.0, doc: "common ROM -20..20 deg" },
+        LimitSpec { channel: "vel_dp", kind: LimitKind::Speed, hw_min: -480.0, hw_max: 480.0, doc: "Table VI: up to 8.4 rad/s about the pitch axis" },
+        LimitSpec { channel: "vel_ie", kind: LimitKind::Speed, hw_min: -530.0, hw_max: 530.0, doc: "Table VI: up to 9.3 rad/s about the roll axis" },
+        LimitSpec { channel: "torque_dp", kind: LimitKind::Load, hw_min: -200.0, hw_max: 100.0, doc: "plantarflexors below 200 Nm, dorsiflexors below 100 Nm (section II)" },
+        LimitSpec { channel: "torque_ie", kind: LimitKind::Load, hw_min: -100.0, hw_max: 100.0, doc: "invertors and evertors below 100 Nm" },
+        LimitSpec { channel: "leg1", kind: LimitKind::Position, hw_min: STROKE.0, hw_max: STROKE.1, doc: "leg stroke" },
+        LimitSpec { channel: "leg2", kind: LimitKind::Position, hw_min: STROKE.0, hw_max: STROKE.1, doc: "leg stroke" },
+        LimitSpec { channel: "leg3", kind: LimitKind::Position, hw_min: STROKE.0, hw_max: STROKE.1, doc: "leg stroke" },
+    ],
+    actuators: &[
+        ActuatorSpec { name: "leg1_cmd", unit: "m", max: STROKE.1, doc: "leg 1 length set-point (the stroke limit is supervised on the measured length)" },
+        ActuatorSpec { name: "leg2_cmd", unit: "m", max: STROKE.1, doc: "leg 2 length set-point" },
+        ActuatorSpec { name: "leg3_cmd", unit: "m", max: STROKE.1, doc: "leg 3 length set-point" },
+        ActuatorSpec { name: "yaw_cmd", unit: "deg", max: 45.0, doc: "yaw axis set-point" },
+    ],
+    primitives: &[PrimitiveSpec {
+        name: "move_to",
+        args: &["dorsi_deg", "eversion_deg", "duration_s"],
+        modes: &["position"],
+        doc: "ramp the reference to (dorsi, eversion) over duration (slower if max_speed requires), inside the ROM envelope; blocks until done",
+    }],
+    stop: StopSpec {
+        doc: "reference decelerated to rest within 0.2 s, then held by the legs (position mode)",
+        bound_s: 0.3,
+    },
+    monitor: &["dorsi", "eversion", "torque_dp", "torque_ie"],
+};
+
+/// Read the foot's axes from `[ankle.axes]` (degrees and metres).
+pub fn axes_from_profile(p: &PatientProfile) -> Result<FootAxes, PatientError> {
+    let d = FootAxes::default();
+    let n = |k: &str, v: f64, r: (f64, f64)| p.number("ankle", "axes", k, v, r);
+    Ok(FootAxes {
+        uaj_incline: n("uaj_incline_deg", d.uaj_incline.to_degrees(), (0.0, 25.0))?.to_radians(),
+        uaj_rotation: n(
+            "uaj_rotation_deg",
+            d.uaj_rotation.to_degrees(),
+            (-10.0, 25.0),
+        )?
+        .to_radians(),
+        stj_incline: n("stj_incline_deg", d.stj_incline.to_degrees(), (20.0, 68.0))?.to_radians(),
+        stj_deviation: n(
+            "stj_deviation_deg",
+            d.stj_deviation.to_degrees(),
+            (4.0, 47.0),
+        )?
+        .to_radians(),
+        stj_point: [
+            n("stj_x_m", d.stj_point[0], (-0.05, 0.05))?,
+            0.0,
+            n("stj_z_m", d.stj_point[2], (-0.06, 0.0))?,
+        ],
+        ankle_height: n("ankle_height_m", d.ankle_height, (0.04, 0.12))?,
+    })
+}
+
+/// The ankle's script-side checks.
+#[derive(Debug)]
+pub struct AnkleKind;
+
+/// The registered ankle kind.
+pub static ANKLE: AnkleKind = AnkleKind;
+
+impl DeviceKind for AnkleKind {
+    fn spec(&self) -> &'static DeviceSpec {
+        &SPEC
+    }
+
+    fn plan_primitive(
+        &self,
+        _primitive: usize,
+        args: &mut [f64],
+        params: &[f64],
+        telemetry: &[f64],
+        envelope: &Envelope,
+    ) -> Result<Vec<PlanNote>, String> {
+        let mut notes = Vec::new();
+        if args[2] < 0.0 {
+            return Err(format!("duration_s must be >= 0, got {}", args[2]));
+        }
+        for (k, name) in [(0, "dorsi"), (1, "eversion")] {
+            let (lo, hi) = envelope.limit(k);
+            let (a, b) = (lo + TARGET_MARGIN, hi - TARGET_MARGIN);
+            let t = args[k].clamp(a.min(b), b.max(a));
+            if t != args[k] {
+                notes.push(PlanNote {
+                    what: format!(
+                        "move_to {name} {:.2} deg clamped to {t:.2} deg ({name} envelope {lo} .. {hi} deg, {TARGET_MARGIN} deg margin)",
+                        args[k]
+                    ),
+                });
+                args[k] = t;
+            }
+        }
+        let dist = (args[0] - telemetry[ch::REF_DORSI])
+            .abs()
+            .max((args[1] - telemetry[ch::REF_EVERSION]).abs());
+        let vmax = params[p::MAX_SPEED];
+        if dist > 0.0 && dist / args[2].max(1e-9) > vmax {
+            let d = dist / vmax;
+            notes.push(PlanNote {
+                what: format!(
+                    "move_to slowed to max_speed {vmax} deg/s: {d:.2} s instead of {:.2} s",
+                    args[2]
+                ),
+            });
+            args[2] = d;
+        }
+        Ok(notes)
+    }
+
+    fn primitive_duration(&self, _primitive: usize, args: &[f64]) -> f64 {
+        args[2]
+    }
+}
+
+/// An ankle platform on a simulated foot for `patient`.
+pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, String> {
+    let axes = axes_from_profile(patient).map_err(|e| e.to_string())?;
+    let foot = body::AnkleBody::from_profile(patient, axes, seed).map_err(|e| e.to_string())?;
+    Ok(DeviceParts {
+        kind: &ANKLE,
+        controller: Box::new(controller::AnkleController::new(axes)),
+        plant: Box::new(foot),
+    })
+}

@@ -1,0 +1,272 @@
+//! The simulated foot on the ankle platform, and the platform's actuators.
+//!
+//! - Legs and yaw axis: position servos following their set-points with a
+//!   15 ms lag, legs limited to 0.25 m/s, the yaw axis to 200 deg/s.
+//! - The platform's orientation follows from the leg lengths (tripod forward
+//!   kinematics) and the yaw axis; its ankle angles from the foot model
+//!   (`kinematics.rs`), the same models the controller uses.
+//! - The foot: two axes (UAJ, STJ) with inertia (about 0.01 and 0.005 kg·m²:
+//!   foot and shoe) and damping, strapped to the platform through a
+//!   compliant interface (5 Nm/deg, 0.02 Nm·s/deg). Passive moments: the
+//!   double-exponential form of Riener & Edrich (1999) for the UAJ, with the
+//!   patient's end range; stiff end stops beyond the subtalar range.
+//! - Voluntary effort while "standing" (the active-assessment activity): a
+//!   slow 0.2 Hz dorsi/plantar effort of the patient's strength, as when the
+//!   therapist asks for active motion; seated the foot is relaxed.
+//! - The force/torque sensor under the platform reports the interface torque
+//!   about both ankle axes, with noise.
+
+use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::patient::{PatientError, PatientProfile};
+use thera_engine::rng::Rng;
+
+use super::kinematics::{Foot, FootAxes, Tripod, TripodPose};
+
+/// Leg servo lag, s.
+const LAG_S: f64 = 0.015;
+/// Leg speed limit, m/s.
+pub const LEG_SPEED: f64 = 0.25;
+/// Yaw axis speed limit, deg/s.
+const YAW_SPEED: f64 = 200.0;
+/// Interface stiffness, Nm/deg.
+const K_INTERFACE: f64 = 5.0;
+/// Interface damping, Nm·s/deg.
+const D_INTERFACE: f64 = 0.02;
+
+/// Patient-specific values (`[ankle.body]`).
+#[derive(Debug, Clone)]
+pub struct AnkleParams {
+    /// End of plantarflexion, deg.
+    pub plantar_end_deg: f64,
+    /// End of dorsiflexion, deg.
+    pub dorsi_end_deg: f64,
+    /// End of inversion, deg (negative).
+    pub inversion_end_deg: f64,
+    /// End of eversion, deg.
+    pub eversion_end_deg: f64,
+    /// Moment at each end of the UAJ range, Nm.
+    pub end_moment_nm: f64,
+    /// e-folding width of the UAJ end moment, deg.
+    pub end_width_deg: f64,
+    /// Subtalar end-stop stiffness, Nm/deg.
+    pub stj_stop_nm_per_deg: f64,
+    /// Voluntary strength, Nm.
+    pub strength_nm: f64,
+    /// Torque sensor noise, Nm (1 σ).
+    pub torque_noise_nm: f64,
+}
+
+impl AnkleParams {
+    /// Read `[ankle.body]`, each value with its accepted range.
+    pub fn from_profile(p: &PatientProfile) -> Result<AnkleParams, PatientError> {
+        let n = |k: &str, d: f64, r: (f64, f64)| p.number("ankle", "body", k, d, r);
+        Ok(AnkleParams {
+            plantar_end_deg: n("plantar_end_deg", -40.0, (-60.0, -5.0))?,
+            dorsi_end_deg: n("dorsi_end_deg", 25.0, (0.0, 40.0))?,
+            inversion_end_deg: n("inversion_end_deg", -20.0, (-35.0, -2.0))?,
+            eversion_end_deg: n("eversion_end_deg", 15.0, (2.0, 30.0))?,
+            end_moment_nm: n("end_moment_nm", 2.0, (0.2, 30.0))?,
+            end_width_deg: n("end_width_deg", 4.0, (1.0, 20.0))?,
+            stj_stop_nm_per_deg: n("stj_stop_nm_per_deg", 1.5, (0.1, 20.0))?,
+            strength_nm: n("strength_nm", 8.0, (0.0, 100.0))?,
+            torque_noise_nm: n("torque_noise_nm", 0.1, (0.0, 5.0))?,
+        })
+    }
+}
+
+/// The simulated foot and platform actuators.
+#[derive(Debug, Clone)]
+pub struct AnkleBody {
+    prm: AnkleParams,
+    foot: Foot,
+    tripod: Tripod,
+    rng: Rng,
+    /// Actual leg lengths, m, and yaw, deg.
+    legs: [f64; 3],
+    yaw: f64,
+    /// Platform pose warm start (α, φ, z) and platform ankle angles, deg.
+    pose: (f64, f64, f64),
+    plat: [f64; 2],
+    plat_prev: [f64; 2],
+    /// The foot's ankle angles, deg, and velocities, deg/s.
+    theta: [f64; 2],
+    omega: [f64; 2],
+    torque: [f64; 2],
+    activity: Activity,
+    t: f64,
+    seq: u64,
+}
+
+impl AnkleBody {
+    /// The foot for `profile` with the given axes, seeded.
+    pub fn from_profile(
+        profile: &PatientProfile,
+        axes: FootAxes,
+        seed: u64,
+    ) -> Result<AnkleBody, PatientError> {
+        Ok(Self::new(AnkleParams::from_profile(profile)?, axes, seed))
+    }
+
+    /// The foot from explicit values, at neutral.
+    pub fn new(prm: AnkleParams, axes: FootAxes, seed: u64) -> AnkleBody {
+        let tripod = Tripod::default();
+        let legs = tripod.legs(0.0, 0.0, tripod.z0);
+        AnkleBody {
+            prm,
+            foot: Foot::new(axes),
+            tripod,
+            rng: Rng::fork(seed, 5),
+            legs,
+            yaw: 0.0,
+            pose: (0.0, 0.0, tripod.z0),
+            plat: [0.0; 2],
+            plat_prev: [0.0; 2],
+            theta: [0.0; 2],
+            omega: [0.0; 2],
+            torque: [0.0; 2],
+            activity: Activity::Seated,
+            t: 0.0,
+            seq: 0,
+        }
+    }
+
+    /// The foot's true ankle angles, deg.
+    pub fn angles(&self) -> [f64; 2] {
+        self.theta
+    }
+
+    /// Passive joint moments (UAJ, STJ), Nm.
+    pub fn passive(&self, th: [f64; 2]) -> [f64; 2] {
+        let p = &self.prm;
+        let a = p.end_moment_nm;
+        let s = p.end_width_deg;
+        // Riener & Edrich structure: resists beyond each end, e-fold every s deg.
+        let uaj = a * ((p.plantar_end_deg - th[0]) / s).clamp(-50.0, 50.0).exp()
+            - a * ((th[0] - p.dorsi_end_deg) / s).clamp(-50.0, 50.0).exp();
+        let k = p.stj_stop_nm_per_deg;
+        let stj = if th[1] < p.inversion_end_deg {
+            k * (p.inversion_end_deg - th[1])
+        } else if th[1] > p.eversion_end_deg {
+            -k * (th[1] - p.eversion_end_deg)
+        } else {
+            0.0
+        } - 0.05 * th[1];
+        [uaj.clamp(-300.0, 300.0), stj]
+    }
+}
+
+impl Plant for AnkleBody {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        &[
+            "leg1_m",
+            "leg2_m",
+            "leg3_m",
+            "yaw_deg",
+            "torque_dp_nm",
+            "torque_ie_nm",
+        ]
+    }
+
+    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
+        for (k, l) in self.legs.iter().enumerate() {
+            out[k] = l + 1e-5 * self.rng.gauss();
+        }
+        out[3] = self.yaw + 0.01 * self.rng.gauss();
+        out[4] = self.torque[0] + self.prm.torque_noise_nm * self.rng.gauss();
+        out[5] = self.torque[1] + self.prm.torque_noise_nm * self.rng.gauss();
+        self.seq += 1;
+        SenseStatus {
+            sample_seq: self.seq,
+            fault: None,
+        }
+    }
+
+    fn actuate(&mut self, command: &[f64], dt: f64) {
+        // Leg and yaw servos.
+        let k = dt / (LAG_S + dt);
+        for (l, c) in self.legs.iter_mut().zip(&command[..3]) {
+            let step = (k * (c - *l)).clamp(-LEG_SPEED * dt, LEG_SPEED * dt);
+            *l += step;
+        }
+        let ystep = (k * (command[3] - self.yaw)).clamp(-YAW_SPEED * dt, YAW_SPEED * dt);
+        self.yaw += ystep;
+        // The platform's ankle angles.
+        if let Some(pose) = self.tripod.forward(self.legs, self.pose) {
+            self.pose = pose;
+        }
+        let r = Tripod::orientation(&TripodPose {
+            alpha: self.pose.0,
+            phi: self.pose.1,
+            z: self.pose.2,
+            yaw: self.yaw.to_radians(),
+        });
+        let guess = (self.plat[0].to_radians(), self.plat[1].to_radians());
+        let (dp, ie) = self.foot.angles_for(&r, guess);
+        self.plat_prev = self.plat;
+        self.plat = [dp.to_degrees(), ie.to_degrees()];
+        // The foot, strapped to the platform.
+        let inertia = [0.01, 0.005];
+        let pass = self.passive(self.theta);
+        let vol = if self.activity == Activity::Standing {
+            self.prm.strength_nm * (std::f64::consts::TAU * 0.2 * self.t).sin()
+        } else {
+            0.0
+        };
+        for a in 0..2 {
+            let wp = (self.plat[a] - self.plat_prev[a]) / dt;
+            let tau =
+                K_INTERFACE * (self.plat[a] - self.theta[a]) + D_INTERFACE * (wp - self.omega[a]);
+            self.torque[a] = tau;
+            let drive = tau + pass[a] - 0.02 * self.omega[a] + if a == 0 { vol } else { 0.0 };
+            // Angles in deg: θ̈ [deg/s²] = τ / J × 180/π.
+            let acc = drive / inertia[a] * (180.0 / std::f64::consts::PI);
+            self.omega[a] += acc * dt;
+            self.theta[a] += self.omega[a] * dt;
+        }
+        self.t += dt;
+    }
+
+    fn set_activity(&mut self, activity: Activity) {
+        self.activity = activity;
+    }
+
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ankle::controller::AnkleController;
+
+    #[test]
+    fn platform_follows_leg_commands_and_carries_the_foot() {
+        let axes = FootAxes::default();
+        let prm = AnkleParams::from_profile(&PatientProfile::default_patient()).unwrap();
+        let mut b = AnkleBody::new(prm, axes, 1);
+        let c = AnkleController::new(axes);
+        let (legs, yaw, _) = c.command_for([10.0, 5.0]);
+        let cmd = [legs[0], legs[1], legs[2], yaw];
+        let mut s = [0.0; 6];
+        for k in 0..2000 {
+            b.sense(&mut s);
+            assert!(
+                s.iter().all(|v| v.is_finite()),
+                "tick {k}: {s:?} plat {:?}",
+                b.plat
+            );
+            b.actuate(&cmd, 1e-3);
+        }
+        assert!(
+            (b.plat[0] - 10.0).abs() < 0.05 && (b.plat[1] - 5.0).abs() < 0.05,
+            "{:?}",
+            b.plat
+        );
+        let a = b.angles();
+        assert!(
+            (a[0] - 10.0).abs() < 1.0 && (a[1] - 5.0).abs() < 1.0,
+            "{a:?}"
+        );
+    }
+}

@@ -1,0 +1,192 @@
+//! The ankle platform (seed 004) through the engine's control loop with the
+//! real controller and simulated foot: position tracking by leg-length
+//! control, compliance, and the supervisor requirements of the device — ROM,
+//! torque, non-finite sensor — each ending in the protective stop (the
+//! reference decelerated and held) within its bound.
+
+mod common;
+
+use common::{assert_stop_within_bound, rig, set_mode};
+use thera_devices::ankle::body::{AnkleBody, AnkleParams};
+use thera_devices::ankle::controller::AnkleController;
+use thera_devices::ankle::kinematics::FootAxes;
+use thera_devices::ankle::{ch, mode, ANKLE};
+use thera_engine::control::{Command, ControlLoop};
+use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::patient::PatientProfile;
+use thera_engine::record::Origin;
+use thera_engine::supervisor::{Fault, StopCause};
+
+fn foot() -> AnkleBody {
+    let prm = AnkleParams::from_profile(&PatientProfile::default_patient()).expect("params");
+    AnkleBody::new(prm, FootAxes::default(), 1)
+}
+
+fn ctl() -> Box<AnkleController> {
+    Box::new(AnkleController::new(FootAxes::default()))
+}
+
+fn run(c: &mut ControlLoop, secs: f64) {
+    for _ in 0..(secs * 1000.0) as usize {
+        c.tick();
+    }
+}
+
+fn move_to(c: &mut ControlLoop, dp: f64, ie: f64, secs: f64) {
+    c.apply(
+        1,
+        Command::Primitive {
+            device: 0,
+            primitive: 0,
+            args: [dp, ie, secs, 0.0],
+            n: 3,
+        },
+    );
+}
+
+fn narrow(c: &mut ControlLoop, limit: usize, min: f64, max: f64) {
+    c.apply(
+        1,
+        Command::Limit {
+            device: 0,
+            limit,
+            min,
+            max,
+            by: Origin::Script,
+        },
+    );
+}
+
+fn angles(c: &ControlLoop) -> (f64, f64) {
+    let t = c.snapshot().devices[0].telemetry;
+    (t[ch::DORSI], t[ch::EVERSION])
+}
+
+#[test]
+fn move_to_is_tracked_by_leg_length_control() {
+    let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    for (dp, ie) in [(15.0, 0.0), (-25.0, 8.0), (5.0, -12.0)] {
+        move_to(&mut c, dp, ie, 3.0);
+        run(&mut c, 4.0);
+        let (a, b) = angles(&c);
+        // Within the paper's 1 deg accuracy (the strap adds a little lag under load).
+        assert!(
+            (a - dp).abs() < 1.0 && (b - ie).abs() < 1.0,
+            "{a} {b} for {dp} {ie}"
+        );
+    }
+    assert!(c.stop_cause().is_none());
+}
+
+#[test]
+fn compliant_mode_follows_the_patients_effort() {
+    let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    c.apply(1, Command::Activity(Activity::Standing));
+    set_mode(&mut c, mode::COMPLIANT);
+    let mut lo: f64 = 0.0;
+    let mut hi: f64 = 0.0;
+    for _ in 0..8000 {
+        c.tick();
+        let (a, _) = angles(&c);
+        lo = lo.min(a);
+        hi = hi.max(a);
+    }
+    // The 0.2 Hz effort moves the foot through a range, the platform follows.
+    assert!(hi - lo > 10.0, "{lo} .. {hi}");
+    assert!(c.stop_cause().is_none());
+}
+
+#[test]
+fn ankle_rom_breach_stops_and_holds() {
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    move_to(&mut c, 10.0, 0.0, 1.0);
+    run(&mut c, 1.5);
+    // The therapist narrows dorsiflexion below where the foot is.
+    narrow(&mut c, 0, -40.0, 5.0);
+    run(&mut c, 0.01);
+    assert!(matches!(
+        c.stop_cause(),
+        Some(StopCause::Fault {
+            fault: Fault::OutOfEnvelope { limit: 0, .. },
+            ..
+        })
+    ));
+    assert_stop_within_bound(&mut c, &rx, 500);
+}
+
+#[test]
+fn ankle_torque_breach_stops() {
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    narrow(&mut c, 4, -3.0, 3.0);
+    // Into the dorsiflexion end range: the passive moment grows past 3 Nm.
+    move_to(&mut c, 29.0, 0.0, 3.0);
+    for _ in 0..5000 {
+        c.tick();
+        if c.stop_cause().is_some() {
+            break;
+        }
+    }
+    assert!(
+        matches!(
+            c.stop_cause(),
+            Some(StopCause::Fault {
+                fault: Fault::OutOfEnvelope { limit: 4, .. },
+                ..
+            })
+        ),
+        "{:?}",
+        c.stop_cause()
+    );
+    assert_stop_within_bound(&mut c, &rx, 500);
+}
+
+/// Leg 2's encoder turns NaN after 0.3 s.
+struct Broken {
+    inner: AnkleBody,
+    n: u32,
+}
+impl Plant for Broken {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        self.inner.sensor_names()
+    }
+    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
+        let s = self.inner.sense(out);
+        self.n += 1;
+        if self.n > 300 {
+            out[1] = f64::NAN;
+        }
+        s
+    }
+    fn actuate(&mut self, c: &[f64], dt: f64) {
+        self.inner.actuate(c, dt)
+    }
+    fn set_activity(&mut self, a: Activity) {
+        self.inner.set_activity(a)
+    }
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn ankle_non_finite_leg_sensor_stops() {
+    let plant = Broken {
+        inner: foot(),
+        n: 0,
+    };
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(plant));
+    set_mode(&mut c, mode::POSITION);
+    move_to(&mut c, 10.0, 0.0, 2.0);
+    run(&mut c, 0.301);
+    assert!(matches!(
+        c.stop_cause(),
+        Some(StopCause::Fault {
+            fault: Fault::NonFiniteSensor { sensor: 1 },
+            ..
+        })
+    ));
+    assert_stop_within_bound(&mut c, &rx, 500);
+}
