@@ -190,3 +190,82 @@ fn ankle_non_finite_leg_sensor_stops() {
     ));
     assert_stop_within_bound(&mut c, &rx, 500);
 }
+
+#[test]
+fn ankle_angular_velocity_breach_stops() {
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    narrow(&mut c, 2, -5.0, 5.0);
+    // 20 deg in 1 s: about 20 deg/s, past the narrowed 5 deg/s.
+    move_to(&mut c, 20.0, 0.0, 1.0);
+    for _ in 0..2000 {
+        c.tick();
+        if c.stop_cause().is_some() {
+            break;
+        }
+    }
+    assert!(
+        matches!(
+            c.stop_cause(),
+            Some(StopCause::Fault {
+                fault: Fault::OutOfEnvelope { limit: 2, .. },
+                ..
+            })
+        ),
+        "{:?}",
+        c.stop_cause()
+    );
+    assert_stop_within_bound(&mut c, &rx, 500);
+}
+
+#[test]
+fn ankle_leg_stroke_breach_stops() {
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    run(&mut c, 0.05);
+    let l1 = c.snapshot().devices[0].telemetry[ch::LEG];
+    // A stroke narrowed to ±5 mm around where leg 1 is, then a large motion.
+    narrow(&mut c, 6, l1 - 0.005, l1 + 0.005);
+    move_to(&mut c, -30.0, 10.0, 3.0);
+    for _ in 0..4000 {
+        c.tick();
+        if c.stop_cause().is_some() {
+            break;
+        }
+    }
+    assert!(
+        matches!(
+            c.stop_cause(),
+            Some(StopCause::Fault {
+                fault: Fault::OutOfEnvelope { limit: 6, .. },
+                ..
+            })
+        ),
+        "{:?}",
+        c.stop_cause()
+    );
+    assert_stop_within_bound(&mut c, &rx, 500);
+}
+
+/// move_to targets outside the ROM envelope are clamped inside it, with a note.
+#[test]
+fn targets_outside_the_patient_rom_are_clamped_and_noted() {
+    use thera_engine::device::DeviceKind;
+    use thera_engine::supervisor::Envelope;
+    let mut env = Envelope::hardware(&thera_devices::ankle::SPEC);
+    env.narrow(1, -12.0, 20.0).expect("narrow");
+    let params: Vec<f64> = thera_devices::ankle::SPEC
+        .params
+        .iter()
+        .map(|p| p.default)
+        .collect();
+    let mut args = [0.0, -18.0, 2.0];
+    let notes = ANKLE
+        .plan_primitive(0, &mut args, &params, &[0.0; 32], &env)
+        .expect("planned");
+    assert_eq!(args[1], -11.0, "1 deg inside the narrowed inversion limit");
+    assert!(
+        notes.iter().any(|n| n.what.contains("clamped")),
+        "{notes:?}"
+    );
+}

@@ -430,3 +430,36 @@ fn assert_actuators_within_hardware(s: &Path) {
         }
     }
 }
+
+/// Seed 004: a move_to past the patient's inversion range is clamped inside
+/// it, and the recording says so; the foot never goes past the limit.
+#[test]
+fn ankle_target_past_the_patients_rom_is_clamped_and_recorded() {
+    let (o, out) = dry_run(
+        "ankle-rom",
+        &[
+            "tests/fixtures/good/ankle_past_rom.rhai",
+            "--patient",
+            "protocols/patients/sprained_ankle.toml",
+        ],
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let s = only_session(&out);
+    let ev = events(&s);
+    assert!(
+        ev.iter().any(
+            |e| e["type"] == "clamped" && e["what"].as_str().unwrap_or("").contains("eversion")
+        ),
+        "{ev:?}"
+    );
+    let (lo, _) = range(&s, "ankle.eversion[deg]");
+    assert!(
+        lo >= -12.0,
+        "inversion stayed inside the profile's -12 deg: {lo}"
+    );
+}

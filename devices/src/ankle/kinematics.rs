@@ -625,4 +625,29 @@ mod tests {
         }
         assert!(worst.0 < 1.0 && worst.1 < 1.0, "{worst:?}");
     }
+
+    #[test]
+    fn eq_3_leg_lengths_agree_with_an_explicit_construction() {
+        // Build the mechanism directly: rotate each platform joint about the
+        // tilt axis with nalgebra's axis-angle rotation, place the platform
+        // at its centre, measure the distance to the base joint.
+        let t = Tripod::default();
+        for a in [0.0_f64, 0.7, 2.0, -2.4] {
+            for phi in [0.0, 0.2, 0.5] {
+                for z in [0.26, 0.30, 0.34] {
+                    let k = Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0));
+                    let rot = Rotation3::from_axis_angle(&k, phi);
+                    let (xc, yc) = t.centre(a, phi);
+                    let legs = t.legs(a, phi, z);
+                    for (i, l) in legs.iter().enumerate() {
+                        let ang = i as f64 * std::f64::consts::TAU / 3.0;
+                        let b = Vector3::new(t.base_r * ang.cos(), t.base_r * ang.sin(), 0.0);
+                        let ai = Vector3::new(t.plat_r * ang.cos(), t.plat_r * ang.sin(), 0.0);
+                        let world = rot * ai + Vector3::new(xc, yc, z);
+                        assert!(((world - b).norm() - l).abs() < 1e-12);
+                    }
+                }
+            }
+        }
+    }
 }
