@@ -6,13 +6,13 @@
 
 mod common;
 
-use common::{assert_stop_within_bound, rig, set_mode};
+use common::{assert_stop_within_bound, rig, run_until_stop, set_mode, NanAfter};
 use thera_devices::ankle::body::{AnkleBody, AnkleParams};
 use thera_devices::ankle::controller::AnkleController;
 use thera_devices::ankle::kinematics::FootAxes;
 use thera_devices::ankle::{ch, mode, ANKLE};
 use thera_engine::control::{Command, ControlLoop};
-use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::device::Activity;
 use thera_engine::patient::PatientProfile;
 use thera_engine::record::Origin;
 use thera_engine::supervisor::{Fault, StopCause};
@@ -123,12 +123,7 @@ fn ankle_torque_breach_stops() {
     narrow(&mut c, 4, -3.0, 3.0);
     // Into the dorsiflexion end range: the passive moment grows past 3 Nm.
     move_to(&mut c, 29.0, 0.0, 3.0);
-    for _ in 0..5000 {
-        c.tick();
-        if c.stop_cause().is_some() {
-            break;
-        }
-    }
+    run_until_stop(&mut c, 5000);
     assert!(
         matches!(
             c.stop_cause(),
@@ -143,40 +138,10 @@ fn ankle_torque_breach_stops() {
     assert_stop_within_bound(&mut c, &rx, 500);
 }
 
-/// Leg 2's encoder turns NaN after 0.3 s.
-struct Broken {
-    inner: AnkleBody,
-    n: u32,
-}
-impl Plant for Broken {
-    fn sensor_names(&self) -> &'static [&'static str] {
-        self.inner.sensor_names()
-    }
-    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
-        let s = self.inner.sense(out);
-        self.n += 1;
-        if self.n > 300 {
-            out[1] = f64::NAN;
-        }
-        s
-    }
-    fn actuate(&mut self, c: &[f64], dt: f64) {
-        self.inner.actuate(c, dt)
-    }
-    fn set_activity(&mut self, a: Activity) {
-        self.inner.set_activity(a)
-    }
-    fn is_simulated(&self) -> bool {
-        true
-    }
-}
-
 #[test]
 fn ankle_non_finite_leg_sensor_stops() {
-    let plant = Broken {
-        inner: foot(),
-        n: 0,
-    };
+    // Leg 2's encoder turns NaN after 0.3 s.
+    let plant = NanAfter::new(foot(), 1, 300);
     let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(plant));
     set_mode(&mut c, mode::POSITION);
     move_to(&mut c, 10.0, 0.0, 2.0);
@@ -198,12 +163,7 @@ fn ankle_angular_velocity_breach_stops() {
     narrow(&mut c, 2, -5.0, 5.0);
     // 20 deg in 1 s: about 20 deg/s, past the narrowed 5 deg/s.
     move_to(&mut c, 20.0, 0.0, 1.0);
-    for _ in 0..2000 {
-        c.tick();
-        if c.stop_cause().is_some() {
-            break;
-        }
-    }
+    run_until_stop(&mut c, 2000);
     assert!(
         matches!(
             c.stop_cause(),
@@ -227,12 +187,7 @@ fn ankle_leg_stroke_breach_stops() {
     // A stroke narrowed to ±5 mm around where leg 1 is, then a large motion.
     narrow(&mut c, 6, l1 - 0.005, l1 + 0.005);
     move_to(&mut c, -30.0, 10.0, 3.0);
-    for _ in 0..4000 {
-        c.tick();
-        if c.stop_cause().is_some() {
-            break;
-        }
-    }
+    run_until_stop(&mut c, 4000);
     assert!(
         matches!(
             c.stop_cause(),

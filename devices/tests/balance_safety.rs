@@ -9,15 +9,13 @@ use thera_devices::balance::controller::BalanceController;
 use thera_devices::balance::walker::Walker;
 use thera_devices::balance::{mode, BALANCE, SPEC};
 use thera_engine::control::ControlLoop;
-use thera_engine::device::{Activity, Controller, Plant, SenseStatus, SummaryItem, TickIo};
 use thera_engine::patient::PatientProfile;
 use thera_engine::record::{EventKind, RecordMsg};
-use thera_engine::spec::DeviceSpec;
 use thera_engine::supervisor::{Fault, StopCause};
 
 mod common;
 
-use common::{assert_stop_within_bound, events, rig, set_mode};
+use common::{assert_stop_within_bound, events, rig, set_mode, NanAfter, Overdrive};
 
 fn walker() -> Walker {
     Walker::from_profile(&PatientProfile::default_patient(), 1).expect("walker")
@@ -34,40 +32,16 @@ fn assert_safe_stop(c: &mut ControlLoop, rx: &Receiver<RecordMsg>) {
     assert_eq!(f, 0.0, "force after the stop");
 }
 
-/// A controller that asks for three times what the balance law wants.
-struct Overdrive(BalanceController);
-impl Controller for Overdrive {
-    fn spec(&self) -> &'static DeviceSpec {
-        self.0.spec()
-    }
-    fn set_mode(&mut self, m: usize, t: &[f64]) {
-        self.0.set_mode(m, t)
-    }
-    fn start_primitive(&mut self, p: usize, a: &[f64], t: &[f64]) {
-        self.0.start_primitive(p, a, t)
-    }
-    fn busy(&self) -> bool {
-        false
-    }
-    fn update(&mut self, io: &mut TickIo<'_>) {
-        self.0.update(io);
-        io.command[0] *= 3.0;
-    }
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
-        self.0.protective_stop(io, since)
-    }
-    fn summary(&self) -> Vec<SummaryItem> {
-        vec![]
-    }
-}
-
 #[test]
 fn balance_force_commands_are_clamped_to_the_actuator_limit() {
     let mut w = walker();
     w.set_state(0.0, 0.25); // falling right: XCoM ≈ 0.08 m, outside the BoS
     let (mut c, rx) = rig(
         &BALANCE,
-        Box::new(Overdrive(BalanceController::new())),
+        Box::new(Overdrive {
+            inner: BalanceController::new(),
+            factor: 3.0,
+        }),
         Box::new(w),
     );
     uprighting(&mut c);
@@ -108,39 +82,12 @@ fn balance_excursion_past_the_envelope_stops_safely() {
     assert_safe_stop(&mut c, &rx);
 }
 
-/// The walker's position sensor turns NaN after 0.2 s.
-struct Broken {
-    inner: Walker,
-    n: u32,
-}
-impl Plant for Broken {
-    fn sensor_names(&self) -> &'static [&'static str] {
-        self.inner.sensor_names()
-    }
-    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
-        let s = self.inner.sense(out);
-        self.n += 1;
-        if self.n > 200 {
-            out[0] = f64::NAN;
-        }
-        s
-    }
-    fn actuate(&mut self, c: &[f64], dt: f64) {
-        self.inner.actuate(c, dt)
-    }
-    fn set_activity(&mut self, a: Activity) {
-        self.inner.set_activity(a)
-    }
-    fn is_simulated(&self) -> bool {
-        true
-    }
-}
-
 #[test]
 fn balance_non_finite_position_stops_safely() {
     let mut w = walker();
     w.set_state(0.0, 0.25);
-    let plant = Broken { inner: w, n: 0 };
+    // The position sensor turns NaN after 0.2 s.
+    let plant = NanAfter::new(w, 0, 200);
     let (mut c, rx) = rig(
         &BALANCE,
         Box::new(BalanceController::new()),

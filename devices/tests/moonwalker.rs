@@ -6,16 +6,13 @@
 
 mod common;
 
-use common::{assert_stop_within_bound, events, rig, set_mode};
+use common::{assert_stop_within_bound, events, rig, set_mode, NanAfter, Overdrive};
 use thera_devices::moonwalker::controller::MoonWalkerController;
 use thera_devices::moonwalker::walker::{Walker, WalkerParams};
 use thera_devices::moonwalker::{ch, mode, MOONWALKER, SPEC};
 use thera_engine::control::{Command, ControlLoop};
-use thera_engine::device::{
-    Activity, Controller, DeviceKind, Plant, SenseStatus, SummaryItem, TickIo,
-};
+use thera_engine::device::{Activity, DeviceKind};
 use thera_engine::patient::PatientProfile;
-use thera_engine::spec::DeviceSpec;
 use thera_engine::supervisor::{Fault, StopCause};
 
 fn params() -> WalkerParams {
@@ -112,39 +109,15 @@ fn stairs_cost_f_b_delta_h_per_step_and_level_ground_almost_nothing() {
     assert!(c.stop_cause().is_none(), "{:?}", c.stop_cause());
 }
 
-/// A controller that asks for three times what the MoonWalker law wants.
-struct Overdrive(MoonWalkerController);
-impl Controller for Overdrive {
-    fn spec(&self) -> &'static DeviceSpec {
-        self.0.spec()
-    }
-    fn set_mode(&mut self, m: usize, t: &[f64]) {
-        self.0.set_mode(m, t)
-    }
-    fn start_primitive(&mut self, p: usize, a: &[f64], t: &[f64]) {
-        self.0.start_primitive(p, a, t)
-    }
-    fn busy(&self) -> bool {
-        self.0.busy()
-    }
-    fn update(&mut self, io: &mut TickIo<'_>) {
-        self.0.update(io);
-        io.command[0] *= 3.0;
-    }
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
-        self.0.protective_stop(io, since)
-    }
-    fn summary(&self) -> Vec<SummaryItem> {
-        vec![]
-    }
-}
-
 #[test]
 fn moonwalker_actuator_force_is_clamped_to_400_n() {
     let w = Walker::new(params(), 1);
     let (mut c, rx) = rig(
         &MOONWALKER,
-        Box::new(Overdrive(MoonWalkerController::new())),
+        Box::new(Overdrive {
+            inner: MoonWalkerController::new(),
+            factor: 3.0,
+        }),
         Box::new(w),
     );
     // Walking with the actuator off, a raised swing foot tilts the beam and
@@ -220,40 +193,10 @@ fn moonwalker_beam_travel_past_the_envelope_stops_safely() {
     assert!(x.abs() < 0.005, "beam centred: {x}");
 }
 
-/// The walker's heel sensor turns NaN after 0.5 s.
-struct Broken {
-    inner: Walker,
-    n: u32,
-}
-impl Plant for Broken {
-    fn sensor_names(&self) -> &'static [&'static str] {
-        self.inner.sensor_names()
-    }
-    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
-        let s = self.inner.sense(out);
-        self.n += 1;
-        if self.n > 500 {
-            out[0] = f64::NAN;
-        }
-        s
-    }
-    fn actuate(&mut self, c: &[f64], dt: f64) {
-        self.inner.actuate(c, dt)
-    }
-    fn set_activity(&mut self, a: Activity) {
-        self.inner.set_activity(a)
-    }
-    fn is_simulated(&self) -> bool {
-        true
-    }
-}
-
 #[test]
 fn moonwalker_non_finite_pressure_sensor_stops_safely() {
-    let plant = Broken {
-        inner: Walker::new(params(), 1),
-        n: 0,
-    };
+    // The left heel sensor turns NaN after 0.5 s.
+    let plant = NanAfter::new(Walker::new(params(), 1), 0, 500);
     let (mut c, rx) = rig(
         &MOONWALKER,
         Box::new(MoonWalkerController::new()),

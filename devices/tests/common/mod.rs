@@ -75,3 +75,95 @@ pub fn assert_stop_within_bound(
     assert!(after <= bound + 1e-9, "{after} > {bound}");
     ev
 }
+
+/// A controller that asks for `factor` times what the wrapped law wants:
+/// the supervisor's clamp must hold it to the actuator limit.
+pub struct Overdrive<C: Controller> {
+    /// The real controller.
+    pub inner: C,
+    /// Command multiplier.
+    pub factor: f64,
+}
+
+impl<C: Controller> Controller for Overdrive<C> {
+    fn spec(&self) -> &'static thera_engine::spec::DeviceSpec {
+        self.inner.spec()
+    }
+    fn set_mode(&mut self, m: usize, t: &[f64]) {
+        self.inner.set_mode(m, t)
+    }
+    fn start_primitive(&mut self, p: usize, a: &[f64], t: &[f64]) {
+        self.inner.start_primitive(p, a, t)
+    }
+    fn busy(&self) -> bool {
+        self.inner.busy()
+    }
+    fn update(&mut self, io: &mut thera_engine::device::TickIo<'_>) {
+        self.inner.update(io);
+        for c in io.command.iter_mut() {
+            *c *= self.factor;
+        }
+    }
+    fn protective_stop(&mut self, io: &mut thera_engine::device::TickIo<'_>, since: f64) -> bool {
+        self.inner.protective_stop(io, since)
+    }
+    fn summary(&self) -> Vec<thera_engine::device::SummaryItem> {
+        Vec::new()
+    }
+}
+
+/// A plant whose sensor `sensor` reads NaN from sample `after` on.
+pub struct NanAfter<P: Plant> {
+    /// The real plant.
+    pub inner: P,
+    /// The sensor that fails.
+    pub sensor: usize,
+    /// Samples before it fails.
+    pub after: u32,
+    n: u32,
+}
+
+impl<P: Plant> NanAfter<P> {
+    /// `inner` with `sensor` failing after `after` samples.
+    pub fn new(inner: P, sensor: usize, after: u32) -> Self {
+        NanAfter {
+            inner,
+            sensor,
+            after,
+            n: 0,
+        }
+    }
+}
+
+impl<P: Plant> Plant for NanAfter<P> {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        self.inner.sensor_names()
+    }
+    fn sense(&mut self, out: &mut [f64]) -> thera_engine::device::SenseStatus {
+        let s = self.inner.sense(out);
+        self.n += 1;
+        if self.n > self.after {
+            out[self.sensor] = f64::NAN;
+        }
+        s
+    }
+    fn actuate(&mut self, c: &[f64], dt: f64) {
+        self.inner.actuate(c, dt)
+    }
+    fn set_activity(&mut self, a: thera_engine::device::Activity) {
+        self.inner.set_activity(a)
+    }
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+/// Tick until the session is stopping, at most `max_ticks` ticks.
+pub fn run_until_stop(c: &mut ControlLoop, max_ticks: usize) {
+    for _ in 0..max_ticks {
+        c.tick();
+        if c.stop_cause().is_some() {
+            break;
+        }
+    }
+}
