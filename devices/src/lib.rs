@@ -6,6 +6,7 @@
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
 //! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
+//! | `plan.rs` | — | helpers of `plan_primitive`: targets kept in the envelope, motions slowed to a limit |
 //! | `ankle/` | `ankle` | 004 — Syrseloudis & Emiris, tripod with a yaw axis for the ankle |
 //! | `balance/` | `balance` | 003 — Vallery, Bögel, O'Brien, Riener, feed-forward uprighting during gait |
 
@@ -13,6 +14,7 @@ pub mod ankle;
 pub mod balance;
 pub mod knee;
 pub mod moonwalker;
+pub mod plan;
 
 use thera_engine::device::{DeviceKind, DeviceParts, Registry};
 use thera_engine::patient::PatientProfile;

@@ -187,33 +187,25 @@ impl DeviceKind for AnkleKind {
             return Err(format!("duration_s must be >= 0, got {}", args[2]));
         }
         for (k, name) in [(0, "dorsi"), (1, "eversion")] {
-            let (lo, hi) = envelope.limit(k);
-            let (a, b) = (lo + TARGET_MARGIN, hi - TARGET_MARGIN);
-            let t = args[k].clamp(a.min(b), b.max(a));
-            if t != args[k] {
-                notes.push(PlanNote {
-                    what: format!(
-                        "move_to {name} {:.2} deg clamped to {t:.2} deg ({name} envelope {lo} .. {hi} deg, {TARGET_MARGIN} deg margin)",
-                        args[k]
-                    ),
-                });
-                args[k] = t;
-            }
+            crate::plan::clamp_target(
+                envelope,
+                k,
+                TARGET_MARGIN,
+                &mut args[k],
+                (name, name, "deg"),
+                &mut notes,
+            );
         }
         let dist = (args[0] - telemetry[ch::REF_DORSI])
             .abs()
             .max((args[1] - telemetry[ch::REF_EVERSION]).abs());
-        let vmax = params[p::MAX_SPEED];
-        if dist > 0.0 && dist / args[2].max(1e-9) > vmax {
-            let d = dist / vmax;
-            notes.push(PlanNote {
-                what: format!(
-                    "move_to slowed to max_speed {vmax} deg/s: {d:.2} s instead of {:.2} s",
-                    args[2]
-                ),
-            });
-            args[2] = d;
-        }
+        crate::plan::limit_speed(
+            dist,
+            &mut args[2],
+            params[p::MAX_SPEED],
+            ("max_speed", "deg/s"),
+            &mut notes,
+        );
         Ok(notes)
     }
 

@@ -242,33 +242,25 @@ impl DeviceKind for KneeKind {
         envelope: &Envelope,
     ) -> Result<Vec<PlanNote>, String> {
         let mut notes = Vec::new();
-        let (lo, hi) = envelope.limit(0);
-        let (a, b) = (lo + TARGET_MARGIN, hi - TARGET_MARGIN);
         if args[1] < 0.0 {
             return Err(format!("duration_s must be >= 0, got {}", args[1]));
         }
-        let target = args[0].clamp(a.min(b), b.max(a));
-        if target != args[0] {
-            notes.push(PlanNote {
-                what: format!(
-                    "move_to target {:.2} deg clamped to {target:.2} deg (angle envelope {lo} .. {hi} deg, {TARGET_MARGIN} deg margin)",
-                    args[0]
-                ),
-            });
-            args[0] = target;
-        }
-        let dist = (target - telemetry[ch::REFERENCE]).abs();
-        let vmax = params[p::MAX_VELOCITY];
-        if dist > 0.0 && dist / args[1].max(1e-9) > vmax {
-            let d = dist / vmax;
-            notes.push(PlanNote {
-                what: format!(
-                    "move_to slowed to max_velocity {vmax} deg/s: {:.2} s instead of {:.2} s",
-                    d, args[1]
-                ),
-            });
-            args[1] = d;
-        }
+        crate::plan::clamp_target(
+            envelope,
+            0,
+            TARGET_MARGIN,
+            &mut args[0],
+            ("target", "angle", "deg"),
+            &mut notes,
+        );
+        let dist = (args[0] - telemetry[ch::REFERENCE]).abs();
+        crate::plan::limit_speed(
+            dist,
+            &mut args[1],
+            params[p::MAX_VELOCITY],
+            ("max_velocity", "deg/s"),
+            &mut notes,
+        );
         Ok(notes)
     }
 
