@@ -15,6 +15,36 @@ use thera_tests::{events, manifest, only_session, root, scratch, thera_bin};
 struct Tmux(String);
 
 impl Tmux {
+    /// A detached 100×32 session `name` running `thera run ARGS --no-rt --out OUT`
+    /// from the workspace root; after thera exits the pane shows its exit
+    /// code and whether the tty is back in canonical (cooked) mode.
+    fn start(name: &str, args: &str, out: &std::path::Path) -> Tmux {
+        let script = format!(
+            "cd '{}' && '{}' run {args} --no-rt --out '{}'; \
+             echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
+            root().display(),
+            thera_bin().display(),
+            out.display()
+        );
+        let tmux = Tmux(name.to_string());
+        let started = Command::new("tmux")
+            .args([
+                "new-session",
+                "-d",
+                "-s",
+                name,
+                "-x",
+                "100",
+                "-y",
+                "32",
+                &script,
+            ])
+            .status()
+            .expect("tmux runs (`.ci/run` installs it)");
+        assert!(started.success());
+        tmux
+    }
+
     fn cmd(&self, args: &[&str]) -> String {
         let o = Command::new("tmux")
             .args(args)
@@ -56,31 +86,11 @@ impl Drop for Tmux {
 fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     let out = scratch("monitor");
     let name = format!("thera-e2e-{}", std::process::id());
-    // After thera exits: its exit code, and whether the tty is back in
-    // canonical (cooked) mode.
-    let script = format!(
-        "cd '{}' && '{}' run protocols/knee_progressive_stretch.rhai --patient protocols/patients/stiff_knee.toml --no-rt --out '{}'; \
-         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
-        root().display(),
-        thera_bin().display(),
-        out.display()
+    let tmux = Tmux::start(
+        &name,
+        "protocols/knee_progressive_stretch.rhai --patient protocols/patients/stiff_knee.toml",
+        &out,
     );
-    let tmux = Tmux(name.clone());
-    let started = Command::new("tmux")
-        .args([
-            "new-session",
-            "-d",
-            "-s",
-            &name,
-            "-x",
-            "100",
-            "-y",
-            "32",
-            &script,
-        ])
-        .status()
-        .expect("tmux runs (`.ci/run` installs it)");
-    assert!(started.success());
 
     // The pre-flight dry-run first, then the monitor with the knee moving.
     let screen = tmux.wait_for("mode position", 180);
@@ -134,29 +144,7 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
 fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
     let out = scratch("monitor-term");
     let name = format!("thera-e2e-term-{}", std::process::id());
-    let script = format!(
-        "cd '{}' && '{}' run tests/fixtures/good/long_hold.rhai --no-rt --out '{}'; \
-         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
-        root().display(),
-        thera_bin().display(),
-        out.display()
-    );
-    let tmux = Tmux(name.clone());
-    let started = Command::new("tmux")
-        .args([
-            "new-session",
-            "-d",
-            "-s",
-            &name,
-            "-x",
-            "100",
-            "-y",
-            "32",
-            &script,
-        ])
-        .status()
-        .expect("tmux runs (`.ci/run` installs it)");
-    assert!(started.success());
+    let tmux = Tmux::start(&name, "tests/fixtures/good/long_hold.rhai", &out);
     tmux.wait_for("RUNNING", 180);
     // This test's own session: its --out directory is unique.
     let o = Command::new("pgrep")
