@@ -106,6 +106,17 @@ fn stairs_cost_f_b_delta_h_per_step_and_level_ground_almost_nothing() {
     run(&mut c, 20.0);
     let w3 = c.snapshot().devices[0].telemetry[ch::WORK];
     assert!(w3 - w2 < -0.5 * expected, "down: {} J", w3 - w2);
+    // A slope: the same law with Δh = grade × step length per step, above
+    // the level-ground friction cost (comparable at a 6 % grade).
+    activity(&mut c, Activity::SlopeUp);
+    run(&mut c, 20.0);
+    let w4 = c.snapshot().devices[0].telemetry[ch::WORK];
+    let per_step_slope = (w4 - w3) / steps - per_step_level;
+    let ratio = per_step_slope / (f_b * 0.06 * 0.6);
+    assert!(
+        (0.6..1.3).contains(&ratio),
+        "slope: {per_step_slope} J/step above level ({ratio})"
+    );
     assert!(c.stop_cause().is_none(), "{:?}", c.stop_cause());
 }
 

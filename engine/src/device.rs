@@ -35,22 +35,32 @@ pub enum Activity {
     StairsUp,
     /// Walking down a flight of stairs.
     StairsDown,
+    /// Walking up a slope.
+    SlopeUp,
+    /// Walking down a slope.
+    SlopeDown,
 }
 
 impl Activity {
     /// Every activity with its script name.
-    pub const ALL: [(Activity, &'static str); 5] = [
+    pub const ALL: [(Activity, &'static str); 7] = [
         (Activity::Seated, "seated"),
         (Activity::Standing, "standing"),
         (Activity::Walking, "walking"),
         (Activity::StairsUp, "stairs_up"),
         (Activity::StairsDown, "stairs_down"),
+        (Activity::SlopeUp, "slope_up"),
+        (Activity::SlopeDown, "slope_down"),
     ];
     /// Any kind of walking (level or stairs).
     pub fn is_walking(self) -> bool {
         matches!(
             self,
-            Activity::Walking | Activity::StairsUp | Activity::StairsDown
+            Activity::Walking
+                | Activity::StairsUp
+                | Activity::StairsDown
+                | Activity::SlopeUp
+                | Activity::SlopeDown
         )
     }
     /// Script name.

@@ -13,8 +13,9 @@
 //! - A weak leg (profile) has a shorter stance, the strong leg a longer one.
 //! - Standing, the walker shifts its weight from foot to foot (±45 % at
 //!   0.25 Hz) — what calibration needs; seated, the feet carry nothing.
-//! - Stairs (up or down) are climbed step over step, Δh per step; the swing
-//!   foot clears by 5 cm. The sticks stand on the shoes, so the beam tilts by
+//! - Stairs (up or down) are climbed step over step, Δh per step; slopes
+//!   likewise with Δh = grade × step length (6 % and 0.6 m by default); the
+//!   swing foot clears by 5 cm. The sticks stand on the shoes, so the beam tilts by
 //!   the feet's height difference: sin θ = (z_r − z_l)/2l.
 //! - What the user's feet feel is their share of the weight less the stick
 //!   force on that side (eq. 4, from the beam position); a stick pushing
@@ -78,6 +79,10 @@ pub struct WalkerParams {
     pub weak_stance: f64,
     /// Step height of stairs, m.
     pub stair_height_m: f64,
+    /// Grade of slopes (rise over run).
+    pub slope_grade: f64,
+    /// Step length, m.
+    pub step_length_m: f64,
     /// FSR noise, V (1 σ).
     pub fsr_noise_v: f64,
 }
@@ -108,6 +113,8 @@ impl WalkerParams {
             weak,
             weak_stance: n("weak_stance", 0.6, (0.5, 0.6))?,
             stair_height_m: n("stair_height_m", 0.17, (0.05, 0.22))?,
+            slope_grade: n("slope_grade", 0.06, (0.0, 0.15))?,
+            step_length_m: n("step_length_m", 0.6, (0.3, 0.9))?,
             fsr_noise_v: n("fsr_noise_v", 0.02, (0.0, 0.3))?,
         })
     }
@@ -314,6 +321,8 @@ impl Plant for Walker {
         let rise = match self.activity {
             Activity::StairsUp => self.prm.stair_height_m,
             Activity::StairsDown => -self.prm.stair_height_m,
+            Activity::SlopeUp => self.prm.slope_grade * self.prm.step_length_m,
+            Activity::SlopeDown => -self.prm.slope_grade * self.prm.step_length_m,
             _ => 0.0,
         };
         for side in 0..2 {
