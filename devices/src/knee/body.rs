@@ -39,6 +39,12 @@ const J_DEVICE: f64 = 0.08;
 const FRICTION: f64 = 0.6;
 /// Viscous friction of the transmission, Nm·s/rad.
 const VISCOUS: f64 = 0.2;
+/// Motor stall torque at the joint, Nm (the 40 Nm of the paper).
+const STALL_NM: f64 = 40.0;
+/// No-load speed at the joint, rad/s: the linear torque–speed curve of a DC
+/// motor reaches zero torque here (our estimate, 200 deg/s, above the
+/// 150 deg/s saturation seen in Fig. 15).
+const NO_LOAD_RAD_S: f64 = 200.0 * std::f64::consts::PI / 180.0;
 
 /// Gait patterns of the voluntary effort.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -144,6 +150,19 @@ pub struct KneeBody {
     trig: (f64, f64),
     /// Ticks since `trig` was last computed directly.
     trig_age: u32,
+}
+
+/// The torque the motor delivers for command `tau` at joint speed `omega`
+/// (rad/s): up to the stall torque when braking, up to the linear
+/// torque–speed curve when driving along the motion.
+pub fn motor_torque(tau: f64, omega: f64) -> f64 {
+    let tau = tau.clamp(-STALL_NM, STALL_NM);
+    if tau * omega > 0.0 {
+        let avail = STALL_NM * (1.0 - omega.abs() / NO_LOAD_RAD_S).max(0.0);
+        tau.clamp(-avail, avail)
+    } else {
+        tau
+    }
 }
 
 /// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
@@ -326,7 +345,10 @@ impl Plant for KneeBody {
         let gravity = self.gravity_now();
         let leg = self.passive_moment(self.theta.to_degrees()) + gravity + self.voluntary(gravity)
             - self.prm.damping * self.omega;
-        let dev = command[0] - FRICTION * smooth_sign(self.omega / 0.02) - VISCOUS * self.omega;
+        // The motor's torque–speed curve: driving along the motion, the
+        // available torque falls linearly to zero at the no-load speed.
+        let motor = motor_torque(command[0], self.omega);
+        let dev = motor - FRICTION * smooth_sign(self.omega / 0.02) - VISCOUS * self.omega;
         let acc = (dev + leg) * self.inv_total_inertia;
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.
@@ -442,5 +464,20 @@ mod tests {
                 .max((b.trig.1 - b.theta.sin()).abs());
         }
         assert!(worst < 1e-12, "{worst}");
+    }
+
+    #[test]
+    fn motor_torque_follows_the_torque_speed_curve() {
+        // At rest: the full command, up to stall.
+        assert_eq!(motor_torque(30.0, 0.0), 30.0);
+        assert_eq!(motor_torque(60.0, 0.0), 40.0);
+        // Driving along the motion at half the no-load speed: half the stall torque.
+        let half = NO_LOAD_RAD_S / 2.0;
+        assert!((motor_torque(40.0, half) - 20.0).abs() < 1e-9);
+        assert!((motor_torque(-40.0, -half) + 20.0).abs() < 1e-9);
+        // At and beyond no-load speed: nothing along the motion.
+        assert_eq!(motor_torque(40.0, NO_LOAD_RAD_S * 1.2), 0.0);
+        // Braking (against the motion) is not limited by the curve.
+        assert_eq!(motor_torque(-35.0, half), -35.0);
     }
 }
