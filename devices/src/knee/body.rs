@@ -5,7 +5,10 @@
 //! Dynamics (flexion positive, θ in rad):
 //!
 //! (J_s + J_d) θ̈ = τ_m − τ_friction(θ̇) + τ_leg,
-//! τ_leg = M_pass(θ) + τ_grav(θ) + τ_vol(t, θ, θ̇) − b θ̇,
+//!
+//! τ_leg = M_pass(θ) + τ_grav(θ) + τ_vol(t, θ, θ̇) − b θ̇, with τ_m the
+//! commanded torque limited by the motor's linear torque–speed curve
+//! ([`motor_torque`]),
 //!
 //! and the F/T sensor reads the torque the orthosis applies to the shank,
 //! τ_s = J_s θ̈ − τ_leg (from J_s θ̈ = τ_s + τ_leg), with Gaussian noise.
