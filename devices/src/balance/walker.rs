@@ -12,7 +12,7 @@
 //!   (one foot, 12 cm) is where foot-roll and ankle strategy together can no
 //!   longer recover. Placing the CoP at a constant
 //!   offset from the XCoM is the control rule of Hof (2008, Hum. Mov. Sci.
-//!   27:112, the paper's ref. [6]); τ ≈ 200 ms is the latency of lateral
+//!   27:112, the paper's ref. \[6\]); τ ≈ 200 ms is the latency of lateral
 //!   balance responses (Hof, Vermerris & Gjaltema 2010, J. Exp. Biol.
 //!   213:2655). With the CoP at its limit the XCoM runs away: balance is lost.
 //! - Standing (before and after the walk) the feet are apart and the CoP

@@ -15,7 +15,7 @@ pub fn normalise(p: f64, p_min: f64, p_max: f64) -> f64 {
 }
 
 /// The first-order low-pass of eq. (9): G(s) = ω0/(s + ω0) discretised as
-/// y[k] = a (ω0 T_e x[k] + y[k−1]), a = 1/(1 + ω0 T_e).
+/// y\[k\] = a (ω0 T_e x\[k\] + y\[k−1\]), a = 1/(1 + ω0 T_e).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LowPass {
     y: f64,
@@ -27,7 +27,7 @@ impl LowPass {
         LowPass { y: 0.0 }
     }
 
-    /// One sample `x` at period `te` with cut-off `f0` Hz; returns y[k].
+    /// One sample `x` at period `te` with cut-off `f0` Hz; returns y\[k\].
     pub fn step(&mut self, x: f64, f0: f64, te: f64) -> f64 {
         let w0te = std::f64::consts::TAU * f0 * te;
         let a = 1.0 / (1.0 + w0te);
