@@ -503,19 +503,19 @@ impl ControlLoop {
         let s = &mut self.slots[i];
         let nc = s.spec.channels.len();
         let na = s.spec.actuators.len();
-        let envelope = s.sup.envelope;
+        let stop = s.sup.stop_state().copied();
         let mut io = TickIo {
             t,
             dt,
             sensors: &s.sensors[..s.n_sensors],
             params: &s.params[..s.spec.params.len()],
             mode: s.mode,
-            envelope: &envelope,
+            envelope: &s.sup.envelope,
             telemetry: &mut s.tel[..nc],
             command: &mut s.cmd[..na],
             notices: &mut s.notices,
         };
-        match s.sup.stop_state() {
+        match stop {
             None => {
                 s.ctl.update(&mut io);
                 false

@@ -77,6 +77,8 @@ pub struct KneeController {
     reference: f64,
     ramp: Option<Ramp>,
     paused: bool,
+    /// (dt, 1/dt, low-pass α) of the last tick's period.
+    dt_cache: (f64, f64, f64),
     pending: Option<(f64, f64)>,
     vel_integral: f64,
     torque_integral: f64,
@@ -116,6 +118,7 @@ impl KneeController {
             reference: 0.0,
             ramp: None,
             paused: false,
+            dt_cache: (0.0, 0.0, 0.0),
             pending: None,
             vel_integral: 0.0,
             torque_integral: 0.0,
@@ -142,13 +145,17 @@ impl KneeController {
     /// Shared per-tick estimation: velocity, passive chain, summary.
     fn estimate(&mut self, io: &mut TickIo<'_>) {
         let angle = io.sensors[sensor::ANGLE];
+        if io.dt != self.dt_cache.0 {
+            // First-order low-pass, α = dt/(dt + 1/(2π f_c)); 1/dt for the difference.
+            let alpha = io.dt * VELOCITY_CUTOFF_RAD / (io.dt * VELOCITY_CUTOFF_RAD + 1.0);
+            self.dt_cache = (io.dt, 1.0 / io.dt, alpha);
+        }
+        let (_, inv_dt, alpha) = self.dt_cache;
         let raw = match self.prev_angle {
-            Some(a) => (angle - a) / io.dt,
+            Some(a) => (angle - a) * inv_dt,
             None => 0.0,
         };
         self.prev_angle = Some(angle);
-        // First-order low-pass, α = dt/(dt + 1/(2π f_c)).
-        let alpha = io.dt * VELOCITY_CUTOFF_RAD / (io.dt * VELOCITY_CUTOFF_RAD + 1.0);
         self.velocity += alpha * (raw - self.velocity);
 
         let q2 = io.sensors[sensor::Q2];
