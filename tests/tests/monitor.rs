@@ -100,6 +100,13 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     // q while running does not leave.
     tmux.keys("q");
     tmux.wait_for("stop it first", 10);
+    // Pause and resume; a live parameter stepped by the operator.
+    tmux.keys("p");
+    tmux.wait_for("PAUSED", 10);
+    tmux.keys("+");
+    tmux.wait_for("Nm/deg (by operator)", 10);
+    tmux.keys("p");
+    tmux.wait_for("session resumed", 10);
     // One key, no confirmation.
     tmux.keys("Space");
     let screen = tmux.wait_for("STOPPED (operator)", 20);
@@ -135,6 +142,17 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     let last = ev.last().unwrap();
     assert_eq!(last["type"], "session_end");
     assert_eq!(last["outcome"], "operator_stop");
+    // The operator's changes are in the recording, with who and when.
+    assert!(ev
+        .iter()
+        .any(|e| e["type"] == "pause" && e["by"] == "operator"));
+    assert!(ev.iter().any(|e| e["type"] == "resume"));
+    let step = ev
+        .iter()
+        .find(|e| e["type"] == "param" && e["by"] == "operator")
+        .expect("the parameter step");
+    assert_eq!(step["param"], "stiffness");
+    assert!(step["new"].as_f64().unwrap() > step["old"].as_f64().unwrap());
     assert_eq!(manifest(&s)["outcome"]["code"], "operator_stop");
 }
 
