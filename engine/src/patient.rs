@@ -127,6 +127,18 @@ impl PatientProfile {
         self.table.get(kind)?.as_table()?.get(section)?.as_table()
     }
 
+    /// A TOML value as a number (float or integer); `what` names it in the error.
+    fn as_number(&self, v: &toml::Value, what: &str) -> Result<f64, PatientError> {
+        match v {
+            toml::Value::Float(f) => Ok(*f),
+            toml::Value::Integer(i) => Ok(*i as f64),
+            other => Err(PatientError::Field {
+                path: self.origin(),
+                message: format!("{what} must be a number, got {}", other.type_str()),
+            }),
+        }
+    }
+
     /// Read `[KIND.SECTION] key` as a number, with its accepted range.
     pub fn number(
         &self,
@@ -139,19 +151,7 @@ impl PatientProfile {
         let Some(v) = self.section(kind, section).and_then(|t| t.get(key)) else {
             return Ok(default);
         };
-        let x = match v {
-            toml::Value::Float(f) => *f,
-            toml::Value::Integer(i) => *i as f64,
-            other => {
-                return Err(PatientError::Field {
-                    path: self.origin(),
-                    message: format!(
-                        "[{kind}.{section}] {key} must be a number, got {}",
-                        other.type_str()
-                    ),
-                })
-            }
-        };
+        let x = self.as_number(v, &format!("[{kind}.{section}] {key}"))?;
         if !(x.is_finite() && x >= range.0 && x <= range.1) {
             return Err(PatientError::Field {
                 path: self.origin(),
@@ -222,19 +222,7 @@ impl PatientProfile {
             return Ok(out);
         };
         for (k, v) in t {
-            let x = match v {
-                toml::Value::Float(f) => *f,
-                toml::Value::Integer(i) => *i as f64,
-                other => {
-                    return Err(PatientError::Field {
-                        path: self.origin(),
-                        message: format!(
-                            "[{kind}.params] {k} must be a number, got {}",
-                            other.type_str()
-                        ),
-                    })
-                }
-            };
+            let x = self.as_number(v, &format!("[{kind}.params] {k}"))?;
             out.push((k.clone(), x));
         }
         Ok(out)

@@ -217,6 +217,19 @@ pub struct Prepared {
     pub declared_params: Vec<String>,
 }
 
+impl Prepared {
+    /// The recording's layout: the session's devices, by name, with their specs.
+    pub fn layout(&self) -> Layout {
+        Layout {
+            devices: self
+                .devices
+                .iter()
+                .map(|(n, k)| (n.clone(), k.spec()))
+                .collect(),
+        }
+    }
+}
+
 /// Parse and validate a protocol: syntax, device names, `--set` names.
 pub fn prepare(opts: &SessionOptions, registry: &dyn Registry) -> Result<Prepared, SessionError> {
     let path = &opts.protocol_path;
@@ -636,13 +649,7 @@ pub fn run_session(
             what: format!("cannot create a session directory under {}", root.display()),
             source,
         })?;
-    let layout = Layout {
-        devices: prepared
-            .devices
-            .iter()
-            .map(|(n, k)| (n.clone(), k.spec()))
-            .collect(),
-    };
+    let layout = prepared.layout();
     let telemetry_rate_hz = if opts.full_rate_telemetry {
         opts.control_rate_hz
     } else {

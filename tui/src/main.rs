@@ -20,7 +20,6 @@ use thera_engine::clock::{ClockKind, Stopwatch};
 use thera_engine::control::Snapshot;
 use thera_engine::device::Registry;
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::Layout;
 use thera_engine::report::{exit, Report};
 use thera_engine::session::{
     prepare, run_session, Observer, SessionControls, SessionError, SessionOptions,
@@ -431,13 +430,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
             }
         }
     } else {
-        let layout = Layout {
-            devices: prepared
-                .devices
-                .iter()
-                .map(|(n, k)| (n.clone(), k.spec()))
-                .collect(),
-        };
+        let layout = prepared.layout();
         let app = monitor::app::App::new(
             opts.protocol_path
                 .file_name()
