@@ -72,6 +72,7 @@ impl Rng {
     }
 
     /// Next 64 random bits.
+    #[inline]
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.state;
@@ -85,20 +86,38 @@ impl Rng {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Standard normal sample (ziggurat, see the module docs).
-    #[inline]
+    /// Standard normal sample (ziggurat, see the module docs). The common
+    /// case — a point inside the rectangle wholly under the curve, about 99 %
+    /// of draws with 128 layers — is inlined; the wedges and the tail are
+    /// sampled out of line.
+    #[inline(always)]
     pub fn gauss(&mut self) -> f64 {
+        let (i, u, x) = self.layer_point();
+        if x.abs() < self.table.x[i + 1] {
+            x
+        } else {
+            self.gauss_edge(i, u, x)
+        }
+    }
+
+    /// One 64-bit draw as a layer `i` (bits 0..7), a position `u` in [−1, 1)
+    /// (bits 11..64) and the point `x = u·x[i]`.
+    #[inline(always)]
+    fn layer_point(&mut self) -> (usize, f64, f64) {
+        let bits = self.next_u64();
+        let i = (bits as usize) & (LAYERS - 1);
+        let u = 2.0 * ((bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) - 1.0;
+        (i, u, u * self.table.x[i])
+    }
+
+    /// The rest of a ziggurat draw that fell outside layer `i`'s inner
+    /// rectangle at `x` (from `u` in [−1, 1)): the wedge, the tail, or a
+    /// fresh draw.
+    #[cold]
+    #[inline(never)]
+    fn gauss_edge(&mut self, mut i: usize, mut u: f64, mut x: f64) -> f64 {
         let z = self.table;
         loop {
-            let bits = self.next_u64();
-            // Bits 0..7 pick the layer, bits 11..64 the position in it.
-            let i = (bits as usize) & (LAYERS - 1);
-            let u = 2.0 * ((bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) - 1.0;
-            let x = u * z.x[i];
-            if x.abs() < z.x[i + 1] {
-                // Inside the rectangle that lies wholly under the curve.
-                return x;
-            }
             if i == 0 {
                 // The tail beyond R (Marsaglia 1964).
                 loop {
@@ -112,6 +131,11 @@ impl Rng {
             // The wedge between the rectangle and the curve.
             let y = z.f[i + 1] + self.uniform() * (z.f[i] - z.f[i + 1]);
             if y < density(x) {
+                return x;
+            }
+            // Rejected: draw again.
+            (i, u, x) = self.layer_point();
+            if x.abs() < z.x[i + 1] {
                 return x;
             }
         }
