@@ -34,6 +34,8 @@ use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
+use crate::carry::{CarriedExp, CarriedTrig};
+
 const G: f64 = 9.81;
 /// Reflected inertia of motor and transmission at the knee axis, kg·m²
 /// (our estimate for a brushless motor behind 100:1).
@@ -149,10 +151,10 @@ pub struct KneeBody {
     inv_total_inertia: f64,
     /// 1/s of the end-range moment, 1/deg.
     inv_end_width: f64,
-    /// cos θ and sin θ, carried along with θ (see [`KneeBody::advance_trig`]).
-    trig: (f64, f64),
-    /// Ticks since `trig` was last computed directly.
-    trig_age: u32,
+    /// cos θ and sin θ, carried along with θ.
+    trig: CarriedTrig,
+    /// exp((θ_e − θ)/s) of the passive moment, carried along with θ.
+    end_exp: CarriedExp,
 }
 
 /// The torque the motor delivers for command `tau` at joint speed `omega`
@@ -195,13 +197,13 @@ impl KneeBody {
         let theta = prm.initial_deg.to_radians();
         let end_ratio = ((prm.extension_end_deg - prm.flexion_end_deg) / prm.end_width_deg).exp();
         let js = prm.mass_kg * (prm.com_m.powi(2) + prm.gyration_m.powi(2));
-        KneeBody {
+        let mut body = KneeBody {
             end_ratio,
             js,
             inv_total_inertia: 1.0 / (js + J_DEVICE),
             inv_end_width: 1.0 / prm.end_width_deg,
-            trig: (theta.cos(), theta.sin()),
-            trig_age: 0,
+            trig: CarriedTrig::new(theta),
+            end_exp: CarriedExp::new(0.0),
             prm,
             rng: Rng::fork(seed, 2),
             theta,
@@ -211,7 +213,9 @@ impl KneeBody {
             activity: Activity::Seated,
             seq: 0,
             gait_t0: 0.0,
-        }
+        };
+        body.end_exp = CarriedExp::new(body.end_exponent(body.theta.to_degrees()));
+        body
     }
 
     /// Shank + foot inertia about the knee, kg·m².
@@ -223,13 +227,18 @@ impl KneeBody {
     /// With e = exp((θ_e − θ)/s), the flexion-end term exp((θ − θ_f)/s) is
     /// exp((θ_e − θ_f)/s)/e: one exponential per call.
     pub fn passive_moment(&self, theta_deg: f64) -> f64 {
-        let p = &self.prm;
-        let e = ((p.extension_end_deg - theta_deg) * self.inv_end_width)
-            .clamp(-700.0, 700.0)
-            .exp();
-        let ext = p.end_moment_nm * e;
-        let flex = p.end_moment_nm * self.end_ratio / e;
-        (ext - flex).clamp(-500.0, 500.0)
+        self.passive_from_exp(self.end_exponent(theta_deg).exp())
+    }
+
+    /// (θ_e − θ)/s, bounded so that its exponential stays finite, for θ in deg.
+    fn end_exponent(&self, theta_deg: f64) -> f64 {
+        ((self.prm.extension_end_deg - theta_deg) * self.inv_end_width).clamp(-700.0, 700.0)
+    }
+
+    /// The passive moment from e = exp((θ_e − θ)/s).
+    fn passive_from_exp(&self, e: f64) -> f64 {
+        let a = self.prm.end_moment_nm;
+        (a * e - a * self.end_ratio / e).clamp(-500.0, 500.0)
     }
 
     /// Gravity moment about the knee, Nm: seated with the thigh horizontal the
@@ -243,37 +252,13 @@ impl KneeBody {
     }
 
     /// Gravity moment at the current angle, from the carried cos θ / sin θ.
-    fn gravity_now(&self) -> f64 {
+    fn gravity_now(&mut self) -> f64 {
         let mgc = self.prm.mass_kg * G * self.prm.com_m;
+        let (cos, sin) = self.trig.at(self.theta);
         match self.activity {
-            Activity::Seated => mgc * self.trig.0,
-            _ => -mgc * self.trig.1,
+            Activity::Seated => mgc * cos,
+            _ => -mgc * sin,
         }
-    }
-
-    /// Rotate (cos θ, sin θ) by the step dθ just taken, with the 7th-order
-    /// series of sin/cos dθ (exact to rounding for |dθ| < 0.02 rad, i.e. up
-    /// to 20 rad/s at 1 kHz), renormalised; computed directly for larger
-    /// steps and every 4096 ticks, so rounding never accumulates.
-    fn advance_trig(&mut self, d: f64) {
-        self.trig_age += 1;
-        if d.abs() >= 0.02 || self.trig_age >= 4096 {
-            self.trig = (self.theta.cos(), self.theta.sin());
-            self.trig_age = 0;
-            return;
-        }
-        const S3: f64 = 1.0 / 6.0;
-        const S5: f64 = 1.0 / 20.0;
-        const S7: f64 = 1.0 / 42.0;
-        const C4: f64 = 1.0 / 12.0;
-        const C6: f64 = 1.0 / 30.0;
-        let d2 = d * d;
-        let sd = d * (1.0 - d2 * S3 * (1.0 - d2 * S5 * (1.0 - d2 * S7)));
-        let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * C4 * (1.0 - d2 * C6));
-        let (c, s) = self.trig;
-        let (c, s) = (c * cd - s * sd, s * cd + c * sd);
-        let k = 1.5 - 0.5 * (c * c + s * s);
-        self.trig = (c * k, s * k);
     }
 
     /// Desired knee angle of the gait pattern at time `t`, deg, and its rate.
@@ -346,7 +331,9 @@ impl Plant for KneeBody {
     fn actuate(&mut self, command: &[f64], dt: f64) {
         let js = self.js;
         let gravity = self.gravity_now();
-        let leg = self.passive_moment(self.theta.to_degrees()) + gravity + self.voluntary(gravity)
+        let x = self.end_exponent(self.theta.to_degrees());
+        let e = self.end_exp.at(x);
+        let leg = self.passive_from_exp(e) + gravity + self.voluntary(gravity)
             - self.prm.damping * self.omega;
         // The motor's torque–speed curve: driving along the motion, the
         // available torque falls linearly to zero at the no-load speed.
@@ -356,9 +343,7 @@ impl Plant for KneeBody {
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.
         self.omega += acc * dt;
-        let d = self.omega * dt;
-        self.theta += d;
-        self.advance_trig(d);
+        self.theta += self.omega * dt;
         self.t += dt;
     }
 
@@ -451,22 +436,6 @@ mod tests {
                 "{th}"
             );
         }
-    }
-
-    #[test]
-    fn carried_trig_matches_direct_cos_and_sin() {
-        let mut b = KneeBody::new(params(), 1);
-        let mut worst: f64 = 0.0;
-        for k in 0..50_000 {
-            // A swinging leg: steps of varying size and sign, some large.
-            let d = 0.015 * (k as f64 * 0.001).sin() + if k % 9973 == 0 { 0.05 } else { 0.0 };
-            b.theta += d;
-            b.advance_trig(d);
-            worst = worst
-                .max((b.trig.0 - b.theta.cos()).abs())
-                .max((b.trig.1 - b.theta.sin()).abs());
-        }
-        assert!(worst < 1e-12, "{worst}");
     }
 
     #[test]

@@ -39,10 +39,15 @@ pub fn jw1(q2: f64) -> Matrix3<f64> {
 }
 
 /// det J(O) and the distance from singularity, sharing one sine/cosine of
-/// each angle (this runs on every control tick).
+/// each angle.
 pub fn evaluate(q2: f64, q4: f64, q5: f64) -> (f64, f64) {
-    let c2 = q2.cos();
     let (s5, c5) = q5.sin_cos();
+    evaluate_trig(q2.cos(), q4, (c5, s5))
+}
+
+/// [`evaluate`] from cos q2 and (cos q5, sin q5), which the controller
+/// carries from tick to tick ([`crate::carry`]).
+pub fn evaluate_trig(c2: f64, q4: f64, (c5, s5): (f64, f64)) -> (f64, f64) {
     let third = -q4 * s5 + X_H * c5 + X_B;
     let det = -q4 * c2 * third;
     let f1 = (q4 / Q4_NOMINAL).abs();

@@ -24,6 +24,7 @@ use thera_engine::spec::DeviceSpec;
 
 use super::chain;
 use super::{ch, mode, p, SPEC, VELOCITY_SATURATION};
+use crate::carry::CarriedTrig;
 
 /// Sensor indexes in the plant's output.
 pub mod sensor {
@@ -80,6 +81,9 @@ pub struct KneeController {
     /// (dt, 1/dt, low-pass α) of the last tick's period.
     dt_cache: (f64, f64, f64),
     pending: Option<(f64, f64)>,
+    /// cos/sin of the passive joints q2 and q5, carried from tick to tick.
+    q2_trig: CarriedTrig,
+    q5_trig: CarriedTrig,
     vel_integral: f64,
     torque_integral: f64,
     omega_last: f64,
@@ -120,6 +124,8 @@ impl KneeController {
             paused: false,
             dt_cache: (0.0, 0.0, 0.0),
             pending: None,
+            q2_trig: CarriedTrig::new(0.0),
+            q5_trig: CarriedTrig::new(0.0),
             vel_integral: 0.0,
             torque_integral: 0.0,
             omega_last: 0.0,
@@ -161,7 +167,8 @@ impl KneeController {
         let q2 = io.sensors[sensor::Q2];
         let q4 = io.sensors[sensor::Q4];
         let q5 = io.sensors[sensor::Q5];
-        let (det, margin) = chain::evaluate(q2.to_radians(), q4, q5.to_radians());
+        let c2 = self.q2_trig.at(q2.to_radians()).0;
+        let (det, margin) = chain::evaluate_trig(c2, q4, self.q5_trig.at(q5.to_radians()));
         if margin < chain::WARN_MARGIN && !self.warned {
             self.warned = true;
             io.notices.push(Notice {
