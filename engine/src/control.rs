@@ -9,11 +9,12 @@
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
+use crate::clock::Stopwatch;
 use crate::device::{
     Activity, Controller, DeviceKind, Notices, Plant, TickIo, MAX_ACTUATORS, MAX_ARGS,
     MAX_CHANNELS, MAX_PARAMS, MAX_SENSORS,
 };
-use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, MAX_DEVICES};
+use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S, MAX_DEVICES};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
     ClampEvent, Envelope, Fault, StopCause, StopProgress, StopState, Supervisor,
@@ -209,6 +210,14 @@ pub struct ControlLoop {
     block: Option<Box<RowBlock>>,
     blocking_sink: bool,
     telemetry_every: u64,
+    /// Ticks left until the next telemetry row (0: this tick).
+    row_countdown: u64,
+    /// Rows covering [`BLOCK_S`] of session time, and the wall time since the
+    /// last block went to the recorder: in virtual time a block is handed
+    /// over early once both exceed [`BLOCK_S`], so a slow simulation still
+    /// reaches the disk within the flush period.
+    handover_rows: usize,
+    since_handover: Stopwatch,
     stop: Option<StopCause>,
     applied_seq: u64,
     max_duration_s: f64,
@@ -240,6 +249,11 @@ impl ControlLoop {
             block: None,
             blocking_sink,
             telemetry_every: telemetry_every.max(1),
+            row_countdown: 0,
+            handover_rows: ((rate_hz / telemetry_every.max(1) as f64) * BLOCK_S)
+                .floor()
+                .max(1.0) as usize,
+            since_handover: Stopwatch::start(),
             stop: None,
             applied_seq: 0,
             max_duration_s,
@@ -317,6 +331,9 @@ impl ControlLoop {
                 self.block = Some(b);
             } else {
                 self.send(RecordMsg::Rows(b));
+                if self.blocking_sink {
+                    self.since_handover = Stopwatch::start();
+                }
             }
         }
     }
@@ -339,7 +356,11 @@ impl ControlLoop {
                 k += n;
             }
         });
-        if b.is_full() {
+        let due = b.is_full()
+            || (self.blocking_sink
+                && b.len() % self.handover_rows == 0
+                && self.since_handover.elapsed_s() >= BLOCK_S);
+        if due {
             self.flush_rows();
         }
     }
@@ -489,9 +510,12 @@ impl ControlLoop {
         for i in 0..self.slots.len() {
             self.control_device(i, t);
         }
-        if self.tick % self.telemetry_every == 0 {
+        // A row every `telemetry_every` ticks, from tick 0.
+        if self.row_countdown == 0 {
             self.record_row(t);
+            self.row_countdown = self.telemetry_every;
         }
+        self.row_countdown -= 1;
         if self.paused {
             self.paused_ticks += 1;
         }
@@ -588,8 +612,10 @@ impl ControlLoop {
         s.tel[nc..nc + na].copy_from_slice(&s.cmd[..na]);
         let dt = self.dt;
         s.plant.actuate(&s.cmd[..na], dt);
-        let clamps = s.clamps;
-        for c in clamps.into_iter().flatten() {
+        for k in 0..na {
+            let Some(c) = self.slots[i].clamps[k].take() else {
+                continue;
+            };
             self.emit(EventKind::CommandClamp {
                 device: i,
                 actuator: c.actuator,

@@ -33,8 +33,14 @@ use crate::supervisor::{Fault, StopCause};
 pub const MAX_DEVICES: usize = 4;
 /// Widest telemetry row.
 pub const ROW_MAX: usize = MAX_DEVICES * MAX_CHANNELS;
-/// Session time one [`RowBlock`] covers at most, s.
+/// Session time one [`RowBlock`] covers at most in real time, s; in virtual
+/// time a block is also handed over once it covers this much session time
+/// and this much wall time has passed since the last one.
 pub const BLOCK_S: f64 = 0.25;
+/// Session time one [`RowBlock`] covers at most in virtual time, s: a dry-run
+/// passes it in milliseconds, and fewer, larger blocks mean fewer wake-ups
+/// of the recorder thread.
+pub const VIRTUAL_BLOCK_S: f64 = 10.0;
 
 /// Consecutive telemetry rows of one session, `width` values per row.
 #[derive(Debug, Clone)]
@@ -126,9 +132,10 @@ impl RowPool {
         }
     }
 
-    /// Rows per block for telemetry at `rows_per_s`: a quarter of a second's worth.
-    pub fn rows_for(rows_per_s: f64) -> usize {
-        (rows_per_s * BLOCK_S).floor().max(1.0) as usize
+    /// Rows per block for telemetry at `rows_per_s`, covering `block_s` of
+    /// session time ([`BLOCK_S`] in real time, [`VIRTUAL_BLOCK_S`] in virtual time).
+    pub fn rows_for(rows_per_s: f64, block_s: f64) -> usize {
+        (rows_per_s * block_s).floor().max(1.0) as usize
     }
 
     /// Where the recorder hands written blocks back.

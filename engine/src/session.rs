@@ -20,7 +20,8 @@ use crate::control::{Command, ControlLoop, Slot, Snapshot};
 use crate::device::{DeviceKind, Registry, SummaryItem};
 use crate::patient::PatientProfile;
 use crate::record::{
-    self, Event, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, MAX_DEVICES,
+    self, Event, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S,
+    MAX_DEVICES, VIRTUAL_BLOCK_S,
 };
 use crate::report::{Outcome, Report};
 use crate::script::{self, Backend, Halt, Host, ProtocolParam, ScriptLimits};
@@ -697,7 +698,10 @@ pub fn run_session(
     // Real time: 16 s of telemetry in flight before rows are dropped.
     let pool = RowPool::new(
         layout.width(),
-        RowPool::rows_for(opts.control_rate_hz / telemetry_every as f64),
+        RowPool::rows_for(
+            opts.control_rate_hz / telemetry_every as f64,
+            if realtime { BLOCK_S } else { VIRTUAL_BLOCK_S },
+        ),
         if realtime { 64 } else { 8 },
     );
     let recycle = pool.recycler();

@@ -265,6 +265,19 @@ pub struct StopState {
     pub bound_exceeded: bool,
 }
 
+/// Index of the first NaN or infinity in `v`. The common all-finite case is
+/// one branch-free pass over the exponent bits (which the compiler
+/// vectorises); only a hit is searched for its position.
+pub fn first_non_finite(v: &[f64]) -> Option<usize> {
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    let any = v.iter().fold(false, |a, x| a | (x.to_bits() & EXP == EXP));
+    if any {
+        v.iter().position(|x| !x.is_finite())
+    } else {
+        None
+    }
+}
+
 /// A clamp that began this tick (recorded once per episode).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClampEvent {
@@ -322,7 +335,7 @@ impl Supervisor {
                 what: f.what,
             });
         }
-        if let Some(i) = sensors.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = first_non_finite(sensors) {
             return Some(Fault::NonFiniteSensor { sensor: i });
         }
         if self.last_seq == Some(status.sample_seq) {
@@ -341,7 +354,7 @@ impl Supervisor {
 
     /// SAFE-002, SAFE-003, SAFE-004: check the limited telemetry channels.
     pub fn check_telemetry(&self, telemetry: &[f64]) -> Option<Fault> {
-        if let Some(i) = telemetry.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = first_non_finite(telemetry) {
             return Some(Fault::NonFiniteTelemetry { channel: i });
         }
         for (i, l) in self
