@@ -5,7 +5,10 @@
 //!    in simulated seconds per wall second (target ≥ 5,000×);
 //! 2. the same controller and body stepped bare, without the engine, with the
 //!    same recorder thread and 100 Hz rows — the engine/bare ratio (target ≤ 1.5×);
-//! 3. the cost of one script-rate `wait_until` condition evaluation.
+//! 3. the cost of one script-rate `wait_until` condition evaluation;
+//! 4. what a session costs besides its ticks (start-up and finish).
+//!
+//! `cargo bench -p thera --bench dry_run -- speed` runs 1 and 2 only.
 
 use std::path::PathBuf;
 
@@ -62,7 +65,7 @@ fn bare(sim_s: f64) -> f64 {
     };
     let (tx, rx) = bounded::<RecordMsg>(4096);
     let width = SPEC.telemetry_len();
-    let pool = RowPool::new(width, RowPool::rows_for(100.0), 8);
+    let pool = RowPool::new(width, RowPool::rows_for(100.0, record::VIRTUAL_BLOCK_S), 8);
     let recycle = pool.recycler();
     let d2 = dir.clone();
     let rec =
@@ -124,6 +127,8 @@ fn bare(sim_s: f64) -> f64 {
 
 fn main() {
     let runs = 7;
+    // `cargo bench --bench dry_run -- speed` runs parts 1 and 2 only (for profiling).
+    let speed_only = std::env::args().any(|a| a == "speed");
     // 1. Dry-run speed.
     let mut speeds = Vec::new();
     let mut walls = Vec::new();
@@ -147,6 +152,9 @@ fn main() {
         sim / bare_wall,
         engine_wall / bare_wall
     );
+    if speed_only {
+        return;
+    }
     // 3. wait_until condition cost: the same session with a condition that
     // never holds versus a plain wait, divided by the evaluations (100 Hz).
     let hold = 600.0;
@@ -159,6 +167,17 @@ fn main() {
     println!(
         "one wait_until condition evaluation: median {:.2} us",
         median(per_eval) * 1e6
+    );
+    // 4. What a session costs besides its ticks: start-up (script compile,
+    // recording directory, recorder thread) and finish (report, outcome).
+    let fixed = median(
+        (0..runs)
+            .map(|_| dry_run_inline("wait(0.01);", 0.0).1)
+            .collect(),
+    );
+    println!(
+        "session start + finish (a 10 ms protocol): median {:.2} ms",
+        fixed * 1e3
     );
 }
 
