@@ -805,21 +805,29 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
     Err(std::io::Error::other("no free session directory name"))
 }
 
-/// Write `value` as pretty JSON to `dir/manifest.json`, atomically.
-pub fn write_manifest(dir: &Path, value: &Value) -> std::io::Result<()> {
+/// Write `value` as pretty JSON to `dir/manifest.json`, atomically (a
+/// temporary file renamed over it); with `sync`, forced to disk before the
+/// rename. The manifest of a session's start is written without, and
+/// [`run_recorder`] syncs it as its first step.
+pub fn write_manifest(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
     let tmp = dir.join("manifest.json.tmp");
     {
         let mut f = File::create(&tmp)?;
         let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
         f.write_all(text.as_bytes())?;
         f.write_all(b"\n")?;
-        f.sync_all()?;
+        if sync {
+            f.sync_all()?;
+        }
     }
     std::fs::rename(&tmp, dir.join("manifest.json"))
 }
 
 /// Longest wall time between two flushes, s.
 pub const FLUSH_EVERY_S: f64 = 0.5;
+/// Telemetry written between two syncs to disk, bytes (about half a minute
+/// of a knee session at 100 Hz; a dry-run writes it in milliseconds).
+pub const SYNC_EVERY_BYTES: usize = 256 * 1024;
 
 /// The recorder: runs on its own thread until `Finish` or the channel closes.
 /// Written row blocks go back through `recycle` when given; every written
@@ -831,6 +839,11 @@ pub fn run_recorder(
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
 ) -> std::io::Result<RecorderStats> {
+    // The manifest written at the start (outcome "interrupted") reaches the
+    // disk from here, off the session's critical path.
+    if let Ok(m) = File::open(dir.join("manifest.json")) {
+        m.sync_all()?;
+    }
     let mut tel = BufWriter::with_capacity(1 << 16, File::create(dir.join("telemetry.csv"))?);
     let mut ev = BufWriter::new(File::create(dir.join("events.jsonl"))?);
     writeln!(tel, "{}", layout.header())?;
@@ -844,6 +857,8 @@ pub fn run_recorder(
     let mut since_flush = Stopwatch::start();
     let mut line = String::with_capacity(1 << 14);
     let mut dirty = false;
+    // Telemetry bytes written since the last sync to disk.
+    let mut unsynced = 0usize;
     loop {
         let msg = match rx.recv_timeout(std::time::Duration::from_secs_f64(FLUSH_EVERY_S / 2.0)) {
             Ok(m) => Some(m),
@@ -864,6 +879,7 @@ pub fn run_recorder(
                     line.push('\n');
                 }
                 tel.write_all(line.as_bytes())?;
+                unsynced += line.len();
                 stats.rows += block.len() as u64;
                 dirty = true;
                 if let Some(r) = &recycle {
@@ -891,11 +907,20 @@ pub fn run_recorder(
             dirty = false;
             since_flush = Stopwatch::start();
         }
+        if unsynced >= SYNC_EVERY_BYTES {
+            // Onto the disk as the session goes, not all at its end: less to
+            // lose to a power failure, and less to wait for when it finishes.
+            tel.flush()?;
+            tel.get_ref().sync_data()?;
+            unsynced = 0;
+        }
     }
     tel.flush()?;
     ev.flush()?;
     tel.get_ref().sync_all()?;
     ev.get_ref().sync_all()?;
+    // The directory entries of the recording's files.
+    File::open(dir)?.sync_all()?;
     Ok(stats)
 }
 

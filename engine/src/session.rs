@@ -687,7 +687,7 @@ pub fn run_session(
     for (k, v) in &opts.manifest_extra {
         manifest[k] = v.clone();
     }
-    record::write_manifest(&dir, &manifest).map_err(|source| SessionError::Io {
+    record::write_manifest(&dir, &manifest, false).map_err(|source| SessionError::Io {
         what: format!("cannot write {}", dir.join("manifest.json").display()),
         source,
     })?;
@@ -905,7 +905,7 @@ pub fn run_session(
         manifest["realtime"] = serde_json::to_value(rt).unwrap_or(Value::Null);
     }
     manifest["finished_utc"] = json!(crate::clock::wall_clock_utc());
-    record::write_manifest(&dir, &manifest).map_err(|source| SessionError::Io {
+    record::write_manifest(&dir, &manifest, true).map_err(|source| SessionError::Io {
         what: format!("cannot write {}", dir.join("manifest.json").display()),
         source,
     })?;
