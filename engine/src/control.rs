@@ -503,8 +503,7 @@ impl ControlLoop {
             }
         }
         if let Some((device, f)) = fault {
-            self.emit(EventKind::Safety { device, fault: f });
-            self.latch_all(StopCause::Fault { device, fault: f });
+            self.device_fault(device, f);
         }
         // Pass 2: compute, supervise and apply each device's command.
         for i in 0..self.slots.len() {
@@ -527,7 +526,7 @@ impl ControlLoop {
         let s = &mut self.slots[i];
         let nc = s.spec.channels.len();
         let na = s.spec.actuators.len();
-        let stop = s.sup.stop_state().copied();
+        let since = s.sup.stop_state().map(|st| t - st.t0);
         let mut io = TickIo {
             t,
             dt,
@@ -539,61 +538,98 @@ impl ControlLoop {
             command: &mut s.cmd[..na],
             notices: &mut s.notices,
         };
-        match stop {
+        match since {
             None => {
                 s.ctl.update(&mut io);
                 false
             }
-            Some(st) => {
-                let since = t - st.t0;
-                s.ctl.protective_stop(&mut io, since)
-            }
+            Some(since) => s.ctl.protective_stop(&mut io, since),
         }
     }
 
+    /// One device's tick after its sensors were read: controller, telemetry
+    /// check, stop bookkeeping, clamp and actuation. Everything that records
+    /// an event is out of line, so the common tick stays short.
     fn control_device(&mut self, i: usize, t: f64) {
         let mut safe = self.run_controller(i, t);
-        let nc = self.slots[i].spec.channels.len();
-        if self.slots[i].sup.stop_state().is_none() {
-            let f = self.slots[i].sup.check_telemetry(&self.slots[i].tel[..nc]);
-            if let Some(f) = f {
-                self.emit(EventKind::Safety {
-                    device: i,
-                    fault: f,
-                });
-                self.latch_all(StopCause::Fault {
-                    device: i,
-                    fault: f,
-                });
+        let s = &self.slots[i];
+        if s.sup.stop_state().is_none() {
+            let nc = s.spec.channels.len();
+            if let Some(f) = s.sup.check_telemetry(&s.tel[..nc]) {
+                self.device_fault(i, f);
                 // The stop starts in this very tick: recompute the command.
                 safe = self.run_controller(i, t);
             }
         }
-        // Notices raised by the controller.
         if !self.slots[i].notices.is_empty() {
-            let mut out = [None; crate::device::MAX_NOTICES];
-            for (k, n) in self.slots[i].notices.drain().enumerate() {
-                out[k] = Some(n);
-            }
-            for n in out.into_iter().flatten() {
-                self.emit(EventKind::Notice {
-                    device: i,
-                    notice: n,
-                });
-            }
+            self.emit_notices(i);
         }
         // Stop bookkeeping (SAFE-010).
         match self.slots[i].sup.stop_progress(t, safe) {
-            StopProgress::ReachedNow(after_s) => {
-                let bound_s = self.slots[i].spec.stop.bound_s;
-                self.emit(EventKind::StopReached {
-                    device: i,
-                    after_s,
-                    bound_s,
-                });
-            }
+            StopProgress::NotStopped
+            | StopProgress::Stopping
+            | StopProgress::Safe
+            | StopProgress::BoundExceeded => {}
+            progress => self.stop_progress_event(i, progress),
+        }
+        // Clamp (SAFE-001, SAFE-008) and actuate.
+        let dt = self.dt;
+        let s = &mut self.slots[i];
+        let nc = s.spec.channels.len();
+        let na = s.spec.actuators.len();
+        if s.forced_zero {
+            s.cmd[..na].iter_mut().for_each(|c| *c = 0.0);
+        }
+        let nf = s.sup.clamp(&mut s.cmd[..na], &mut s.clamps);
+        for k in 0..na {
+            s.tel[nc + k] = s.cmd[k];
+        }
+        s.plant.actuate(&s.cmd[..na], dt);
+        if nf.is_some() || s.clamps[..na].iter().any(Option::is_some) {
+            self.clamp_events(i, nf);
+        }
+    }
+
+    /// A fault found by the supervisor on device `i`: recorded, every device stopped.
+    #[cold]
+    fn device_fault(&mut self, i: usize, f: Fault) {
+        self.emit(EventKind::Safety {
+            device: i,
+            fault: f,
+        });
+        self.latch_all(StopCause::Fault {
+            device: i,
+            fault: f,
+        });
+    }
+
+    /// Record the notices device `i`'s controller raised this tick.
+    #[cold]
+    fn emit_notices(&mut self, i: usize) {
+        let mut out = [None; crate::device::MAX_NOTICES];
+        for (k, n) in self.slots[i].notices.drain().enumerate() {
+            out[k] = Some(n);
+        }
+        for n in out.into_iter().flatten() {
+            self.emit(EventKind::Notice {
+                device: i,
+                notice: n,
+            });
+        }
+    }
+
+    /// Record the safe state reached, or its bound exceeded (then the
+    /// device's commands are forced to zero from now on).
+    #[cold]
+    fn stop_progress_event(&mut self, i: usize, progress: StopProgress) {
+        let bound_s = self.slots[i].spec.stop.bound_s;
+        match progress {
+            StopProgress::ReachedNow(after_s) => self.emit(EventKind::StopReached {
+                device: i,
+                after_s,
+                bound_s,
+            }),
             StopProgress::BoundExceededNow => {
-                let bound_s = self.slots[i].spec.stop.bound_s;
                 self.emit(EventKind::Safety {
                     device: i,
                     fault: Fault::StopBoundExceeded { bound_s },
@@ -602,16 +638,15 @@ impl ControlLoop {
             }
             _ => {}
         }
-        // Clamp (SAFE-001, SAFE-008) and actuate.
-        let s = &mut self.slots[i];
-        let na = s.spec.actuators.len();
-        if s.forced_zero {
-            s.cmd[..na].iter_mut().for_each(|c| *c = 0.0);
-        }
-        let nf = s.sup.clamp(&mut s.cmd[..na], &mut s.clamps);
-        s.tel[nc..nc + na].copy_from_slice(&s.cmd[..na]);
-        let dt = self.dt;
-        s.plant.actuate(&s.cmd[..na], dt);
+    }
+
+    /// Record the clamps that began this tick on device `i`, and a
+    /// non-finite command `nf`, which starts the stop unless one is under way
+    /// (once stopped, a non-finite command is already replaced by zero every
+    /// tick).
+    #[cold]
+    fn clamp_events(&mut self, i: usize, nf: Option<Fault>) {
+        let na = self.slots[i].spec.actuators.len();
         for k in 0..na {
             let Some(c) = self.slots[i].clamps[k].take() else {
                 continue;
@@ -624,17 +659,8 @@ impl ControlLoop {
             });
         }
         if let Some(f) = nf {
-            // Once stopped, a non-finite command is already replaced by zero every
-            // tick; record it only when it is what starts the stop.
             if self.slots[i].sup.stop_state().is_none() {
-                self.emit(EventKind::Safety {
-                    device: i,
-                    fault: f,
-                });
-                self.latch_all(StopCause::Fault {
-                    device: i,
-                    fault: f,
-                });
+                self.device_fault(i, f);
             }
         }
     }

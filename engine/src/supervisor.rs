@@ -242,8 +242,10 @@ impl StopCause {
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     spec: &'static DeviceSpec,
-    /// Telemetry index of each limit's channel, resolved once (not per tick).
-    limit_channels: [Option<usize>; MAX_LIMITS],
+    /// (limit index, telemetry channel) of every limit whose channel the
+    /// device publishes, resolved once (not per tick); the first `n_checked`.
+    checked: [(usize, usize); MAX_LIMITS],
+    n_checked: usize,
     /// The envelope in force.
     pub envelope: Envelope,
     last_seq: Option<u64>,
@@ -265,17 +267,19 @@ pub struct StopState {
     pub bound_exceeded: bool,
 }
 
-/// Index of the first NaN or infinity in `v`. The common all-finite case is
-/// one branch-free pass over the exponent bits (which the compiler
-/// vectorises); only a hit is searched for its position.
+/// Index of the first NaN or infinity in `v`.
 pub fn first_non_finite(v: &[f64]) -> Option<usize> {
-    const EXP: u64 = 0x7ff0_0000_0000_0000;
-    let any = v.iter().fold(false, |a, x| a | (x.to_bits() & EXP == EXP));
-    if any {
-        v.iter().position(|x| !x.is_finite())
-    } else {
-        None
-    }
+    v.iter().position(|x| !x.is_finite())
+}
+
+/// Whether every value of `v` is finite, without a branch per value:
+/// x·0 is 0 for a finite x and NaN for an infinity or NaN, and a NaN
+/// survives the sum. (Scalar on purpose: the values were stored one by one
+/// moments ago, and wide vector loads over them would stall on store
+/// forwarding.)
+#[inline]
+pub fn all_finite(v: &[f64]) -> bool {
+    v.iter().fold(0.0, |acc, x| acc + x * 0.0) == 0.0
 }
 
 /// A clamp that began this tick (recorded once per episode).
@@ -292,13 +296,18 @@ pub struct ClampEvent {
 impl Supervisor {
     /// A supervisor for `spec` with `envelope` in force.
     pub fn new(spec: &'static DeviceSpec, envelope: Envelope) -> Supervisor {
-        let mut limit_channels = [None; MAX_LIMITS];
+        let mut checked = [(0, 0); MAX_LIMITS];
+        let mut n_checked = 0;
         for (i, l) in spec.limits.iter().take(MAX_LIMITS).enumerate() {
-            limit_channels[i] = spec.channel_index(l.channel);
+            if let Some(ch) = spec.channel_index(l.channel) {
+                checked[n_checked] = (i, ch);
+                n_checked += 1;
+            }
         }
         Supervisor {
             spec,
-            limit_channels,
+            checked,
+            n_checked,
             envelope,
             last_seq: None,
             same_seq: 0,
@@ -328,6 +337,7 @@ impl Supervisor {
     }
 
     /// SAFE-005, SAFE-006, SAFE-007: check raw sensor values and plant status.
+    #[inline]
     pub fn check_sensors(&mut self, sensors: &[f64], status: SenseStatus) -> Option<Fault> {
         if let Some(f) = status.fault {
             return Some(Fault::Plant {
@@ -335,8 +345,8 @@ impl Supervisor {
                 what: f.what,
             });
         }
-        if let Some(i) = first_non_finite(sensors) {
-            return Some(Fault::NonFiniteSensor { sensor: i });
+        if !all_finite(sensors) {
+            return first_non_finite(sensors).map(|i| Fault::NonFiniteSensor { sensor: i });
         }
         if self.last_seq == Some(status.sample_seq) {
             self.same_seq += 1;
@@ -352,27 +362,38 @@ impl Supervisor {
         None
     }
 
-    /// SAFE-002, SAFE-003, SAFE-004: check the limited telemetry channels.
+    /// SAFE-002, SAFE-003, SAFE-004: check the limited telemetry channels
+    /// (and that every channel is finite). The common case — all finite,
+    /// all inside — is one pass without a branch per value; a breach is then
+    /// looked for in full ([`Supervisor::telemetry_fault`]).
+    #[inline]
     pub fn check_telemetry(&self, telemetry: &[f64]) -> Option<Fault> {
+        let mut inside = all_finite(telemetry);
+        for &(i, ch) in &self.checked[..self.n_checked] {
+            let v = telemetry[ch];
+            let (min, max) = self.envelope.limits[i];
+            inside &= (v >= min) & (v <= max);
+        }
+        if inside {
+            None
+        } else {
+            self.telemetry_fault(telemetry)
+        }
+    }
+
+    /// The first non-finite channel, else the first limit breached.
+    #[cold]
+    fn telemetry_fault(&self, telemetry: &[f64]) -> Option<Fault> {
         if let Some(i) = first_non_finite(telemetry) {
             return Some(Fault::NonFiniteTelemetry { channel: i });
         }
-        for (i, l) in self
-            .spec
-            .limits
-            .iter()
-            .enumerate()
-            .take(self.envelope.n_limits())
-        {
-            let Some(ch) = self.limit_channels[i] else {
-                continue;
-            };
+        for &(i, ch) in &self.checked[..self.n_checked] {
             let v = telemetry[ch];
             let (min, max) = self.envelope.limit(i);
             if v < min || v > max {
                 return Some(Fault::OutOfEnvelope {
                     limit: i,
-                    kind: l.kind,
+                    kind: self.spec.limits[i].kind,
                     value: v,
                     min,
                     max,
