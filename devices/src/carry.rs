@@ -1,21 +1,22 @@
 //! Functions of slowly changing arguments, carried from tick to tick.
 //!
-//! A joint angle moves by a small step per control period (0.15 deg at
+//! A joint angle moves by a small step per control period (0.0026 rad at
 //! 150 deg/s and 1 kHz), so cos/sin and exponentials of it can be advanced
 //! by the step instead of recomputed: cos/sin by the rotation
 //! (c, s) ← (c·cos d − s·sin d, s·cos d + c·sin d), an exponential by
-//! e ← e·exp(d), with cos d, sin d and exp d from short series that are
-//! exact to rounding for |d| < [`MAX_STEP`]. Larger steps, and every
-//! [`REFRESH_TICKS`] advances, compute the function directly, so rounding
-//! never accumulates. The values are those of the direct functions to
-//! within ~1e-13 relative (tested); the series use the Estrin scheme, whose
-//! short dependency chain is what makes them cheaper than the library calls
-//! on a control tick that is one long chain of dependent arithmetic.
+//! e ← e·exp(d), with cos d, sin d and exp d from short series whose first
+//! omitted term is below 2e-17 for |d| < [`MAX_STEP`]. Larger steps, and
+//! every [`REFRESH_TICKS`] advances, compute the function directly, so the
+//! rounding of the products (about one unit in the last place per advance)
+//! never accumulates past ~1e-13; tested against the library functions.
+//! Cheaper than the library calls on a control tick, which is one long
+//! chain of dependent arithmetic.
 
-/// Largest step, in the function's argument, advanced by series.
-pub const MAX_STEP: f64 = 0.02;
+/// Largest step, in the function's argument, advanced by series (5 rad/s
+/// of a joint angle at 1 kHz).
+pub const MAX_STEP: f64 = 0.005;
 /// Advances between direct recomputations.
-pub const REFRESH_TICKS: u32 = 4096;
+pub const REFRESH_TICKS: u32 = 1024;
 
 /// cos x and sin x of an argument x that changes a little every tick.
 #[derive(Debug, Clone, Copy)]
@@ -54,18 +55,13 @@ impl CarriedTrig {
             (self.cos, self.sin, self.age) = (cos, sin, 0);
             return (cos, sin);
         }
-        // Series to d⁷ (sin) and d⁸ (cos): the first omitted terms are below
-        // 2e-18 and 7e-20 for |d| < 0.02. Estrin: sin d = d·(1 + d²·a + d⁴·b),
-        // cos d = 1 + d²·c + d⁴·e, with a, b, c, e linear in d².
+        // sin d to d⁵ and cos d to d⁴: the first omitted terms, d⁷/7! and
+        // d⁶/6!, are below 2e-20 and 2e-17 for |d| < 0.005.
         let d2 = d * d;
-        let d4 = d2 * d2;
-        let sd = d * ((1.0 - d2 * (1.0 / 6.0)) + d4 * ((1.0 / 120.0) - d2 * (1.0 / 5040.0)));
-        let cd = (1.0 - d2 * 0.5) + d4 * ((1.0 / 24.0) - d2 * (1.0 / 720.0) + d4 * (1.0 / 40320.0));
-        let c = self.cos * cd - self.sin * sd;
-        let s = self.sin * cd + self.cos * sd;
-        // One Newton step back onto the unit circle.
-        let k = 1.5 - 0.5 * (c * c + s * s);
-        (self.cos, self.sin) = (c * k, s * k);
+        let sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
+        let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0));
+        let (c, s) = (self.cos, self.sin);
+        (self.cos, self.sin) = (c * cd - s * sd, s * cd + c * sd);
         (self.cos, self.sin)
     }
 }
@@ -103,12 +99,13 @@ impl CarriedExp {
             self.age = 0;
             return self.exp;
         }
-        // exp d to d⁷ (first omitted term below 7e-19 for |d| < 0.02), Estrin.
+        // exp d to d⁵ (first omitted term, d⁶/6!, below 2e-17 for
+        // |d| < 0.005), in the Estrin scheme.
         let d2 = d * d;
         let d4 = d2 * d2;
-        let lo = (1.0 + d) + d2 * (0.5 + d * (1.0 / 6.0));
-        let hi = ((1.0 / 24.0) + d * (1.0 / 120.0)) + d2 * ((1.0 / 720.0) + d * (1.0 / 5040.0));
-        self.exp *= lo + d4 * hi;
+        let series = ((1.0 + d) + d2 * (0.5 + d * (1.0 / 6.0)))
+            + d4 * ((1.0 / 24.0) + d * (1.0 / 120.0));
+        self.exp *= series;
         self.exp
     }
 }

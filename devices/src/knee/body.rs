@@ -163,7 +163,7 @@ pub struct KneeBody {
 pub fn motor_torque(tau: f64, omega: f64) -> f64 {
     let tau = tau.clamp(-STALL_NM, STALL_NM);
     if tau * omega > 0.0 {
-        let avail = STALL_NM * (1.0 - omega.abs() / NO_LOAD_RAD_S).max(0.0);
+        let avail = STALL_NM * (1.0 - omega.abs() * (1.0 / NO_LOAD_RAD_S)).max(0.0);
         tau.clamp(-avail, avail)
     } else {
         tau
@@ -312,14 +312,14 @@ impl Plant for KneeBody {
         // Passive joints, §II: internal rotation, varus/valgus, AP shift.
         let flex = deg.max(0.0);
         let q2 = if flex <= 90.0 {
-            10.0 * flex / 90.0
+            flex * (10.0 / 90.0)
         } else {
-            10.0 + 20.0 * ((flex - 90.0) / 50.0).min(1.0)
+            10.0 + 20.0 * ((flex - 90.0) * (1.0 / 50.0)).min(1.0)
         };
         out[2] = q2;
-        out[3] = super::chain::Q4_NOMINAL - 0.02 * (flex / 120.0).min(1.2);
+        out[3] = super::chain::Q4_NOMINAL - 0.02 * (flex * (1.0 / 120.0)).min(1.2);
         // Varus/valgus: a parabolic arc peaking at 5° mid-range (70°).
-        let u = (flex / 140.0).min(1.0);
+        let u = (flex * (1.0 / 140.0)).min(1.0);
         out[4] = 20.0 * u * (1.0 - u);
         self.seq += 1;
         SenseStatus {
@@ -338,7 +338,7 @@ impl Plant for KneeBody {
         // The motor's torque–speed curve: driving along the motion, the
         // available torque falls linearly to zero at the no-load speed.
         let motor = motor_torque(command[0], self.omega);
-        let dev = motor - FRICTION * smooth_sign(self.omega / 0.02) - VISCOUS * self.omega;
+        let dev = motor - FRICTION * smooth_sign(self.omega * (1.0 / 0.02)) - VISCOUS * self.omega;
         let acc = (dev + leg) * self.inv_total_inertia;
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.

@@ -50,9 +50,9 @@ pub fn evaluate(q2: f64, q4: f64, q5: f64) -> (f64, f64) {
 pub fn evaluate_trig(c2: f64, q4: f64, (c5, s5): (f64, f64)) -> (f64, f64) {
     let third = -q4 * s5 + X_H * c5 + X_B;
     let det = -q4 * c2 * third;
-    let f1 = (q4 / Q4_NOMINAL).abs();
+    let f1 = (q4 * (1.0 / Q4_NOMINAL)).abs();
     let f2 = c2.abs();
-    let f3 = third / (X_H + X_B);
+    let f3 = third * (1.0 / (X_H + X_B));
     (det, f1.min(f2).min(f3.max(0.0)).clamp(0.0, 1.0))
 }
 

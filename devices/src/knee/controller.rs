@@ -66,7 +66,8 @@ struct Ramp {
     from: f64,
     to: f64,
     t0: f64,
-    duration: f64,
+    /// 1/duration (0 for a step).
+    rate: f64,
 }
 
 /// The knee controller.
@@ -80,6 +81,8 @@ pub struct KneeController {
     paused: bool,
     /// (dt, 1/dt, low-pass α) of the last tick's period.
     dt_cache: (f64, f64, f64),
+    /// (D, 1/D) of the admittance damping parameter last seen.
+    damping_cache: (f64, f64),
     pending: Option<(f64, f64)>,
     /// cos/sin of the passive joints q2 and q5, carried from tick to tick.
     q2_trig: CarriedTrig,
@@ -123,6 +126,7 @@ impl KneeController {
             ramp: None,
             paused: false,
             dt_cache: (0.0, 0.0, 0.0),
+            damping_cache: (0.0, 0.0),
             pending: None,
             q2_trig: CarriedTrig::new(0.0),
             q5_trig: CarriedTrig::new(0.0),
@@ -201,7 +205,7 @@ impl KneeController {
     fn torque_loop(&mut self, tau_ref: f64, measured: f64, dt: f64, limit: f64) -> f64 {
         let e = tau_ref - measured;
         self.torque_integral = (self.torque_integral + KT_I * e * dt).clamp(-limit, limit);
-        let ff = FRICTION_FF * super::body::smooth_sign(self.velocity / 2.0);
+        let ff = FRICTION_FF * super::body::smooth_sign(self.velocity * 0.5);
         tau_ref + KT * e + self.torque_integral + ff
     }
 
@@ -225,12 +229,12 @@ impl KneeController {
                 from: self.reference,
                 to,
                 t0: io.t,
-                duration,
+                rate: if duration > 0.0 { 1.0 / duration } else { 0.0 },
             });
         }
         if let Some(r) = self.ramp {
-            let s = if r.duration > 0.0 {
-                ((io.t - r.t0) / r.duration).clamp(0.0, 1.0)
+            let s = if r.rate > 0.0 {
+                ((io.t - r.t0) * r.rate).clamp(0.0, 1.0)
             } else {
                 1.0
             };
@@ -245,13 +249,16 @@ impl KneeController {
 
         let k = io.params[p::STIFFNESS];
         let d = io.params[p::DAMPING];
+        if d != self.damping_cache.0 {
+            self.damping_cache = (d, 1.0 / d);
+        }
         let angle = io.sensors[sensor::ANGLE];
         let measured = io.sensors[sensor::TORQUE];
         // eq. (5): the proportional virtual spring.
         let tau_p = -k * (angle - self.reference);
         // Driven by speed (§V): admittance speed command, saturated.
         let vmax = io.params[p::MAX_VELOCITY].min(VELOCITY_SATURATION);
-        let mut w_cmd = ((tau_p - measured) / d).clamp(-vmax, vmax);
+        let mut w_cmd = ((tau_p - measured) * self.damping_cache.1).clamp(-vmax, vmax);
         // Soft end stops inside the envelope.
         w_cmd = w_cmd
             .min(END_STOP_GAIN * (hi - 0.5 - angle))
