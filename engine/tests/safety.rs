@@ -564,6 +564,79 @@ fn rows_held_by_the_loop_reach_the_recorder_before_a_safety_event() {
 
 /// The operator's pause: session time runs on (devices are still controlled
 /// every tick), script time stands still, and both changes are recorded.
+/// A plant that takes `ms` of wall time per reading (a slow simulation).
+struct SlowPlant {
+    inner: MockPlant,
+    ms: u64,
+}
+impl Plant for SlowPlant {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        self.inner.sensor_names()
+    }
+    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
+        std::thread::sleep(std::time::Duration::from_millis(self.ms));
+        self.inner.sense(out)
+    }
+    fn actuate(&mut self, c: &[f64], dt: f64) {
+        self.inner.actuate(c, dt)
+    }
+    fn set_activity(&mut self, _: Activity) {}
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+/// Contract 7 in virtual time: row blocks are large (10 s of session time),
+/// but a simulation slower than real time still hands its rows to the
+/// recorder once they cover 0.25 s of session time and 0.25 s of wall time
+/// has passed — not only when a block is full.
+#[test]
+fn a_slow_dry_run_hands_rows_over_within_the_flush_period() {
+    let rows_in = |ms: u64| -> Vec<usize> {
+        // Rows handed over during 300 ticks of a plant taking `ms` per reading.
+        let (tx, rx) = unbounded();
+        let s = Script::default();
+        *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+        let slot = Slot::new(
+            "m".into(),
+            &MOCK_KIND,
+            Box::new(MockCtl {
+                want: 1.0,
+                stubborn: false,
+                at_stop: None,
+            }),
+            Box::new(SlowPlant {
+                inner: MockPlant { s, seq: 0 },
+                ms,
+            }),
+            Envelope::hardware(&MOCK),
+        );
+        // A row every tick at 1 kHz, blocks of 10 s (10,000 rows).
+        let mut c = ControlLoop::new(
+            vec![slot],
+            1000.0,
+            1,
+            (tx, RowPool::new(MOCK.telemetry_len(), 10_000, 2)),
+            true,
+            3600.0,
+        );
+        for _ in 0..300 {
+            c.tick();
+        }
+        let sizes = rx
+            .try_iter()
+            .filter_map(|m| match m {
+                RecordMsg::Rows(b) => Some(b.len()),
+                _ => None,
+            })
+            .collect();
+        drop(c);
+        sizes
+    };
+    // 2 ms per tick: 250 rows (0.25 s of session time) take 0.5 s of wall time.
+    assert_eq!(rows_in(2), vec![250], "handed over at 250 rows");
+}
+
 #[test]
 fn pause_stops_script_time_and_is_recorded() {
     let (mut c, _s, rx) = rig(1, 0.0, false);
