@@ -103,8 +103,8 @@ impl CarriedExp {
         // |d| < 0.005), in the Estrin scheme.
         let d2 = d * d;
         let d4 = d2 * d2;
-        let series = ((1.0 + d) + d2 * (0.5 + d * (1.0 / 6.0)))
-            + d4 * ((1.0 / 24.0) + d * (1.0 / 120.0));
+        let series =
+            ((1.0 + d) + d2 * (0.5 + d * (1.0 / 6.0))) + d4 * ((1.0 / 24.0) + d * (1.0 / 120.0));
         self.exp *= series;
         self.exp
     }

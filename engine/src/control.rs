@@ -218,6 +218,8 @@ pub struct ControlLoop {
     /// reaches the disk within the flush period.
     handover_rows: usize,
     since_handover: Stopwatch,
+    /// Rows in the current block at which the wall clock is next read.
+    next_wall_check: usize,
     stop: Option<StopCause>,
     applied_seq: u64,
     max_duration_s: f64,
@@ -240,6 +242,9 @@ impl ControlLoop {
         blocking_sink: bool,
         max_duration_s: f64,
     ) -> ControlLoop {
+        let handover_rows = ((rate_hz / telemetry_every.max(1) as f64) * BLOCK_S)
+            .floor()
+            .max(1.0) as usize;
         ControlLoop {
             slots,
             tick: 0,
@@ -250,10 +255,9 @@ impl ControlLoop {
             blocking_sink,
             telemetry_every: telemetry_every.max(1),
             row_countdown: 0,
-            handover_rows: ((rate_hz / telemetry_every.max(1) as f64) * BLOCK_S)
-                .floor()
-                .max(1.0) as usize,
+            handover_rows,
             since_handover: Stopwatch::start(),
+            next_wall_check: handover_rows,
             stop: None,
             applied_seq: 0,
             max_duration_s,
@@ -263,9 +267,11 @@ impl ControlLoop {
         }
     }
 
-    /// Session time, s (always `tick × period`).
+    /// Session time, s (always `tick × period`). The tick count goes
+    /// through `i64` because the signed conversion is one instruction on
+    /// x86-64 and the unsigned one is several (it stays below 2⁶³).
     pub fn t(&self) -> f64 {
-        self.tick as f64 * self.dt
+        self.tick as i64 as f64 * self.dt
     }
 
     /// Control period, s.
@@ -331,6 +337,7 @@ impl ControlLoop {
                 self.block = Some(b);
             } else {
                 self.send(RecordMsg::Rows(b));
+                self.next_wall_check = self.handover_rows;
                 if self.blocking_sink {
                     self.since_handover = Stopwatch::start();
                 }
@@ -348,18 +355,13 @@ impl ControlLoop {
             self.stats.dropped_rows += 1;
             return;
         };
-        b.push(t, |row| {
-            let mut k = 0;
-            for s in slots {
-                let n = s.spec.telemetry_len();
-                row[k..k + n].copy_from_slice(&s.tel[..n]);
-                k += n;
-            }
-        });
-        let due = b.is_full()
-            || (self.blocking_sink
-                && b.len() % self.handover_rows == 0
-                && self.since_handover.elapsed_s() >= BLOCK_S);
+        b.push(t, slots.iter().map(|s| &s.tel[..s.spec.telemetry_len()]));
+        let mut due = b.is_full();
+        if self.blocking_sink && !due && b.len() >= self.next_wall_check {
+            // Every `handover_rows` rows: has the wall clock passed BLOCK_S?
+            self.next_wall_check = b.len() + self.handover_rows;
+            due = self.since_handover.elapsed_s() >= BLOCK_S;
+        }
         if due {
             self.flush_rows();
         }
@@ -581,8 +583,8 @@ impl ControlLoop {
             s.cmd[..na].iter_mut().for_each(|c| *c = 0.0);
         }
         let nf = s.sup.clamp(&mut s.cmd[..na], &mut s.clamps);
-        for k in 0..na {
-            s.tel[nc + k] = s.cmd[k];
+        for (t, c) in s.tel[nc..nc + na].iter_mut().zip(&s.cmd[..na]) {
+            *t = *c;
         }
         s.plant.actuate(&s.cmd[..na], dt);
         if nf.is_some() || s.clamps[..na].iter().any(Option::is_some) {
@@ -684,7 +686,7 @@ impl ControlLoop {
             d.simulated = s.plant.is_simulated();
         }
         out.t = self.t();
-        out.script_t = (self.tick - self.paused_ticks) as f64 * self.dt;
+        out.script_t = (self.tick - self.paused_ticks) as i64 as f64 * self.dt;
         out.paused = self.paused;
         out.tick = self.tick;
         out.applied_seq = self.applied_seq;

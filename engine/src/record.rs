@@ -63,13 +63,16 @@ impl RowBlock {
         })
     }
 
-    /// Append one row; `fill` writes its `width` values. Never reallocates:
-    /// the caller hands the block over once [`RowBlock::is_full`].
-    pub fn push(&mut self, t: f64, fill: impl FnOnce(&mut [f64])) {
+    /// Append one row made of `parts` laid end to end (one per device),
+    /// `width` values in all. Never reallocates: the caller hands the block
+    /// over once [`RowBlock::is_full`].
+    pub fn push<'a>(&mut self, t: f64, parts: impl IntoIterator<Item = &'a [f64]>) {
         debug_assert!(!self.is_full());
         let start = self.values.len();
-        self.values.resize(start + self.width, 0.0);
-        fill(&mut self.values[start..]);
+        for p in parts {
+            self.values.extend_from_slice(p);
+        }
+        debug_assert_eq!(self.values.len() - start, self.width, "row width");
         self.t.push(t);
     }
 

@@ -272,14 +272,13 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Whether every value of `v` is finite, without a branch per value:
-/// x·0 is 0 for a finite x and NaN for an infinity or NaN, and a NaN
-/// survives the sum. (Scalar on purpose: the values were stored one by one
-/// moments ago, and wide vector loads over them would stall on store
-/// forwarding.)
+/// Whether every value of `v` is finite. A scalar loop with one
+/// well-predicted branch per value on purpose: there is no chain of
+/// dependent arithmetic to wait for, and no wide vector loads over values
+/// that were stored one by one moments ago (those stall on store forwarding).
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
-    v.iter().fold(0.0, |acc, x| acc + x * 0.0) == 0.0
+    !v.iter().any(|x| !x.is_finite())
 }
 
 /// A clamp that began this tick (recorded once per episode).
@@ -404,7 +403,8 @@ impl Supervisor {
     }
 
     /// SAFE-001, SAFE-008: clamp every actuator command in place. Returns a
-    /// non-finite-command fault, and the clamps that began this tick.
+    /// non-finite-command fault; the clamps that began this tick are written
+    /// into `began`, which must come in empty (the caller takes them out).
     pub fn clamp(
         &mut self,
         command: &mut [f64],
@@ -412,13 +412,17 @@ impl Supervisor {
     ) -> Option<Fault> {
         let mut fault = None;
         for (i, c) in command.iter_mut().enumerate().take(MAX_ACTUATORS) {
+            let m = self.envelope.actuator_max[i];
+            // The common case: a finite command inside the limit, no clamp under way.
+            if c.is_finite() && c.abs() <= m && !self.clamping[i] {
+                continue;
+            }
             began[i] = None;
             if !c.is_finite() {
                 *c = 0.0;
                 fault = Some(Fault::NonFiniteCommand { actuator: i });
                 continue;
             }
-            let m = self.envelope.actuator_max(i);
             let applied = c.clamp(-m, m);
             let clamped = applied != *c;
             if clamped && !self.clamping[i] {

@@ -110,7 +110,7 @@ fn bare(sim_s: f64) -> f64 {
         tel[SPEC.channels.len()] = cmd[0];
         plant.actuate(&cmd, dt);
         if k % 10 == 0 {
-            block.push(t, |row| row.copy_from_slice(&tel[..width]));
+            block.push(t, [&tel[..width]]);
             if block.is_full() {
                 let full = std::mem::replace(&mut block, pool.take(true).expect("block"));
                 let _ = tx.send(RecordMsg::Rows(full));
