@@ -272,13 +272,15 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Whether every value of `v` is finite. A scalar loop with one
-/// well-predicted branch per value on purpose: there is no chain of
-/// dependent arithmetic to wait for, and no wide vector loads over values
-/// that were stored one by one moments ago (those stall on store forwarding).
+/// Whether every value of `v` is finite, without a branch per value:
+/// x·0 is 0 for a finite x and NaN for an infinity or NaN, and a NaN
+/// survives the sum. A floating-point sum is not reordered, so this stays a
+/// scalar loop of 8-byte loads: wide vector loads over values that were
+/// stored one by one moments ago would stall on store forwarding (measured:
+/// slower than this, and slower than a branch per value).
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
-    !v.iter().any(|x| !x.is_finite())
+    v.iter().fold(0.0, |acc, x| acc + x * 0.0) == 0.0
 }
 
 /// A clamp that began this tick (recorded once per episode).
