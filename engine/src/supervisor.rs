@@ -485,3 +485,24 @@ pub enum StopProgress {
     /// The bound was passed earlier.
     BoundExceeded,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn all_finite_finds_every_kind_of_non_finite_value() {
+        assert!(all_finite(&[]));
+        assert!(all_finite(&[0.0, -0.0, f64::MAX, f64::MIN, f64::MIN_POSITIVE, 1e-320]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for at in 0..3 {
+                let mut v = [1.0, f64::MAX, -2.5];
+                v[at] = bad;
+                assert!(!all_finite(&v), "{bad} at {at}");
+                assert_eq!(first_non_finite(&v), Some(at));
+            }
+        }
+        // Opposite infinities do not cancel.
+        assert!(!all_finite(&[f64::INFINITY, f64::NEG_INFINITY]));
+    }
+}
