@@ -583,8 +583,8 @@ impl ControlLoop {
             s.cmd[..na].iter_mut().for_each(|c| *c = 0.0);
         }
         let nf = s.sup.clamp(&mut s.cmd[..na], &mut s.clamps);
-        for (t, c) in s.tel[nc..nc + na].iter_mut().zip(&s.cmd[..na]) {
-            *t = *c;
+        for k in 0..na {
+            s.tel[nc + k] = s.cmd[k];
         }
         s.plant.actuate(&s.cmd[..na], dt);
         if nf.is_some() || s.clamps[..na].iter().any(Option::is_some) {
