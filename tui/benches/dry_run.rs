@@ -157,17 +157,27 @@ fn main() {
     }
     // 3. wait_until condition cost: the same session with a condition that
     // never holds versus a plain wait, divided by the evaluations (100 Hz).
-    let hold = 600.0;
-    let mut per_eval = Vec::new();
-    for _ in 0..runs {
-        let (_, w_wait) = dry_run_inline("wait(T);", hold);
-        let (_, w_until) = dry_run_inline("wait_until(|| knee.torque > 1000.0, T);", hold);
-        per_eval.push((w_until - w_wait) / (hold * 100.0));
+    // The common shape is evaluated natively; one calling a script function
+    // goes through Rhai.
+    let hold = 3000.0;
+    for (what, cond) in [
+        ("native", "wait_until(|| knee.torque > 1000.0, T);"),
+        (
+            "through Rhai",
+            "fn limit() { 1000.0 }\nwait_until(|| knee.torque > limit(), T);",
+        ),
+    ] {
+        let mut per_eval = Vec::new();
+        for _ in 0..runs {
+            let (_, w_wait) = dry_run_inline("wait(T);", hold);
+            let (_, w_until) = dry_run_inline(cond, hold);
+            per_eval.push((w_until - w_wait) / (hold * 100.0));
+        }
+        println!(
+            "one wait_until condition evaluation ({what}): median {:.2} us",
+            median(per_eval) * 1e6
+        );
     }
-    println!(
-        "one wait_until condition evaluation: median {:.2} us",
-        median(per_eval) * 1e6
-    );
     // 4. What a session costs besides its ticks: start-up (script compile,
     // recording directory, recorder thread) and finish (report, outcome).
     let fixed = median(
