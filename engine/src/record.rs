@@ -810,8 +810,9 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
 
 /// Write `value` as pretty JSON to `dir/manifest.json`, atomically (a
 /// temporary file renamed over it); with `sync`, forced to disk before the
-/// rename. The manifest of a session's start is written without, and
-/// [`run_recorder`] syncs it as its first step.
+/// rename, and the directory after it. The manifest of a session's start is
+/// written without, and [`run_recorder`] syncs it as its first step; the
+/// final one is written with, after the recorder has synced its files.
 pub fn write_manifest(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
     let tmp = dir.join("manifest.json.tmp");
     {
@@ -823,7 +824,12 @@ pub fn write_manifest(dir: &Path, value: &Value, sync: bool) -> std::io::Result<
             f.sync_all()?;
         }
     }
-    std::fs::rename(&tmp, dir.join("manifest.json"))
+    std::fs::rename(&tmp, dir.join("manifest.json"))?;
+    if sync {
+        // The rename itself, and the entries of the recording's other files.
+        File::open(dir)?.sync_all()?;
+    }
+    Ok(())
 }
 
 /// Longest wall time between two flushes, s.
@@ -922,8 +928,6 @@ pub fn run_recorder(
     ev.flush()?;
     tel.get_ref().sync_all()?;
     ev.get_ref().sync_all()?;
-    // The directory entries of the recording's files.
-    File::open(dir)?.sync_all()?;
     Ok(stats)
 }
 

@@ -493,7 +493,14 @@ mod tests {
     #[test]
     fn all_finite_finds_every_kind_of_non_finite_value() {
         assert!(all_finite(&[]));
-        assert!(all_finite(&[0.0, -0.0, f64::MAX, f64::MIN, f64::MIN_POSITIVE, 1e-320]));
+        assert!(all_finite(&[
+            0.0,
+            -0.0,
+            f64::MAX,
+            f64::MIN,
+            f64::MIN_POSITIVE,
+            1e-320
+        ]));
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
             for at in 0..3 {
                 let mut v = [1.0, f64::MAX, -2.5];
