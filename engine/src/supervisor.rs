@@ -407,6 +407,7 @@ impl Supervisor {
     /// SAFE-001, SAFE-008: clamp every actuator command in place. Returns a
     /// non-finite-command fault; the clamps that began this tick are written
     /// into `began`, which must come in empty (the caller takes them out).
+    #[inline]
     pub fn clamp(
         &mut self,
         command: &mut [f64],
@@ -443,6 +444,7 @@ impl Supervisor {
     /// SAFE-010: account for one tick of the protective stop. `safe` is what
     /// the controller reported. Returns `Some(after)` the tick the safe state is
     /// first reached, and sets `bound_exceeded` (the caller then forces zero).
+    #[inline]
     pub fn stop_progress(&mut self, t: f64, safe: bool) -> StopProgress {
         let bound = self.spec.stop.bound_s;
         let Some(s) = self.stop.as_mut() else {
