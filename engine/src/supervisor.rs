@@ -366,7 +366,7 @@ impl Supervisor {
     /// SAFE-002, SAFE-003, SAFE-004: check the limited telemetry channels
     /// (and that every channel is finite). The common case — all finite,
     /// all inside — is one pass without a branch per value; a breach is then
-    /// looked for in full ([`Supervisor::telemetry_fault`]).
+    /// looked for in full, out of line.
     #[inline]
     pub fn check_telemetry(&self, telemetry: &[f64]) -> Option<Fault> {
         let mut inside = all_finite(telemetry);
