@@ -242,9 +242,7 @@ impl ControlLoop {
         blocking_sink: bool,
         max_duration_s: f64,
     ) -> ControlLoop {
-        let handover_rows = ((rate_hz / telemetry_every.max(1) as f64) * BLOCK_S)
-            .floor()
-            .max(1.0) as usize;
+        let handover_rows = RowPool::rows_for(rate_hz / telemetry_every.max(1) as f64, BLOCK_S);
         ControlLoop {
             slots,
             tick: 0,

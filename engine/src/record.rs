@@ -41,6 +41,9 @@ pub const BLOCK_S: f64 = 0.25;
 /// passes it in milliseconds, and fewer, larger blocks mean fewer wake-ups
 /// of the recorder thread.
 pub const VIRTUAL_BLOCK_S: f64 = 10.0;
+/// Largest row block, bytes of values (wide rows at the full control rate
+/// get blocks shorter than [`VIRTUAL_BLOCK_S`]).
+pub const MAX_BLOCK_BYTES: usize = 1 << 20;
 
 /// Consecutive telemetry rows of one session, `width` values per row.
 #[derive(Debug, Clone)]
@@ -139,6 +142,13 @@ impl RowPool {
     /// session time ([`BLOCK_S`] in real time, [`VIRTUAL_BLOCK_S`] in virtual time).
     pub fn rows_for(rows_per_s: f64, block_s: f64) -> usize {
         (rows_per_s * block_s).floor().max(1.0) as usize
+    }
+
+    /// [`RowPool::rows_for`], with rows of `width` values kept within
+    /// [`MAX_BLOCK_BYTES`].
+    pub fn rows_within(rows_per_s: f64, block_s: f64, width: usize) -> usize {
+        let most = MAX_BLOCK_BYTES / (8 * (width + 1));
+        Self::rows_for(rows_per_s, block_s).min(most.max(1))
     }
 
     /// Where the recorder hands written blocks back.
@@ -934,6 +944,18 @@ pub fn run_recorder(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn row_blocks_cover_their_time_within_a_byte_bound() {
+        // The knee at 100 Hz: 10 s of rows.
+        assert_eq!(RowPool::rows_within(100.0, VIRTUAL_BLOCK_S, 13), 1000);
+        // Four wide devices at 1 kHz: the byte bound, about 1 s.
+        let rows = RowPool::rows_within(1000.0, VIRTUAL_BLOCK_S, 128);
+        assert_eq!(rows, MAX_BLOCK_BYTES / (8 * 129));
+        assert!(rows * 8 * 129 <= MAX_BLOCK_BYTES);
+        // Real time: a quarter of a second.
+        assert_eq!(RowPool::rows_within(100.0, BLOCK_S, 13), 25);
+    }
 
     #[test]
     fn fixed_formatting() {

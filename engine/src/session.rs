@@ -698,9 +698,10 @@ pub fn run_session(
     // Real time: 16 s of telemetry in flight before rows are dropped.
     let pool = RowPool::new(
         layout.width(),
-        RowPool::rows_for(
+        RowPool::rows_within(
             opts.control_rate_hz / telemetry_every as f64,
             if realtime { BLOCK_S } else { VIRTUAL_BLOCK_S },
+            layout.width(),
         ),
         if realtime { 64 } else { 8 },
     );

@@ -65,7 +65,11 @@ fn bare(sim_s: f64) -> f64 {
     };
     let (tx, rx) = bounded::<RecordMsg>(4096);
     let width = SPEC.telemetry_len();
-    let pool = RowPool::new(width, RowPool::rows_for(100.0, record::VIRTUAL_BLOCK_S), 8);
+    let pool = RowPool::new(
+        width,
+        RowPool::rows_within(100.0, record::VIRTUAL_BLOCK_S, width),
+        8,
+    );
     let recycle = pool.recycler();
     let d2 = dir.clone();
     let rec =

@@ -542,6 +542,48 @@ mod tests {
         );
     }
 
+    /// det J(O) and the singularity margin published every tick (from cos/sin
+    /// of q2, q5 carried between ticks) equal the closed form evaluated
+    /// directly, through a sweep of the passive joints.
+    #[test]
+    fn published_det_j_matches_the_closed_form() {
+        let mut c = KneeController::new();
+        let params: Vec<f64> = SPEC.params.iter().map(|p| p.default).collect();
+        let env = Envelope::hardware(&SPEC);
+        let mut tel = [0.0; 16];
+        let mut cmd = [0.0];
+        let mut notices = Notices::default();
+        for k in 0..5000 {
+            let x = k as f64 * 1e-3;
+            // q2 and q5 swept slowly (series steps) with a few jumps (direct).
+            let q2 = 25.0 * (0.7 * x).sin() + if k % 1000 == 0 { 3.0 } else { 0.0 };
+            let q5 = 30.0 * (0.3 * x).sin();
+            let q4 = 0.25 - 0.01 * x.sin();
+            let sensors = [10.0, 0.0, q2, q4, q5];
+            let mut io = TickIo {
+                t: x,
+                dt: 1e-3,
+                sensors: &sensors,
+                params: &params,
+                mode: mode::TRANSPARENT,
+                envelope: &env,
+                telemetry: &mut tel[..SPEC.channels.len()],
+                command: &mut cmd,
+                notices: &mut notices,
+            };
+            c.update(&mut io);
+            let (q2r, q5r) = (q2.to_radians(), q5.to_radians());
+            let det = chain::det_j(q2r, q4, q5r);
+            let margin = chain::singularity_margin(q2r, q4, q5r);
+            assert!(
+                (tel[ch::DET_J] - det).abs() < 1e-14,
+                "{k}: {} vs {det}",
+                tel[ch::DET_J]
+            );
+            assert!((tel[ch::SING_MARGIN] - margin).abs() < 1e-13, "{k}");
+        }
+    }
+
     /// Paused, the move_to ramp holds where it is; resumed, it carries on.
     #[test]
     fn pause_holds_the_ramp() {
