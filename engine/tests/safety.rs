@@ -49,6 +49,12 @@ static MOCK: DeviceSpec = DeviceSpec {
             decimals: 3,
             doc: "",
         },
+        ChannelSpec {
+            name: "effort",
+            unit: "1",
+            decimals: 3,
+            doc: "a computed channel without a limit",
+        },
     ],
     limits: &[
         LimitSpec {
@@ -317,6 +323,83 @@ fn safe_005_non_finite_sensor_stops_within_one_tick() {
         stop_fault(&c),
         Some(Fault::NonFiniteSensor { sensor: 0 })
     ));
+}
+
+/// A controller whose computed `effort` channel (no limit on it) turns NaN
+/// at `at` s while every sensor stays finite.
+struct NanEffortCtl {
+    at: f64,
+}
+impl Controller for NanEffortCtl {
+    fn spec(&self) -> &'static DeviceSpec {
+        &MOCK
+    }
+    fn set_mode(&mut self, _: usize, _: &[f64]) {}
+    fn start_primitive(&mut self, _: usize, _: &[f64], _: &[f64]) {}
+    fn busy(&self) -> bool {
+        false
+    }
+    fn update(&mut self, io: &mut TickIo<'_>) {
+        io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
+        io.telemetry[3] = if io.t >= self.at { f64::NAN } else { 0.5 };
+        io.command[0] = 1.0;
+    }
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, _: f64) -> bool {
+        io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
+        io.telemetry[3] = 0.0;
+        io.command[0] = 0.0;
+        true
+    }
+    fn summary(&self) -> Vec<SummaryItem> {
+        vec![]
+    }
+}
+
+/// Contract 4 beyond the listed breaches: a non-finite value in any
+/// telemetry channel, limited or not, starts the protective stop in that
+/// tick, recorded with the channel.
+#[test]
+fn non_finite_telemetry_in_an_unlimited_channel_stops_in_that_tick() {
+    let (tx, rx) = unbounded();
+    let st = Script::default();
+    *st.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+    let slot = Slot::new(
+        "m".into(),
+        &MOCK_KIND,
+        Box::new(NanEffortCtl { at: 0.0105 }),
+        Box::new(MockPlant {
+            s: st.clone(),
+            seq: 0,
+        }),
+        Envelope::hardware(&MOCK),
+    );
+    let mut c = ControlLoop::new(
+        vec![slot],
+        1000.0,
+        10,
+        (tx, RowPool::new(MOCK.telemetry_len(), 25, 2)),
+        true,
+        10.0,
+    );
+    for _ in 0..11 {
+        c.tick();
+    }
+    assert!(c.stop_cause().is_none(), "finite until 10.5 ms");
+    c.tick();
+    assert_eq!(
+        stop_fault(&c),
+        Some(Fault::NonFiniteTelemetry { channel: 3 }),
+        "stopped in the tick the channel turned NaN"
+    );
+    // That tick's command is the stop's, not the controller's.
+    assert_eq!(*st.applied.lock().unwrap().last().unwrap(), 0.0);
+    assert!(events(&rx).iter().any(|e| matches!(
+        e,
+        EventKind::Safety {
+            fault: Fault::NonFiniteTelemetry { channel: 3 },
+            ..
+        }
+    )));
 }
 
 #[test]
