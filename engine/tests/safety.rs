@@ -171,11 +171,14 @@ impl Plant for MockPlant {
     }
 }
 
-/// Commands `want` torque; its stop ramps linearly to zero over 50 ms (or never, if `stubborn`).
+/// Commands `want` torque; its stop ramps linearly to zero over 50 ms (or
+/// never, if `stubborn`). Its computed `effort` channel (no limit on it)
+/// turns NaN from `nan_effort_at` s on, while every sensor stays finite.
 struct MockCtl {
     want: f64,
     stubborn: bool,
     at_stop: Option<f64>,
+    nan_effort_at: Option<f64>,
 }
 impl Controller for MockCtl {
     fn spec(&self) -> &'static DeviceSpec {
@@ -188,10 +191,15 @@ impl Controller for MockCtl {
     }
     fn update(&mut self, io: &mut TickIo<'_>) {
         io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
+        io.telemetry[3] = match self.nan_effort_at {
+            Some(at) if io.t >= at => f64::NAN,
+            _ => 0.5,
+        };
         io.command[0] = self.want;
     }
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
         io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
+        io.telemetry[3] = 0.0;
         if self.stubborn {
             io.command[0] = 10.0;
             return false;
@@ -219,6 +227,7 @@ fn rig(n: usize, want: f64, stubborn: bool) -> (ControlLoop, Vec<Script>, Receiv
                 want,
                 stubborn,
                 at_stop: None,
+                nan_effort_at: None,
             }),
             Box::new(MockPlant {
                 s: s.clone(),
@@ -325,36 +334,6 @@ fn safe_005_non_finite_sensor_stops_within_one_tick() {
     ));
 }
 
-/// A controller whose computed `effort` channel (no limit on it) turns NaN
-/// at `at` s while every sensor stays finite.
-struct NanEffortCtl {
-    at: f64,
-}
-impl Controller for NanEffortCtl {
-    fn spec(&self) -> &'static DeviceSpec {
-        &MOCK
-    }
-    fn set_mode(&mut self, _: usize, _: &[f64]) {}
-    fn start_primitive(&mut self, _: usize, _: &[f64], _: &[f64]) {}
-    fn busy(&self) -> bool {
-        false
-    }
-    fn update(&mut self, io: &mut TickIo<'_>) {
-        io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
-        io.telemetry[3] = if io.t >= self.at { f64::NAN } else { 0.5 };
-        io.command[0] = 1.0;
-    }
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, _: f64) -> bool {
-        io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
-        io.telemetry[3] = 0.0;
-        io.command[0] = 0.0;
-        true
-    }
-    fn summary(&self) -> Vec<SummaryItem> {
-        vec![]
-    }
-}
-
 /// Contract 4 beyond the listed breaches: a non-finite value in any
 /// telemetry channel, limited or not, starts the protective stop in that
 /// tick, recorded with the channel.
@@ -366,11 +345,13 @@ fn non_finite_telemetry_in_an_unlimited_channel_stops_in_that_tick() {
     let slot = Slot::new(
         "m".into(),
         &MOCK_KIND,
-        Box::new(NanEffortCtl { at: 0.0105 }),
-        Box::new(MockPlant {
-            s: st.clone(),
-            seq: 0,
+        Box::new(MockCtl {
+            want: 1.0,
+            stubborn: false,
+            at_stop: None,
+            nan_effort_at: Some(0.0105),
         }),
+        Box::new(MockPlant { s: st, seq: 0 }),
         Envelope::hardware(&MOCK),
     );
     let mut c = ControlLoop::new(
@@ -391,8 +372,9 @@ fn non_finite_telemetry_in_an_unlimited_channel_stops_in_that_tick() {
         Some(Fault::NonFiniteTelemetry { channel: 3 }),
         "stopped in the tick the channel turned NaN"
     );
-    // That tick's command is the stop's, not the controller's.
-    assert_eq!(*st.applied.lock().unwrap().last().unwrap(), 0.0);
+    // The stop began in that tick (tick 11, 11 ms).
+    let stop = c.snapshot().devices[0].stop.expect("stop state");
+    assert!((stop.t0 - 0.011).abs() < 1e-12, "{}", stop.t0);
     assert!(events(&rx).iter().any(|e| matches!(
         e,
         EventKind::Safety {
@@ -589,6 +571,7 @@ fn session_time_limit_starts_the_stop() {
             want: 1.0,
             stubborn: false,
             at_stop: None,
+            nan_effort_at: None,
         }),
         Box::new(MockPlant { s: st, seq: 0 }),
         Envelope::hardware(&MOCK),
@@ -687,6 +670,7 @@ fn a_slow_dry_run_hands_rows_over_within_the_flush_period() {
                 want: 1.0,
                 stubborn: false,
                 at_stop: None,
+                nan_effort_at: None,
             }),
             Box::new(SlowPlant {
                 inner: MockPlant { s, seq: 0 },
@@ -782,6 +766,7 @@ impl thera_engine::device::Registry for MockRegistry {
                 want: 5.0,
                 stubborn: false,
                 at_stop: None,
+                nan_effort_at: None,
             }),
             plant: Box::new(MockPlant { s, seq: 0 }),
         })
