@@ -251,6 +251,30 @@ fn rig(n: usize, want: f64, stubborn: bool) -> (ControlLoop, Vec<Script>, Receiv
     )
 }
 
+/// One mock device with controller `ctl` at 45 deg, in a virtual-time loop
+/// that stops the session after `max_s` seconds.
+fn one_mock(ctl: MockCtl, max_s: f64) -> (ControlLoop, Receiver<RecordMsg>) {
+    let (tx, rx) = unbounded();
+    let st = Script::default();
+    *st.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+    let slot = Slot::new(
+        "m".into(),
+        &MOCK_KIND,
+        Box::new(ctl),
+        Box::new(MockPlant { s: st, seq: 0 }),
+        Envelope::hardware(&MOCK),
+    );
+    let c = ControlLoop::new(
+        vec![slot],
+        1000.0,
+        10,
+        (tx, RowPool::new(MOCK.telemetry_len(), 25, 2)),
+        true,
+        max_s,
+    );
+    (c, rx)
+}
+
 fn events(rx: &Receiver<RecordMsg>) -> Vec<EventKind> {
     rx.try_iter()
         .filter_map(|m| match m {
@@ -339,27 +363,13 @@ fn safe_005_non_finite_sensor_stops_within_one_tick() {
 /// tick, recorded with the channel.
 #[test]
 fn non_finite_telemetry_in_an_unlimited_channel_stops_in_that_tick() {
-    let (tx, rx) = unbounded();
-    let st = Script::default();
-    *st.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
-    let slot = Slot::new(
-        "m".into(),
-        &MOCK_KIND,
-        Box::new(MockCtl {
+    let (mut c, rx) = one_mock(
+        MockCtl {
             want: 1.0,
             stubborn: false,
             at_stop: None,
             nan_effort_at: Some(0.0105),
-        }),
-        Box::new(MockPlant { s: st, seq: 0 }),
-        Envelope::hardware(&MOCK),
-    );
-    let mut c = ControlLoop::new(
-        vec![slot],
-        1000.0,
-        10,
-        (tx, RowPool::new(MOCK.telemetry_len(), 25, 2)),
-        true,
+        },
         10.0,
     );
     for _ in 0..11 {
@@ -561,27 +571,13 @@ fn safe_013_a_fault_on_one_device_stops_every_device() {
 
 #[test]
 fn session_time_limit_starts_the_stop() {
-    let (tx, _rx) = unbounded();
-    let st = Script::default();
-    *st.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
-    let slot = Slot::new(
-        "m".into(),
-        &MOCK_KIND,
-        Box::new(MockCtl {
+    let (mut c, _rx) = one_mock(
+        MockCtl {
             want: 1.0,
             stubborn: false,
             at_stop: None,
             nan_effort_at: None,
-        }),
-        Box::new(MockPlant { s: st, seq: 0 }),
-        Envelope::hardware(&MOCK),
-    );
-    let mut c = ControlLoop::new(
-        vec![slot],
-        1000.0,
-        10,
-        (tx, RowPool::new(MOCK.telemetry_len(), 25, 2)),
-        true,
+        },
         0.5,
     );
     c.run_until(0.6);
