@@ -454,6 +454,17 @@ mod tests {
     use thera_engine::supervisor::Envelope;
 
     fn tick(c: &mut KneeController, t: f64, sensors: &[f64; 5], stop: Option<f64>) -> f64 {
+        tick_tel(c, t, sensors, stop).0
+    }
+
+    /// One tick at default parameters and the hardware envelope (the stop's
+    /// tick with `stop`): the command and the telemetry.
+    fn tick_tel(
+        c: &mut KneeController,
+        t: f64,
+        sensors: &[f64; 5],
+        stop: Option<f64>,
+    ) -> (f64, [f64; 12]) {
         let params: Vec<f64> = SPEC.params.iter().map(|p| p.default).collect();
         let env = Envelope::hardware(&SPEC);
         let mut tel = [0.0; 12];
@@ -476,7 +487,7 @@ mod tests {
                 c.protective_stop(&mut io, since);
             }
         }
-        cmd[0]
+        (cmd[0], tel)
     }
 
     /// SAFE-010 for the knee: the torque ramps linearly to zero within 100 ms,
@@ -548,30 +559,13 @@ mod tests {
     #[test]
     fn published_det_j_matches_the_closed_form() {
         let mut c = KneeController::new();
-        let params: Vec<f64> = SPEC.params.iter().map(|p| p.default).collect();
-        let env = Envelope::hardware(&SPEC);
-        let mut tel = [0.0; 16];
-        let mut cmd = [0.0];
-        let mut notices = Notices::default();
         for k in 0..5000 {
             let x = k as f64 * 1e-3;
             // q2 and q5 swept slowly (series steps) with a few jumps (direct).
             let q2 = 25.0 * (0.7 * x).sin() + if k % 1000 == 0 { 3.0 } else { 0.0 };
             let q5 = 30.0 * (0.3 * x).sin();
             let q4 = 0.25 - 0.01 * x.sin();
-            let sensors = [10.0, 0.0, q2, q4, q5];
-            let mut io = TickIo {
-                t: x,
-                dt: 1e-3,
-                sensors: &sensors,
-                params: &params,
-                mode: mode::TRANSPARENT,
-                envelope: &env,
-                telemetry: &mut tel[..SPEC.channels.len()],
-                command: &mut cmd,
-                notices: &mut notices,
-            };
-            c.update(&mut io);
+            let (_, tel) = tick_tel(&mut c, x, &[10.0, 0.0, q2, q4, q5], None);
             let (q2r, q5r) = (q2.to_radians(), q5.to_radians());
             let det = chain::det_j(q2r, q4, q5r);
             let margin = chain::singularity_margin(q2r, q4, q5r);
@@ -592,25 +586,10 @@ mod tests {
         c.set_mode(mode::POSITION, &[0.0; 16]);
         c.start_primitive(0, &[40.0, 2.0], &[0.0; 16]);
         let reference = |c: &mut KneeController, t0: usize, n: usize| -> f64 {
-            let env = Envelope::hardware(&SPEC);
-            let params: Vec<f64> = SPEC.params.iter().map(|p| p.default).collect();
             let sensors = [0.0, 0.0, 0.0, 0.25, 0.0];
-            let mut tel = [0.0; 16];
-            let mut cmd = [0.0; 1];
-            let mut notices = thera_engine::device::Notices::default();
+            let mut tel = [0.0; 12];
             for k in t0..t0 + n {
-                let mut io = TickIo {
-                    t: k as f64 * 1e-3,
-                    dt: 1e-3,
-                    sensors: &sensors,
-                    params: &params,
-                    mode: mode::POSITION,
-                    envelope: &env,
-                    telemetry: &mut tel[..SPEC.channels.len()],
-                    command: &mut cmd,
-                    notices: &mut notices,
-                };
-                c.update(&mut io);
+                tel = tick_tel(c, k as f64 * 1e-3, &sensors, None).1;
             }
             tel[ch::REFERENCE]
         };
