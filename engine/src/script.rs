@@ -113,6 +113,16 @@ pub struct ProtocolParam {
     pub doc: String,
 }
 
+/// A stop requested from outside the script — the operator or a signal:
+/// the flag every blocking call and `on_progress` read, and why it was set.
+#[derive(Clone)]
+pub struct ExternalStop {
+    /// Set when the stop is requested.
+    pub flag: Arc<AtomicBool>,
+    /// The cause of the request (read once the flag is set).
+    pub cause: Arc<dyn Fn() -> StopCause + Send + Sync>,
+}
+
 /// State shared by every registered script function.
 pub struct Host {
     backend: Box<dyn Backend>,
@@ -121,7 +131,7 @@ pub struct Host {
     envelopes: Vec<Envelope>,
     seq: u64,
     period: f64,
-    external_stop: Arc<AtomicBool>,
+    external_stop: ExternalStop,
     ops: Rc<Cell<u64>>,
     ops_mark: Rc<Cell<u64>>,
     overrides: BTreeMap<String, f64>,
@@ -175,7 +185,7 @@ impl Host {
         mut backend: Box<dyn Backend>,
         devices: Vec<(String, &'static dyn DeviceKind)>,
         period: f64,
-        external_stop: Arc<AtomicBool>,
+        external_stop: ExternalStop,
         overrides: BTreeMap<String, f64>,
         limits: ScriptLimits,
     ) -> Host {
@@ -262,6 +272,14 @@ impl Host {
         ))
     }
 
+    /// The cause of a stop requested from outside, if one was.
+    pub fn external_request(&self) -> Option<StopCause> {
+        self.external_stop
+            .flag
+            .load(Ordering::SeqCst)
+            .then(|| (self.external_stop.cause)())
+    }
+
     /// Check every stop flag; Err terminates the script (uncatchable).
     fn check_stop(&mut self) -> RResult<()> {
         if let Some(h) = &self.halt {
@@ -277,11 +295,12 @@ impl Host {
             self.halt = Some(Halt::Stopping(c));
             return Err(self.terminated("the session is stopping"));
         }
-        if self.external_stop.load(Ordering::SeqCst) {
-            // The control side latches the stop; wait for it to say why.
+        if let Some(requested) = self.external_request() {
+            // The control side latches the stop with the request's cause; the
+            // newest state may not show it yet, the request itself says why.
             let snap = self.backend.refresh();
             self.snap = snap;
-            let c = snap.stop.unwrap_or(StopCause::Operator);
+            let c = snap.stop.unwrap_or(requested);
             self.halt = Some(Halt::Stopping(c));
             return Err(self.terminated("the session is stopping"));
         }
@@ -585,7 +604,11 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
         let h = host.clone();
         let (ops, mark, stop) = {
             let b = h.borrow();
-            (b.ops.clone(), b.ops_mark.clone(), b.external_stop.clone())
+            (
+                b.ops.clone(),
+                b.ops_mark.clone(),
+                b.external_stop.flag.clone(),
+            )
         };
         let budget = limits.max_ops_between_waits;
         engine.on_progress(move |n| {
@@ -989,6 +1012,23 @@ pub fn innermost(e: &EvalAltResult) -> &EvalAltResult {
         EvalAltResult::ErrorInFunctionCall(_, _, inner, _) => innermost(inner),
         other => other,
     }
+}
+
+/// Why the script ended with `e`, if a stop ended it rather than an error of
+/// its own: the halt the host recorded, else the stop the control loop
+/// latched, else a stop requested from outside (which the loop may not have
+/// latched yet — `on_progress` terminates the script on the request alone).
+pub fn halt_of(h: &Host, e: &EvalAltResult) -> Option<Halt> {
+    if !matches!(innermost(e), EvalAltResult::ErrorTerminated(..)) {
+        return None;
+    }
+    if let Some(halt) = &h.halt {
+        return Some(halt.clone());
+    }
+    h.snap
+        .stop
+        .or_else(|| h.external_request())
+        .map(Halt::Stopping)
 }
 
 /// The best source position for an error: the innermost known one.

@@ -29,6 +29,8 @@ use crate::supervisor::{Envelope, StopCause};
 
 /// Value of the external stop cause meaning "operator pressed stop".
 pub const EXTERNAL_OPERATOR: i32 = -1;
+/// No stop requested yet (the cause's initial value; signals are positive).
+const NO_CAUSE: i32 = 0;
 
 /// How to run a session.
 #[derive(Debug, Clone)]
@@ -128,17 +130,29 @@ impl SessionControls {
         self.operator_tx.try_send((0, cmd)).is_ok()
     }
 
-    /// Request the protective stop for `cause` (first request wins).
+    /// Request the protective stop for `cause` (first request wins). The
+    /// cause is stored before the flag is raised, so whoever sees the flag
+    /// reads the cause that raised it.
     pub fn request_stop(&self, cause: i32) {
-        if !self.stop.swap(true, Ordering::SeqCst) {
-            self.cause.store(cause, Ordering::SeqCst);
-        }
+        let _ = self
+            .cause
+            .compare_exchange(NO_CAUSE, cause, Ordering::SeqCst, Ordering::SeqCst);
+        self.stop.store(true, Ordering::SeqCst);
     }
 
     fn stop_cause(&self) -> StopCause {
         match self.cause.load(Ordering::SeqCst) {
             EXTERNAL_OPERATOR => StopCause::Operator,
             s => StopCause::Signal(s),
+        }
+    }
+
+    /// The stop request as the script host sees it.
+    fn external_stop(&self) -> script::ExternalStop {
+        let controls = self.clone();
+        script::ExternalStop {
+            flag: self.stop.clone(),
+            cause: Arc::new(move || controls.stop_cause()),
         }
     }
 }
@@ -483,33 +497,25 @@ fn run_script(
     let mut h = host.borrow_mut();
     let end = match result {
         Ok(()) => ScriptEnd::Completed,
-        Err(e) => {
-            let inner = script::innermost(&e);
-            match (&h.halt, inner) {
-                (Some(halt), EvalAltResult::ErrorTerminated(..)) => ScriptEnd::Halted(halt.clone()),
-                (None, EvalAltResult::ErrorTerminated(..)) if h.snapshot().stop.is_some() => {
-                    ScriptEnd::Halted(Halt::Stopping(
-                        h.snapshot().stop.unwrap_or(StopCause::Operator),
-                    ))
-                }
-                _ => {
-                    let pos = script::error_position(&e);
-                    let limit = matches!(
-                        inner,
-                        EvalAltResult::ErrorTerminated(..)
-                            | EvalAltResult::ErrorStackOverflow(..)
-                            | EvalAltResult::ErrorDataTooLarge(..)
-                            | EvalAltResult::ErrorTooManyOperations(..)
-                    );
-                    ScriptEnd::Error {
-                        message: script::error_message(&e),
-                        line: pos.line().unwrap_or(0),
-                        column: pos.position().unwrap_or(0),
-                        limit,
-                    }
+        Err(e) => match script::halt_of(&h, &e) {
+            Some(halt) => ScriptEnd::Halted(halt),
+            None => {
+                let pos = script::error_position(&e);
+                let limit = matches!(
+                    script::innermost(&e),
+                    EvalAltResult::ErrorTerminated(..)
+                        | EvalAltResult::ErrorStackOverflow(..)
+                        | EvalAltResult::ErrorDataTooLarge(..)
+                        | EvalAltResult::ErrorTooManyOperations(..)
+                );
+                ScriptEnd::Error {
+                    message: script::error_message(&e),
+                    line: pos.line().unwrap_or(0),
+                    column: pos.position().unwrap_or(0),
+                    limit,
                 }
             }
-        }
+        },
     };
     match &end {
         ScriptEnd::Completed => {
@@ -532,9 +538,15 @@ fn run_script(
                 StopCause::ScriptError
             }));
         }
-        ScriptEnd::Halted(_) => {
-            // Already stopping; make sure of it (idempotent: the first cause wins).
-            let c = h.snapshot().stop.unwrap_or(StopCause::ScriptAbort);
+        ScriptEnd::Halted(halt) => {
+            // Already stopping; make sure of it (idempotent: the first cause
+            // wins), with the halt's own cause if the loop has not latched one.
+            let c = h.snapshot().stop.unwrap_or(match halt {
+                Halt::Stopping(c) => *c,
+                Halt::Aborted(_) => StopCause::ScriptAbort,
+                Halt::Limit(_) => StopCause::ScriptLimit,
+                Halt::ControlLost(_) => StopCause::ScriptLost,
+            });
             h.send(Command::Stop(c));
         }
     }
@@ -768,7 +780,7 @@ pub fn run_session(
     let overrides = opts.sets.clone();
     let limits = opts.limits;
     let devices = prepared.devices.clone();
-    let stop_flag = controls.stop.clone();
+    let stop_flag = controls.external_stop();
     let wall = crate::clock::Stopwatch::start();
 
     let (script_out, control_out) = if !realtime {
@@ -1052,7 +1064,7 @@ fn run_realtime(
                 what: "cannot start the control thread".into(),
                 source,
             })?;
-        let stop_flag = controls.stop.clone();
+        let stop_flag = controls.external_stop();
         let script = std::thread::Builder::new()
             .name("thera-script".into())
             .stack_size(script::SCRIPT_STACK_BYTES)

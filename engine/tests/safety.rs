@@ -700,6 +700,98 @@ fn a_slow_dry_run_hands_rows_over_within_the_flush_period() {
     assert_eq!(rows_in(2), vec![250], "handed over at 250 rows");
 }
 
+/// The first stop request's cause is the one kept, and it is in place by
+/// the time the flag is seen.
+#[test]
+fn the_first_stop_request_keeps_its_cause() {
+    use std::sync::atomic::Ordering;
+    use thera_engine::session::{SessionControls, EXTERNAL_OPERATOR};
+    let c = SessionControls::default();
+    assert!(!c.stop.load(Ordering::SeqCst));
+    c.request_stop(15);
+    c.request_stop(EXTERNAL_OPERATOR);
+    assert!(c.stop.load(Ordering::SeqCst));
+    assert_eq!(c.cause.load(Ordering::SeqCst), 15);
+}
+
+/// A backend whose control side has not latched anything yet: its state
+/// never shows a stop, however long the script waits.
+struct NotYetLatched {
+    snap: thera_engine::control::Snapshot,
+    /// Raise this flag once the script has waited this long.
+    raise_at: Option<(f64, std::sync::Arc<std::sync::atomic::AtomicBool>)>,
+}
+impl thera_engine::script::Backend for NotYetLatched {
+    fn send(&mut self, _: u64, _: Command) {}
+    fn step(
+        &mut self,
+        period: f64,
+        out: &mut thera_engine::control::Snapshot,
+    ) -> Result<(), String> {
+        self.snap.t += period;
+        self.snap.script_t += period;
+        if let Some((at, flag)) = &self.raise_at {
+            if self.snap.script_t >= *at {
+                flag.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+        }
+        *out = self.snap;
+        Ok(())
+    }
+    fn refresh(&mut self) -> thera_engine::control::Snapshot {
+        self.snap
+    }
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+/// SAFE-012: a stop requested from outside (here SIGTERM) ends the script
+/// as a stop with the request's own cause, even before the control loop has
+/// latched it and its state says why — not as a script error, nor with a
+/// guessed cause. Both ways the request cuts a script short: `on_progress`
+/// between operations, and the check in every blocking call.
+#[test]
+fn safe_012_an_external_stop_halts_the_script_with_its_own_cause() {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    use thera_engine::script::{build_engine, halt_of, ExternalStop, Halt, Host, ScriptLimits};
+    let (c, _s, _rx) = rig(1, 0.0, false);
+    let kind: &'static dyn DeviceKind = &MOCK_KIND;
+    // The request arrives while the script runs a long computation, or while
+    // it waits (after 0.5 s of it).
+    for src in ["let x = 0; while true { x += 1; }", "wait(1.0);"] {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f2 = flag.clone();
+        let backend = Box::new(NotYetLatched {
+            snap: c.snapshot(),
+            raise_at: Some((0.5, f2)),
+        });
+        let external = ExternalStop {
+            flag: flag.clone(),
+            cause: Arc::new(|| StopCause::Signal(15)),
+        };
+        let host = std::rc::Rc::new(std::cell::RefCell::new(Host::new(
+            backend,
+            vec![("m".into(), kind)],
+            0.01,
+            external,
+            Default::default(),
+            ScriptLimits::default(),
+        )));
+        let engine = build_engine(host.clone(), &[kind]);
+        if src.starts_with("let") {
+            flag.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+        let err = engine.run(src).expect_err("the script is cut short");
+        assert_eq!(
+            halt_of(&host.borrow(), &err),
+            Some(Halt::Stopping(StopCause::Signal(15))),
+            "{src}"
+        );
+    }
+}
+
 #[test]
 fn pause_stops_script_time_and_is_recorded() {
     let (mut c, _s, rx) = rig(1, 0.0, false);
