@@ -295,12 +295,12 @@ impl Host {
             self.halt = Some(Halt::Stopping(c));
             return Err(self.terminated("the session is stopping"));
         }
-        if let Some(requested) = self.external_request() {
+        if self.external_stop.flag.load(Ordering::SeqCst) {
             // The control side latches the stop with the request's cause; the
             // newest state may not show it yet, the request itself says why.
             let snap = self.backend.refresh();
             self.snap = snap;
-            let c = snap.stop.unwrap_or(requested);
+            let c = snap.stop.unwrap_or_else(|| (self.external_stop.cause)());
             self.halt = Some(Halt::Stopping(c));
             return Err(self.terminated("the session is stopping"));
         }
