@@ -17,7 +17,7 @@ use crate::device::{
 use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S, MAX_DEVICES};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
-    ClampEvent, Envelope, Fault, StopCause, StopProgress, StopState, Supervisor,
+    ClampEvent, ClampOutcome, Envelope, Fault, StopCause, StopProgress, StopState, Supervisor,
 };
 
 /// A request to the control loop.
@@ -132,8 +132,11 @@ pub struct Slot {
     sup: Supervisor,
     sensors: [f64; MAX_SENSORS],
     n_sensors: usize,
+    /// Controller channels, actuators and parameters of `spec` (read every tick).
+    nc: usize,
+    na: usize,
+    np: usize,
     tel: [f64; MAX_CHANNELS],
-    cmd: [f64; MAX_ACTUATORS],
     params: [f64; MAX_PARAMS],
     mode: usize,
     notices: Notices,
@@ -151,6 +154,13 @@ impl Slot {
         envelope: Envelope,
     ) -> Slot {
         let spec = kind.spec();
+        assert!(
+            spec.telemetry_len() <= MAX_CHANNELS
+                && spec.params.len() <= MAX_PARAMS
+                && spec.actuators.len() <= MAX_ACTUATORS,
+            "device kind `{}` declares more channels, parameters or actuators than the engine holds",
+            spec.kind
+        );
         let mut params = [0.0; MAX_PARAMS];
         for (i, p) in spec.params.iter().enumerate() {
             params[i] = p.default;
@@ -165,8 +175,10 @@ impl Slot {
             sup: Supervisor::new(spec, envelope),
             sensors: [0.0; MAX_SENSORS],
             n_sensors,
+            nc: spec.channels.len(),
+            na: spec.actuators.len(),
+            np: spec.params.len(),
             tel: [0.0; MAX_CHANNELS],
-            cmd: [0.0; MAX_ACTUATORS],
             params,
             mode: 0,
             notices: Notices::default(),
@@ -353,7 +365,7 @@ impl ControlLoop {
             self.stats.dropped_rows += 1;
             return;
         };
-        b.push(t, slots.iter().map(|s| &s.tel[..s.spec.telemetry_len()]));
+        b.push(t, slots.iter().map(|s| &s.tel[..s.nc + s.na]));
         let mut due = b.is_full();
         if self.blocking_sink && !due && b.len() >= self.next_wall_check {
             // Every `handover_rows` rows: has the wall clock passed BLOCK_S?
@@ -521,21 +533,24 @@ impl ControlLoop {
         self.tick += 1;
     }
 
+    /// Run device `i`'s controller: its control law while running, its
+    /// protective stop once latched (then returns whether it is safe).
+    #[inline]
     fn run_controller(&mut self, i: usize, t: f64) -> bool {
         let dt = self.dt;
         let s = &mut self.slots[i];
-        let nc = s.spec.channels.len();
-        let na = s.spec.actuators.len();
         let since = s.sup.stop_state().map(|st| t - st.t0);
+        // The commands are written straight into their telemetry columns.
+        let (telemetry, command) = s.tel.split_at_mut(s.nc);
         let mut io = TickIo {
             t,
             dt,
             sensors: &s.sensors[..s.n_sensors],
-            params: &s.params[..s.spec.params.len()],
+            params: &s.params[..s.np],
             mode: s.mode,
             envelope: &s.sup.envelope,
-            telemetry: &mut s.tel[..nc],
-            command: &mut s.cmd[..na],
+            telemetry,
+            command: &mut command[..s.na],
             notices: &mut s.notices,
         };
         match since {
@@ -548,23 +563,34 @@ impl ControlLoop {
     }
 
     /// One device's tick after its sensors were read: controller, telemetry
-    /// check, stop bookkeeping, clamp and actuation. Everything that records
-    /// an event is out of line, so the common tick stays short.
+    /// check, clamp and actuation. Everything that records an event, and the
+    /// whole tick of a device that is stopping, is out of line, so the
+    /// common tick stays short.
     fn control_device(&mut self, i: usize, t: f64) {
-        let mut safe = self.run_controller(i, t);
-        let s = &self.slots[i];
-        if s.sup.stop_state().is_none() {
-            let nc = s.spec.channels.len();
-            if let Some(f) = s.sup.check_telemetry(&s.tel[..nc]) {
-                self.device_fault(i, f);
-                // The stop starts in this very tick: recompute the command.
-                safe = self.run_controller(i, t);
-            }
+        if self.slots[i].sup.stop_state().is_some() {
+            return self.stopping_device(i, t);
         }
+        self.run_controller(i, t);
+        let s = &self.slots[i];
+        if let Some(f) = s.sup.check_telemetry(&s.tel[..s.nc]) {
+            self.device_fault(i, f);
+            // The stop starts in this very tick: the command is recomputed.
+            return self.stopping_device(i, t);
+        }
+        if !s.notices.is_empty() {
+            self.emit_notices(i);
+        }
+        self.clamp_and_actuate(i);
+    }
+
+    /// The tick of a device whose protective stop is latched: the stop's
+    /// command, its bookkeeping (SAFE-010), then clamp and actuation.
+    #[cold]
+    fn stopping_device(&mut self, i: usize, t: f64) {
+        let safe = self.run_controller(i, t);
         if !self.slots[i].notices.is_empty() {
             self.emit_notices(i);
         }
-        // Stop bookkeeping (SAFE-010).
         match self.slots[i].sup.stop_progress(t, safe) {
             StopProgress::NotStopped
             | StopProgress::Stopping
@@ -572,20 +598,24 @@ impl ControlLoop {
             | StopProgress::BoundExceeded => {}
             progress => self.stop_progress_event(i, progress),
         }
-        // Clamp (SAFE-001, SAFE-008) and actuate.
+        let s = &mut self.slots[i];
+        if s.forced_zero {
+            s.tel[s.nc..s.nc + s.na].iter_mut().for_each(|c| *c = 0.0);
+        }
+        self.clamp_and_actuate(i);
+    }
+
+    /// Clamp (SAFE-001, SAFE-008), publish the applied commands as
+    /// telemetry, and actuate.
+    #[inline]
+    fn clamp_and_actuate(&mut self, i: usize) {
         let dt = self.dt;
         let s = &mut self.slots[i];
-        let nc = s.spec.channels.len();
-        let na = s.spec.actuators.len();
-        if s.forced_zero {
-            s.cmd[..na].iter_mut().for_each(|c| *c = 0.0);
-        }
-        let nf = s.sup.clamp(&mut s.cmd[..na], &mut s.clamps);
-        for k in 0..na {
-            s.tel[nc + k] = s.cmd[k];
-        }
-        s.plant.actuate(&s.cmd[..na], dt);
-        if nf.is_some() || s.clamps[..na].iter().any(Option::is_some) {
+        let (nc, na) = (s.nc, s.na);
+        let command = &mut s.tel[nc..nc + na];
+        let outcome = s.sup.clamp(command, &mut s.clamps);
+        s.plant.actuate(command, dt);
+        if let ClampOutcome::Record(nf) = outcome {
             self.clamp_events(i, nf);
         }
     }
@@ -646,8 +676,7 @@ impl ControlLoop {
     /// tick).
     #[cold]
     fn clamp_events(&mut self, i: usize, nf: Option<Fault>) {
-        let na = self.slots[i].spec.actuators.len();
-        for k in 0..na {
+        for k in 0..self.slots[i].na {
             let Some(c) = self.slots[i].clamps[k].take() else {
                 continue;
             };

@@ -404,23 +404,44 @@ impl Supervisor {
         None
     }
 
-    /// SAFE-001, SAFE-008: clamp every actuator command in place. Returns a
-    /// non-finite-command fault; the clamps that began this tick are written
-    /// into `began`, which must come in empty (the caller takes them out).
+    /// SAFE-001, SAFE-008: clamp every actuator command in place. Returns
+    /// whether there is anything to record: then the clamps that began this
+    /// tick are in `began` (which must come in empty; the caller takes them
+    /// out) and a non-finite command, replaced by zero, is in the fault.
+    /// The common case — every command finite, inside its limit, no clamp
+    /// under way — is one pass without a branch per actuator.
     #[inline]
     pub fn clamp(
         &mut self,
         command: &mut [f64],
         began: &mut [Option<ClampEvent>; MAX_ACTUATORS],
-    ) -> Option<Fault> {
+    ) -> ClampOutcome {
+        let n = command.len().min(MAX_ACTUATORS);
+        let mut quiet = true;
+        for ((c, m), clamping) in command[..n]
+            .iter()
+            .zip(&self.envelope.actuator_max)
+            .zip(&self.clamping)
+        {
+            // False for a NaN command too.
+            quiet &= (c.abs() <= *m) & !*clamping;
+        }
+        if quiet {
+            ClampOutcome::Quiet
+        } else {
+            self.clamp_slow(&mut command[..n], began)
+        }
+    }
+
+    #[cold]
+    fn clamp_slow(
+        &mut self,
+        command: &mut [f64],
+        began: &mut [Option<ClampEvent>; MAX_ACTUATORS],
+    ) -> ClampOutcome {
         let mut fault = None;
-        for (i, c) in command.iter_mut().enumerate().take(MAX_ACTUATORS) {
+        for (i, c) in command.iter_mut().enumerate() {
             let m = self.envelope.actuator_max[i];
-            // The common case: a finite command inside the limit, no clamp under way.
-            if c.is_finite() && c.abs() <= m && !self.clamping[i] {
-                continue;
-            }
-            began[i] = None;
             if !c.is_finite() {
                 *c = 0.0;
                 fault = Some(Fault::NonFiniteCommand { actuator: i });
@@ -438,7 +459,7 @@ impl Supervisor {
             self.clamping[i] = clamped;
             *c = applied;
         }
-        fault
+        ClampOutcome::Record(fault)
     }
 
     /// SAFE-010: account for one tick of the protective stop. `safe` is what
@@ -469,6 +490,15 @@ impl Supervisor {
             StopProgress::Stopping
         }
     }
+}
+
+/// What [`Supervisor::clamp`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ClampOutcome {
+    /// Every command inside its limit and no clamp under way: nothing to record.
+    Quiet,
+    /// Clamps may have begun (see `began`), with the non-finite-command fault if any.
+    Record(Option<Fault>),
 }
 
 /// Progress of a protective stop, tick by tick.
