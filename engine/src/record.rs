@@ -822,24 +822,48 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
 /// temporary file renamed over it); with `sync`, forced to disk before the
 /// rename, and the directory after it. The manifest of a session's start is
 /// written without, and [`run_recorder`] syncs it as its first step; the
-/// final one is written with, after the recorder has synced its files.
+/// final one is written in two steps instead ([`write_manifest_draft`] while
+/// the recorder syncs its files, [`commit_manifest`] once they are on disk).
 pub fn write_manifest(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
-    let tmp = dir.join("manifest.json.tmp");
-    {
-        let mut f = File::create(&tmp)?;
-        let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
-        f.write_all(text.as_bytes())?;
-        f.write_all(b"\n")?;
-        if sync {
-            f.sync_all()?;
-        }
-    }
-    std::fs::rename(&tmp, dir.join("manifest.json"))?;
+    write_draft(dir, value, sync)?;
+    std::fs::rename(dir.join(MANIFEST_DRAFT), dir.join("manifest.json"))?;
     if sync {
-        // The rename itself, and the entries of the recording's other files.
-        File::open(dir)?.sync_all()?;
+        sync_dir(dir)?;
     }
     Ok(())
+}
+
+/// The temporary name a manifest is written under before it replaces `manifest.json`.
+const MANIFEST_DRAFT: &str = "manifest.json.tmp";
+
+/// Write `value` to `dir/manifest.json.tmp` and force it to disk. The
+/// manifest in force is untouched until [`commit_manifest`]: a crash in
+/// between leaves the recording as it was (interrupted).
+pub fn write_manifest_draft(dir: &Path, value: &Value) -> std::io::Result<()> {
+    write_draft(dir, value, true)
+}
+
+/// Put the draft written by [`write_manifest_draft`] in force: renamed over
+/// `manifest.json`, and the directory forced to disk (the rename itself, and
+/// the entries of the recording's other files).
+pub fn commit_manifest(dir: &Path) -> std::io::Result<()> {
+    std::fs::rename(dir.join(MANIFEST_DRAFT), dir.join("manifest.json"))?;
+    sync_dir(dir)
+}
+
+fn write_draft(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
+    let mut f = File::create(dir.join(MANIFEST_DRAFT))?;
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    f.write_all(text.as_bytes())?;
+    f.write_all(b"\n")?;
+    if sync {
+        f.sync_all()?;
+    }
+    Ok(())
+}
+
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    File::open(dir)?.sync_all()
 }
 
 /// Longest wall time between two flushes, s.
@@ -848,9 +872,10 @@ pub const FLUSH_EVERY_S: f64 = 0.5;
 /// of a knee session at 100 Hz; a dry-run writes it in milliseconds).
 pub const SYNC_EVERY_BYTES: usize = 256 * 1024;
 
-/// The recorder: runs on its own thread until `Finish` or the channel closes.
-/// Written row blocks go back through `recycle` when given; every written
-/// event is copied to `tap` when given (a full tap drops the copy).
+/// The recorder: runs on its own thread until `Finish` or the channel closes,
+/// then forces its files to disk. Written row blocks go back through
+/// `recycle` when given; every written event is copied to `tap` when given
+/// (a full tap drops the copy).
 pub fn run_recorder(
     dir: &Path,
     layout: Layout,
@@ -858,6 +883,43 @@ pub fn run_recorder(
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
 ) -> std::io::Result<RecorderStats> {
+    let (stats, files) = record(dir, layout, rx, recycle, tap)?;
+    files.sync()?;
+    Ok(stats)
+}
+
+/// The recording's data files, written and flushed to the end of the
+/// session but not yet forced to disk.
+#[derive(Debug)]
+pub struct WrittenFiles {
+    telemetry: File,
+    events: File,
+}
+
+impl WrittenFiles {
+    /// Force both files to disk; the two syncs run side by side.
+    pub fn sync(self) -> std::io::Result<()> {
+        let WrittenFiles { telemetry, events } = self;
+        std::thread::scope(|scope| {
+            let ev = scope.spawn(move || events.sync_all());
+            let tel = telemetry.sync_all();
+            let ev = ev
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("the events sync panicked")));
+            tel.and(ev)
+        })
+    }
+}
+
+/// The recorder's work up to the end of the session, as [`run_recorder`],
+/// without the final sync to disk: returns what was written and the files.
+pub fn record(
+    dir: &Path,
+    layout: Layout,
+    rx: Receiver<RecordMsg>,
+    recycle: Option<Sender<Box<RowBlock>>>,
+    tap: Option<Sender<Event>>,
+) -> std::io::Result<(RecorderStats, WrittenFiles)> {
     // The manifest written at the start (outcome "interrupted") reaches the
     // disk from here, off the session's critical path.
     if let Ok(m) = File::open(dir.join("manifest.json")) {
@@ -934,11 +996,9 @@ pub fn run_recorder(
             unsynced = 0;
         }
     }
-    tel.flush()?;
-    ev.flush()?;
-    tel.get_ref().sync_all()?;
-    ev.get_ref().sync_all()?;
-    Ok(stats)
+    let telemetry = tel.into_inner().map_err(|e| e.into_error())?;
+    let events = ev.into_inner().map_err(|e| e.into_error())?;
+    Ok((stats, WrittenFiles { telemetry, events }))
 }
 
 #[cfg(test)]

@@ -721,9 +721,17 @@ pub fn run_session(
     let event_tap = observer.as_ref().and_then(|o| o.events.clone());
     let rec_dir = dir.clone();
     let rec_layout = layout.clone();
+    // What was written comes back as soon as it is written; the thread then
+    // forces the files to disk while the final manifest is drafted.
+    let (written_tx, written_rx) = bounded::<RecorderStats>(1);
     let recorder = std::thread::Builder::new()
         .name("thera-recorder".into())
-        .spawn(move || record::run_recorder(&rec_dir, rec_layout, rec_rx, Some(recycle), event_tap))
+        .spawn(move || {
+            let (stats, files) =
+                record::record(&rec_dir, rec_layout, rec_rx, Some(recycle), event_tap)?;
+            let _ = written_tx.send(stats);
+            files.sync()
+        })
         .map_err(|source| SessionError::Io {
             what: "cannot start the recorder thread".into(),
             source,
@@ -891,15 +899,16 @@ pub fn run_session(
     }));
     let _ = rec_tx.send(RecordMsg::Finish);
     drop(rec_tx);
-    let stats: RecorderStats = match recorder.join() {
-        Ok(Ok(s)) => s,
-        Ok(Err(source)) => {
-            return Err(SessionError::Io {
-                what: format!("writing the recording in {}", dir.display()),
-                source,
-            })
-        }
-        Err(_) => return Err(SessionError::Setup("the recorder thread panicked".into())),
+    let recorder_failed = |joined: std::thread::Result<std::io::Result<()>>| match joined {
+        Ok(Err(source)) => SessionError::Io {
+            what: format!("writing the recording in {}", dir.display()),
+            source,
+        },
+        Ok(Ok(())) => SessionError::Setup("the recorder ended without its account".into()),
+        Err(_) => SessionError::Setup("the recorder thread panicked".into()),
+    };
+    let Ok(stats) = written_rx.recv() else {
+        return Err(recorder_failed(recorder.join()));
     };
 
     manifest["outcome"] = serde_json::to_value(&outcome).unwrap_or(Value::Null);
@@ -918,10 +927,19 @@ pub fn run_session(
         manifest["realtime"] = serde_json::to_value(rt).unwrap_or(Value::Null);
     }
     manifest["finished_utc"] = json!(crate::clock::wall_clock_utc());
-    record::write_manifest(&dir, &manifest, true).map_err(|source| SessionError::Io {
-        what: format!("cannot write {}", dir.join("manifest.json").display()),
-        source,
-    })?;
+    // The final manifest goes to disk while the recorder syncs its files,
+    // and is put in force only once they are there.
+    let draft = record::write_manifest_draft(&dir, &manifest);
+    match recorder.join() {
+        Ok(Ok(())) => {}
+        other => return Err(recorder_failed(other)),
+    }
+    draft
+        .and_then(|()| record::commit_manifest(&dir))
+        .map_err(|source| SessionError::Io {
+            what: format!("cannot write {}", dir.join("manifest.json").display()),
+            source,
+        })?;
 
     let report = Report::build(
         opts,
