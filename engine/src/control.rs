@@ -201,6 +201,25 @@ impl Slot {
     pub fn simulated(&self) -> bool {
         self.plant.is_simulated()
     }
+
+    /// The controller, and what it reads and writes this tick. The commands
+    /// are written straight into their telemetry columns.
+    #[inline]
+    fn tick_io(&mut self, t: f64, dt: f64) -> (&mut dyn Controller, TickIo<'_>) {
+        let (telemetry, command) = self.tel.split_at_mut(self.nc);
+        let io = TickIo {
+            t,
+            dt,
+            sensors: &self.sensors[..self.n_sensors],
+            params: &self.params[..self.np],
+            mode: self.mode,
+            envelope: &self.sup.envelope,
+            telemetry,
+            command: &mut command[..self.na],
+            notices: &mut self.notices,
+        };
+        (self.ctl.as_mut(), io)
+    }
 }
 
 /// Counters kept by the loop.
@@ -504,18 +523,16 @@ impl ControlLoop {
             self.latch_all(StopCause::SessionTimeLimit);
         }
         // Pass 1: read every sensor and check it, so that a fault on any device
-        // stops all of them before any command of this tick is computed.
-        let mut fault: Option<(usize, Fault)> = None;
-        for (i, s) in self.slots.iter_mut().enumerate() {
+        // stops all of them before any command of this tick is computed. The
+        // first fault stops every device; later ones are then ignored.
+        for i in 0..self.slots.len() {
+            let s = &mut self.slots[i];
             let status = s.plant.sense(&mut s.sensors[..s.n_sensors]);
             if let Some(f) = s.sup.check_sensors(&s.sensors[..s.n_sensors], status) {
-                if fault.is_none() && s.sup.stop_state().is_none() {
-                    fault = Some((i, f));
+                if s.sup.stop_state().is_none() {
+                    self.device_fault(i, f);
                 }
             }
-        }
-        if let Some((device, f)) = fault {
-            self.device_fault(device, f);
         }
         // Pass 2: compute, supervise and apply each device's command.
         for i in 0..self.slots.len() {
@@ -533,45 +550,18 @@ impl ControlLoop {
         self.tick += 1;
     }
 
-    /// Run device `i`'s controller: its control law while running, its
-    /// protective stop once latched (then returns whether it is safe).
-    #[inline]
-    fn run_controller(&mut self, i: usize, t: f64) -> bool {
-        let dt = self.dt;
-        let s = &mut self.slots[i];
-        let since = s.sup.stop_state().map(|st| t - st.t0);
-        // The commands are written straight into their telemetry columns.
-        let (telemetry, command) = s.tel.split_at_mut(s.nc);
-        let mut io = TickIo {
-            t,
-            dt,
-            sensors: &s.sensors[..s.n_sensors],
-            params: &s.params[..s.np],
-            mode: s.mode,
-            envelope: &s.sup.envelope,
-            telemetry,
-            command: &mut command[..s.na],
-            notices: &mut s.notices,
-        };
-        match since {
-            None => {
-                s.ctl.update(&mut io);
-                false
-            }
-            Some(since) => s.ctl.protective_stop(&mut io, since),
-        }
-    }
-
     /// One device's tick after its sensors were read: controller, telemetry
     /// check, clamp and actuation. Everything that records an event, and the
     /// whole tick of a device that is stopping, is out of line, so the
     /// common tick stays short.
     fn control_device(&mut self, i: usize, t: f64) {
-        if self.slots[i].sup.stop_state().is_some() {
+        let dt = self.dt;
+        let s = &mut self.slots[i];
+        if s.sup.stop_state().is_some() {
             return self.stopping_device(i, t);
         }
-        self.run_controller(i, t);
-        let s = &self.slots[i];
+        let (ctl, mut io) = s.tick_io(t, dt);
+        ctl.update(&mut io);
         if let Some(f) = s.sup.check_telemetry(&s.tel[..s.nc]) {
             self.device_fault(i, f);
             // The stop starts in this very tick: the command is recomputed.
@@ -587,7 +577,11 @@ impl ControlLoop {
     /// command, its bookkeeping (SAFE-010), then clamp and actuation.
     #[cold]
     fn stopping_device(&mut self, i: usize, t: f64) {
-        let safe = self.run_controller(i, t);
+        let dt = self.dt;
+        let s = &mut self.slots[i];
+        let since = s.sup.stop_state().map_or(0.0, |st| t - st.t0);
+        let (ctl, mut io) = s.tick_io(t, dt);
+        let safe = ctl.protective_stop(&mut io, since);
         if !self.slots[i].notices.is_empty() {
             self.emit_notices(i);
         }
