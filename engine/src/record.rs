@@ -756,34 +756,61 @@ fn round6(x: f64) -> f64 {
     }
 }
 
-/// Append `v` with `decimals` fixed decimals, quickly and deterministically
-/// (digits written by hand: this runs for every telemetry value).
-pub fn push_fixed(out: &mut String, v: f64, decimals: u8) {
-    use std::fmt::Write as _;
+/// "00" to "99": two digits at a time.
+const DIGIT_PAIRS: &[u8; 200] = b"\
+0001020304050607080910111213141516171819\
+2021222324252627282930313233343536373839\
+4041424344454647484950515253545556575859\
+6061626364656667686970717273747576777879\
+8081828384858687888990919293949596979899";
+
+/// Append `v` with `decimals` fixed decimals (at most 6), rounded half away
+/// from zero like [`f64::round`], quickly and deterministically: the digits
+/// are written by hand, two at a time, because this runs for every
+/// telemetry value. A value too large for that (or not finite) is written
+/// as Rust formats it.
+pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u8) {
     const P: [f64; 7] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6];
     let d = decimals.min(6) as usize;
-    let scaled = (v * P[d]).round();
-    if !scaled.is_finite() || scaled.abs() >= 9.0e15 {
+    let scaled = v * P[d];
+    let a = scaled.abs();
+    if a.is_nan() || a >= 9.0e15 {
+        use std::io::Write as _;
         let _ = write!(out, "{v}");
         return;
     }
-    let mut n = scaled.abs() as u64;
+    // Below 2^53 the integer part and the remainder are exact, so this is
+    // `scaled.round()` without the library call.
+    let whole = a as u64;
+    let n = whole + u64::from(a - whole as f64 >= 0.5);
     if scaled < 0.0 && n != 0 {
-        out.push('-');
+        out.push(b'-');
     }
-    // Digits, least significant first, at least d + 1 of them.
-    let mut digits = [0u8; 20];
-    let mut len = 0;
-    while n > 0 || len <= d {
-        digits[len] = b'0' + (n % 10) as u8;
-        n /= 10;
-        len += 1;
+    // Digits from the right, at least d + 1 of them.
+    let mut buf = [b'0'; 24];
+    let mut at = buf.len();
+    let mut rest = n;
+    while rest >= 100 {
+        let pair = (rest % 100) as usize * 2;
+        rest /= 100;
+        at -= 2;
+        buf[at..at + 2].copy_from_slice(&DIGIT_PAIRS[pair..pair + 2]);
     }
-    for k in (0..len).rev() {
-        if k + 1 == d {
-            out.push('.');
-        }
-        out.push(char::from(digits[k]));
+    if rest >= 10 {
+        let pair = rest as usize * 2;
+        at -= 2;
+        buf[at..at + 2].copy_from_slice(&DIGIT_PAIRS[pair..pair + 2]);
+    } else {
+        at -= 1;
+        buf[at] = b'0' + rest as u8;
+    }
+    // Leading zeros up to d + 1 digits (the buffer is zero-filled).
+    at = at.min(buf.len() - (d + 1));
+    let (int, frac) = buf[at..].split_at(buf.len() - at - d);
+    out.extend_from_slice(int);
+    if d > 0 {
+        out.push(b'.');
+        out.extend_from_slice(frac);
     }
 }
 
@@ -936,7 +963,7 @@ pub fn record(
         .collect();
     let mut stats = RecorderStats::default();
     let mut since_flush = Stopwatch::start();
-    let mut line = String::with_capacity(1 << 14);
+    let mut line: Vec<u8> = Vec::with_capacity(1 << 14);
     let mut dirty = false;
     // Telemetry bytes written since the last sync to disk.
     let mut unsynced = 0usize;
@@ -954,12 +981,12 @@ pub fn record(
                 for (t, values) in block.rows() {
                     push_fixed(&mut line, t, 3);
                     for (v, d) in values.iter().zip(&decimals) {
-                        line.push(',');
+                        line.push(b',');
                         push_fixed(&mut line, *v, *d);
                     }
-                    line.push('\n');
+                    line.push(b'\n');
                 }
-                tel.write_all(line.as_bytes())?;
+                tel.write_all(&line)?;
                 unsynced += line.len();
                 stats.rows += block.len() as u64;
                 dirty = true;
@@ -1019,7 +1046,7 @@ mod tests {
 
     #[test]
     fn fixed_formatting() {
-        let mut s = String::new();
+        let mut s = Vec::new();
         for (v, d, want) in [
             (1.23456, 3, "1.235"),
             (-0.0004, 3, "0.000"),
@@ -1027,10 +1054,51 @@ mod tests {
             (12.0, 0, "12"),
             (0.05, 2, "0.05"),
             (-7.125, 4, "-7.1250"),
+            (2.5, 0, "3"),
+            (-2.5, 0, "-3"),
+            (0.0, 0, "0"),
+            (99.995, 2, "100.00"),
+            (123456789.0, 6, "123456789.000000"),
+            (f64::NAN, 2, "NaN"),
+            (f64::NEG_INFINITY, 2, "-inf"),
         ] {
             s.clear();
             push_fixed(&mut s, v, d);
-            assert_eq!(s, want);
+            assert_eq!(String::from_utf8_lossy(&s), want, "{v} with {d} decimals");
+        }
+    }
+
+    /// The same digits as rounding with `f64::round` and formatting the integer.
+    #[test]
+    fn fixed_formatting_matches_round_then_format() {
+        fn reference(v: f64, d: usize) -> String {
+            let n = (v * 10f64.powi(d as i32)).round();
+            let digits = format!("{:0w$}", n.abs() as u64, w = d + 1);
+            let (int, frac) = digits.split_at(digits.len() - d);
+            let sign = if n < 0.0 { "-" } else { "" };
+            if d == 0 {
+                format!("{sign}{int}")
+            } else {
+                format!("{sign}{int}.{frac}")
+            }
+        }
+        let mut rng = crate::rng::Rng::new(7);
+        let mut s = Vec::new();
+        for k in 0..200_000 {
+            let d = k % 7;
+            let mag = 10f64.powi((k % 13) as i32 - 4);
+            let mut v = rng.gauss() * mag;
+            if k % 5 == 0 {
+                // Exact halves of the last decimal.
+                v = ((v * 10f64.powi(d as i32)).trunc() + 0.5) / 10f64.powi(d as i32);
+            }
+            s.clear();
+            push_fixed(&mut s, v, d as u8);
+            assert_eq!(
+                String::from_utf8_lossy(&s),
+                reference(v, d),
+                "{v:e} with {d} decimals"
+            );
         }
     }
 }
