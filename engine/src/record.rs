@@ -921,20 +921,84 @@ pub fn run_recorder(
 pub struct WrittenFiles {
     telemetry: File,
     events: File,
+    syncer: TelemetrySyncer,
 }
 
 impl WrittenFiles {
-    /// Force both files to disk; the two syncs run side by side.
+    /// Force both files to disk; the two run side by side (the telemetry
+    /// after any sync still under way).
     pub fn sync(self) -> std::io::Result<()> {
-        let WrittenFiles { telemetry, events } = self;
+        let WrittenFiles {
+            telemetry,
+            events,
+            syncer,
+        } = self;
         std::thread::scope(|scope| {
             let ev = scope.spawn(move || events.sync_all());
-            let tel = telemetry.sync_all();
+            let tel = syncer.finish().and_then(|()| telemetry.sync_all());
             let ev = ev
                 .join()
                 .unwrap_or_else(|_| Err(std::io::Error::other("the events sync panicked")));
             tel.and(ev)
         })
+    }
+}
+
+/// Syncs of the telemetry file to disk during the session, on a thread of
+/// their own: a sync takes about a millisecond, and the recorder must not
+/// wait for one — least of all at the end of a session, when the last rows
+/// are still to be written. A request made while one is under way is merged
+/// into it.
+#[derive(Debug)]
+struct TelemetrySyncer {
+    requests: Option<Sender<()>>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+impl TelemetrySyncer {
+    fn start(file: &File) -> std::io::Result<TelemetrySyncer> {
+        let file = file.try_clone()?;
+        let (tx, rx) = crossbeam::channel::bounded::<()>(1);
+        let thread = std::thread::Builder::new()
+            .name("thera-sync".into())
+            .spawn(move || {
+                while rx.recv().is_ok() {
+                    file.sync_data()?;
+                }
+                Ok(())
+            })?;
+        Ok(TelemetrySyncer {
+            requests: Some(tx),
+            thread: Some(thread),
+        })
+    }
+
+    /// Ask for a sync of everything written so far (merged into one under
+    /// way or already asked for).
+    fn request(&self) {
+        if let Some(tx) = &self.requests {
+            let _ = tx.try_send(());
+        }
+    }
+
+    /// Wait for the syncs asked for; the first error of any of them.
+    fn finish(mut self) -> std::io::Result<()> {
+        self.requests = None;
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(std::io::Error::other("the telemetry sync thread panicked")),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for TelemetrySyncer {
+    /// A recorder that fails still lets its sync thread end.
+    fn drop(&mut self) {
+        self.requests = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -953,6 +1017,7 @@ pub fn record(
         m.sync_all()?;
     }
     let mut tel = BufWriter::with_capacity(1 << 16, File::create(dir.join("telemetry.csv"))?);
+    let syncer = TelemetrySyncer::start(tel.get_ref())?;
     let mut ev = BufWriter::new(File::create(dir.join("events.jsonl"))?);
     writeln!(tel, "{}", layout.header())?;
     tel.flush()?;
@@ -1019,13 +1084,20 @@ pub fn record(
             // Onto the disk as the session goes, not all at its end: less to
             // lose to a power failure, and less to wait for when it finishes.
             tel.flush()?;
-            tel.get_ref().sync_data()?;
+            syncer.request();
             unsynced = 0;
         }
     }
     let telemetry = tel.into_inner().map_err(|e| e.into_error())?;
     let events = ev.into_inner().map_err(|e| e.into_error())?;
-    Ok((stats, WrittenFiles { telemetry, events }))
+    Ok((
+        stats,
+        WrittenFiles {
+            telemetry,
+            events,
+            syncer,
+        },
+    ))
 }
 
 #[cfg(test)]

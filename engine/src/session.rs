@@ -851,6 +851,9 @@ pub fn run_session(
                             }
                         }
                     };
+                    // The last rows go to the recorder now, to be written
+                    // while this thread ends and the session is wound up.
+                    b.inner.control.flush_rows();
                     Ok((out, b))
                 })
                 .map_err(|source| SessionError::Io {
