@@ -588,8 +588,18 @@ pub fn scan(ast: &AST) -> Scan {
 
 /// Build the sandboxed engine with the script API bound to `host`.
 pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) -> Engine {
-    let mut engine = Engine::new();
     let limits = host.borrow().limits;
+    let mut engine = sandboxed_engine(limits);
+    register_api(&mut engine, host, kinds);
+    engine
+}
+
+/// The sandboxed engine without the script API: everything a protocol can
+/// be compiled with (no file imports, no `eval`, strict variables, the
+/// size and depth limits). The API is added by [`register_api`], possibly
+/// after the protocol was compiled.
+pub fn sandboxed_engine(limits: ScriptLimits) -> Engine {
+    let mut engine = Engine::new();
     engine.set_module_resolver(rhai::module_resolvers::DummyModuleResolver::new());
     engine.disable_symbol("eval");
     engine.set_strict_variables(true);
@@ -599,6 +609,17 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
     engine.set_max_array_size(limits.max_array);
     engine.set_max_map_size(limits.max_map);
     engine.set_max_operations(0);
+    engine
+}
+
+/// Bind the script API (contract 6) and the sandbox's operation budget to
+/// `host` in an engine from [`sandboxed_engine`].
+pub fn register_api(
+    engine: &mut Engine,
+    host: Rc<RefCell<Host>>,
+    kinds: &[&'static dyn DeviceKind],
+) {
+    let limits = host.borrow().limits;
 
     {
         let h = host.clone();
@@ -921,7 +942,6 @@ pub fn build_engine(host: Rc<RefCell<Host>>, kinds: &[&'static dyn DeviceKind]) 
             )))
         });
     }
-    engine
 }
 
 fn declare_param(

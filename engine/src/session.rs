@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crossbeam::channel::{bounded, Receiver, Sender};
-use rhai::{EvalAltResult, Position};
+use rhai::{Engine, EvalAltResult, Position, AST};
 use serde_json::{json, Value};
 
 use crate::clock::{ClockKind, RealtimeClock, RealtimeReport};
@@ -475,18 +475,27 @@ struct ScriptOutput {
     params: Vec<ProtocolParam>,
 }
 
+/// The protocol compiled on the script thread, with the engine that runs
+/// it. The AST is not `Send`: each script thread compiles its own (the
+/// source was already validated by `prepare`).
+type Compiled = (Engine, Result<AST, rhai::ParseError>);
+
+fn compile_protocol(source: &str, limits: ScriptLimits) -> Compiled {
+    let engine = script::sandboxed_engine(limits);
+    let ast = engine.compile(source);
+    (engine, ast)
+}
+
 /// Run the script to its end on the current thread, then bring the session to
 /// its safe state (the stop is sent here if nothing stopped it before).
 fn run_script(
-    source: &str,
+    (mut engine, ast): Compiled,
     host: Rc<RefCell<Host>>,
     kinds: &[&'static dyn DeviceKind],
     stop_settle_s: f64,
 ) -> ScriptOutput {
-    let engine = script::build_engine(host.clone(), kinds);
-    // The AST is not `Send`: each script thread compiles its own (the source
-    // was already validated by `prepare`).
-    let result: Result<(), Box<EvalAltResult>> = match engine.compile(source) {
+    script::register_api(&mut engine, host.clone(), kinds);
+    let result: Result<(), Box<EvalAltResult>> = match ast {
         Ok(ast) => {
             host.borrow_mut().compile_conditions(&ast);
             engine.run_ast(&ast)
@@ -557,6 +566,109 @@ fn run_script(
     }
 }
 
+/// What the virtual-time script thread receives once the session is set up.
+struct VirtualStart {
+    control: ControlLoop,
+    controls: SessionControls,
+    devices: Vec<(String, &'static dyn DeviceKind)>,
+    period: f64,
+    stop_flag: script::ExternalStop,
+    overrides: BTreeMap<String, f64>,
+}
+
+/// The virtual-time script thread's result: the script's end and the loop it stepped.
+type VirtualEnd = Result<(ScriptOutput, Box<ExternalStopBackend>), String>;
+
+/// Start the script thread of a virtual-time session: it compiles the
+/// protocol, waits for the [`VirtualStart`] (none comes if the set-up
+/// fails: it then ends), runs the script stepping the loop itself, and
+/// completes the protective stop.
+fn spawn_virtual_script(
+    source: &str,
+    kinds: &[&'static dyn DeviceKind],
+    limits: ScriptLimits,
+    settle_s: f64,
+) -> std::io::Result<(Sender<VirtualStart>, std::thread::JoinHandle<VirtualEnd>)> {
+    let (start_tx, start_rx) = bounded::<VirtualStart>(1);
+    let source = source.to_string();
+    let kinds = kinds.to_vec();
+    let thread = std::thread::Builder::new()
+        .name("thera-script".into())
+        .stack_size(script::SCRIPT_STACK_BYTES)
+        .spawn(move || {
+            // A panic on this thread (a bug in a device's script-side checks
+            // or in the loop it steps) must still end in a recorded
+            // protective stop: catch it, stop every device and let the stop
+            // complete in virtual time.
+            let compiled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                compile_protocol(&source, limits)
+            }));
+            let Ok(start) = start_rx.recv() else {
+                return Err("the session was not set up".to_string());
+            };
+            let backend = Box::new(ExternalStopBackend {
+                inner: VirtualBackend {
+                    control: start.control,
+                },
+                controls: start.controls,
+            });
+            let host = Rc::new(RefCell::new(Host::new(
+                backend,
+                start.devices,
+                start.period,
+                start.stop_flag,
+                start.overrides,
+                limits,
+            )));
+            let out = compiled.and_then(|compiled| {
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    run_script(compiled, host.clone(), &kinds, settle_s)
+                }))
+            });
+            let Ok(host) = Rc::try_unwrap(host) else {
+                return Err("the script host is still referenced".to_string());
+            };
+            let mut b = match host
+                .into_inner()
+                .into_backend()
+                .downcast::<ExternalStopBackend>()
+            {
+                Ok(b) => b,
+                Err(_) => return Err("the virtual session lost its backend".to_string()),
+            };
+            let out = match out {
+                Ok(out) => out,
+                Err(_) => {
+                    let c = &mut b.inner.control;
+                    let settled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        c.latch_all(StopCause::ScriptLost);
+                        let end = c.t() + settle_s;
+                        while !c.all_safe() && c.t() < end {
+                            c.tick();
+                        }
+                    }));
+                    if settled.is_err() {
+                        return Err(
+                            "the simulated session failed and could not complete its stop"
+                                .to_string(),
+                        );
+                    }
+                    ScriptOutput {
+                        end: ScriptEnd::Halted(Halt::ControlLost(
+                            "the script thread panicked".into(),
+                        )),
+                        params: Vec::new(),
+                    }
+                }
+            };
+            // The last rows go to the recorder now, to be written while this
+            // thread ends and the session is wound up.
+            b.inner.control.flush_rows();
+            Ok((out, b))
+        })?;
+    Ok((start_tx, thread))
+}
+
 /// Everything the control side hands back at the end.
 struct ControlOutput {
     summaries: Vec<(String, &'static str, Vec<SummaryItem>, bool)>,
@@ -605,6 +717,29 @@ pub fn run_session(
 ) -> Result<SessionResult, SessionError> {
     let prepared = prepare(opts, registry)?;
     let kinds = registry.kinds();
+    // Time allowed after the script for every device to reach its safe state.
+    let settle_s = prepared
+        .devices
+        .iter()
+        .map(|(_, k)| k.spec().stop.bound_s)
+        .fold(0.0, f64::max)
+        * 2.0
+        + 1.0;
+    // In virtual time the script thread starts at once: it builds its engine
+    // and compiles the protocol while the devices and the recording are set
+    // up, then receives the control loop.
+    let early_script = if opts.clock == ClockKind::Virtual {
+        Some(
+            spawn_virtual_script(&prepared.source, &kinds, opts.limits, settle_s).map_err(
+                |source| SessionError::Io {
+                    what: "cannot start the script thread".into(),
+                    source,
+                },
+            )?,
+        )
+    } else {
+        None
+    };
 
     // Devices and their envelopes (hardware ∩ patient).
     let mut slots = Vec::new();
@@ -777,100 +912,35 @@ pub fn run_session(
         control.emit(e);
     }
     let period = 1.0 / opts.script_rate_hz;
-    // Time allowed after the script for every device to reach its safe state.
-    let settle_s = prepared
-        .devices
-        .iter()
-        .map(|(_, k)| k.spec().stop.bound_s)
-        .fold(0.0, f64::max)
-        * 2.0
-        + 1.0;
     let overrides = opts.sets.clone();
     let limits = opts.limits;
     let devices = prepared.devices.clone();
     let stop_flag = controls.external_stop();
     let wall = crate::clock::Stopwatch::start();
 
-    let (script_out, control_out) = if !realtime {
-        let controls2 = controls.clone();
-        let kinds2 = kinds.clone();
-        let source = prepared.source.clone();
-        std::thread::scope(|scope| {
-            let h = std::thread::Builder::new()
-                .name("thera-script".into())
-                .stack_size(script::SCRIPT_STACK_BYTES)
-                .spawn_scoped(scope, move || {
-                    let backend = Box::new(ExternalStopBackend {
-                        inner: VirtualBackend { control },
-                        controls: controls2,
-                    });
-                    let host = Rc::new(RefCell::new(Host::new(
-                        backend, devices, period, stop_flag, overrides, limits,
-                    )));
-                    // A panic on this thread (a bug in a device's script-side
-                    // checks or in the loop it steps) must still end in a
-                    // recorded protective stop: catch it, stop every device
-                    // and let the stop complete in virtual time.
-                    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        run_script(&source, host.clone(), &kinds2, settle_s)
-                    }));
-                    let Ok(host) = Rc::try_unwrap(host) else {
-                        return Err("the script host is still referenced".to_string());
-                    };
-                    let mut b = match host
-                        .into_inner()
-                        .into_backend()
-                        .downcast::<ExternalStopBackend>()
-                    {
-                        Ok(b) => b,
-                        Err(_) => return Err("the virtual session lost its backend".to_string()),
-                    };
-                    let out = match out {
-                        Ok(out) => out,
-                        Err(_) => {
-                            let c = &mut b.inner.control;
-                            let settled =
-                                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                                    c.latch_all(StopCause::ScriptLost);
-                                    let end = c.t() + settle_s;
-                                    while !c.all_safe() && c.t() < end {
-                                        c.tick();
-                                    }
-                                }));
-                            if settled.is_err() {
-                                return Err(
-                                    "the simulated session failed and could not complete its stop"
-                                        .to_string(),
-                                );
-                            }
-                            ScriptOutput {
-                                end: ScriptEnd::Halted(Halt::ControlLost(
-                                    "the script thread panicked".into(),
-                                )),
-                                params: Vec::new(),
-                            }
-                        }
-                    };
-                    // The last rows go to the recorder now, to be written
-                    // while this thread ends and the session is wound up.
-                    b.inner.control.flush_rows();
-                    Ok((out, b))
-                })
-                .map_err(|source| SessionError::Io {
-                    what: "cannot start the script thread".into(),
-                    source,
-                })?;
-            match h.join() {
-                Ok(Ok((out, backend))) => {
-                    let c = &backend.inner.control;
-                    Ok((out, control_output(c)))
-                }
-                Ok(Err(e)) => Err(SessionError::Setup(e)),
-                Err(_) => Err(SessionError::Setup(
-                    "the script thread panicked; the simulated session was stopped".into(),
-                )),
+    let (script_out, control_out) = if let Some((start, script)) = early_script {
+        // The script thread panics only outside its guarded parts; if it is
+        // gone, joining it says so.
+        let _ = start.send(VirtualStart {
+            control,
+            controls: controls.clone(),
+            devices,
+            period,
+            stop_flag,
+            overrides,
+        });
+        match script.join() {
+            Ok(Ok((out, backend))) => {
+                let c = &backend.inner.control;
+                (out, control_output(c))
             }
-        })?
+            Ok(Err(e)) => return Err(SessionError::Setup(e)),
+            Err(_) => {
+                return Err(SessionError::Setup(
+                    "the script thread panicked; the simulated session was stopped".into(),
+                ))
+            }
+        }
     } else {
         run_realtime(
             opts,
@@ -1098,7 +1168,7 @@ fn run_realtime(
                 let host = Rc::new(RefCell::new(Host::new(
                     backend, devices, period, stop_flag, overrides, limits,
                 )));
-                run_script(&source, host, kinds, settle_s)
+                run_script(compile_protocol(&source, limits), host, kinds, settle_s)
                 // Dropping the host closes the command channel: the control
                 // thread then finishes once every device is safe.
             })
