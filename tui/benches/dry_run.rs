@@ -5,22 +5,26 @@
 //!    in simulated seconds per wall second (target ≥ 5,000×);
 //! 2. the same controller and body stepped bare, without the engine, with the
 //!    same recorder thread and 100 Hz rows — the engine/bare ratio (target ≤ 1.5×);
+//!    and, to tell the engine's costs apart, its control loop alone (the same
+//!    ramps as the bare loop, stepped as the script host steps it, no script);
 //! 3. the cost of one script-rate `wait_until` condition evaluation;
 //! 4. what a session costs besides its ticks (start-up and finish).
 //!
 //! `cargo bench -p thera --bench dry_run -- speed` runs 1 and 2 only.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
 
-use crossbeam::channel::bounded;
+use crossbeam::channel::{bounded, Sender};
 use thera_devices::knee::body::KneeBody;
 use thera_devices::knee::controller::KneeController;
 use thera_devices::knee::{self, SPEC};
 use thera_devices::SimRegistry;
 use thera_engine::clock::Stopwatch;
-use thera_engine::device::{Controller, Notices, Plant, TickIo};
+use thera_engine::control::{Command, ControlLoop, Slot};
+use thera_engine::device::{Controller, Notices, Plant, Registry, TickIo};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::{self, Layout, RecordMsg, RowPool};
+use thera_engine::record::{self, EventKind, Layout, Origin, RecordMsg, RowPool};
 use thera_engine::session::{run_session, SessionControls, SessionOptions};
 use thera_engine::supervisor::Envelope;
 
@@ -39,11 +43,40 @@ fn scratch() -> PathBuf {
     d
 }
 
+fn stiff_knee() -> PatientProfile {
+    PatientProfile::load(&root().join("protocols/patients/stiff_knee.toml")).expect("patient")
+}
+
+/// The recorder thread a knee session has, with its row pool (10 s blocks
+/// of 100 Hz rows, as in a dry-run).
+fn knee_recorder(
+    dir: &Path,
+) -> (
+    Sender<RecordMsg>,
+    RowPool,
+    JoinHandle<std::io::Result<record::RecorderStats>>,
+) {
+    let layout = Layout {
+        devices: vec![("knee".into(), &SPEC)],
+    };
+    let (tx, rx) = bounded::<RecordMsg>(4096);
+    let width = SPEC.telemetry_len();
+    let pool = RowPool::new(
+        width,
+        RowPool::rows_within(100.0, record::VIRTUAL_BLOCK_S, width),
+        8,
+    );
+    let recycle = pool.recycler();
+    let dir = dir.to_path_buf();
+    let rec =
+        std::thread::spawn(move || record::run_recorder(&dir, layout, rx, Some(recycle), None));
+    (tx, pool, rec)
+}
+
 /// One dry-run; returns (simulated s, wall s).
 fn dry_run(protocol: &str, sets: &[(&str, f64)]) -> (f64, f64) {
     let mut o = SessionOptions::new(root().join("protocols").join(protocol));
-    o.patient =
-        PatientProfile::load(&root().join("protocols/patients/stiff_knee.toml")).expect("patient");
+    o.patient = stiff_knee();
     o.out_root = Some(scratch());
     for (k, v) in sets {
         o.sets.insert(k.to_string(), *v);
@@ -60,23 +93,9 @@ fn dry_run(protocol: &str, sets: &[(&str, f64)]) -> (f64, f64) {
 fn bare(sim_s: f64) -> f64 {
     let dir = scratch();
     std::fs::create_dir_all(&dir).expect("dir");
-    let layout = Layout {
-        devices: vec![("knee".into(), &SPEC)],
-    };
-    let (tx, rx) = bounded::<RecordMsg>(4096);
-    let width = SPEC.telemetry_len();
-    let pool = RowPool::new(
-        width,
-        RowPool::rows_within(100.0, record::VIRTUAL_BLOCK_S, width),
-        8,
-    );
-    let recycle = pool.recycler();
-    let d2 = dir.clone();
-    let rec =
-        std::thread::spawn(move || record::run_recorder(&d2, layout, rx, Some(recycle), None));
+    let (tx, pool, rec) = knee_recorder(&dir);
     let mut block = pool.take(true).expect("block");
-    let profile =
-        PatientProfile::load(&root().join("protocols/patients/stiff_knee.toml")).expect("patient");
+    let profile = stiff_knee();
     let mut plant = KneeBody::from_profile(&profile, 1).expect("body");
     let mut ctl = KneeController::new();
     let mut env = Envelope::hardware(&SPEC);
@@ -114,7 +133,7 @@ fn bare(sim_s: f64) -> f64 {
         tel[SPEC.channels.len()] = cmd[0];
         plant.actuate(&cmd, dt);
         if k % 10 == 0 {
-            block.push(t, [&tel[..width]]);
+            block.push(t, [&tel[..SPEC.telemetry_len()]]);
             if block.is_full() {
                 let full = std::mem::replace(&mut block, pool.take(true).expect("block"));
                 let _ = tx.send(RecordMsg::Rows(full));
@@ -123,6 +142,70 @@ fn bare(sim_s: f64) -> f64 {
     }
     let _ = tx.send(RecordMsg::Rows(block));
     let _ = tx.send(RecordMsg::Finish);
+    let _ = rec.join();
+    let wall = w.elapsed_s();
+    let _ = std::fs::remove_dir_all(&dir);
+    wall
+}
+
+/// The control loop alone: the engine's tick (supervisor, rows, snapshots
+/// every 10 ms) with the same ramps as [`bare`], but no script host.
+fn loop_only(sim_s: f64) -> f64 {
+    let dir = scratch();
+    std::fs::create_dir_all(&dir).expect("dir");
+    let (tx, pool, rec) = knee_recorder(&dir);
+    let profile = stiff_knee();
+    let parts = SimRegistry
+        .build_simulated("knee", &profile, 1)
+        .expect("knee");
+    let mut env = Envelope::hardware(&SPEC);
+    env.narrow(0, 0.0, 95.0).expect("narrow");
+    let slot = Slot::new(
+        "knee".into(),
+        &knee::KNEE,
+        parts.controller,
+        parts.plant,
+        env,
+    );
+    let mut control = ControlLoop::new(vec![slot], 1000.0, 10, (tx, pool), true, 1e9);
+    let w = Stopwatch::start();
+    control.apply(
+        1,
+        Command::SetMode {
+            device: 0,
+            mode: knee::mode::POSITION,
+            by: Origin::Script,
+        },
+    );
+    let mut snap = control.snapshot();
+    let mut target = 20.0;
+    let mut seq = 2;
+    let steps = (sim_s / 0.01) as u64;
+    for k in 0..steps {
+        if k % 2_600 == 0 {
+            let mut args = [0.0; 4];
+            args[0] = target;
+            args[1] = 6.0;
+            control.apply(
+                seq,
+                Command::Primitive {
+                    device: 0,
+                    primitive: 0,
+                    args,
+                    n: 2,
+                },
+            );
+            seq += 1;
+            target += 5.0;
+        }
+        control.run_until(control.t() + 0.01);
+        control.snapshot_into(&mut snap);
+    }
+    control.emit(EventKind::SessionEnd {
+        outcome: "completed".into(),
+        detail: String::new(),
+    });
+    drop(control);
     let _ = rec.join();
     let wall = w.elapsed_s();
     let _ = std::fs::remove_dir_all(&dir);
@@ -149,12 +232,17 @@ fn main() {
         engine_wall,
         median(speeds)
     );
-    // 2. Bare controller + body.
+    // 2. Bare controller + body, and the control loop alone.
     let bare_wall = median((0..runs).map(|_| bare(sim)).collect());
     println!(
         "bare controller + body, same recording: median {bare_wall:.4} s wall, {:.0}x; engine/bare = {:.2}",
         sim / bare_wall,
         engine_wall / bare_wall
+    );
+    let loop_wall = median((0..runs).map(|_| loop_only(sim)).collect());
+    println!(
+        "control loop alone (no script host), same recording: median {loop_wall:.4} s wall; loop/bare = {:.2}",
+        loop_wall / bare_wall
     );
     if speed_only {
         return;
