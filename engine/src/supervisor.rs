@@ -272,15 +272,18 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Whether every value of `v` is finite, without a branch per value:
-/// x·0 is 0 for a finite x and NaN for an infinity or NaN, and a NaN
-/// survives the sum. A floating-point sum is not reordered, so this stays a
-/// scalar loop of 8-byte loads: wide vector loads over values that were
-/// stored one by one moments ago would stall on store forwarding (measured:
-/// slower than this, and slower than a branch per value).
+/// Whether every value of `v` is finite, without a branch per value: an
+/// infinity or a NaN makes any sum non-finite, so a finite sum proves every
+/// value finite. Only a sum that is not finite (a non-finite value, or
+/// finite values whose sum overflows) is looked at value by value. A plain
+/// sum is the fewest instructions per value (measured no slower than a sum
+/// of `x·0`, and faster than a branch per value); wide vector loads over
+/// values stored one by one moments ago would stall on store forwarding,
+/// and a floating-point sum is not reordered into them.
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
-    v.iter().fold(0.0, |acc, x| acc + x * 0.0) == 0.0
+    let sum = v.iter().fold(0.0, |acc, x| acc + x);
+    sum.abs() <= f64::MAX || first_non_finite(v).is_none()
 }
 
 /// A clamp that began this tick (recorded once per episode).
@@ -543,5 +546,9 @@ mod tests {
         }
         // Opposite infinities do not cancel.
         assert!(!all_finite(&[f64::INFINITY, f64::NEG_INFINITY]));
+        // Finite values whose sum overflows are still finite.
+        assert!(all_finite(&[f64::MAX, f64::MAX, 1.0]));
+        assert!(all_finite(&[f64::MIN, -1e308, 0.0]));
+        assert!(!all_finite(&[f64::MAX, f64::MAX, f64::NAN]));
     }
 }
