@@ -343,6 +343,21 @@ impl Supervisor {
     /// SAFE-005, SAFE-006, SAFE-007: check raw sensor values and plant status.
     #[inline]
     pub fn check_sensors(&mut self, sensors: &[f64], status: SenseStatus) -> Option<Fault> {
+        // The common case — no plant fault, a new sample, every value
+        // finite — in one test; anything else is sorted out of line.
+        let fresh = self.last_seq != Some(status.sample_seq);
+        if status.fault.is_none() & fresh & all_finite(sensors) {
+            self.same_seq = 0;
+            self.last_seq = Some(status.sample_seq);
+            return None;
+        }
+        self.sensor_fault(sensors, status)
+    }
+
+    /// The plant's fault, else the first non-finite value, else the count
+    /// of ticks without a new sample (a fault once it reaches `STALE_TICKS`).
+    #[cold]
+    fn sensor_fault(&mut self, sensors: &[f64], status: SenseStatus) -> Option<Fault> {
         if let Some(f) = status.fault {
             return Some(Fault::Plant {
                 code: f.code,
