@@ -599,8 +599,8 @@ impl ControlLoop {
         self.clamp_and_actuate(i);
     }
 
-    /// Clamp (SAFE-001, SAFE-008), publish the applied commands as
-    /// telemetry, and actuate.
+    /// Clamp the commands in place in their telemetry columns (SAFE-001,
+    /// SAFE-008), so that what is recorded is what is applied, and actuate.
     #[inline]
     fn clamp_and_actuate(&mut self, i: usize) {
         let dt = self.dt;

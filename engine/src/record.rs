@@ -947,8 +947,8 @@ impl WrittenFiles {
 /// Syncs of the telemetry file to disk during the session, on a thread of
 /// their own: a sync takes about a millisecond, and the recorder must not
 /// wait for one — least of all at the end of a session, when the last rows
-/// are still to be written. A request made while one is under way is merged
-/// into it.
+/// are still to be written. One request waits while a sync is under way;
+/// more are merged into it.
 #[derive(Debug)]
 struct TelemetrySyncer {
     requests: Option<Sender<()>>,
@@ -973,8 +973,8 @@ impl TelemetrySyncer {
         })
     }
 
-    /// Ask for a sync of everything written so far (merged into one under
-    /// way or already asked for).
+    /// Ask for a sync of everything written so far (merged into one already
+    /// waiting).
     fn request(&self) {
         if let Some(tx) = &self.requests {
             let _ = tx.try_send(());
