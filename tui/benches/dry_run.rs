@@ -265,10 +265,21 @@ fn main() {
             let (_, w_until) = dry_run_inline(cond, hold);
             per_eval.push((w_until - w_wait) / (hold * 100.0));
         }
-        println!(
-            "one wait_until condition evaluation ({what}): median {:.2} us",
-            median(per_eval) * 1e6
-        );
+        // Each figure is the difference of two whole runs, so the machine's
+        // drift between them shows as spread; a cost within it is not resolved.
+        let lo = per_eval.iter().copied().fold(f64::INFINITY, f64::min) * 1e6;
+        let hi = per_eval.iter().copied().fold(f64::NEG_INFINITY, f64::max) * 1e6;
+        let m = median(per_eval) * 1e6;
+        if lo <= 0.0 {
+            println!(
+                "one wait_until condition evaluation ({what}): below this measurement's resolution \
+                 (median {m:.2} us, runs from {lo:.2} to {hi:.2} us)"
+            );
+        } else {
+            println!(
+                "one wait_until condition evaluation ({what}): median {m:.2} us (runs from {lo:.2} to {hi:.2} us)"
+            );
+        }
     }
     // 4. What a session costs besides its ticks: start-up (script compile,
     // recording directory, recorder thread) and finish (report, outcome).
