@@ -845,19 +845,15 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
     Err(std::io::Error::other("no free session directory name"))
 }
 
-/// Write `value` as pretty JSON to `dir/manifest.json`, atomically (a
-/// temporary file renamed over it); with `sync`, forced to disk before the
-/// rename, and the directory after it. The manifest of a session's start is
-/// written without, and [`run_recorder`] syncs it as its first step; the
-/// final one is written in two steps instead ([`write_manifest_draft`] while
-/// the recorder syncs its files, [`commit_manifest`] once they are on disk).
-pub fn write_manifest(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
-    write_draft(dir, value, sync)?;
-    std::fs::rename(dir.join(MANIFEST_DRAFT), dir.join("manifest.json"))?;
-    if sync {
-        sync_dir(dir)?;
-    }
-    Ok(())
+/// Write the manifest of a session's start (outcome "interrupted") as
+/// pretty JSON to `dir/manifest.json`, atomically (a temporary file renamed
+/// over it), without waiting for the disk: [`run_recorder`] syncs it as its
+/// first step. The final manifest is written in two steps instead
+/// ([`write_manifest_draft`] while the recorder syncs its files,
+/// [`commit_manifest`] once they are on disk).
+pub fn write_manifest(dir: &Path, value: &Value) -> std::io::Result<()> {
+    write_draft(dir, value, false)?;
+    std::fs::rename(dir.join(MANIFEST_DRAFT), dir.join("manifest.json"))
 }
 
 /// The temporary name a manifest is written under before it replaces `manifest.json`.

@@ -834,7 +834,7 @@ pub fn run_session(
     for (k, v) in &opts.manifest_extra {
         manifest[k] = v.clone();
     }
-    record::write_manifest(&dir, &manifest, false).map_err(|source| SessionError::Io {
+    record::write_manifest(&dir, &manifest).map_err(|source| SessionError::Io {
         what: format!("cannot write {}", dir.join("manifest.json").display()),
         source,
     })?;
