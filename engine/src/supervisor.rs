@@ -272,18 +272,21 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Whether every value of `v` is finite, without a branch per value: an
-/// infinity or a NaN makes any sum non-finite, so a finite sum proves every
-/// value finite. Only a sum that is not finite (a non-finite value, or
-/// finite values whose sum overflows) is looked at value by value. A plain
-/// sum is the fewest instructions per value (measured no slower than a sum
-/// of `x·0`, and faster than a branch per value); wide vector loads over
-/// values stored one by one moments ago would stall on store forwarding,
-/// and a floating-point sum is not reordered into them.
+/// Whether every value of `v` is finite, without a branch per value and
+/// without a floating-point dependency chain. A value is a NaN or an
+/// infinity exactly when its exponent bits are all ones, that is when its
+/// magnitude's bits are at least those of infinity, `0x7ff0…0`; adding
+/// `2^52` to a magnitude's bits carries into bit 63 exactly then. The
+/// results are or-ed, one integer operation of latency each, where a sum of
+/// the values costs an addition's latency per value.
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
-    let sum = v.iter().fold(0.0, |acc, x| acc + x);
-    sum.abs() <= f64::MAX || first_non_finite(v).is_none()
+    const MAGNITUDE: u64 = !(1 << 63);
+    const CARRY: u64 = 1 << 52;
+    let bad = v
+        .iter()
+        .fold(0u64, |acc, x| acc | ((x.to_bits() & MAGNITUDE) + CARRY));
+    bad >> 63 == 0
 }
 
 /// A clamp that began this tick (recorded once per episode).
@@ -561,9 +564,39 @@ mod tests {
         }
         // Opposite infinities do not cancel.
         assert!(!all_finite(&[f64::INFINITY, f64::NEG_INFINITY]));
-        // Finite values whose sum overflows are still finite.
+        // Finite values whose sum would overflow are still finite.
         assert!(all_finite(&[f64::MAX, f64::MAX, 1.0]));
         assert!(all_finite(&[f64::MIN, -1e308, 0.0]));
         assert!(!all_finite(&[f64::MAX, f64::MAX, f64::NAN]));
+        // Every NaN, whatever its sign and payload, and the values on either
+        // side of the exponent boundary.
+        for bits in [
+            0x7ff0_0000_0000_0001u64,
+            0x7ff8_0000_0000_0000,
+            0xfff8_0000_0000_0001,
+            0x7fff_ffff_ffff_ffff,
+            0xffff_ffff_ffff_ffff,
+            0x7fef_ffff_ffff_ffff,
+            0xffef_ffff_ffff_ffff,
+            0x0000_0000_0000_0001,
+            0x8000_0000_0000_0000,
+        ] {
+            let x = f64::from_bits(bits);
+            assert_eq!(all_finite(&[1.0, x]), x.is_finite(), "{bits:#x}");
+        }
+        // Agrees with `is_finite` over spread bit patterns, exponents of all
+        // ones included.
+        let mut rng = crate::rng::Rng::new(7);
+        for _ in 0..100_000 {
+            let mut v = [0.0; 5];
+            for x in &mut v {
+                let mut bits = rng.next_u64();
+                if bits % 10 == 0 {
+                    bits |= 0x7ff0_0000_0000_0000;
+                }
+                *x = f64::from_bits(bits);
+            }
+            assert_eq!(all_finite(&v), v.iter().all(|x| x.is_finite()), "{v:?}");
+        }
     }
 }
