@@ -277,8 +277,11 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
 /// infinity exactly when its exponent bits are all ones, that is when its
 /// magnitude's bits are at least those of infinity, `0x7ff0…0`; adding
 /// `2^52` to a magnitude's bits carries into bit 63 exactly then. The
-/// results are or-ed, one integer operation of latency each, where a sum of
-/// the values costs an addition's latency per value.
+/// results are or-ed: integer operations of one cycle's latency, which the
+/// compiler does two values at a time, where a floating-point sum waits an
+/// addition's latency per value. (Measured: faster than the sum, and than
+/// the same or-ing forced to one value at a time; a maximum of the
+/// magnitudes vectorises into emulated 64-bit comparisons.)
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
     const MAGNITUDE: u64 = !(1 << 63);
