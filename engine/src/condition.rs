@@ -9,10 +9,17 @@
 //! device properties, captured variables and number literals, combined with
 //! `&&`, `||` and `!` — are compiled here once per script and evaluated on the
 //! snapshot directly, with the same result Rhai would give (numbers compared as
-//! floats, short-circuit `&&`/`||`). Anything else, and any value that is not
-//! what the compiled form expects at run time (a captured variable that is not
-//! a number, a property that is not numeric), falls back to calling the
-//! closure in Rhai, which then also reports any error with its position.
+//! floats, short-circuit `&&`/`||`).
+//!
+//! A compiled condition is bound once per `wait_until` call to the values the
+//! closure captured ([`Pred::bind`]): a captured number becomes a constant, a
+//! captured device's property becomes the telemetry column or parameter it
+//! names. The captured values cannot change while the script waits (no other
+//! script code runs, and the native form assigns nothing), so each evaluation
+//! is then only loads and comparisons ([`Bound::eval`]). Anything else, and any
+//! captured value that is not what the compiled form expects (a variable that
+//! is not a number, a property that is not numeric), falls back to calling
+//! the closure in Rhai, which then also reports any error with its position.
 
 use std::collections::HashMap;
 
@@ -184,24 +191,74 @@ pub fn compile_all(ast: &AST) -> HashMap<String, Compiled> {
     out
 }
 
-/// What the evaluation reads.
-pub trait Reader {
-    /// A numeric property of the device handle in `value`; None when `value`
-    /// is not a device handle or the property is not a number.
-    fn number(&self, value: &Dynamic, prop: &str) -> Option<f64>;
-    /// A boolean property (e.g. `stopped`).
-    fn flag(&self, value: &Dynamic, prop: &str) -> Option<bool>;
+/// A number a bound condition reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Source {
+    /// A literal, or a captured number.
+    Const(f64),
+    /// A telemetry column of a device.
+    Telemetry {
+        /// Device index.
+        device: usize,
+        /// Column.
+        channel: usize,
+    },
+    /// A parameter of a device.
+    Param {
+        /// Device index.
+        device: usize,
+        /// Parameter index.
+        param: usize,
+    },
 }
 
-fn value(o: &Operand, args: &[Dynamic], r: &dyn Reader) -> Option<f64> {
+/// What binding needs to know about the captured values.
+pub trait Resolver {
+    /// The number that property `prop` of the device handle in `value`
+    /// reads; None when `value` is not a device handle or the property is
+    /// not a number.
+    fn number(&self, value: &Dynamic, prop: &str) -> Option<Source>;
+    /// The device whose boolean property `prop` (only `stopped`) the handle
+    /// in `value` names; None otherwise.
+    fn stopped(&self, value: &Dynamic, prop: &str) -> Option<usize>;
+}
+
+/// What a bound condition reads at each evaluation.
+pub trait State {
+    /// Telemetry column `channel` of device `device`.
+    fn telemetry(&self, device: usize, channel: usize) -> f64;
+    /// Parameter `param` of device `device`.
+    fn param(&self, device: usize, param: usize) -> f64;
+    /// Device `device` is in its protective stop.
+    fn stopped(&self, device: usize) -> bool;
+}
+
+/// A condition bound to its captured values (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Bound {
+    /// `a op b`.
+    Cmp(Source, Op, Source),
+    /// All of them (short-circuit).
+    And(Vec<Bound>),
+    /// Any of them (short-circuit).
+    Or(Vec<Bound>),
+    /// Negation.
+    Not(Box<Bound>),
+    /// A literal.
+    Const(bool),
+    /// A device is in its protective stop.
+    Stopped(usize),
+}
+
+fn bind_operand(o: &Operand, args: &[Dynamic], r: &dyn Resolver) -> Option<Source> {
     match o {
-        Operand::Const(x) => Some(*x),
+        Operand::Const(x) => Some(Source::Const(*x)),
         Operand::Var(i) => {
             let d = args.get(*i)?;
             if let Some(x) = d.read_lock::<f64>() {
-                Some(*x)
+                Some(Source::Const(*x))
             } else {
-                d.read_lock::<i64>().map(|i| *i as f64)
+                d.read_lock::<i64>().map(|i| Source::Const(*i as f64))
             }
         }
         Operand::Prop(i, name) => r.number(args.get(*i)?, name),
@@ -209,30 +266,63 @@ fn value(o: &Operand, args: &[Dynamic], r: &dyn Reader) -> Option<f64> {
 }
 
 impl Pred {
-    /// Evaluate with the closure's curried `args`; None when a value is not
-    /// what the compiled form expects (the caller then calls the closure).
-    pub fn eval(&self, args: &[Dynamic], r: &dyn Reader) -> Option<bool> {
+    /// Bind to the closure's curried `args`; None when a value is not what
+    /// the compiled form expects (the caller then calls the closure). Every
+    /// operand is bound, also those a short-circuit would not reach: one
+    /// that cannot be leaves the whole condition to Rhai, which gives the
+    /// same verdict.
+    pub fn bind(&self, args: &[Dynamic], r: &dyn Resolver) -> Option<Bound> {
+        let all = |ps: &[Pred]| {
+            ps.iter()
+                .map(|p| p.bind(args, r))
+                .collect::<Option<Vec<_>>>()
+        };
+        Some(match self {
+            Pred::Const(b) => Bound::Const(*b),
+            Pred::Cmp(a, op, b) => {
+                Bound::Cmp(bind_operand(a, args, r)?, *op, bind_operand(b, args, r)?)
+            }
+            Pred::Not(p) => Bound::Not(Box::new(p.bind(args, r)?)),
+            Pred::And(ps) => Bound::And(all(ps)?),
+            Pred::Or(ps) => Bound::Or(all(ps)?),
+            Pred::Flag(i, name) => Bound::Stopped(r.stopped(args.get(*i)?, name)?),
+        })
+    }
+}
+
+fn read(s: Source, state: &impl State) -> f64 {
+    match s {
+        Source::Const(x) => x,
+        Source::Telemetry { device, channel } => state.telemetry(device, channel),
+        Source::Param { device, param } => state.param(device, param),
+    }
+}
+
+impl State for crate::control::Snapshot {
+    #[inline]
+    fn telemetry(&self, device: usize, channel: usize) -> f64 {
+        self.devices[device].telemetry[channel]
+    }
+    #[inline]
+    fn param(&self, device: usize, param: usize) -> f64 {
+        self.devices[device].params[param]
+    }
+    #[inline]
+    fn stopped(&self, device: usize) -> bool {
+        self.devices[device].stop.is_some()
+    }
+}
+
+impl Bound {
+    /// Evaluate on `state`.
+    pub fn eval(&self, state: &impl State) -> bool {
         match self {
-            Pred::Const(b) => Some(*b),
-            Pred::Cmp(a, op, b) => Some(op.apply(value(a, args, r)?, value(b, args, r)?)),
-            Pred::Not(p) => p.eval(args, r).map(|b| !b),
-            Pred::And(ps) => {
-                for p in ps {
-                    if !p.eval(args, r)? {
-                        return Some(false);
-                    }
-                }
-                Some(true)
-            }
-            Pred::Or(ps) => {
-                for p in ps {
-                    if p.eval(args, r)? {
-                        return Some(true);
-                    }
-                }
-                Some(false)
-            }
-            Pred::Flag(i, name) => r.flag(args.get(*i)?, name),
+            Bound::Const(b) => *b,
+            Bound::Cmp(a, op, b) => op.apply(read(*a, state), read(*b, state)),
+            Bound::Not(p) => !p.eval(state),
+            Bound::And(ps) => ps.iter().all(|p| p.eval(state)),
+            Bound::Or(ps) => ps.iter().any(|p| p.eval(state)),
+            Bound::Stopped(d) => state.stopped(*d),
         }
     }
 }
@@ -275,42 +365,102 @@ mod tests {
         }
     }
 
+    /// Device 7's `torque` is its telemetry column 2; device 7 can stop.
     struct Fake;
-    impl Reader for Fake {
-        fn number(&self, v: &Dynamic, prop: &str) -> Option<f64> {
-            (v.as_int().ok()? == 7 && prop == "torque").then_some(12.5)
+    impl Resolver for Fake {
+        fn number(&self, v: &Dynamic, prop: &str) -> Option<Source> {
+            (v.as_int().ok()? == 7 && prop == "torque").then_some(Source::Telemetry {
+                device: 7,
+                channel: 2,
+            })
         }
-        fn flag(&self, _: &Dynamic, _: &str) -> Option<bool> {
-            Some(false)
+        fn stopped(&self, v: &Dynamic, prop: &str) -> Option<usize> {
+            (v.as_int().ok()? == 7 && prop == "stopped").then_some(7)
+        }
+    }
+
+    /// Device 7 reads `torque` for column 2 and nothing else; `stop` is its state.
+    struct Now {
+        torque: f64,
+        stop: bool,
+    }
+    impl State for Now {
+        fn telemetry(&self, device: usize, channel: usize) -> f64 {
+            assert_eq!((device, channel), (7, 2));
+            self.torque
+        }
+        fn param(&self, _: usize, _: usize) -> f64 {
+            unreachable!("no parameter is read")
+        }
+        fn stopped(&self, device: usize) -> bool {
+            assert_eq!(device, 7);
+            self.stop
         }
     }
 
     #[test]
-    fn evaluates_like_rhai_and_falls_back_on_unexpected_values() {
+    fn binds_captured_values_and_falls_back_on_unexpected_ones() {
         let c = compile("let k = 1; let r = 2.0; let f = || k.torque > r;");
         let p = &c[0].pred;
+        let b = p
+            .bind(&[Dynamic::from(7_i64), Dynamic::from(12.0)], &Fake)
+            .expect("binds");
         assert_eq!(
-            p.eval(&[Dynamic::from(7_i64), Dynamic::from(12.0)], &Fake),
-            Some(true)
+            b,
+            Bound::Cmp(
+                Source::Telemetry {
+                    device: 7,
+                    channel: 2
+                },
+                Op::Gt,
+                Source::Const(12.0)
+            )
         );
-        assert_eq!(
-            p.eval(&[Dynamic::from(7_i64), Dynamic::from(13_i64)], &Fake),
-            Some(false)
-        );
+        let now = |torque| Now {
+            torque,
+            stop: false,
+        };
+        assert!(b.eval(&now(12.5)));
+        assert!(!b.eval(&now(12.0)));
+        // NaN compares false, as in Rhai.
+        assert!(!b.eval(&now(f64::NAN)));
+        // An integer captured is compared as a float.
+        let b = p
+            .bind(&[Dynamic::from(7_i64), Dynamic::from(13_i64)], &Fake)
+            .expect("binds");
+        assert!(!b.eval(&now(12.5)));
+        assert!(b.eval(&now(13.5)));
         // A captured string is not a number: Rhai decides (and reports).
         assert_eq!(
-            p.eval(&[Dynamic::from(7_i64), Dynamic::from("x")], &Fake),
+            p.bind(&[Dynamic::from(7_i64), Dynamic::from("x")], &Fake),
             None
         );
-        // Not a device the reader knows.
+        // Not a device the resolver knows.
         assert_eq!(
-            p.eval(&[Dynamic::from(8_i64), Dynamic::from(1.0)], &Fake),
+            p.bind(&[Dynamic::from(8_i64), Dynamic::from(1.0)], &Fake),
             None
         );
-        // NaN compares false, as in Rhai.
-        assert_eq!(
-            p.eval(&[Dynamic::from(7_i64), Dynamic::from(f64::NAN)], &Fake),
-            Some(false)
-        );
+        // Too few captured values.
+        assert_eq!(p.bind(&[Dynamic::from(7_i64)], &Fake), None);
+    }
+
+    #[test]
+    fn bound_logic_short_circuits_like_rhai() {
+        let c = compile("let k = 1; let f = || !(k.torque < 3) && (k.stopped || k.torque > 10);");
+        let b = c[0]
+            .pred
+            .bind(&[Dynamic::from(7_i64)], &Fake)
+            .expect("binds");
+        for (torque, stop, want) in [
+            (1.0, true, false),
+            (5.0, false, false),
+            (5.0, true, true),
+            (11.0, false, true),
+        ] {
+            assert_eq!(b.eval(&Now { torque, stop }), want, "{torque} {stop}");
+        }
+        // An operand a short-circuit would skip still has to bind.
+        let c = compile("let k = 1; let f = || k.torque > 100 && k.angle > 1;");
+        assert_eq!(c[0].pred.bind(&[Dynamic::from(7_i64)], &Fake), None);
     }
 }

@@ -144,21 +144,23 @@ pub struct Host {
     conditions: HashMap<String, crate::condition::Compiled>,
 }
 
-impl crate::condition::Reader for Host {
-    fn number(&self, value: &Dynamic, prop: &str) -> Option<f64> {
+impl crate::condition::Resolver for Host {
+    fn number(&self, value: &Dynamic, prop: &str) -> Option<crate::condition::Source> {
+        use crate::condition::Source;
         let h = *value.read_lock::<DeviceHandle>()?;
         let spec = self.devices.get(h.index)?.1.spec();
-        let d = &self.snap.devices[h.index];
+        let device = h.index;
         match spec.channel_index(prop) {
-            Some(i) => Some(d.telemetry[i]),
-            None => spec.param_index(prop).map(|i| d.params[i]),
+            Some(channel) => Some(Source::Telemetry { device, channel }),
+            None => spec
+                .param_index(prop)
+                .map(|param| Source::Param { device, param }),
         }
     }
 
-    fn flag(&self, value: &Dynamic, prop: &str) -> Option<bool> {
+    fn stopped(&self, value: &Dynamic, prop: &str) -> Option<usize> {
         let h = *value.read_lock::<DeviceHandle>()?;
-        (prop == "stopped" && h.index < self.devices.len())
-            .then(|| self.snap.devices[h.index].stop.is_some())
+        (prop == "stopped" && h.index < self.devices.len()).then_some(h.index)
     }
 }
 
@@ -841,32 +843,33 @@ pub fn register_api(
                     ));
                 };
                 let t_end = h.borrow().snap.script_t + s;
-                // The native form of this closure, if it has one and Rhai
-                // passes exactly its captured variables.
-                let mut native = h
-                    .borrow()
-                    .conditions
-                    .get(cond.fn_name())
-                    .filter(|c| c.params == cond.curry().len())
-                    .map(|c| c.pred.clone());
+                // The native form of this closure, if it has one, Rhai passes
+                // exactly its captured variables and they are what it
+                // expects; otherwise Rhai decides.
+                let native = {
+                    let host = h.borrow();
+                    host.conditions
+                        .get(cond.fn_name())
+                        .filter(|c| c.params == cond.curry().len())
+                        .and_then(|c| c.pred.bind(cond.curry(), &*host))
+                };
+                if let Some(b) = native {
+                    h.borrow_mut().check_stop()?;
+                    loop {
+                        // `step` checks the stop flags after every step.
+                        let host = h.borrow();
+                        if b.eval(&host.snap) {
+                            return Ok(true);
+                        }
+                        if host.snap.script_t + 1e-9 >= t_end {
+                            return Ok(false);
+                        }
+                        drop(host);
+                        h.borrow_mut().step()?;
+                    }
+                }
                 loop {
                     h.borrow_mut().check_stop()?;
-                    if let Some(p) = &native {
-                        // (The borrow ends here, before the host steps.)
-                        let verdict = p.eval(cond.curry(), &*h.borrow());
-                        match verdict {
-                            Some(true) => return Ok(true),
-                            Some(false) => {
-                                if h.borrow().snap.script_t + 1e-9 >= t_end {
-                                    return Ok(false);
-                                }
-                                h.borrow_mut().step()?;
-                                continue;
-                            }
-                            // Not what the compiled form expects: Rhai decides from now on.
-                            None => native = None,
-                        }
-                    }
                     let v = cond.call_within_context::<Dynamic>(&ctx, ())?;
                     let Ok(b) = v.as_bool() else {
                         return err(format!(
