@@ -10,7 +10,8 @@
 //! 3. the cost of one script-rate `wait_until` condition evaluation;
 //! 4. what a session costs besides its ticks (start-up and finish).
 //!
-//! `cargo bench -p thera --bench dry_run -- speed` runs 1 and 2 only.
+//! `cargo bench -p thera --bench dry_run -- speed` runs 1 and 2 only,
+//! `-- fixed` 4 only.
 
 use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
@@ -214,8 +215,12 @@ fn loop_only(sim_s: f64) -> f64 {
 
 fn main() {
     let runs = 7;
-    // `cargo bench --bench dry_run -- speed` runs parts 1 and 2 only (for profiling).
+    // `cargo bench --bench dry_run -- speed` runs parts 1 and 2 only (for
+    // profiling); `-- fixed` part 4 only.
     let speed_only = std::env::args().any(|a| a == "speed");
+    if std::env::args().any(|a| a == "fixed") {
+        return session_fixed_cost(21);
+    }
     // 1. Dry-run speed.
     let mut speeds = Vec::new();
     let mut walls = Vec::new();
@@ -281,8 +286,12 @@ fn main() {
             );
         }
     }
-    // 4. What a session costs besides its ticks: start-up (script compile,
-    // recording directory, recorder thread) and finish (report, outcome).
+    session_fixed_cost(runs);
+}
+
+/// 4. What a session costs besides its ticks: start-up (script compile,
+/// recording directory, recorder thread) and finish (report, outcome).
+fn session_fixed_cost(runs: usize) {
     let fixed = median(
         (0..runs)
             .map(|_| dry_run_inline("wait(0.01);", 0.0).1)
