@@ -247,11 +247,25 @@ impl Prepared {
 
 /// Parse and validate a protocol: syntax, device names, `--set` names.
 pub fn prepare(opts: &SessionOptions, registry: &dyn Registry) -> Result<Prepared, SessionError> {
+    prepare_source(opts, registry, read_protocol(opts)?)
+}
+
+/// The protocol's source text.
+fn read_protocol(opts: &SessionOptions) -> Result<String, SessionError> {
     let path = &opts.protocol_path;
-    let source = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
+    std::fs::read_to_string(path).map_err(|source| SessionError::Io {
         what: format!("cannot read protocol {}", path.display()),
         source,
-    })?;
+    })
+}
+
+/// [`prepare`] with the source already read.
+fn prepare_source(
+    opts: &SessionOptions,
+    registry: &dyn Registry,
+    source: String,
+) -> Result<Prepared, SessionError> {
+    let path = &opts.protocol_path;
     let mut engine = rhai::Engine::new_raw();
     engine.disable_symbol("eval");
     engine.set_max_expr_depths(opts.limits.max_expr_depth.0, opts.limits.max_expr_depth.1);
@@ -574,6 +588,8 @@ struct VirtualStart {
     period: f64,
     stop_flag: script::ExternalStop,
     overrides: BTreeMap<String, f64>,
+    /// Time allowed after the script for every device to reach its safe state.
+    settle_s: f64,
 }
 
 /// The virtual-time script thread's result: the script's end and the loop it stepped.
@@ -587,7 +603,6 @@ fn spawn_virtual_script(
     source: &str,
     kinds: &[&'static dyn DeviceKind],
     limits: ScriptLimits,
-    settle_s: f64,
 ) -> std::io::Result<(Sender<VirtualStart>, std::thread::JoinHandle<VirtualEnd>)> {
     let (start_tx, start_rx) = bounded::<VirtualStart>(1);
     let source = source.to_string();
@@ -606,6 +621,7 @@ fn spawn_virtual_script(
             let Ok(start) = start_rx.recv() else {
                 return Err("the session was not set up".to_string());
             };
+            let settle_s = start.settle_s;
             let backend = Box::new(ExternalStopBackend {
                 inner: VirtualBackend {
                     control: start.control,
@@ -715,8 +731,25 @@ pub fn run_session(
     controls: &SessionControls,
     observer: Option<Observer>,
 ) -> Result<SessionResult, SessionError> {
-    let prepared = prepare(opts, registry)?;
+    let source = read_protocol(opts)?;
     let kinds = registry.kinds();
+    // In virtual time the script thread starts at once: it builds its engine
+    // and compiles the protocol while the protocol is checked here and the
+    // devices and the recording are set up, then receives the control loop.
+    // Should any of that fail, it receives nothing and ends.
+    let early_script = if opts.clock == ClockKind::Virtual {
+        Some(
+            spawn_virtual_script(&source, &kinds, opts.limits).map_err(|source| {
+                SessionError::Io {
+                    what: "cannot start the script thread".into(),
+                    source,
+                }
+            })?,
+        )
+    } else {
+        None
+    };
+    let prepared = prepare_source(opts, registry, source)?;
     // Time allowed after the script for every device to reach its safe state.
     let settle_s = prepared
         .devices
@@ -725,21 +758,6 @@ pub fn run_session(
         .fold(0.0, f64::max)
         * 2.0
         + 1.0;
-    // In virtual time the script thread starts at once: it builds its engine
-    // and compiles the protocol while the devices and the recording are set
-    // up, then receives the control loop.
-    let early_script = if opts.clock == ClockKind::Virtual {
-        Some(
-            spawn_virtual_script(&prepared.source, &kinds, opts.limits, settle_s).map_err(
-                |source| SessionError::Io {
-                    what: "cannot start the script thread".into(),
-                    source,
-                },
-            )?,
-        )
-    } else {
-        None
-    };
 
     // Devices and their envelopes (hardware ∩ patient).
     let mut slots = Vec::new();
@@ -928,6 +946,7 @@ pub fn run_session(
             period,
             stop_flag,
             overrides,
+            settle_s,
         });
         match script.join() {
             Ok(Ok((out, backend))) => {
