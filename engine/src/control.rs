@@ -118,6 +118,9 @@ pub struct Snapshot {
     pub devices: [DeviceSnapshot; MAX_DEVICES],
     /// Number of devices.
     pub n: usize,
+    /// Whose parameters and envelopes `devices` hold: the loop's identity
+    /// and the generation of its settings (see [`ControlLoop::snapshot_into`]).
+    settings_of: (u64, u64),
 }
 
 /// One device in the loop.
@@ -257,7 +260,16 @@ pub struct ControlLoop {
     stats: LoopStats,
     paused: bool,
     paused_ticks: u64,
+    /// This loop's identity, and the generation of its devices' parameters
+    /// and envelopes (one more at each change), so that a snapshot refilled
+    /// from the same loop copies them only when they changed.
+    id: u64,
+    settings_gen: u64,
 }
+
+/// Identities of control loops (see [`ControlLoop::snapshot_into`]); 0 is
+/// no loop's.
+static NEXT_LOOP_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
 impl ControlLoop {
     /// A loop over `slots` at `rate_hz`, writing a telemetry row every
@@ -293,6 +305,8 @@ impl ControlLoop {
             stats: LoopStats::default(),
             paused: false,
             paused_ticks: 0,
+            id: NEXT_LOOP_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            settings_gen: 0,
         }
     }
 
@@ -453,6 +467,7 @@ impl ControlLoop {
                 let s = &mut self.slots[device];
                 let old = s.params[param];
                 s.params[param] = value;
+                self.settings_gen += 1;
                 self.emit(EventKind::Param {
                     device,
                     param,
@@ -477,6 +492,7 @@ impl ControlLoop {
             } => {
                 let s = &mut self.slots[device];
                 if let Ok(applied) = s.sup.envelope.narrow(limit, min, max) {
+                    self.settings_gen += 1;
                     self.emit(EventKind::Limit {
                         device,
                         limit,
@@ -696,16 +712,26 @@ impl ControlLoop {
     }
 
     /// Copy the session's state into `out` (only this session's devices).
+    /// Parameters and envelopes change seldom: when `out` was last filled
+    /// from this loop and they have not changed since, they are not copied
+    /// again (the script rate refills one snapshot a hundred times a second).
     pub fn snapshot_into(&self, out: &mut Snapshot) {
+        let settings = (self.id, self.settings_gen);
+        let stale = out.settings_of != settings;
         for (d, s) in out.devices.iter_mut().zip(&self.slots) {
-            d.telemetry = s.tel;
-            d.params = s.params;
+            // Only the columns the device has: those past them are never read.
+            let n = s.nc + s.na;
+            d.telemetry[..n].copy_from_slice(&s.tel[..n]);
+            if stale {
+                d.params = s.params;
+                d.envelope = s.sup.envelope;
+            }
             d.mode = s.mode;
             d.busy = s.ctl.busy();
             d.stop = s.sup.stop_state().copied();
-            d.envelope = s.sup.envelope;
             d.simulated = s.plant.is_simulated();
         }
+        out.settings_of = settings;
         out.t = self.t();
         out.script_t = (self.tick - self.paused_ticks) as i64 as f64 * self.dt;
         out.paused = self.paused;
@@ -741,6 +767,7 @@ impl ControlLoop {
             all_safe: false,
             devices: [blank; MAX_DEVICES],
             n: 0,
+            settings_of: (0, 0),
         };
         self.snapshot_into(&mut out);
         out

@@ -29,7 +29,15 @@ static MOCK: DeviceSpec = DeviceSpec {
             doc: "",
         },
     ],
-    params: &[],
+    params: &[ParamSpec {
+        name: "gain",
+        unit: "",
+        min: 0.0,
+        max: 10.0,
+        default: 1.0,
+        live: true,
+        doc: "not read by the mock controller",
+    }],
     channels: &[
         ChannelSpec {
             name: "angle",
@@ -553,6 +561,53 @@ fn safe_011_envelope_only_narrows() {
     assert!(
         matches!(stop_fault(&c), Some(Fault::OutOfEnvelope { limit: 0, max, .. }) if max == 50.0)
     );
+}
+
+/// A snapshot refilled from its loop shows every change of parameters and
+/// envelope (they are copied only when they changed), and one refilled
+/// from another loop shows that loop's.
+#[test]
+fn a_refilled_snapshot_shows_every_setting_change() {
+    let (mut c, _s, _rx) = rig(1, 0.0, false);
+    let mut snap = c.snapshot();
+    assert_eq!(snap.devices[0].params[0], 1.0);
+    c.run_until(0.01);
+    c.snapshot_into(&mut snap);
+    assert_eq!(snap.devices[0].params[0], 1.0);
+    c.apply(
+        1,
+        Command::SetParam {
+            device: 0,
+            param: 0,
+            value: 2.5,
+            by: Origin::Script,
+        },
+    );
+    c.run_until(0.02);
+    c.snapshot_into(&mut snap);
+    assert_eq!(snap.devices[0].params[0], 2.5);
+    c.apply(
+        2,
+        Command::Limit {
+            device: 0,
+            limit: 0,
+            min: 10.0,
+            max: 50.0,
+            by: Origin::Script,
+        },
+    );
+    c.snapshot_into(&mut snap);
+    assert_eq!(snap.devices[0].envelope.limit(0), (10.0, 50.0));
+    assert_eq!(snap.devices[0].params[0], 2.5);
+    // Another loop, with the defaults, refilling the same snapshot.
+    let (other, _s2, _rx2) = rig(1, 0.0, false);
+    other.snapshot_into(&mut snap);
+    assert_eq!(snap.devices[0].params[0], 1.0);
+    assert_eq!(snap.devices[0].envelope.limit(0), (0.0, 90.0));
+    // And back: the first loop's settings again, though its own have not changed.
+    c.snapshot_into(&mut snap);
+    assert_eq!(snap.devices[0].params[0], 2.5);
+    assert_eq!(snap.devices[0].envelope.limit(0), (10.0, 50.0));
 }
 
 #[test]

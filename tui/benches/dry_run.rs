@@ -289,8 +289,8 @@ fn main() {
     session_fixed_cost(runs);
 }
 
-/// 4. What a session costs besides its ticks: start-up (script compile,
-/// recording directory, recorder thread) and finish (report, outcome).
+/// Part 4, what a session costs besides its ticks: start-up (script
+/// compile, recording directory, recorder thread) and finish (report, outcome).
 fn session_fixed_cost(runs: usize) {
     let fixed = median(
         (0..runs)
