@@ -6,7 +6,9 @@
 //! 2. the same controller and body stepped bare, without the engine, with the
 //!    same recorder thread and 100 Hz rows — the engine/bare ratio (target ≤ 1.5×);
 //!    and, to tell the engine's costs apart, its control loop alone (the same
-//!    ramps as the bare loop, stepped as the script host steps it, no script);
+//!    ramps as the bare loop, stepped as the script host steps it, no script).
+//!    1 and 2 run in interleaved rounds, and each ratio is the median of the
+//!    rounds' ratios;
 //! 3. the cost of one script-rate `wait_until` condition evaluation;
 //! 4. what a session costs besides its ticks (start-up and finish).
 //!
@@ -221,33 +223,47 @@ fn main() {
     if std::env::args().any(|a| a == "fixed") {
         return session_fixed_cost(21);
     }
-    // 1. Dry-run speed.
+    // 1 and 2. The dry-run, the bare loop and the loop alone, in interleaved
+    // rounds: the machine's speed drifts by ±10 % over minutes, and a ratio
+    // of runs made in the same seconds is not moved by that drift.
     let mut speeds = Vec::new();
-    let mut walls = Vec::new();
+    let (mut engine, mut bares, mut loops) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut engine_ratio, mut loop_ratio) = (Vec::new(), Vec::new());
     let mut sim = 0.0;
     for _ in 0..runs {
         let (s, w) = dry_run("knee_progressive_stretch.rhai", &[]);
         sim = s;
+        let b = bare(sim);
+        let l = loop_only(sim);
         speeds.push(s / w);
-        walls.push(w);
+        engine_ratio.push(w / b);
+        loop_ratio.push(l / b);
+        engine.push(w);
+        bares.push(b);
+        loops.push(l);
     }
-    let engine_wall = median(walls);
+    let spread = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        format!("{lo:.2}–{hi:.2}")
+    };
     println!(
         "dry-run knee_progressive_stretch (stiff knee, recording on): {sim:.1} s simulated, median {:.4} s wall, {:.0}x real time",
-        engine_wall,
+        median(engine.clone()),
         median(speeds)
     );
-    // 2. Bare controller + body, and the control loop alone.
-    let bare_wall = median((0..runs).map(|_| bare(sim)).collect());
+    let bare_wall = median(bares);
     println!(
-        "bare controller + body, same recording: median {bare_wall:.4} s wall, {:.0}x; engine/bare = {:.2}",
+        "bare controller + body, same recording: median {bare_wall:.4} s wall, {:.0}x; engine/bare = {:.2} (median of {runs} rounds, {})",
         sim / bare_wall,
-        engine_wall / bare_wall
+        median(engine_ratio.clone()),
+        spread(&engine_ratio)
     );
-    let loop_wall = median((0..runs).map(|_| loop_only(sim)).collect());
     println!(
-        "control loop alone (no script host), same recording: median {loop_wall:.4} s wall; loop/bare = {:.2}",
-        loop_wall / bare_wall
+        "control loop alone (no script host), same recording: median {:.4} s wall; loop/bare = {:.2} ({})",
+        median(loops),
+        median(loop_ratio.clone()),
+        spread(&loop_ratio)
     );
     if speed_only {
         return;
