@@ -715,6 +715,8 @@ impl ControlLoop {
     /// Parameters and envelopes change seldom: when `out` was last filled
     /// from this loop and they have not changed since, they are not copied
     /// again (the script rate refills one snapshot a hundred times a second).
+    /// So a snapshot whose parameters or envelopes were edited by hand is
+    /// refilled from [`ControlLoop::snapshot`], not through this.
     pub fn snapshot_into(&self, out: &mut Snapshot) {
         let settings = (self.id, self.settings_gen);
         let stale = out.settings_of != settings;
