@@ -40,6 +40,13 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The smallest and the largest of `v`.
+fn range(v: &[f64]) -> (f64, f64) {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (lo, hi)
+}
+
 fn scratch() -> PathBuf {
     let d = std::env::temp_dir().join(format!("thera-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -243,8 +250,7 @@ fn main() {
         loops.push(l);
     }
     let spread = |v: &[f64]| {
-        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = range(v);
         format!("{lo:.2}–{hi:.2}")
     };
     println!(
@@ -288,8 +294,8 @@ fn main() {
         }
         // Each figure is the difference of two whole runs, so the machine's
         // drift between them shows as spread; a cost within it is not resolved.
-        let lo = per_eval.iter().copied().fold(f64::INFINITY, f64::min) * 1e6;
-        let hi = per_eval.iter().copied().fold(f64::NEG_INFINITY, f64::max) * 1e6;
+        let (lo, hi) = range(&per_eval);
+        let (lo, hi) = (lo * 1e6, hi * 1e6);
         let m = median(per_eval) * 1e6;
         if lo <= 0.0 {
             println!(
