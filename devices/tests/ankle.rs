@@ -2,7 +2,8 @@
 //! real controller and simulated foot: position tracking by leg-length
 //! control, compliance, and the supervisor requirements of the device — ROM,
 //! torque, non-finite sensor — each ending in the protective stop (the
-//! reference decelerated and held) within its bound.
+//! reference stopped where the platform is and yielding to the foot) within
+//! its bound, decided from the measured state.
 
 mod common;
 
@@ -10,7 +11,7 @@ use common::{assert_stop_within_bound, rig, run_until_stop, set_mode, NanAfter};
 use thera_devices::ankle::body::{AnkleBody, AnkleParams};
 use thera_devices::ankle::controller::AnkleController;
 use thera_devices::ankle::kinematics::FootAxes;
-use thera_devices::ankle::{ch, mode, ANKLE};
+use thera_devices::ankle::{ch, mode, ANKLE, STROKE};
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::Activity;
 use thera_engine::patient::PatientProfile;
@@ -153,7 +154,30 @@ fn ankle_non_finite_leg_sensor_stops() {
             ..
         })
     ));
-    assert_stop_within_bound(&mut c, &rx, 500);
+    // With a leg unmeasured the ankle's speed is unknown: the safe state is
+    // never claimed, the missed bound is recorded, and the legs hold finite
+    // set-points inside their stroke.
+    run(&mut c, 1.0);
+    assert!(!c.all_safe(), "no safe state claimed without a measurement");
+    let ev = common::events(&rx);
+    assert!(!ev
+        .iter()
+        .any(|e| matches!(e, thera_engine::record::EventKind::StopReached { .. })));
+    assert!(ev.iter().any(|e| matches!(
+        e,
+        thera_engine::record::EventKind::Safety {
+            fault: Fault::StopBoundExceeded { .. },
+            ..
+        }
+    )));
+    let tel = c.snapshot().devices[0].telemetry;
+    let n = thera_devices::ankle::SPEC.channels.len();
+    for leg in &tel[n..n + 3] {
+        assert!(
+            leg.is_finite() && (STROKE.0..=STROKE.1).contains(leg),
+            "{leg}"
+        );
+    }
 }
 
 #[test]

@@ -27,7 +27,7 @@ fn uprighting(c: &mut ControlLoop) {
 
 /// The stop reached its safe state within the bound, with zero force.
 fn assert_safe_stop(c: &mut ControlLoop, rx: &Receiver<RecordMsg>) {
-    assert_stop_within_bound(c, rx, 200);
+    assert_stop_within_bound(c, rx, 600);
     let f = c.snapshot().devices[0].telemetry[SPEC.channels.len()];
     assert_eq!(f, 0.0, "force after the stop");
 }

@@ -144,7 +144,6 @@ pub struct Slot {
     mode: usize,
     notices: Notices,
     clamps: [Option<ClampEvent>; MAX_ACTUATORS],
-    forced_zero: bool,
 }
 
 impl Slot {
@@ -186,7 +185,6 @@ impl Slot {
             mode: 0,
             notices: Notices::default(),
             clamps: [None; MAX_ACTUATORS],
-            forced_zero: false,
         }
     }
 
@@ -255,6 +253,8 @@ pub struct ControlLoop {
     /// Rows in the current block at which the wall clock is next read.
     next_wall_check: usize,
     stop: Option<StopCause>,
+    /// Session time the stop began, s.
+    stop_t0: f64,
     applied_seq: u64,
     max_duration_s: f64,
     stats: LoopStats,
@@ -300,6 +300,7 @@ impl ControlLoop {
             since_handover: Stopwatch::start(),
             next_wall_check: handover_rows,
             stop: None,
+            stop_t0: 0.0,
             applied_seq: 0,
             max_duration_s,
             stats: LoopStats::default(),
@@ -335,6 +336,13 @@ impl ControlLoop {
     /// Counters.
     pub fn stats(&self) -> LoopStats {
         self.stats
+    }
+
+    /// The stop is over: every device has reached its safe state, or
+    /// `max_s` seconds have passed since the stop began without it (false
+    /// while running).
+    pub fn stop_over(&self, max_s: f64) -> bool {
+        self.stop.is_some() && (self.all_safe() || self.t() - self.stop_t0 >= max_s)
     }
 
     /// Every device has reached its safe state (false while running).
@@ -415,6 +423,7 @@ impl ControlLoop {
         let t = self.t();
         if self.stop.is_none() {
             self.stop = Some(cause);
+            self.stop_t0 = t;
         }
         for i in 0..self.slots.len() {
             if self.slots[i].sup.latch(cause, t) {
@@ -590,29 +599,27 @@ impl ControlLoop {
     }
 
     /// The tick of a device whose protective stop is latched: the stop's
-    /// command, its bookkeeping (SAFE-010), then clamp and actuation.
+    /// command, clamp and actuation, then the stop's bookkeeping from the
+    /// measured state and the command applied (SAFE-010).
     #[cold]
     fn stopping_device(&mut self, i: usize, t: f64) {
         let dt = self.dt;
         let s = &mut self.slots[i];
         let since = s.sup.stop_state().map_or(0.0, |st| t - st.t0);
         let (ctl, mut io) = s.tick_io(t, dt);
-        let safe = ctl.protective_stop(&mut io, since);
+        ctl.protective_stop(&mut io, since);
         if !self.slots[i].notices.is_empty() {
             self.emit_notices(i);
         }
-        match self.slots[i].sup.stop_progress(t, safe) {
+        self.clamp_and_actuate(i);
+        let s = &mut self.slots[i];
+        match s.sup.stop_progress(t, &s.tel[..s.nc + s.na]) {
             StopProgress::NotStopped
             | StopProgress::Stopping
             | StopProgress::Safe
             | StopProgress::BoundExceeded => {}
             progress => self.stop_progress_event(i, progress),
         }
-        let s = &mut self.slots[i];
-        if s.forced_zero {
-            s.tel[s.nc..s.nc + s.na].iter_mut().for_each(|c| *c = 0.0);
-        }
-        self.clamp_and_actuate(i);
     }
 
     /// Clamp the commands in place in their telemetry columns (SAFE-001,
@@ -659,22 +666,27 @@ impl ControlLoop {
     }
 
     /// Record the safe state reached, or its bound exceeded (then the
-    /// device's commands are forced to zero from now on).
+    /// device's commands are held to their safe-state limits from the next
+    /// tick on).
     #[cold]
     fn stop_progress_event(&mut self, i: usize, progress: StopProgress) {
-        let bound_s = self.slots[i].spec.stop.bound_s;
+        let stop = self.slots[i].spec.stop;
         match progress {
             StopProgress::ReachedNow(after_s) => self.emit(EventKind::StopReached {
                 device: i,
                 after_s,
-                bound_s,
+                bound_s: stop.bound_s,
+                settle_s: stop.settle_s,
             }),
             StopProgress::BoundExceededNow => {
                 self.emit(EventKind::Safety {
                     device: i,
-                    fault: Fault::StopBoundExceeded { bound_s },
+                    fault: Fault::StopBoundExceeded {
+                        bound_s: stop.bound_s,
+                    },
                 });
-                self.slots[i].forced_zero = true;
+                self.slots[i].sup.hold_to_rest_limits();
+                self.settings_gen += 1;
             }
             _ => {}
         }

@@ -195,9 +195,11 @@ pub trait Controller: Send {
     fn set_paused(&mut self, _paused: bool) {}
     /// One control tick in normal operation.
     fn update(&mut self, io: &mut TickIo<'_>);
-    /// One control tick of the protective stop, `since` seconds after it began.
-    /// Returns true once the documented safe state is reached.
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool;
+    /// One control tick of the protective stop, `since` seconds after it
+    /// began: drive the device towards its documented safe state. Whether
+    /// the safe state is reached is not the controller's to say: the
+    /// supervisor decides it from the measured state (SAFE-010).
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64);
     /// Summary of the session for the report (called once, off the control path).
     fn summary(&self) -> Vec<SummaryItem>;
 }

@@ -332,10 +332,13 @@ pub enum EventKind {
     StopReached {
         /// Device index.
         device: usize,
-        /// Seconds after the stop began.
+        /// Seconds after the stop began at which the measured state came
+        /// to rest (and then stayed at rest for `settle_s`).
         after_s: f64,
         /// The documented bound, s.
         bound_s: f64,
+        /// The settling interval over which the rest was measured, s.
+        settle_s: f64,
     },
     /// A command arrived after the stop and was ignored (SAFE-009).
     IgnoredAfterStop {
@@ -516,7 +519,7 @@ impl Layout {
             Fault::StaleSensor { ticks } => format!("no new sensor sample for {ticks} ticks"),
             Fault::Plant { code, what } => format!("plant fault {code}: {what}"),
             Fault::StopBoundExceeded { bound_s } => {
-                format!("safe state not reached within {bound_s} s; command forced to zero")
+                format!("safe state not measured within {bound_s} s; commands held to their safe-state limits")
             }
         }
     }
@@ -616,8 +619,9 @@ impl Layout {
                 device,
                 after_s,
                 bound_s,
+                settle_s,
             } => format!(
-                "{}: safe state reached after {after_s:.3} s (bound {bound_s} s)",
+                "{}: safe state reached after {after_s:.3} s (bound {bound_s} s; measured at rest for {settle_s} s)",
                 dev(device)
             ),
             EventKind::IgnoredAfterStop { device, what } => {
@@ -726,8 +730,9 @@ impl Layout {
                 device,
                 after_s,
                 bound_s,
+                settle_s,
             } => json!({"t": t, "type": ty, "device": self.dev(*device).0,
-                        "after_s": round6(*after_s), "bound_s": bound_s}),
+                        "after_s": round6(*after_s), "bound_s": bound_s, "settle_s": settle_s}),
             EventKind::IgnoredAfterStop { device, what } => {
                 json!({"t": t, "type": ty, "device": self.dev(*device).0, "what": what})
             }

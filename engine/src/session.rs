@@ -658,8 +658,7 @@ fn spawn_virtual_script(
                     let c = &mut b.inner.control;
                     let settled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         c.latch_all(StopCause::ScriptLost);
-                        let end = c.t() + settle_s;
-                        while !c.all_safe() && c.t() < end {
+                        while !c.stop_over(settle_s) {
                             c.tick();
                         }
                     }));
@@ -750,14 +749,13 @@ pub fn run_session(
         None
     };
     let prepared = prepare_source(opts, registry, source)?;
-    // Time allowed after the script for every device to reach its safe state.
+    // Time the session goes on recording after the stop, until every
+    // device is measured at rest (the longest of their documented maxima).
     let settle_s = prepared
         .devices
         .iter()
-        .map(|(_, k)| k.spec().stop.bound_s)
-        .fold(0.0, f64::max)
-        * 2.0
-        + 1.0;
+        .map(|(_, k)| k.spec().stop.record_max_s())
+        .fold(0.0, f64::max);
 
     // Devices and their envelopes (hardware ∩ patient).
     let mut slots = Vec::new();
@@ -787,7 +785,9 @@ pub fn run_session(
                 let value = from_patient.iter().find(|(j, _)| *j == k).map_or(p.default, |(_, v)| *v);
                 json!({"name": p.name, "unit": p.unit, "value": value})
             }).collect::<Vec<_>>(),
-            "protective_stop": {"safe_state": spec.stop.doc, "bound_s": spec.stop.bound_s},
+            "protective_stop": {"safe_state": spec.stop.doc, "bound_s": spec.stop.bound_s,
+                "settle_s": spec.stop.settle_s,
+                "rest": spec.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>()},
         }));
         slots.push((name.clone(), *kind, parts, env, applied, from_patient));
     }
@@ -1159,7 +1159,9 @@ fn run_realtime(
                             publish(&o.snapshots.0, &o.snapshots.1, s);
                         }
                     }
-                    if script_gone && control.all_safe() {
+                    // Once the script is gone: until every device is measured
+                    // at rest, or the longest a stop is recorded has passed.
+                    if script_gone && control.stop_over(settle_s) {
                         break;
                     }
                     clock.wait_next();

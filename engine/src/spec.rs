@@ -96,14 +96,44 @@ pub struct PrimitiveSpec {
     pub doc: &'static str,
 }
 
+/// One condition of a device's safe state, on a telemetry column (a
+/// measured channel, or an actuator's applied command): its magnitude stays
+/// within `max`.
+#[derive(Debug, Clone, Copy)]
+pub struct RestSpec {
+    /// Telemetry column (controller channel or actuator name).
+    pub channel: &'static str,
+    /// Largest magnitude in the safe state, in the column's unit.
+    pub max: f64,
+}
+
 /// The device's protective stop: its safe state and the bound within which it
-/// is reached (contract 4).
+/// is reached (contract 4). "Reached" is decided by the supervisor from the
+/// measured state alone: every [`RestSpec`] condition holds, without a
+/// break, for `settle_s`; the safe state is reached at the start of that
+/// interval, which must come within `bound_s` of the stop.
 #[derive(Debug, Clone, Copy)]
 pub struct StopSpec {
-    /// The safe state, in words.
+    /// The safe state, in words: what the device does and why it is safe.
     pub doc: &'static str,
     /// Time within which the safe state is reached, in seconds.
     pub bound_s: f64,
+    /// How long the measured state must stay within `rest` to count as the
+    /// safe state, in seconds.
+    pub settle_s: f64,
+    /// The measured conditions of the safe state (speeds near zero, commands
+    /// within the safe-state limits). A condition on an actuator is also the
+    /// limit its command is held to once the bound is missed.
+    pub rest: &'static [RestSpec],
+}
+
+impl StopSpec {
+    /// Longest a session goes on recording after a stop while waiting for
+    /// the safe state, in seconds: the bound and the settling interval, and
+    /// two seconds more to show what the device did.
+    pub fn record_max_s(&self) -> f64 {
+        self.bound_s + self.settle_s + 2.0
+    }
 }
 
 /// Everything the engine knows about a device kind.
@@ -197,6 +227,8 @@ pub static EMPTY_SPEC: DeviceSpec = DeviceSpec {
     stop: StopSpec {
         doc: "",
         bound_s: 0.0,
+        settle_s: 0.0,
+        rest: &[],
     },
     monitor: &[],
 };

@@ -13,13 +13,13 @@
 //! | SAFE-007 | a fault reported by the plant starts the protective stop in that tick |
 //! | SAFE-008 | a non-finite actuator command is replaced by zero and starts the protective stop |
 //! | SAFE-009 | a protective stop is latched for the session: nothing resumes motion |
-//! | SAFE-010 | the safe state is reached within the device's documented bound; the time is recorded, an overrun is a recorded fault and the command is forced to zero |
+//! | SAFE-010 | the safe state is decided from the measured state alone — every rest condition of the device (speeds near zero, commands within the safe-state limits) held for its settling interval — and must begin within the device's documented bound; the moment is recorded, an overrun is a recorded fault, after which every command with a safe-state limit is held to it |
 //! | SAFE-011 | a script or patient profile can narrow the envelope, never widen it |
 //! | SAFE-012 | every way out of a session (completion, script abort or error, limits, signals, operator, lost threads, breaches) ends in a recorded protective stop |
 //! | SAFE-013 | a protective stop on one device stops every device of the session |
 
-use crate::device::{SenseStatus, MAX_ACTUATORS, MAX_LIMITS};
-use crate::spec::{DeviceSpec, LimitKind};
+use crate::device::{SenseStatus, MAX_ACTUATORS, MAX_CHANNELS, MAX_LIMITS};
+use crate::spec::{DeviceSpec, LimitKind, StopSpec};
 
 /// Ticks without a new sensor sample after which a sensor is stale (10 ms at 1 kHz).
 pub const STALE_TICKS: u32 = 10;
@@ -252,6 +252,10 @@ pub struct Supervisor {
     same_seq: u32,
     clamping: [bool; MAX_ACTUATORS],
     stop: Option<StopState>,
+    /// (telemetry column, largest magnitude) of every rest condition of the
+    /// safe state whose column the device publishes; the first `n_rest`.
+    rest: [(usize, f64); MAX_CHANNELS],
+    n_rest: usize,
 }
 
 /// The latched protective stop of one device.
@@ -261,8 +265,12 @@ pub struct StopState {
     pub cause: StopCause,
     /// Session time the stop began, s.
     pub t0: f64,
-    /// Seconds after `t0` at which the safe state was reached.
+    /// Seconds after `t0` at which the safe state was reached: the start of
+    /// the settling interval over which the measured state stayed at rest.
     pub reached_after: Option<f64>,
+    /// Seconds after `t0` since which the measured state has been at rest
+    /// without a break (while it is, and until the safe state is reached).
+    pub resting_since: Option<f64>,
     /// Whether the bound was exceeded.
     pub bound_exceeded: bool,
 }
@@ -314,6 +322,14 @@ impl Supervisor {
                 n_checked += 1;
             }
         }
+        let mut rest = [(0, 0.0); MAX_CHANNELS];
+        let mut n_rest = 0;
+        for r in spec.stop.rest.iter().take(MAX_CHANNELS) {
+            if let Some(ch) = spec.channel_index(r.channel) {
+                rest[n_rest] = (ch, r.max);
+                n_rest += 1;
+            }
+        }
         Supervisor {
             spec,
             checked,
@@ -323,6 +339,8 @@ impl Supervisor {
             same_seq: 0,
             clamping: [false; MAX_ACTUATORS],
             stop: None,
+            rest,
+            n_rest,
         }
     }
 
@@ -341,6 +359,7 @@ impl Supervisor {
             cause,
             t0: t,
             reached_after: None,
+            resting_since: None,
             bound_exceeded: false,
         });
         true
@@ -486,25 +505,46 @@ impl Supervisor {
         ClampOutcome::Record(fault)
     }
 
-    /// SAFE-010: account for one tick of the protective stop. `safe` is what
-    /// the controller reported. Returns `Some(after)` the tick the safe state is
-    /// first reached, and sets `bound_exceeded` (the caller then forces zero).
-    #[inline]
-    pub fn stop_progress(&mut self, t: f64, safe: bool) -> StopProgress {
-        let bound = self.spec.stop.bound_s;
+    /// Whether the measured state meets every rest condition of the safe
+    /// state (false for a non-finite value).
+    pub fn at_rest(&self, telemetry: &[f64]) -> bool {
+        self.rest[..self.n_rest]
+            .iter()
+            .all(|&(ch, max)| telemetry[ch].abs() <= max)
+    }
+
+    /// SAFE-010: account for one tick of the protective stop, from this
+    /// tick's telemetry (the measured channels and the commands applied).
+    /// The safe state is reached once the measured state has been at rest
+    /// for the settling interval without a break; it is reached at the
+    /// start of that interval. The bound is missed when no such interval
+    /// has begun by then, or one that had begun breaks off after it.
+    pub fn stop_progress(&mut self, t: f64, telemetry: &[f64]) -> StopProgress {
+        let StopSpec {
+            bound_s, settle_s, ..
+        } = self.spec.stop;
+        let at_rest = self.at_rest(telemetry);
         let Some(s) = self.stop.as_mut() else {
             return StopProgress::NotStopped;
         };
-        let since = t - s.t0;
         if s.reached_after.is_some() {
             return StopProgress::Safe;
         }
-        if safe {
-            s.reached_after = Some(since);
-            return StopProgress::ReachedNow(since);
+        let since = t - s.t0;
+        if at_rest {
+            let start = *s.resting_since.get_or_insert(since);
+            // Half a control period of tolerance for the tick quantisation.
+            if since - start + 0.5e-3 >= settle_s {
+                s.reached_after = Some(start);
+                s.resting_since = None;
+                return StopProgress::ReachedNow(start);
+            }
+        } else {
+            s.resting_since = None;
         }
-        // A small tolerance of one control period for the tick quantisation.
-        if since > bound + 1.5e-3 && !s.bound_exceeded {
+        // One control period and a half of tolerance for the quantisation.
+        let late = s.resting_since.unwrap_or(since) > bound_s + 1.5e-3;
+        if late && !s.bound_exceeded {
             s.bound_exceeded = true;
             return StopProgress::BoundExceededNow;
         }
@@ -512,6 +552,18 @@ impl Supervisor {
             StopProgress::BoundExceeded
         } else {
             StopProgress::Stopping
+        }
+    }
+
+    /// Once the bound is missed: hold every actuator command that has a
+    /// rest condition to that limit from now on, by narrowing the envelope
+    /// (so the clamp enforces it and records it).
+    pub fn hold_to_rest_limits(&mut self) {
+        let nc = self.spec.channels.len();
+        for &(ch, max) in &self.rest[..self.n_rest] {
+            if let Some(a) = ch.checked_sub(nc) {
+                self.envelope.narrow_actuator(a, max);
+            }
         }
     }
 }

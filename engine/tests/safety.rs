@@ -100,8 +100,19 @@ static MOCK: DeviceSpec = DeviceSpec {
         doc: "",
     }],
     stop: StopSpec {
-        doc: "ramp to zero in 50 ms",
+        doc: "ramp to zero in 50 ms; safe once the speed is at most 1 deg/s and the torque at most 5 Nm for 20 ms",
         bound_s: 0.05,
+        settle_s: 0.02,
+        rest: &[
+            RestSpec {
+                channel: "speed",
+                max: 1.0,
+            },
+            RestSpec {
+                channel: "torque",
+                max: 5.0,
+            },
+        ],
     },
     monitor: &["angle", "load"],
 };
@@ -205,16 +216,15 @@ impl Controller for MockCtl {
         };
         io.command[0] = self.want;
     }
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) {
         io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
         io.telemetry[3] = 0.0;
         if self.stubborn {
             io.command[0] = 10.0;
-            return false;
+            return;
         }
         let t0 = *self.at_stop.get_or_insert(self.want);
         io.command[0] = t0 * (1.0 - since / 0.05).max(0.0);
-        since >= 0.05 - 1e-9
     }
     fn summary(&self) -> Vec<SummaryItem> {
         vec![]
@@ -480,42 +490,134 @@ fn safe_009_stop_is_latched_and_later_requests_are_ignored() {
     );
 }
 
+/// The recorded `stop_reached` (after, bound), if any.
+fn stop_reached(ev: &[EventKind]) -> Option<(f64, f64)> {
+    ev.iter().find_map(|e| match e {
+        EventKind::StopReached {
+            after_s, bound_s, ..
+        } => Some((*after_s, *bound_s)),
+        _ => None,
+    })
+}
+
+fn bound_exceeded(ev: &[EventKind]) -> bool {
+    ev.iter().any(|e| {
+        matches!(
+            e,
+            EventKind::Safety {
+                fault: Fault::StopBoundExceeded { .. },
+                ..
+            }
+        )
+    })
+}
+
 #[test]
 fn safe_010_safe_state_within_bound_is_recorded() {
     let (mut c, s, rx) = rig(1, 30.0, false);
     c.tick();
     c.latch_all(StopCause::Operator);
-    for _ in 0..60 {
+    for _ in 0..100 {
         c.tick();
     }
     let applied = s[0].applied.lock().unwrap().clone();
     assert_eq!(*applied.last().unwrap(), 0.0);
     let ev = events(&rx);
-    let after = ev.iter().find_map(|e| match e {
-        EventKind::StopReached { after_s, .. } => Some(*after_s),
-        _ => None,
-    });
-    let after = after.expect("stop_reached recorded");
-    assert!(after <= MOCK.stop.bound_s + 1e-9, "{after}");
+    let (after, bound) = stop_reached(&ev).expect("stop_reached recorded");
+    // The command (30 Nm ramped to zero over 50 ms) is within the 5 Nm of
+    // the safe state from 41.7 ms on, the speed reads 0 throughout.
+    assert!((after - 0.042).abs() < 1.5e-3, "{after}");
+    assert!(after <= bound + 1e-9, "{after}");
+    assert!(!bound_exceeded(&ev));
     assert!(c.all_safe());
 }
 
 #[test]
-fn safe_010_bound_overrun_is_a_fault_and_forces_zero() {
+fn safe_010_the_safe_state_is_decided_from_the_measured_state() {
+    // The controller brings its command to zero within 50 ms, but the
+    // device is measured moving at 74 deg/s: the safe state is not reached,
+    // whatever time has passed, and missing the bound is recorded.
+    let (mut c, s, rx) = rig(1, 30.0, false);
+    s[0].angle.lock().unwrap().1 = 74.0;
+    c.tick();
+    c.latch_all(StopCause::Operator);
+    for _ in 0..300 {
+        c.tick();
+    }
+    let ev = events(&rx);
+    assert_eq!(stop_reached(&ev), None, "not at rest: not safe");
+    assert!(!c.all_safe());
+    assert!(bound_exceeded(&ev), "the missed bound is a recorded fault");
+    // Once the measured speed comes to rest, the safe state is reached then
+    // (late), after the settling interval.
+    s[0].angle.lock().unwrap().1 = 0.0;
+    for _ in 0..10 {
+        c.tick();
+    }
+    assert_eq!(stop_reached(&events(&rx)), None, "still settling");
+    for _ in 0..15 {
+        c.tick();
+    }
+    let (after, _) = stop_reached(&events(&rx)).expect("reached once at rest");
+    assert!((after - 0.301).abs() < 1.5e-3, "{after}");
+    assert!(c.all_safe());
+}
+
+#[test]
+fn safe_010_the_rest_must_hold_for_the_settling_interval() {
+    // At rest for 10 ms, a movement, then at rest: the safe state is
+    // reached at the start of the interval that lasted, not the first one.
+    let (mut c, s, rx) = rig(1, 0.0, false);
+    c.tick();
+    c.latch_all(StopCause::Operator);
+    for _ in 0..10 {
+        c.tick();
+    }
+    s[0].angle.lock().unwrap().1 = 3.0;
+    c.tick();
+    s[0].angle.lock().unwrap().1 = 0.0;
+    for _ in 0..40 {
+        c.tick();
+    }
+    let (after, _) = stop_reached(&events(&rx)).expect("reached");
+    assert!((after - 0.011).abs() < 1e-6, "{after}");
+    // A non-finite speed is never at rest.
+    let (mut c, s, rx) = rig(1, 0.0, false);
+    c.latch_all(StopCause::Operator);
+    s[0].angle.lock().unwrap().1 = f64::NAN;
+    for _ in 0..100 {
+        c.tick();
+    }
+    assert_eq!(stop_reached(&events(&rx)), None);
+}
+
+#[test]
+fn safe_010_bound_overrun_is_a_fault_and_holds_commands_to_the_safe_limit() {
+    // A stubborn stop keeps commanding 10 Nm, above the 5 Nm of the safe
+    // state: the bound is missed, recorded, and from then on the command is
+    // held to 5 Nm by the clamp (recorded too).
     let (mut c, s, rx) = rig(1, 30.0, true);
     c.latch_all(StopCause::Operator);
     for _ in 0..100 {
         c.tick();
     }
-    assert_eq!(*s[0].applied.lock().unwrap().last().unwrap(), 0.0);
+    let applied = s[0].applied.lock().unwrap().clone();
+    assert_eq!(
+        applied[10], 10.0,
+        "within the bound: the stop's own command"
+    );
+    assert_eq!(*applied.last().unwrap(), 5.0);
     let ev = events(&rx);
+    assert!(bound_exceeded(&ev));
     assert!(ev.iter().any(|e| matches!(
         e,
-        EventKind::Safety {
-            fault: Fault::StopBoundExceeded { .. },
-            ..
-        }
+        EventKind::CommandClamp {
+            requested, applied, ..
+        } if *requested == 10.0 && *applied == 5.0
     )));
+    // Held at 5 Nm with the speed at rest, the state is then safe.
+    let (after, bound) = stop_reached(&ev).expect("reached under the held limit");
+    assert!(after > bound, "{after}");
 }
 
 #[test]

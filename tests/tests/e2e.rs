@@ -251,7 +251,7 @@ fn a_breach_stops_the_session_and_the_recording_says_why() {
     let stop = ev.iter().find(|e| e["type"] == "stop_begin").unwrap();
     assert_eq!(stop["cause"], "safety");
     let reached = ev.iter().find(|e| e["type"] == "stop_reached").unwrap();
-    assert!(reached["after_s"].as_f64().unwrap() <= 0.1 + 1e-9);
+    assert!(reached["after_s"].as_f64().unwrap() <= reached["bound_s"].as_f64().unwrap() + 1e-9);
     assert_eq!(manifest(&s)["outcome"]["code"], "safety_stop");
 }
 
@@ -316,7 +316,7 @@ fn interrupt(signal: i32) {
         .iter()
         .find(|e| e["type"] == "stop_reached")
         .expect("safe state");
-    assert!(reached["after_s"].as_f64().unwrap() <= 0.1 + 1e-9);
+    assert!(reached["after_s"].as_f64().unwrap() <= reached["bound_s"].as_f64().unwrap() + 1e-9);
     let last = ev.last().unwrap();
     assert_eq!(last["type"], "session_end");
     assert_eq!(last["outcome"], "interrupted");
@@ -368,7 +368,12 @@ fn devices_and_api_describe_the_knee() {
     let o = run(&["devices"]);
     let (so, _) = out_str(&o);
     assert!(so.contains("knee") && so.contains("stiffness") && so.contains("Nm/deg"));
-    assert!(so.contains("protective stop: motor torque ramped linearly to zero within 100 ms"));
+    assert!(
+        so.contains("protective stop: the hold mode: the velocity loop brakes the knee to rest")
+    );
+    assert!(so.contains(
+        "safe state reached when measured: |velocity| <= 8 deg/s, |motor_torque| <= 15 Nm, held 0.2 s, within 0.3 s of the stop"
+    ));
     let o = run(&["devices", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v[0]["kind"], "knee");

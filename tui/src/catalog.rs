@@ -66,9 +66,25 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
                 p.doc
             );
         }
+        s += &format!("  protective stop: {}\n", d.stop.doc);
+        let rest = d
+            .stop
+            .rest
+            .iter()
+            .map(|r| {
+                let unit = d
+                    .channel_index(r.channel)
+                    .map_or("", |i| d.telemetry_column(i).1);
+                format!("|{}| <= {} {unit}", r.channel, r.max)
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
         s += &format!(
-            "  protective stop: {} (bound {} s)\n\n",
-            d.stop.doc, d.stop.bound_s
+            "    safe state reached when measured: {rest}, held {} s, within {} s of the stop;\n    \
+             the recording goes on until then, at most {} s\n\n",
+            d.stop.settle_s,
+            d.stop.bound_s,
+            d.stop.record_max_s()
         );
     }
     s
@@ -89,7 +105,9 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
                     "limits": d.limits.iter().map(|l| json!({"channel": l.channel, "min": l.hw_min, "max": l.hw_max})).collect::<Vec<_>>(),
                     "actuators": d.actuators.iter().map(|a| json!({"name": a.name, "unit": a.unit, "max": a.max})).collect::<Vec<_>>(),
                     "primitives": d.primitives.iter().map(|p| json!({"name": p.name, "args": p.args, "modes": p.modes})).collect::<Vec<_>>(),
-                    "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s},
+                    "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s, "settle_s": d.stop.settle_s,
+                        "rest": d.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>(),
+                        "record_max_s": d.stop.record_max_s()},
                 })
             })
             .collect(),

@@ -28,8 +28,11 @@ pub mod sensor {
     pub const TORQUE_IE: usize = 5;
 }
 
-/// Deceleration time of the protective stop, s.
-const STOP_DECEL_S: f64 = 0.2;
+/// Protective stop: reference speed per Nm the foot applies, deg/s per Nm.
+const STOP_ADMITTANCE: f64 = 1.0;
+/// Protective stop: fastest the reference yields to the foot, deg/s (below
+/// the 5 deg/s at which the ankle counts as at rest).
+const STOP_YIELD_SPEED: f64 = 3.0;
 /// Velocity estimate cut-off, rad/s (20 Hz).
 const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 20.0;
 
@@ -49,7 +52,6 @@ pub struct AnkleController {
     tripod: Tripod,
     mode: usize,
     reference: [f64; 2],
-    ref_vel: [f64; 2],
     ramp: Option<Ramp>,
     paused: bool,
     pose: (f64, f64, f64),
@@ -58,7 +60,7 @@ pub struct AnkleController {
     vel: [f64; 2],
     cmd: [f64; 4],
     det0: f64,
-    stop_vel: Option<[f64; 2]>,
+    stopping: bool,
     // Summary.
     rom: [(f64, f64); 2],
     peak_torque: [f64; 2],
@@ -81,7 +83,6 @@ impl AnkleController {
             tripod,
             mode: mode::POSITION,
             reference: [0.0; 2],
-            ref_vel: [0.0; 2],
             ramp: None,
             paused: false,
             pose: (0.0, 0.0, tripod.z0),
@@ -90,7 +91,7 @@ impl AnkleController {
             vel: [0.0; 2],
             cmd: [legs[0], legs[1], legs[2], 0.0],
             det0,
-            stop_vel: None,
+            stopping: false,
             rom: [(f64::INFINITY, f64::NEG_INFINITY); 2],
             peak_torque: [0.0; 2],
             peak_leg_speed: 0.0,
@@ -175,6 +176,26 @@ impl AnkleController {
         self.peak_torque[1] = self.peak_torque[1].max(t[ch::TORQUE_IE].abs());
     }
 
+    /// Move the reference with the foot's own effort, an admittance of `k`
+    /// deg/s per Nm within ±`vmax` deg/s. The sensor reads the torque the
+    /// platform applies to the foot; the foot pushes the platform with the
+    /// opposite torque, and the reference moves that way: a foot pushing
+    /// into dorsiflexion meets a platform that gives way into dorsiflexion,
+    /// and a relaxed foot is never driven further into the resistance it
+    /// offers (that would be positive feedback).
+    fn yield_to_foot(&mut self, io: &TickIo<'_>, k: f64, vmax: f64) {
+        let effort = [
+            -io.sensors[sensor::TORQUE_DP],
+            -io.sensors[sensor::TORQUE_IE],
+        ];
+        for (r, e) in self.reference.iter_mut().zip(effort) {
+            let v = (k * e).clamp(-vmax, vmax);
+            if v.is_finite() {
+                *r += v * io.dt;
+            }
+        }
+    }
+
     /// Keep the reference inside the angle envelope (less the margin).
     fn clamp_reference(&mut self, io: &TickIo<'_>) {
         for a in 0..2 {
@@ -240,21 +261,10 @@ impl Controller for AnkleController {
 
     fn update(&mut self, io: &mut TickIo<'_>) {
         self.estimate(io);
-        let before = self.reference;
         match self.mode {
             mode::COMPLIANT => {
                 if !self.paused {
-                    let k = io.params[p::ADMITTANCE];
-                    let vmax = io.params[p::MAX_SPEED];
-                    let v = [
-                        (k * io.sensors[sensor::TORQUE_DP]).clamp(-vmax, vmax),
-                        (k * io.sensors[sensor::TORQUE_IE]).clamp(-vmax, vmax),
-                    ];
-                    for (r, v) in self.reference.iter_mut().zip(v) {
-                        if v.is_finite() {
-                            *r += v * io.dt;
-                        }
-                    }
+                    self.yield_to_foot(io, io.params[p::ADMITTANCE], io.params[p::MAX_SPEED]);
                 }
             }
             _ => {
@@ -280,27 +290,25 @@ impl Controller for AnkleController {
             }
         }
         self.clamp_reference(io);
-        for ((rv, now), was) in self.ref_vel.iter_mut().zip(self.reference).zip(before) {
-            *rv = (now - was) / io.dt;
-        }
         self.actuate(io);
     }
 
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+    /// The protective stop: the reference stops where the platform is
+    /// measured (not where the ramp had got to), then yields to the load
+    /// the foot puts on it (see [`AnkleController::yield_to_foot`]), so the
+    /// load that tripped the stop can only decay.
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, _since: f64) {
         self.estimate(io);
         self.ramp = None;
-        // Decelerate the reference to rest within STOP_DECEL_S, then hold.
-        let v0 = *self.stop_vel.get_or_insert(self.ref_vel);
-        let k = (1.0 - since / STOP_DECEL_S).max(0.0);
-        for (r, v0) in self.reference.iter_mut().zip(v0) {
-            let v = v0 * k;
-            if v.is_finite() {
-                *r += v * io.dt;
+        if !self.stopping {
+            self.stopping = true;
+            if self.angles.iter().all(|a| a.is_finite()) {
+                self.reference = self.angles;
             }
         }
+        self.yield_to_foot(io, STOP_ADMITTANCE, STOP_YIELD_SPEED);
         self.clamp_reference(io);
         self.actuate(io);
-        since >= STOP_DECEL_S - 1e-9
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

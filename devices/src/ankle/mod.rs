@@ -82,7 +82,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     control_rate_hz: 1000.0,
     modes: &[
         ModeSpec { name: "position", doc: "track the (dorsi, eversion) reference by leg-length control; move_to ramps it" },
-        ModeSpec { name: "compliant", doc: "low-impedance following of the foot: the reference moves with the torque the foot applies (active range assessment)" },
+        ModeSpec { name: "compliant", doc: "low-impedance following of the foot: the reference moves the way the foot pushes, admittance deg/s per Nm of the foot's effort (active range assessment); a relaxed foot is not moved" },
     ],
     params: &[
         ParamSpec { name: "max_speed", unit: "deg/s", min: 1.0, max: 120.0, default: 20.0, live: true, doc: "speed limit of the references (Table VI: the foot can reach about 10 rad/s)" },
@@ -128,8 +128,13 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "ramp the reference to (dorsi, eversion) over duration (slower if max_speed requires), inside the ROM envelope; blocks until done",
     }],
     stop: StopSpec {
-        doc: "reference decelerated to rest within 0.2 s, then held by the legs (position mode)",
+        doc: "the reference stops where the platform is measured, not where the motion was heading, then yields to the foot's own load at most 3 deg/s (1 deg/s per Nm): the load that tripped the stop only decays, and the foot is never pushed further",
         bound_s: 0.3,
+        settle_s: 0.2,
+        rest: &[
+            RestSpec { channel: "vel_dp", max: 5.0 },
+            RestSpec { channel: "vel_ie", max: 5.0 },
+        ],
     },
     monitor: &["dorsi", "eversion", "torque_dp", "torque_ie"],
 };

@@ -426,7 +426,7 @@ impl Controller for BalanceController {
         self.publish(io.telemetry);
     }
 
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) {
         self.estimate(io);
         let f0 = *self.stop_f0.get_or_insert(self.force_ref);
         let bound = SPEC.stop.bound_s;
@@ -440,7 +440,6 @@ impl Controller for BalanceController {
         self.force_ref = force;
         io.command[0] = force;
         self.publish(io.telemetry);
-        since >= bound - 1e-9
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

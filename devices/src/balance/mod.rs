@@ -147,8 +147,13 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     }],
     primitives: &[],
     stop: StopSpec {
-        doc: "force set-point ramped linearly to zero within 100 ms, then zero-force control (transparent)",
-        bound_s: 0.1,
+        doc: "force set-point ramped linearly to zero within 100 ms, then zero force: the device neither pushes nor holds the pelvis, so the walker keeps their own balance as without the device (it carries no weight)",
+        bound_s: 0.3,
+        settle_s: 0.2,
+        rest: &[
+            RestSpec { channel: "lateral_force", max: 5.0 },
+            RestSpec { channel: "force", max: 20.0 },
+        ],
     },
     monitor: &["xcom", "position", "force", "lateral_force"],
 };

@@ -12,6 +12,12 @@
 //!   stretch asks for.
 //! - `transparent`: torque control with zero reference (Fig. 11), a PI loop on
 //!   the F/T interaction torque plus friction feed-forward.
+//! - `hold` (the mode at session start, and the protective stop): the
+//!   inner velocity loop towards a yielding speed, ω_cmd = −τ_s·[`YIELD_ADMITTANCE`]
+//!   within ±[`YIELD_SPEED`]: the knee is braked to rest, then gives way to
+//!   the load the limb puts on it, slowly, so a gravity-loaded shank is
+//!   lowered under control and never dropped, and a limb pushing against
+//!   the orthosis is not fought.
 //! - `assist`: transparent plus Table II. Table II is written with flexion
 //!   negative (ω < 0 in flexion, θ > −θ_max); with our flexion-positive
 //!   convention every sign of ω and θ is flipped: flexion onset is ω_last < 0
@@ -23,7 +29,7 @@ use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
 use thera_engine::spec::DeviceSpec;
 
 use super::chain;
-use super::{ch, mode, p, SPEC, VELOCITY_SATURATION};
+use super::{ch, mode, p, SPEC, VELOCITY_SATURATION, YIELD_SPEED};
 use crate::carry::CarriedTrig;
 
 /// Sensor indexes in the plant's output.
@@ -56,8 +62,9 @@ const KT_I: f64 = 40.0;
 const FRICTION_FF: f64 = 0.5;
 /// Soft end stop: speed allowed per degree left to the envelope edge, 1/s.
 const END_STOP_GAIN: f64 = 4.0;
-/// Motor torque allowed in the safe state (transparent after the stop), Nm.
-const SAFE_STATE_TORQUE: f64 = 5.0;
+/// Hold: yielding speed per Nm of interaction torque, deg/s per Nm (the
+/// yield saturates at [`YIELD_SPEED`] from 4 Nm of load on).
+pub const YIELD_ADMITTANCE: f64 = 0.5;
 /// Hysteresis of the singularity notice.
 const WARN_CLEAR: f64 = 0.3;
 
@@ -76,6 +83,8 @@ pub struct KneeController {
     mode: usize,
     prev_angle: Option<f64>,
     velocity: f64,
+    /// Interaction torque low-passed at the velocity's cut-off, Nm.
+    torque_filtered: f64,
     reference: f64,
     ramp: Option<Ramp>,
     paused: bool,
@@ -97,7 +106,10 @@ pub struct KneeController {
     tau_ref: f64,
     assists: u32,
     last_command: f64,
-    stop_torque0: Option<f64>,
+    stopping: bool,
+    /// A tick has run: the first one's velocity loop takes over the load
+    /// the limb puts on the sensor, so the session starts without a bump.
+    started: bool,
     warned: bool,
     hold_here: bool,
     // Summary.
@@ -119,9 +131,10 @@ impl KneeController {
     /// A controller in transparent mode.
     pub fn new() -> KneeController {
         KneeController {
-            mode: mode::TRANSPARENT,
+            mode: mode::HOLD,
             prev_angle: None,
             velocity: 0.0,
+            torque_filtered: 0.0,
             reference: 0.0,
             ramp: None,
             paused: false,
@@ -140,7 +153,8 @@ impl KneeController {
             tau_ref: 0.0,
             assists: 0,
             last_command: 0.0,
-            stop_torque0: None,
+            stopping: false,
+            started: false,
             warned: false,
             hold_here: true,
             angle_min: f64::INFINITY,
@@ -167,6 +181,17 @@ impl KneeController {
         };
         self.prev_angle = Some(angle);
         self.velocity += alpha * (raw - self.velocity);
+        // The admittance's torque, low-passed like the velocity: the F/T
+        // sensor reads the motor's torque in the same tick (through the
+        // shank's inertia), and unfiltered that feedthrough makes the
+        // speed-driven spring's loop gain about 2 at the Nyquist frequency,
+        // a limit cycle of ±7 Nm alternating every tick.
+        let measured = io.sensors[sensor::TORQUE];
+        if self.started {
+            self.torque_filtered += alpha * (measured - self.torque_filtered);
+        } else {
+            self.torque_filtered = measured;
+        }
 
         let q2 = io.sensors[sensor::Q2];
         let q4 = io.sensors[sensor::Q4];
@@ -207,6 +232,28 @@ impl KneeController {
         self.torque_integral = (self.torque_integral + KT_I * e * dt).clamp(-limit, limit);
         let ff = FRICTION_FF * super::body::smooth_sign(self.velocity * 0.5);
         tau_ref + KT * e + self.torque_integral + ff
+    }
+
+    /// The inner velocity loop towards `w_cmd`, deg/s, within ±`limit` Nm.
+    /// The integral stands still while the output is saturated in the
+    /// direction of the error (no wind-up while braking hard).
+    fn velocity_loop(&mut self, w_cmd: f64, dt: f64, limit: f64) -> f64 {
+        let e = w_cmd - self.velocity;
+        let u = KV * e + self.vel_integral;
+        if u.abs() < limit || u * e < 0.0 {
+            self.vel_integral = (self.vel_integral + KV_I * e * dt).clamp(-limit, limit);
+        }
+        (KV * e + self.vel_integral).clamp(-limit, limit)
+    }
+
+    /// The hold (mode `hold` and the protective stop): brake to rest, then
+    /// yield to the limb's own load (see the module docs).
+    fn hold(&mut self, io: &TickIo<'_>) -> f64 {
+        let measured = io.sensors[sensor::TORQUE];
+        let w_cmd = (-measured * YIELD_ADMITTANCE).clamp(-YIELD_SPEED, YIELD_SPEED);
+        self.tau_ref = 0.0;
+        self.reference = io.sensors[sensor::ANGLE];
+        self.velocity_loop(w_cmd, io.dt, io.envelope.actuator_max(0))
     }
 
     fn position(&mut self, io: &mut TickIo<'_>) -> f64 {
@@ -253,7 +300,7 @@ impl KneeController {
             self.damping_cache = (d, 1.0 / d);
         }
         let angle = io.sensors[sensor::ANGLE];
-        let measured = io.sensors[sensor::TORQUE];
+        let measured = self.torque_filtered;
         // eq. (5): the proportional virtual spring.
         let tau_p = -k * (angle - self.reference);
         // Driven by speed (§V): admittance speed command, saturated.
@@ -263,10 +310,8 @@ impl KneeController {
         w_cmd = w_cmd
             .min(END_STOP_GAIN * (hi - 0.5 - angle))
             .max(END_STOP_GAIN * (lo + 0.5 - angle));
-        let e = w_cmd - self.velocity;
-        self.vel_integral = (self.vel_integral + KV_I * e * io.dt).clamp(-40.0, 40.0);
         self.tau_ref = tau_p;
-        KV * e + self.vel_integral
+        self.velocity_loop(w_cmd, io.dt, io.envelope.actuator_max(0))
     }
 
     fn assist_reference(&mut self, io: &TickIo<'_>) -> f64 {
@@ -353,7 +398,12 @@ impl Controller for KneeController {
         self.estimate(io);
         let limit = io.envelope.actuator_max(0);
         let measured = io.sensors[sensor::TORQUE];
+        if !self.started {
+            // At rest the motor carries what the sensor reads.
+            self.vel_integral = measured;
+        }
         let cmd = match self.mode {
+            mode::HOLD => self.hold(io),
             mode::POSITION => self.position(io),
             mode::ASSIST => {
                 let r = self.assist_reference(io);
@@ -369,6 +419,7 @@ impl Controller for KneeController {
         io.command[0] = cmd;
         self.last_command = cmd.clamp(-limit, limit);
         self.peak_motor = self.peak_motor.max(self.last_command.abs());
+        self.started = true;
         let t = &mut *io.telemetry;
         t[ch::REFERENCE] = self.reference;
         t[ch::TAU_REF] = self.tau_ref;
@@ -383,36 +434,29 @@ impl Controller for KneeController {
         self.paused = paused;
     }
 
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+    /// The protective stop is the hold (see the module docs): braked to
+    /// rest, then yielding slowly to the limb's own load.
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, _since: f64) {
         self.estimate(io);
         self.ramp = None;
         self.pending = None;
-        let tau0 = *self.stop_torque0.get_or_insert(self.last_command);
-        let bound = SPEC.stop.bound_s;
-        let cmd = if since < bound - 1e-9 {
-            // Ramp the torque to zero within the bound.
-            tau0 * (1.0 - since / bound)
-        } else {
-            // Safe state: transparent, motor limited.
-            if io.sensors.iter().all(|v| v.is_finite()) {
-                self.torque_loop(0.0, io.sensors[sensor::TORQUE], io.dt, SAFE_STATE_TORQUE)
-                    .clamp(-SAFE_STATE_TORQUE, SAFE_STATE_TORQUE)
-            } else {
-                0.0
-            }
-        };
-        if since < bound - 1e-9 {
-            self.torque_integral = 0.0;
+        self.assist_t0 = None;
+        self.assist_release = None;
+        if !self.stopping {
+            // Take over from the last command without a bump.
+            self.stopping = true;
+            self.vel_integral = self.last_command;
         }
+        let cmd = self.hold(io);
         io.command[0] = cmd;
         self.last_command = cmd;
-        self.tau_ref = 0.0;
+        self.peak_motor = self.peak_motor.max(cmd.abs());
+        self.started = true;
         let t = &mut *io.telemetry;
-        t[ch::REFERENCE] = io.sensors[sensor::ANGLE];
+        t[ch::REFERENCE] = self.reference;
         t[ch::TAU_REF] = 0.0;
         t[ch::DISP_FLEX] = self.disp_flex;
         t[ch::ASSISTS] = self.assists as f64;
-        since >= bound - 1e-9
     }
 
     fn summary(&self) -> Vec<SummaryItem> {
@@ -490,14 +534,15 @@ mod tests {
         (cmd[0], tel)
     }
 
-    /// SAFE-010 for the knee: the torque ramps linearly to zero within 100 ms,
-    /// then the safe state (transparent) never exceeds 5 Nm.
+    /// The protective stop takes over the last command without a bump,
+    /// brakes a moving knee with a torque against the motion, and yields
+    /// to the load at most YIELD_SPEED.
     #[test]
-    fn protective_stop_ramps_torque_to_zero_within_100_ms() {
+    fn protective_stop_brakes_and_then_yields_without_a_bump() {
         let mut c = KneeController::new();
         c.set_mode(mode::POSITION, &[0.0; 12]);
         // The leg is held 30 deg away from the reference: the spring pulls hard.
-        let mut s = [10.0, 0.0, 0.0, 0.25, 0.0];
+        let s = [10.0, 0.0, 0.0, 0.25, 0.0];
         tick(&mut c, 0.0, &s, None);
         c.reference = 50.0;
         let mut last = 0.0;
@@ -505,23 +550,28 @@ mod tests {
             last = tick(&mut c, k as f64 * 1e-3, &s, None);
         }
         assert!(last.abs() > 10.0, "a large torque before the stop: {last}");
-        let mut prev = last.abs();
-        for k in 0..=100 {
-            let since = k as f64 * 1e-3;
-            let m = tick(&mut c, 0.2 + since, &s, Some(since)).abs();
-            assert!(m <= prev + 1e-9, "monotone ramp at {since}: {m} > {prev}");
-            assert!((m - last.abs() * (1.0 - since / 0.1)).abs() < 1e-6 || k == 100);
-            prev = m;
+        let first = tick(&mut c, 0.2, &s, Some(0.0));
+        assert!((first - last).abs() < 0.5, "no bump: {last} -> {first}");
+        // The knee measured moving into flexion at 100 deg/s: braked, the
+        // command opposes the motion, up to the motor's limit.
+        let mut brake = 0.0;
+        for k in 1..60 {
+            let angle = 10.0 + 0.1 * k as f64;
+            brake = tick(
+                &mut c,
+                0.2 + k as f64 * 1e-3,
+                &[angle, 0.0, 0.0, 0.25, 0.0],
+                Some(k as f64 * 1e-3),
+            );
+            assert!(brake.abs() <= 40.0 + 1e-9, "{brake}");
         }
-        // Safe state: transparent, limited to 5 Nm whatever the sensor says.
-        s[1] = -30.0;
-        for k in 101..1000 {
-            let m = tick(&mut c, 0.2 + k as f64 * 1e-3, &s, Some(k as f64 * 1e-3));
-            assert!(m.abs() <= SAFE_STATE_TORQUE + 1e-9, "{m}");
-        }
-        // Non-finite sensors in the safe state give zero torque.
-        s[1] = f64::NAN;
-        assert_eq!(tick(&mut c, 2.0, &s, Some(1.8)), 0.0);
+        assert!(brake < -10.0, "braking against the flexion: {brake}");
+        // At rest under a 6 Nm load pushing the knee into flexion, the
+        // reference speed is the yield, the telemetry says so.
+        assert!(c.velocity > 50.0);
+        let (_, tel) = tick_tel(&mut c, 0.3, &[16.0, -6.0, 0.0, 0.25, 0.0], Some(0.1));
+        assert_eq!(tel[ch::REFERENCE], 16.0);
+        assert_eq!(tel[ch::TAU_REF], 0.0);
     }
 
     /// Table II with flexion positive: an assist fires once per flexion

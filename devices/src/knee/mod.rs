@@ -73,12 +73,15 @@ pub mod p {
 
 /// Mode indexes.
 pub mod mode {
+    /// The limb held where it is, yielding slowly to its own load (the
+    /// safe state; the mode at session start).
+    pub const HOLD: usize = 0;
     /// Zero interaction torque.
-    pub const TRANSPARENT: usize = 0;
+    pub const TRANSPARENT: usize = 1;
     /// Eq. (5) virtual spring to θ_ref.
-    pub const POSITION: usize = 1;
+    pub const POSITION: usize = 2;
     /// Transparent plus the Table II flexion assist.
-    pub const ASSIST: usize = 2;
+    pub const ASSIST: usize = 3;
 }
 
 /// Hardware velocity saturation of the actuated axis, deg/s. Fig. 15 shows
@@ -86,6 +89,20 @@ pub mod mode {
 /// paper gives no figure, so this is our documented estimate for a 100:1
 /// transmission behind a brushless motor (about 4,000 rpm at the motor).
 pub const VELOCITY_SATURATION: f64 = 150.0;
+
+/// Speed below which the knee counts as at rest in its safe state, deg/s:
+/// the hold's yield (2 deg/s) and five standard deviations of the filtered
+/// velocity's noise at rest (1.2 deg/s, measured on the simulated
+/// potentiometer of 0.01 deg), so that a knee at rest is not missed for noise.
+pub const REST_SPEED: f64 = 8.0;
+
+/// Motor torque the safe state (the hold) may use once at rest, Nm: above
+/// the gravity moment of a 70 kg adult's shank and foot (4.3 kg at 0.25 m,
+/// 10.5 Nm; Winter 2009), well below the 40 Nm motor.
+pub const HOLD_TORQUE: f64 = 15.0;
+
+/// Fastest the hold yields to the limb's own load, deg/s.
+pub const YIELD_SPEED: f64 = 2.0;
 
 /// Margin kept inside the angle envelope by `move_to` targets, deg.
 pub const TARGET_MARGIN: f64 = 1.0;
@@ -96,6 +113,10 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     doc: "knee orthosis, one actuated flexion/extension axis (seed 002, Cai et al.)",
     control_rate_hz: 1000.0,
     modes: &[
+        ModeSpec {
+            name: "hold",
+            doc: "the limb held where it is: a velocity loop brings the knee to rest and then yields to the limb's own load at most 2 deg/s, so a gravity-loaded shank is lowered slowly, never dropped; the mode at session start, until the protocol sets another",
+        },
         ModeSpec {
             name: "transparent",
             doc: "torque control with zero reference: the interaction torque is minimised (Figs. 11-13)",
@@ -198,7 +219,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         ChannelSpec { name: "sing_margin", unit: "1", decimals: 3, doc: "distance from singularity: 1 nominal, 0 singular" },
     ],
     limits: &[
-        LimitSpec { channel: "angle", kind: LimitKind::Position, hw_min: -5.0, hw_max: 120.0, doc: "mechanical range of the actuated axis (our design figure)" },
+        LimitSpec { channel: "angle", kind: LimitKind::Position, hw_min: -5.0, hw_max: 120.0, doc: "supervised range of the actuated axis; its elastic mechanical end stops are 3 deg beyond, at -8 and 123 deg (our design figures)" },
         LimitSpec { channel: "velocity", kind: LimitKind::Speed, hw_min: -350.0, hw_max: 350.0, doc: "the leg may backdrive the orthosis beyond its 150 deg/s motor saturation up to swing-phase knee speeds (our design figure)" },
         LimitSpec { channel: "torque", kind: LimitKind::Load, hw_min: -45.0, hw_max: 45.0, doc: "force/torque sensor range, above the 40 Nm motor torque" },
     ],
@@ -215,8 +236,13 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "ramp theta_ref linearly to target over duration (slower if max_velocity requires); blocks until done",
     }],
     stop: StopSpec {
-        doc: "motor torque ramped linearly to zero within 100 ms, then transparent (zero interaction torque) with the motor limited to 5 Nm",
-        bound_s: 0.1,
+        doc: "the hold mode: the velocity loop brakes the knee to rest (up to the motor torque), then yields to the limb's own load at most 2 deg/s within 15 Nm; a seated shank is lowered slowly towards where it hangs, never dropped",
+        bound_s: 0.3,
+        settle_s: 0.2,
+        rest: &[
+            RestSpec { channel: "velocity", max: REST_SPEED },
+            RestSpec { channel: "motor_torque", max: HOLD_TORQUE },
+        ],
     },
     monitor: &["angle", "torque", "velocity", "motor_torque"],
 };

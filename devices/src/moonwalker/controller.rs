@@ -299,7 +299,7 @@ impl Controller for MoonWalkerController {
         t[ch::WORK] = self.work;
     }
 
-    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) -> bool {
+    fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) {
         self.calibrating = None;
         let (pl, pr) = self.sense(io);
         let x = io.telemetry[ch::X];
@@ -325,7 +325,6 @@ impl Controller for MoonWalkerController {
         t[ch::THETA_D] = 0.0;
         t[ch::X_REF] = self.x_ref;
         t[ch::WORK] = self.work;
-        !x.is_finite() || (x.abs() < 0.005 && self.v.abs() < 0.05 && self.x_ref == 0.0)
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

@@ -164,8 +164,13 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "record each pressure sensor's minimum and maximum for duration_s while the walker shifts weight (eq. 8); blocks until done",
     }],
     stop: StopSpec {
-        doc: "beam driven to the centre (each stick carries F_b/2, as for standing) and held, within 0.6 s; actuator off if the beam position is not known",
+        doc: "beam driven to the centre (each stick carries F_b/2, as for standing) and held there; the passive balancer keeps carrying the body weight throughout, so nothing drops. Actuator off if the beam position is not known (the safe state is then never confirmed)",
         bound_s: 0.6,
+        settle_s: 0.2,
+        rest: &[
+            RestSpec { channel: "x", max: 0.005 },
+            RestSpec { channel: "v", max: 0.05 },
+        ],
     },
     monitor: &["eta", "x", "f_left", "beam_force"],
 };

@@ -104,7 +104,7 @@ impl<C: Controller> Controller for Overdrive<C> {
             *c *= self.factor;
         }
     }
-    fn protective_stop(&mut self, io: &mut thera_engine::device::TickIo<'_>, since: f64) -> bool {
+    fn protective_stop(&mut self, io: &mut thera_engine::device::TickIo<'_>, since: f64) {
         self.inner.protective_stop(io, since)
     }
     fn summary(&self) -> Vec<thera_engine::device::SummaryItem> {

@@ -277,9 +277,9 @@ mod tests {
         // Space: stop, at once.
         assert_eq!(app.handle(Action::Stop), Effect::Stop);
         assert_eq!(app.handle(Action::TogglePause), Effect::Pause(true));
-        // Once stopped, q quits.
+        // Once stopped (the knee measured at rest), q quits.
         c.latch_all(StopCause::Operator);
-        for _ in 0..200 {
+        for _ in 0..600 {
             c.tick();
         }
         app.on_snapshot(c.snapshot());
