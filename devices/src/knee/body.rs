@@ -249,10 +249,11 @@ impl KneeBody {
         body
     }
 
-    /// The limb's passive and gravity moment at the current angle, at rest
-    /// (seated, no voluntary effort), Nm.
+    /// The limb's moment at the current angle while it does not move
+    /// (passive, gravity and voluntary effort of the current activity), Nm.
     fn leg_at_rest(&self) -> f64 {
-        self.passive_moment(self.theta.to_degrees()) + self.gravity_moment(self.theta)
+        let gravity = self.gravity_moment(self.theta);
+        self.passive_moment(self.theta.to_degrees()) + gravity + self.voluntary(gravity)
     }
 
     /// Shank + foot inertia about the knee, kg·m².
@@ -390,6 +391,11 @@ impl Plant for KneeBody {
             self.gait_t0 = self.t;
         }
         self.activity = activity;
+        if self.t == 0.0 {
+            // Strapped in before the session: the sensor carries the load
+            // of the posture the session starts in.
+            self.tau_sensor = -self.leg_at_rest();
+        }
     }
 
     fn is_simulated(&self) -> bool {
