@@ -248,3 +248,136 @@ fn targets_outside_the_patient_rom_are_clamped_and_noted() {
         "{notes:?}"
     );
 }
+
+fn sprained_foot() -> AnkleBody {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../protocols/patients/sprained_ankle.toml");
+    let p = PatientProfile::load(&path).expect("sprained ankle profile");
+    AnkleBody::from_profile(&p, FootAxes::default(), 1).expect("foot")
+}
+
+/// The largest |torque_dp| over `secs` more seconds, and the last one.
+fn peak_load(c: &mut ControlLoop, secs: f64) -> (f64, f64) {
+    let mut peak: f64 = 0.0;
+    let mut last = 0.0;
+    for _ in 0..(secs * 1000.0) as usize {
+        c.tick();
+        last = c.snapshot().devices[0].telemetry[ch::TORQUE_DP];
+        peak = peak.max(last.abs());
+    }
+    (peak, last.abs())
+}
+
+#[test]
+fn a_stop_never_pushes_on_into_the_load_that_tripped_it() {
+    // The sprained ankle's dorsiflexion end is at 20 deg; a move towards
+    // 29 deg trips a ±5 Nm limit on the way. The stop must not carry the
+    // foot on: after the trip the load stays within the limit's reach and
+    // decays, and the reference stays where the platform was.
+    let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(sprained_foot()));
+    set_mode(&mut c, mode::POSITION);
+    narrow(&mut c, 4, -5.0, 5.0);
+    move_to(&mut c, 29.0, 0.0, 0.3);
+    run_until_stop(&mut c, 3000);
+    assert!(matches!(
+        c.stop_cause(),
+        Some(StopCause::Fault {
+            fault: Fault::OutOfEnvelope { limit: 4, .. },
+            ..
+        })
+    ));
+    let at_trip = angles(&c).0;
+    let (peak, last) = peak_load(&mut c, 3.0);
+    assert!(
+        peak < 6.0,
+        "load after the stop: {peak} Nm against a 5 Nm limit"
+    );
+    assert!(last < 2.0, "the load decays: {last} Nm after 3 s");
+    let (dp, _) = angles(&c);
+    assert!(dp <= at_trip + 0.5, "not carried on: {at_trip} -> {dp} deg");
+    let ev = common::events(&rx);
+    assert!(ev
+        .iter()
+        .any(|e| matches!(e, thera_engine::record::EventKind::StopReached { .. })));
+}
+
+#[test]
+fn compliant_mode_leaves_a_relaxed_foot_where_it_is() {
+    // Seated and relaxed where its passive moment vanishes (its resting
+    // angle): the platform follows the foot's own (nil) effort and nothing
+    // moves.
+    let foot = sprained_foot();
+    let (mut lo, mut hi) = (-30.0, 20.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        // The passive moment pushes back towards rest: positive below it.
+        if foot.passive([mid, 0.0])[0] > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let rest = 0.5 * (lo + hi);
+    let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(foot));
+    set_mode(&mut c, mode::POSITION);
+    move_to(&mut c, rest, 0.0, 1.0);
+    run(&mut c, 2.0);
+    let before = angles(&c);
+    set_mode(&mut c, mode::COMPLIANT);
+    run(&mut c, 10.0);
+    let after = angles(&c);
+    assert!(
+        (after.0 - before.0).abs() < 0.5 && (after.1 - before.1).abs() < 0.5,
+        "rest {rest}: {before:?} -> {after:?}"
+    );
+    assert!(c.stop_cause().is_none());
+}
+
+#[test]
+fn compliant_mode_near_an_end_range_backs_away_from_it() {
+    // Left near each end of the sprained foot's range, the platform gives
+    // way to the passive moment that pushes the foot out of the end range:
+    // it never runs on into it (which positive feedback did).
+    for (start, end) in [(19.0, 20.0), (-29.0, -30.0)] {
+        let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(sprained_foot()));
+        set_mode(&mut c, mode::POSITION);
+        move_to(&mut c, start, 0.0, 2.0);
+        run(&mut c, 3.0);
+        set_mode(&mut c, mode::COMPLIANT);
+        let (mut peak, _) = peak_load(&mut c, 0.0);
+        let mut deepest: f64 = 0.0;
+        for _ in 0..5000 {
+            c.tick();
+            let (dp, _) = angles(&c);
+            deepest = if end > 0.0 {
+                deepest.max(dp)
+            } else {
+                deepest.min(dp)
+            };
+            peak = peak.max(c.snapshot().devices[0].telemetry[ch::TORQUE_DP].abs());
+        }
+        let (dp, _) = angles(&c);
+        assert!(
+            (dp - start).abs() < 1.0 || (dp - end).abs() > (start - end).abs(),
+            "from {start}: ended at {dp} deg"
+        );
+        assert!(
+            deepest.abs() <= start.abs() + 0.5,
+            "from {start}: ran to {deepest} deg"
+        );
+        assert!(peak < 5.0, "from {start}: {peak} Nm");
+        assert!(c.stop_cause().is_none());
+    }
+}
+
+#[test]
+fn compliant_mode_moves_the_way_the_foot_pushes() {
+    // Standing, the foot's voluntary effort is a 0.2 Hz dorsi/plantar
+    // torque starting into dorsiflexion: the platform goes that way first.
+    let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    c.apply(1, Command::Activity(Activity::Standing));
+    set_mode(&mut c, mode::COMPLIANT);
+    run(&mut c, 1.0);
+    let (dp, _) = angles(&c);
+    assert!(dp > 2.0, "pushed into dorsiflexion, went to {dp} deg");
+}

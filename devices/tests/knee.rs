@@ -1,0 +1,204 @@
+//! The knee (seed 002) through the engine's control loop with the real
+//! controller and simulated leg: the session starts holding the limb where
+//! it is, and every protective stop — mid-motion or on a falling shank, for
+//! every knee patient, seated and standing — brakes the knee to rest within
+//! its bound, decided from the measured state, and never lets the limb drop.
+
+mod common;
+
+use common::{events, rig, set_mode};
+use thera_devices::knee::body::{KneeBody, END_STOPS_DEG};
+use thera_devices::knee::controller::KneeController;
+use thera_devices::knee::{ch, mode, HOLD_TORQUE, KNEE, REST_SPEED, SPEC, YIELD_SPEED};
+use thera_engine::control::{Command, ControlLoop};
+use thera_engine::device::Activity;
+use thera_engine::patient::PatientProfile;
+use thera_engine::record::EventKind;
+use thera_engine::supervisor::StopCause;
+
+/// The default patient and the shipped knee profiles.
+fn patients() -> Vec<(String, PatientProfile)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocols/patients");
+    let mut out = vec![("default".to_string(), PatientProfile::default_patient())];
+    for name in ["healthy_knee.toml", "stiff_knee.toml"] {
+        let p = PatientProfile::load(&dir.join(name)).expect("knee profile");
+        out.push((name.to_string(), p));
+    }
+    out
+}
+
+fn knee(
+    patient: &PatientProfile,
+    posture: Activity,
+) -> (
+    ControlLoop,
+    crossbeam::channel::Receiver<thera_engine::record::RecordMsg>,
+) {
+    let body = KneeBody::from_profile(patient, 1).expect("knee body");
+    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(body));
+    c.apply(1, Command::Activity(posture));
+    (c, rx)
+}
+
+fn tel(c: &ControlLoop) -> [f64; 32] {
+    c.snapshot().devices[0].telemetry
+}
+
+/// The applied motor torque (the actuator column after the channels).
+fn motor(c: &ControlLoop) -> f64 {
+    tel(c)[SPEC.channels.len()]
+}
+
+/// After a stop: the safe state is measured within the bound; from then on
+/// for 3 s the knee never moves faster than the rest speed, the motor stays
+/// within the hold torque, the angle moves no more than the yield allows
+/// (no drop), and the knee never passes its mechanical end stops.
+fn assert_stop_holds_the_limb(
+    c: &mut ControlLoop,
+    rx: &crossbeam::channel::Receiver<thera_engine::record::RecordMsg>,
+    what: &str,
+) {
+    let mut reached = None;
+    for _ in 0..1000 {
+        c.tick();
+        let t = tel(c);
+        assert!(
+            t[ch::ANGLE] > END_STOPS_DEG.0 - 1.0 && t[ch::ANGLE] < END_STOPS_DEG.1 + 1.0,
+            "{what}: {}",
+            t[ch::ANGLE]
+        );
+        if let Some(EventKind::StopReached {
+            after_s, bound_s, ..
+        }) = events(rx)
+            .into_iter()
+            .find(|e| matches!(e, EventKind::StopReached { .. }))
+        {
+            reached = Some((after_s, bound_s));
+            break;
+        }
+    }
+    let (after, bound) = reached.unwrap_or_else(|| panic!("{what}: safe state not measured"));
+    assert!(after <= bound + 1e-9, "{what}: reached after {after} s");
+    assert!(c.all_safe());
+    let a0 = tel(c)[ch::ANGLE];
+    for k in 0..3000 {
+        c.tick();
+        let t = tel(c);
+        assert!(
+            t[ch::VELOCITY].abs() <= REST_SPEED,
+            "{what}: {} deg/s at {k} ms after the safe state",
+            t[ch::VELOCITY]
+        );
+        assert!(
+            motor(c).abs() <= HOLD_TORQUE + 1e-9,
+            "{what}: {} Nm",
+            motor(c)
+        );
+    }
+    let moved = (tel(c)[ch::ANGLE] - a0).abs();
+    assert!(
+        moved <= 3.0 * YIELD_SPEED + 1.0,
+        "{what}: the limb moved {moved} deg in 3 s"
+    );
+}
+
+#[test]
+fn a_session_starts_holding_the_limb_where_it_is() {
+    for (name, p) in patients() {
+        for posture in [Activity::Seated, Activity::Standing] {
+            let (mut c, _rx) = knee(&p, posture);
+            c.tick();
+            let a0 = tel(&c)[ch::ANGLE];
+            let mut fastest: f64 = 0.0;
+            for _ in 0..2000 {
+                c.tick();
+                fastest = fastest.max(tel(&c)[ch::VELOCITY].abs());
+            }
+            let moved = (tel(&c)[ch::ANGLE] - a0).abs();
+            assert_eq!(c.snapshot().devices[0].mode, mode::HOLD);
+            assert!(
+                moved <= 2.0 * YIELD_SPEED + 1.0,
+                "{name} {posture:?}: moved {moved} deg in 2 s"
+            );
+            assert!(fastest <= REST_SPEED, "{name} {posture:?}: {fastest} deg/s");
+            assert_eq!(c.stop_cause(), None);
+        }
+    }
+}
+
+#[test]
+fn a_stop_mid_motion_brakes_and_holds_every_knee_patient() {
+    for (name, p) in patients() {
+        for posture in [Activity::Seated, Activity::Standing] {
+            let (mut c, rx) = knee(&p, posture);
+            set_mode(&mut c, mode::POSITION);
+            let a0 = {
+                c.tick();
+                tel(&c)[ch::ANGLE]
+            };
+            c.apply(
+                1,
+                Command::Primitive {
+                    device: 0,
+                    primitive: 0,
+                    args: [a0 + 40.0, 1.5, 0.0, 0.0],
+                    n: 2,
+                },
+            );
+            for _ in 0..800 {
+                c.tick();
+            }
+            assert_eq!(
+                c.stop_cause(),
+                None,
+                "{name} {posture:?}: no breach before the stop"
+            );
+            c.latch_all(StopCause::Operator);
+            assert_stop_holds_the_limb(&mut c, &rx, &format!("{name} {posture:?} mid-motion"));
+        }
+    }
+}
+
+#[test]
+fn a_stop_on_a_falling_shank_brakes_it_and_never_drops_it() {
+    // Transparent, a relaxed seated shank falls like a pendulum; the stop
+    // comes at 150 ms, when it moves at about 100 deg/s.
+    for (name, p) in patients() {
+        let (mut c, rx) = knee(&p, Activity::Seated);
+        set_mode(&mut c, mode::TRANSPARENT);
+        for _ in 0..150 {
+            c.tick();
+        }
+        let v = tel(&c)[ch::VELOCITY];
+        assert!(v > 40.0, "{name}: falling at {v} deg/s");
+        c.latch_all(StopCause::Operator);
+        assert_stop_holds_the_limb(&mut c, &rx, &format!("{name} falling"));
+    }
+}
+
+#[test]
+fn the_mechanical_end_stops_hold_a_shank_that_nothing_stops() {
+    // The plant alone, no supervisor: a relaxed shank driven into flexion
+    // by 30 Nm is caught by the end stop at 123 deg and shown no further
+    // than the bumper gives.
+    use thera_engine::device::Plant;
+    let p = PatientProfile::default_patient();
+    let mut prm = thera_devices::knee::body::KneeBodyParams::from_profile(&p).expect("params");
+    prm.flexion_end_deg = 160.0;
+    prm.initial_deg = 110.0;
+    prm.strength_nm = 0.0;
+    let mut body = KneeBody::new(prm, 1);
+    let mut peak: f64 = 0.0;
+    for _ in 0..3000 {
+        // 30 Nm into flexion, without any supervisor.
+        body.actuate(&[30.0], 1e-3);
+        peak = peak.max(body.angle_deg());
+    }
+    assert!(peak > END_STOPS_DEG.1, "it reached the stop: {peak}");
+    assert!(peak < END_STOPS_DEG.1 + 2.0, "caught by the bumper: {peak}");
+    assert!(
+        (body.angle_deg() - END_STOPS_DEG.1).abs() < 1.0,
+        "{}",
+        body.angle_deg()
+    );
+}
