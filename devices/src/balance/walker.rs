@@ -47,6 +47,7 @@
 //! rate and strength. The mass and length default to the model's own values
 //! in `[balance.params]`, so one profile describes both.
 
+use crate::end_stop::EndStops;
 use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
@@ -148,6 +149,17 @@ const YIELD_LATENCY_S: f64 = 0.06;
 /// Most ticks of latency kept (0.5 s at 1 kHz).
 const HISTORY: usize = 512;
 
+/// The lateral translation's elastic mechanical end stops, 2 cm beyond the
+/// supervised ±0.2 m (our design figures, see the balance limits):
+/// 200 kN/m bumpers catch a falling walker within about 1.5 cm,
+/// damped at about a third of critical for 80 kg.
+pub const END_STOPS: EndStops = EndStops {
+    lo: -0.22,
+    hi: 0.22,
+    stiffness: 200_000.0,
+    damping: 2_400.0,
+};
+
 /// The simulated walker.
 #[derive(Debug, Clone)]
 pub struct Walker {
@@ -162,6 +174,8 @@ pub struct Walker {
     filled: usize,
     cop_noise: f64,
     force: f64,
+    /// Force of the end stops on the pelvis, through the force sensor, N.
+    stop_force: f64,
     /// Felt force, one per tick, ring buffer (same head as `history`).
     felt: [f64; HISTORY],
     /// Last time a push above `yield_n` was felt, s.
@@ -196,6 +210,7 @@ impl Walker {
             filled: 0,
             cop_noise: 0.0,
             force: 0.0,
+            stop_force: 0.0,
             felt: [0.0; HISTORY],
             felt_until: f64::NEG_INFINITY,
             activity: Activity::Standing,
@@ -289,7 +304,9 @@ impl Plant for Walker {
 
     fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
         out[0] = self.x + self.prm.position_noise_m * self.rng.gauss();
-        out[1] = self.force + self.prm.force_noise_n * self.rng.gauss();
+        // The sensor sits between the carriage and the pelvis orthosis: it
+        // reads the drive's force and, at an end stop, the bumper's.
+        out[1] = self.force + self.stop_force + self.prm.force_noise_n * self.rng.gauss();
         self.seq += 1;
         SenseStatus {
             sample_seq: self.seq,
@@ -338,8 +355,10 @@ impl Plant for Walker {
         let delay_ticks = (self.prm.latency_s / dt).round() as usize;
         let p = self.cop(delay_ticks, dt);
         let m = self.prm.mass_kg;
-        let acc = (m * G * (self.x - p) / self.prm.pendulum_m + self.force + f_pert)
-            / (m + ROBOT_MASS_KG);
+        self.stop_force = END_STOPS.force(self.x, self.v);
+        let acc =
+            (m * G * (self.x - p) / self.prm.pendulum_m + self.force + self.stop_force + f_pert)
+                / (m + ROBOT_MASS_KG);
         // Semi-implicit Euler.
         self.v += acc * dt;
         self.x += self.v * dt;
@@ -387,6 +406,28 @@ mod tests {
         w.set_activity(Activity::Walking);
         let peak = simulate(&mut w, 60.0);
         assert!((0.005..0.15).contains(&peak), "sway of a few cm: {peak}");
+    }
+
+    #[test]
+    fn the_end_stops_catch_a_falling_walker() {
+        // Walking on the line, pushed off at 0.8 m/s with nothing holding
+        // the pelvis back: the lateral translation ends at its bumper, and
+        // the sensor reads the bumper's push.
+        let mut w = Walker::new(params(), 3);
+        w.set_activity(Activity::Walking);
+        w.set_state(0.15, 0.8);
+        let mut peak: f64 = 0.0;
+        let mut push: f64 = 0.0;
+        let mut out = [0.0; 2];
+        for _ in 0..2000 {
+            w.actuate(&[0.0], 1e-3);
+            w.sense(&mut out);
+            peak = peak.max(w.x);
+            push = push.min(out[1]);
+        }
+        assert!(peak > END_STOPS.hi, "it reached the stop: {peak}");
+        assert!(peak < END_STOPS.hi + 0.02, "caught within 2 cm: {peak}");
+        assert!(push < -100.0, "the bumper's force is measured: {push}");
     }
 
     #[test]

@@ -35,6 +35,7 @@ use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
 use crate::carry::{CarriedExp, CarriedTrig};
+use crate::end_stop::EndStops;
 
 const G: f64 = 9.81;
 /// Reflected inertia of motor and transmission at the knee axis, kg·m²
@@ -54,31 +55,15 @@ const NO_LOAD_RAD_S: f64 = 200.0 * std::f64::consts::PI / 180.0;
 /// The orthosis' elastic mechanical end stops, deg: 3 deg beyond the
 /// supervised range −5..120 (our design figures, see the knee's limits).
 pub const END_STOPS_DEG: (f64, f64) = (-8.0, 123.0);
-/// Stiffness of the end stops' bumpers, Nm/rad: a knee arriving at
-/// 300 deg/s is caught within about 1.5 deg.
-const END_STOP_STIFFNESS: f64 = 20_000.0;
-/// Damping of the bumpers, Nm·s/rad (about a third of critical).
-const END_STOP_DAMPING: f64 = 60.0;
 
-/// The torque of the mechanical end stops at `theta` (rad) and speed
-/// `omega` (rad/s): a spring and damper that only pushes back, and only
-/// beyond a stop.
-pub fn end_stop_torque(theta: f64, omega: f64) -> f64 {
-    let (lo, hi) = (END_STOPS_DEG.0.to_radians(), END_STOPS_DEG.1.to_radians());
-    let push = if theta > hi {
-        -END_STOP_STIFFNESS * (theta - hi) - END_STOP_DAMPING * omega
-    } else if theta < lo {
-        END_STOP_STIFFNESS * (lo - theta) - END_STOP_DAMPING * omega
-    } else {
-        return 0.0;
-    };
-    // A bumper pushes, it never pulls.
-    if theta > hi {
-        push.min(0.0)
-    } else {
-        push.max(0.0)
-    }
-}
+/// The end stops in rad: bumpers of 20,000 Nm/rad catch a knee arriving at
+/// 300 deg/s within about 1.5 deg, damped at about a third of critical.
+const END_STOPS: EndStops = EndStops {
+    lo: END_STOPS_DEG.0 * std::f64::consts::PI / 180.0,
+    hi: END_STOPS_DEG.1 * std::f64::consts::PI / 180.0,
+    stiffness: 20_000.0,
+    damping: 60.0,
+};
 
 /// Gait patterns of the voluntary effort.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -377,7 +362,7 @@ impl Plant for KneeBody {
         // available torque falls linearly to zero at the no-load speed.
         let motor = motor_torque(command[0], self.omega);
         let dev = motor - FRICTION * smooth_sign(self.omega * (1.0 / 0.02)) - VISCOUS * self.omega
-            + end_stop_torque(self.theta, self.omega);
+            + END_STOPS.force(self.theta, self.omega);
         let acc = (dev + leg) * self.inv_total_inertia;
         self.tau_sensor = js * acc - leg;
         // Semi-implicit Euler.
