@@ -10,6 +10,7 @@
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
 use crate::clock::Stopwatch;
+use crate::device::SummaryItem;
 use crate::device::{
     Activity, Controller, DeviceKind, Notices, Plant, TickIo, MAX_ACTUATORS, MAX_ARGS,
     MAX_CHANNELS, MAX_PARAMS, MAX_SENSORS,
@@ -17,7 +18,8 @@ use crate::device::{
 use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S, MAX_DEVICES};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
-    ClampEvent, ClampOutcome, Envelope, Fault, StopCause, StopProgress, StopState, Supervisor,
+    Approach, ClampEvent, ClampOutcome, Envelope, Fault, StopCause, StopProgress, StopState,
+    Supervisor,
 };
 
 /// A request to the control loop.
@@ -123,6 +125,27 @@ pub struct Snapshot {
     settings_of: (u64, u64),
 }
 
+/// What the control loop hands the report about one device at the end of
+/// a session: measured, not recounted.
+#[derive(Debug, Clone)]
+pub struct DeviceEnd {
+    /// Session name.
+    pub name: String,
+    /// The device kind.
+    pub spec: &'static DeviceSpec,
+    /// The controller's summary.
+    pub summary: Vec<SummaryItem>,
+    /// Simulated plant.
+    pub simulated: bool,
+    /// The closest approach of each limited channel while running: (limit
+    /// index, approach).
+    pub approaches: Vec<(usize, Approach)>,
+    /// The latched stop.
+    pub stop: Option<StopState>,
+    /// The last telemetry row (controller channels, then actuators).
+    pub telemetry: Vec<f64>,
+}
+
 /// One device in the loop.
 pub struct Slot {
     /// Session name of the device.
@@ -201,6 +224,19 @@ impl Slot {
     /// The plant is simulated.
     pub fn simulated(&self) -> bool {
         self.plant.is_simulated()
+    }
+
+    /// What the report is told of this device at the end of the session.
+    pub fn end(&self) -> DeviceEnd {
+        DeviceEnd {
+            name: self.name.clone(),
+            spec: self.spec,
+            summary: self.ctl.summary(),
+            simulated: self.plant.is_simulated(),
+            approaches: self.sup.approaches(),
+            stop: self.sup.stop_state().copied(),
+            telemetry: self.tel[..self.nc + self.na].to_vec(),
+        }
     }
 
     /// The controller, and what it reads and writes this tick. The commands
@@ -500,7 +536,7 @@ impl ControlLoop {
                 by,
             } => {
                 let s = &mut self.slots[device];
-                if let Ok(applied) = s.sup.envelope.narrow(limit, min, max) {
+                if let Ok(applied) = s.sup.narrow(limit, min, max) {
                     self.settings_gen += 1;
                     self.emit(EventKind::Limit {
                         device,

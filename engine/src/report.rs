@@ -5,11 +5,59 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use crate::device::SummaryItem;
+use crate::control::DeviceEnd;
 use crate::record::{Event, EventKind, Layout};
 use crate::script::ProtocolParam;
 use crate::session::{protocol_description, Prepared, SessionOptions};
-use crate::supervisor::StopCause;
+use crate::supervisor::{Fault, StopCause};
+
+/// How close one limited channel came to its envelope.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LimitLine {
+    /// Channel.
+    pub channel: String,
+    /// Unit.
+    pub unit: String,
+    /// The value closest to an edge.
+    pub value: f64,
+    /// Envelope in force then.
+    pub min: f64,
+    /// Envelope in force then.
+    pub max: f64,
+    /// Distance to the nearer edge (negative beyond it).
+    pub margin: f64,
+    /// Share of the envelope used, % (100 at an edge).
+    pub used_pct: f64,
+    /// Decimals the channel is recorded with.
+    #[serde(skip)]
+    pub decimals: u8,
+}
+
+impl LimitLine {
+    /// "60.83 deg of 0 .. 80 deg, margin 19.17 deg (76 %)", to the channel's resolution.
+    fn text(&self) -> String {
+        let d = self.decimals as usize;
+        let u = &self.unit;
+        format!(
+            "{:.d$} {u} of {} .. {} {u}, margin {:.d$} {u} ({:.0} %)",
+            self.value,
+            fmt_num(self.min),
+            fmt_num(self.max),
+            self.margin,
+            self.used_pct
+        )
+    }
+}
+
+/// The report's first line: did the protocol stay within every limit?
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Verdict {
+    /// No limit was breached and every stop reached its safe state within
+    /// its bound, as measured.
+    pub within_limits: bool,
+    /// In words.
+    pub text: String,
+}
 
 /// How a session ended, with the process exit code it maps to.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -101,6 +149,118 @@ pub struct DeviceReport {
     pub simulated: bool,
     /// Summary lines.
     pub summary: Vec<SummaryLine>,
+    /// How close each limited channel came to its envelope while running.
+    pub limits: Vec<LimitLine>,
+    /// How the device ended: its stop and its last measured state.
+    pub final_state: String,
+}
+
+impl DeviceReport {
+    /// The device's part of the report from what the loop measured.
+    fn from_end(d: DeviceEnd) -> DeviceReport {
+        let spec = d.spec;
+        let limits = d
+            .approaches
+            .iter()
+            .map(|(i, a)| {
+                let channel = spec.limits[*i].channel;
+                let (_, unit, decimals) = spec
+                    .channel_index(channel)
+                    .map_or(("", "", 3), |c| spec.telemetry_column(c));
+                LimitLine {
+                    channel: channel.to_string(),
+                    unit: unit.to_string(),
+                    decimals,
+                    value: a.value,
+                    min: a.min,
+                    max: a.max,
+                    margin: a.margin(),
+                    used_pct: 100.0 * a.usage(),
+                }
+            })
+            .collect();
+        let measured = spec
+            .monitor
+            .iter()
+            .filter_map(|name| {
+                let i = spec.channel_index(name)?;
+                let (_, unit, decimals) = spec.telemetry_column(i);
+                let v = d.telemetry.get(i)?;
+                Some(format!(
+                    "{name} {v:.prec$} {unit}",
+                    prec = decimals as usize
+                ))
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        let stop = match d.stop {
+            None => "not stopped".to_string(),
+            Some(st) => match st.reached_after {
+                Some(after) => format!(
+                    "stopped at t={:.3} s, safe state measured {after:.3} s later (bound {} s)",
+                    st.t0, spec.stop.bound_s
+                ),
+                None => format!(
+                    "stopped at t={:.3} s, safe state NOT measured (bound {} s)",
+                    st.t0, spec.stop.bound_s
+                ),
+            },
+        };
+        DeviceReport {
+            name: d.name,
+            kind: spec.kind.to_string(),
+            simulated: d.simulated,
+            summary: d
+                .summary
+                .into_iter()
+                .map(|i| SummaryLine {
+                    label: i.label,
+                    value: i.value,
+                })
+                .collect(),
+            limits,
+            final_state: format!("{stop}; last measured {measured}"),
+        }
+    }
+}
+
+impl Verdict {
+    /// Within every limit unless a limit was breached (`breach`, the first
+    /// one in words) or a stop missed its bound (`overrun`); the closest
+    /// limit is named otherwise.
+    fn of(devices: &[DeviceReport], breach: Option<String>, overrun: Option<String>) -> Verdict {
+        let closest = devices
+            .iter()
+            .flat_map(|d| d.limits.iter().map(move |l| (d, l)))
+            .max_by(|a, b| a.1.used_pct.total_cmp(&b.1.used_pct))
+            .map(|(d, l)| format!("closest: {}.{} {}", d.name, l.channel, l.text()))
+            .unwrap_or_else(|| "no limited channel was measured".into());
+        match (breach, overrun) {
+            (None, None) => Verdict {
+                within_limits: true,
+                text: format!("WITHIN LIMITS for this patient; {closest}"),
+            },
+            (Some(b), _) => Verdict {
+                within_limits: false,
+                text: format!("LIMIT BREACHED: {b}"),
+            },
+            (None, Some(o)) => Verdict {
+                within_limits: false,
+                text: format!("STOP NOT SAFE IN TIME: {o}; {closest}"),
+            },
+        }
+    }
+}
+
+/// A number to at most four decimals, without trailing zeros.
+fn fmt_num(x: f64) -> String {
+    let s = format!("{x:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
 }
 
 /// A summary line (serialisable form of [`SummaryItem`]).
@@ -126,6 +286,8 @@ pub struct SafetyLine {
 /// The dry-run report.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    /// Whether the protocol stayed within every limit for this patient.
+    pub verdict: Verdict,
     /// Protocol file.
     pub protocol: String,
     /// Its description (`//!` lines).
@@ -156,26 +318,60 @@ pub struct Report {
     pub recording: Option<PathBuf>,
 }
 
-impl Report {
-    /// Build the report from the recorded events and the controllers' summaries.
-    #[allow(clippy::too_many_arguments)]
-    pub fn build(
-        opts: &SessionOptions,
-        prepared: &Prepared,
-        layout: &Layout,
-        events: &[Event],
-        summaries: Vec<(String, &'static str, Vec<SummaryItem>, bool)>,
-        parameters: Vec<ProtocolParam>,
-        outcome: Outcome,
-        duration_s: f64,
-        wall_s: f64,
-        recording: Option<PathBuf>,
-    ) -> Report {
+/// Repeated clamps of one kind on one device, summarised.
+struct ClampRun {
+    first: f64,
+    count: usize,
+    /// The text of the first clamp (of the worst, for command clamps).
+    text: String,
+    /// |requested − applied| of the worst command clamp.
+    worst: f64,
+}
+
+impl ClampRun {
+    fn line(&self, kind: &str) -> SafetyLine {
+        let text = if self.count == 1 {
+            self.text.clone()
+        } else {
+            format!(
+                "{} times, first at t={:.3} s; worst: {}",
+                self.count, self.first, self.text
+            )
+        };
+        SafetyLine {
+            t: self.first,
+            kind: kind.to_string(),
+            text,
+        }
+    }
+}
+
+/// What the report reads from the recorded events.
+struct EventsRead {
+    phases: Vec<PhaseRow>,
+    /// Safety-relevant events in time order, repeated clamps summarised,
+    /// the normal end of a completed protocol left out.
+    safety: Vec<SafetyLine>,
+    log: Vec<(f64, String)>,
+    script_error: Option<(usize, usize, String)>,
+    /// The first limit breach (or other fault) in words.
+    breach: Option<String>,
+    /// The first stop that missed its bound, in words.
+    overrun: Option<String>,
+}
+
+impl EventsRead {
+    fn from(layout: &Layout, events: &[Event]) -> EventsRead {
         let mut phases: Vec<PhaseRow> = Vec::new();
         let mut open: Vec<usize> = Vec::new();
         let mut safety = Vec::new();
         let mut log = Vec::new();
         let mut script_error = None;
+        // Repeated clamps: by (device, actuator) for commands, by text for plans.
+        let mut command_clamps: Vec<((usize, usize), ClampRun)> = Vec::new();
+        let mut plan_clamps: Vec<(String, ClampRun)> = Vec::new();
+        let mut breach = None;
+        let mut overrun = None;
         for e in events {
             match &e.kind {
                 EventKind::PhaseBegin { name } => {
@@ -196,6 +392,7 @@ impl Report {
                 EventKind::Log { msg } => log.push((e.t, msg.clone())),
                 EventKind::Mark { label } => log.push((e.t, format!("mark: {label}"))),
                 EventKind::Abort { reason } => log.push((e.t, format!("abort: {reason}"))),
+                EventKind::Pause { .. } => log.push((e.t, layout.event_text(e))),
                 EventKind::ScriptError {
                     message,
                     line,
@@ -204,26 +401,122 @@ impl Report {
                     script_error = Some((*line, *column, message.clone()));
                     log.push((e.t, format!("script error at {line}:{column}: {message}")))
                 }
+                EventKind::CommandClamp {
+                    device,
+                    actuator,
+                    requested,
+                    applied,
+                } => {
+                    let key = (*device, *actuator);
+                    let excess = (requested - applied).abs();
+                    match command_clamps.iter_mut().find(|(k, _)| *k == key) {
+                        Some((_, run)) => {
+                            run.count += 1;
+                            if excess > run.worst {
+                                run.worst = excess;
+                                run.text = layout.event_text(e);
+                            }
+                        }
+                        None => command_clamps.push((
+                            key,
+                            ClampRun {
+                                first: e.t,
+                                count: 1,
+                                text: layout.event_text(e),
+                                worst: excess,
+                            },
+                        )),
+                    }
+                }
+                EventKind::Clamped { .. } => {
+                    let text = layout.event_text(e);
+                    match plan_clamps.iter_mut().find(|(k, _)| *k == text) {
+                        Some((_, run)) => run.count += 1,
+                        None => plan_clamps.push((
+                            text.clone(),
+                            ClampRun {
+                                first: e.t,
+                                count: 1,
+                                text,
+                                worst: 0.0,
+                            },
+                        )),
+                    }
+                }
+                EventKind::Safety { fault, .. } => {
+                    let text = layout.event_text(e);
+                    if matches!(fault, Fault::StopBoundExceeded { .. }) {
+                        overrun.get_or_insert(text.clone());
+                    } else {
+                        breach.get_or_insert(text.clone());
+                    }
+                    safety.push(SafetyLine {
+                        t: e.t,
+                        kind: e.kind.code().to_string(),
+                        text,
+                    });
+                }
+                // A protocol that completed ends in its stop: that is the
+                // session's end, told with each device's final state, not a
+                // safety event; so is every safe state reached.
+                EventKind::StopBegin {
+                    cause: StopCause::Completed,
+                    ..
+                }
+                | EventKind::StopReached { .. } => {}
+                EventKind::StopBegin { .. }
+                | EventKind::Notice { .. }
+                | EventKind::IgnoredAfterStop { .. } => safety.push(SafetyLine {
+                    t: e.t,
+                    kind: e.kind.code().to_string(),
+                    text: layout.event_text(e),
+                }),
                 _ => {}
             }
-            let kind = e.kind.code().to_string();
-            let text = matches!(
-                e.kind,
-                EventKind::Safety { .. }
-                    | EventKind::StopBegin { .. }
-                    | EventKind::StopReached { .. }
-                    | EventKind::Clamped { .. }
-                    | EventKind::CommandClamp { .. }
-                    | EventKind::Notice { .. }
-                    | EventKind::IgnoredAfterStop { .. }
-                    | EventKind::Pause { .. }
-            )
-            .then(|| layout.event_text(e));
-            if let Some(text) = text {
-                safety.push(SafetyLine { t: e.t, kind, text });
-            }
         }
+        safety.extend(command_clamps.iter().map(|(_, r)| r.line("command_clamp")));
+        safety.extend(plan_clamps.iter().map(|(_, r)| r.line("clamped")));
+        // Stable: events of one instant keep their recorded order.
+        safety.sort_by(|a, b| a.t.total_cmp(&b.t));
+        EventsRead {
+            phases,
+            safety,
+            log,
+            script_error,
+            breach,
+            overrun,
+        }
+    }
+}
+
+impl Report {
+    /// Build the report from the recorded events and what the control
+    /// loop measured of each device.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build(
+        opts: &SessionOptions,
+        prepared: &Prepared,
+        layout: &Layout,
+        events: &[Event],
+        devices: Vec<DeviceEnd>,
+        parameters: Vec<ProtocolParam>,
+        outcome: Outcome,
+        duration_s: f64,
+        wall_s: f64,
+        recording: Option<PathBuf>,
+    ) -> Report {
+        let EventsRead {
+            phases,
+            safety,
+            log,
+            script_error,
+            breach,
+            overrun,
+        } = EventsRead::from(layout, events);
+        let devices: Vec<DeviceReport> = devices.into_iter().map(DeviceReport::from_end).collect();
+        let verdict = Verdict::of(&devices, breach, overrun);
         Report {
+            verdict,
             protocol: opts.protocol_path.display().to_string(),
             description: protocol_description(&prepared.source),
             patient: opts.patient.name.clone(),
@@ -232,21 +525,7 @@ impl Report {
             wall_s,
             parameters,
             phases,
-            devices: summaries
-                .into_iter()
-                .map(|(name, kind, items, simulated)| DeviceReport {
-                    name,
-                    kind: kind.to_string(),
-                    simulated,
-                    summary: items
-                        .into_iter()
-                        .map(|i| SummaryLine {
-                            label: i.label,
-                            value: i.value,
-                        })
-                        .collect(),
-                })
-                .collect(),
+            devices,
             safety,
             log,
             outcome,
@@ -262,6 +541,7 @@ impl Report {
             s.push_str(t);
             s.push('\n');
         };
+        line(&mut s, &format!("verdict    {}", self.verdict.text));
         line(&mut s, &format!("protocol   {}", self.protocol));
         if !self.description.is_empty() {
             line(&mut s, &format!("           {}", self.description));
@@ -327,6 +607,13 @@ impl Report {
             for i in &d.summary {
                 line(&mut s, &format!("  {:<34} {}", i.label, i.value));
             }
+            if !d.limits.is_empty() {
+                line(&mut s, "  limits: closest approach while running");
+                for l in &d.limits {
+                    line(&mut s, &format!("    {:<16} {}", l.channel, l.text()));
+                }
+            }
+            line(&mut s, &format!("  final state: {}", d.final_state));
         }
         line(&mut s, "\nsafety events");
         if self.safety.is_empty() {
@@ -352,5 +639,205 @@ impl Report {
             line(&mut s, &format!("recording  {}", r.display()));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::Origin;
+    use crate::spec::{ActuatorSpec, ChannelSpec, DeviceSpec, LimitKind, LimitSpec, StopSpec};
+    use crate::supervisor::{Approach, Fault};
+
+    static ARM: DeviceSpec = DeviceSpec {
+        kind: "arm",
+        doc: "",
+        control_rate_hz: 1000.0,
+        modes: &[],
+        params: &[],
+        channels: &[ChannelSpec {
+            name: "torque",
+            unit: "Nm",
+            decimals: 2,
+            doc: "",
+        }],
+        limits: &[LimitSpec {
+            channel: "torque",
+            kind: LimitKind::Load,
+            hw_min: -25.0,
+            hw_max: 25.0,
+            doc: "",
+        }],
+        actuators: &[ActuatorSpec {
+            name: "motor",
+            unit: "Nm",
+            max: 40.0,
+            doc: "",
+        }],
+        primitives: &[],
+        stop: StopSpec {
+            doc: "",
+            bound_s: 0.3,
+            settle_s: 0.2,
+            rest: &[],
+        },
+        monitor: &["torque"],
+    };
+
+    fn layout() -> Layout {
+        Layout {
+            devices: vec![("arm".into(), &ARM)],
+        }
+    }
+
+    fn ev(t: f64, kind: EventKind) -> Event {
+        Event { t, kind }
+    }
+
+    fn clamp(t: f64, requested: f64) -> Event {
+        ev(
+            t,
+            EventKind::CommandClamp {
+                device: 0,
+                actuator: 0,
+                requested,
+                applied: 40.0,
+            },
+        )
+    }
+
+    #[test]
+    fn repeated_clamps_are_one_line_with_count_first_and_worst() {
+        let events = [clamp(1.0, 45.0), clamp(2.0, 61.5), clamp(3.0, 50.0)];
+        let r = EventsRead::from(&layout(), &events);
+        assert_eq!(r.safety.len(), 1, "{:?}", r.safety);
+        let l = &r.safety[0];
+        assert_eq!(l.t, 1.0);
+        assert!(
+            l.text.starts_with("3 times, first at t=1.000 s"),
+            "{}",
+            l.text
+        );
+        assert!(
+            l.text.contains("from 61.50 to 40.00"),
+            "the worst: {}",
+            l.text
+        );
+        // A single clamp keeps its own text.
+        let r = EventsRead::from(&layout(), &events[..1]);
+        assert!(
+            r.safety[0].text.contains("from 45.00 to 40.00"),
+            "{}",
+            r.safety[0].text
+        );
+    }
+
+    #[test]
+    fn a_completed_protocol_s_stop_and_pauses_are_not_safety_events() {
+        let events = [
+            ev(
+                1.0,
+                EventKind::Pause {
+                    paused: true,
+                    by: Origin::Operator,
+                },
+            ),
+            ev(
+                5.0,
+                EventKind::StopBegin {
+                    device: 0,
+                    cause: StopCause::Completed,
+                },
+            ),
+            ev(
+                5.1,
+                EventKind::StopReached {
+                    device: 0,
+                    after_s: 0.1,
+                    bound_s: 0.3,
+                    settle_s: 0.2,
+                },
+            ),
+        ];
+        let r = EventsRead::from(&layout(), &events);
+        assert!(r.safety.is_empty(), "{:?}", r.safety);
+        assert_eq!(r.log.len(), 1, "the pause is in the log: {:?}", r.log);
+        assert_eq!((r.breach, r.overrun), (None, None));
+        // An operator's stop is one.
+        let events = [ev(
+            5.0,
+            EventKind::StopBegin {
+                device: 0,
+                cause: StopCause::Operator,
+            },
+        )];
+        assert_eq!(EventsRead::from(&layout(), &events).safety.len(), 1);
+    }
+
+    fn arm_end(value: f64, stop_reached: Option<f64>) -> DeviceReport {
+        DeviceReport::from_end(DeviceEnd {
+            name: "arm".into(),
+            spec: &ARM,
+            summary: vec![],
+            simulated: true,
+            approaches: vec![(
+                0,
+                Approach {
+                    value,
+                    min: -25.0,
+                    max: 25.0,
+                },
+            )],
+            stop: Some(crate::supervisor::StopState {
+                cause: StopCause::Completed,
+                t0: 10.0,
+                reached_after: stop_reached,
+                resting_since: None,
+                bound_exceeded: stop_reached.is_none(),
+            }),
+            telemetry: vec![1.234, 0.0],
+        })
+    }
+
+    #[test]
+    fn the_verdict_names_the_closest_limit_or_the_breach() {
+        let d = arm_end(17.98, Some(0.05));
+        assert_eq!(d.limits[0].used_pct.round(), 72.0);
+        let v = Verdict::of(std::slice::from_ref(&d), None, None);
+        assert!(v.within_limits);
+        assert_eq!(
+            v.text,
+            "WITHIN LIMITS for this patient; closest: arm.torque 17.98 Nm of -25 .. 25 Nm, margin 7.02 Nm (72 %)"
+        );
+        assert!(
+            d.final_state.contains("safe state measured 0.050 s later"),
+            "{}",
+            d.final_state
+        );
+        assert!(
+            d.final_state.contains("torque 1.23 Nm"),
+            "{}",
+            d.final_state
+        );
+        let v = Verdict::of(&[d], Some("arm: torque left its envelope".into()), None);
+        assert!(!v.within_limits);
+        assert_eq!(v.text, "LIMIT BREACHED: arm: torque left its envelope");
+        let d = arm_end(3.0, None);
+        assert!(
+            d.final_state.contains("safe state NOT measured"),
+            "{}",
+            d.final_state
+        );
+        let v = Verdict::of(&[d], None, Some("arm: not safe in time".into()));
+        assert!(!v.within_limits && v.text.starts_with("STOP NOT SAFE IN TIME"));
+        // A fault recorded is a breach.
+        let events = [ev(
+            2.0,
+            EventKind::Safety {
+                device: 0,
+                fault: Fault::NonFiniteSensor { sensor: 0 },
+            },
+        )];
+        assert!(EventsRead::from(&layout(), &events).breach.is_some());
     }
 }

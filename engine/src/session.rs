@@ -16,8 +16,8 @@ use rhai::{Engine, EvalAltResult, Position, AST};
 use serde_json::{json, Value};
 
 use crate::clock::{ClockKind, RealtimeClock, RealtimeReport};
-use crate::control::{Command, ControlLoop, Slot, Snapshot};
-use crate::device::{DeviceKind, Registry, SummaryItem};
+use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
+use crate::device::{DeviceKind, Registry};
 use crate::patient::PatientProfile;
 use crate::record::{
     self, Event, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S,
@@ -686,7 +686,7 @@ fn spawn_virtual_script(
 
 /// Everything the control side hands back at the end.
 struct ControlOutput {
-    summaries: Vec<(String, &'static str, Vec<SummaryItem>, bool)>,
+    summaries: Vec<DeviceEnd>,
     stop: Option<StopCause>,
     t_end: f64,
     ticks: u64,
@@ -700,18 +700,7 @@ struct ControlOutput {
 fn control_output(c: &ControlLoop) -> ControlOutput {
     let snap = c.snapshot();
     ControlOutput {
-        summaries: c
-            .slots()
-            .iter()
-            .map(|s| {
-                (
-                    s.name.clone(),
-                    s.kind.spec().kind,
-                    s.controller().summary(),
-                    s.simulated(),
-                )
-            })
-            .collect(),
+        summaries: c.slots().iter().map(Slot::end).collect(),
         stop: c.stop_cause(),
         t_end: snap.t,
         ticks: snap.tick,

@@ -256,6 +256,95 @@ pub struct Supervisor {
     /// safe state whose column the device publishes; the first `n_rest`.
     rest: [(usize, f64); MAX_CHANNELS],
     n_rest: usize,
+    /// Per limit: the least and greatest value seen while running, since
+    /// the limit's envelope last changed.
+    seen: [(f64, f64); MAX_LIMITS],
+    /// Per limit: the closest approach to its envelope in earlier spans of
+    /// the session (each judged against the envelope then in force).
+    closest: [Option<Approach>; MAX_LIMITS],
+}
+
+/// The closest a limited channel came to the edge of its envelope while
+/// its device ran (before any stop), judged against the envelope in force
+/// at the time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    /// The value, in the channel's unit.
+    pub value: f64,
+    /// Envelope minimum in force then.
+    pub min: f64,
+    /// Envelope maximum in force then.
+    pub max: f64,
+}
+
+impl Approach {
+    /// Where the envelope's use is counted from: zero when the envelope
+    /// holds it (a torque, a speed, an angle from full extension), else
+    /// the envelope's centre (a leg's stroke).
+    fn neutral(&self) -> f64 {
+        if self.min <= 0.0 && 0.0 <= self.max {
+            0.0
+        } else {
+            0.5 * (self.min + self.max)
+        }
+    }
+
+    /// How far the value is from the edge on its side of the neutral
+    /// point, in the channel's unit (negative beyond it).
+    pub fn margin(&self) -> f64 {
+        if self.value >= self.neutral() {
+            self.max - self.value
+        } else {
+            self.value - self.min
+        }
+    }
+
+    /// How much of the envelope the value used on its side of the neutral
+    /// point: 0 there, 1 at the edge, above 1 beyond it (17.98 Nm against
+    /// ±25 Nm is 0.72; 60 deg in 0 .. 80 deg is 0.75). An edge at the
+    /// neutral point is used only by a value beyond it.
+    pub fn usage(&self) -> f64 {
+        let n = self.neutral();
+        let (reach, room) = if self.value >= n {
+            (self.value - n, self.max - n)
+        } else {
+            (n - self.value, n - self.min)
+        };
+        if room > 0.0 {
+            reach / room
+        } else if reach > 0.0 {
+            f64::INFINITY
+        } else {
+            0.0
+        }
+    }
+
+    /// The closer of the two extremes `seen` of a span, judged against
+    /// `(min, max)`; none if nothing was seen (or the envelope is unbounded).
+    fn of_span(seen: (f64, f64), (min, max): (f64, f64)) -> Option<Approach> {
+        if !(seen.0 <= seen.1 && min.is_finite() && max.is_finite()) {
+            return None;
+        }
+        let lo = Approach {
+            value: seen.0,
+            min,
+            max,
+        };
+        let hi = Approach {
+            value: seen.1,
+            min,
+            max,
+        };
+        Some(if lo.usage() > hi.usage() { lo } else { hi })
+    }
+
+    /// The closer of two approaches.
+    fn closer(a: Option<Approach>, b: Option<Approach>) -> Option<Approach> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(if b.usage() > a.usage() { b } else { a }),
+            (a, b) => a.or(b),
+        }
+    }
 }
 
 /// The latched protective stop of one device.
@@ -341,7 +430,33 @@ impl Supervisor {
             stop: None,
             rest,
             n_rest,
+            seen: [(f64::INFINITY, f64::NEG_INFINITY); MAX_LIMITS],
+            closest: [None; MAX_LIMITS],
         }
+    }
+
+    /// Narrow limit `i` of the envelope in force (SAFE-011, see
+    /// [`Envelope::narrow`]); the closest approach so far is kept against
+    /// the envelope it was made under.
+    pub fn narrow(&mut self, i: usize, min: f64, max: f64) -> Result<(f64, f64), NarrowError> {
+        let before = self.envelope.limit(i);
+        let applied = self.envelope.narrow(i, min, max)?;
+        let span = Approach::of_span(self.seen[i], before);
+        self.closest[i] = Approach::closer(self.closest[i], span);
+        self.seen[i] = (f64::INFINITY, f64::NEG_INFINITY);
+        Ok(applied)
+    }
+
+    /// The closest approach of every limit whose channel the device
+    /// publishes and that was seen: (limit index, approach).
+    pub fn approaches(&self) -> Vec<(usize, Approach)> {
+        self.checked[..self.n_checked]
+            .iter()
+            .filter_map(|&(i, _)| {
+                let span = Approach::of_span(self.seen[i], self.envelope.limit(i));
+                Approach::closer(self.closest[i], span).map(|a| (i, a))
+            })
+            .collect()
     }
 
     /// The latched stop, if any.
@@ -407,16 +522,19 @@ impl Supervisor {
     }
 
     /// SAFE-002, SAFE-003, SAFE-004: check the limited telemetry channels
-    /// (and that every channel is finite). The common case — all finite,
-    /// all inside — is one pass without a branch per value; a breach is then
-    /// looked for in full, out of line.
+    /// (and that every channel is finite), keeping the extremes each
+    /// reached for the report. The common case — all finite, all inside —
+    /// is one pass without a branch per value; a breach is then looked for
+    /// in full, out of line.
     #[inline]
-    pub fn check_telemetry(&self, telemetry: &[f64]) -> Option<Fault> {
+    pub fn check_telemetry(&mut self, telemetry: &[f64]) -> Option<Fault> {
         let mut inside = all_finite(telemetry);
         for &(i, ch) in &self.checked[..self.n_checked] {
             let v = telemetry[ch];
             let (min, max) = self.envelope.limits[i];
             inside &= (v >= min) & (v <= max);
+            let seen = &mut self.seen[i];
+            *seen = (seen.0.min(v), seen.1.max(v));
         }
         if inside {
             None
@@ -653,5 +771,23 @@ mod tests {
             }
             assert_eq!(all_finite(&v), v.iter().all(|x| x.is_finite()), "{v:?}");
         }
+    }
+
+    #[test]
+    fn usage_is_counted_from_zero_or_the_centre() {
+        let a = |value, min, max| Approach { value, min, max };
+        // A torque limit: from zero, on either side.
+        assert!((a(17.98, -25.0, 25.0).usage() - 0.7192).abs() < 1e-9);
+        assert!((a(-12.5, -25.0, 25.0).usage() - 0.5).abs() < 1e-9);
+        assert!((a(17.98, -25.0, 25.0).margin() - 7.02).abs() < 1e-9);
+        // An angle range starting at full extension: from zero; the edge
+        // at zero is used only beyond it.
+        assert!((a(60.0, 0.0, 80.0).usage() - 0.75).abs() < 1e-9);
+        assert_eq!(a(0.0, 0.0, 80.0).usage(), 0.0);
+        assert_eq!(a(-0.5, 0.0, 80.0).usage(), f64::INFINITY);
+        assert!((a(-0.5, 0.0, 80.0).margin() + 0.5).abs() < 1e-9);
+        // A stroke away from zero: from its centre.
+        assert!((a(0.19, 0.1, 0.2).usage() - 0.8).abs() < 1e-9);
+        assert!((a(0.19, 0.1, 0.2).margin() - 0.01).abs() < 1e-9);
     }
 }

@@ -1119,3 +1119,37 @@ fn native_and_rhai_conditions_agree() {
     assert_eq!(logs(&n), logs(&r));
     assert_eq!(logs(&n), vec!["c false 0.5"]);
 }
+
+/// The report's margins come from every tick's measured value, each judged
+/// against the envelope in force when it was measured: narrowing a limit
+/// later does not make an earlier approach look closer or farther.
+#[test]
+fn the_closest_approach_is_measured_every_tick_against_the_envelope_then() {
+    let (mut c, s, _rx) = rig(1, 0.0, false);
+    *s[0].angle.lock().unwrap() = (45.0, 0.0, 15.0, false, false);
+    c.tick();
+    *s[0].angle.lock().unwrap() = (45.0, 0.0, 5.0, false, false);
+    for _ in 0..10 {
+        c.tick();
+    }
+    c.apply(
+        1,
+        Command::Limit {
+            device: 0,
+            limit: 2,
+            min: -16.0,
+            max: 16.0,
+            by: Origin::Script,
+        },
+    );
+    *s[0].angle.lock().unwrap() = (45.0, 0.0, -10.0, false, false);
+    c.tick();
+    let end = c.slots()[0].end();
+    let (i, a) = end.approaches[2];
+    assert_eq!(i, 2);
+    // 15 Nm of ±20 (75 %) is closer than −10 Nm of ±16 (62.5 %).
+    assert_eq!((a.value, a.min, a.max), (15.0, -20.0, 20.0));
+    assert!((a.usage() - 0.75).abs() < 1e-12);
+    // The angle: 45 deg of 0 .. 90.
+    assert_eq!(end.approaches[0].1.value, 45.0);
+}
