@@ -46,32 +46,38 @@ phase("circumduction", || {
 });
 
 // Assessment: towards each end in 1-degree steps until the joint resists
-// (or the envelope stops the reference); the angle reached is returned.
+// more than `resistance`, or the envelope stops the reference. Returns the
+// angle reached and what ended the range: the patient's resistance or the
+// envelope's clamp (then the joint's own end lies beyond the envelope).
 fn probe(ank, axis, dir, resistance) {
     let reached = 0.0;
     let last_ref = 0.0;
+    let tq = 0.0;
+    let why = "the step limit";
     for d in 1..45 {
         let target = dir * d;
         if axis == 0 { ank.move_to(target, 0.0, 0.2); } else { ank.move_to(0.0, target, 0.2); }
         wait(0.3);
-        let tq = if axis == 0 { ank.torque_dp } else { ank.torque_ie };
+        tq = if axis == 0 { ank.torque_dp } else { ank.torque_ie };
         let rf = if axis == 0 { ank.ref_dorsi } else { ank.ref_eversion };
         reached = if axis == 0 { ank.dorsi } else { ank.eversion };
-        if dir * tq > resistance { break; }
-        if d > 1 && abs(rf - last_ref) < 0.1 { break; }
+        if dir * tq > resistance {
+            why = `the patient's resistance (${fmt(abs(tq), 1)} Nm)`;
+            break;
+        }
+        if d > 1 && abs(rf - last_ref) < 0.1 {
+            why = `the envelope's clamp (resistance only ${fmt(abs(tq), 1)} of ${fmt(resistance, 1)} Nm)`;
+            break;
+        }
         last_ref = rf;
     }
     ank.move_to(0.0, 0.0, 2.0);
-    reached
+    [reached, why]
 }
 
 phase("assessment", || {
-    let d = probe(ank, 0, 1.0, resistance);
-    mark(`dorsiflexion reached ${fmt(d, 1)} deg`);
-    let pf = probe(ank, 0, -1.0, resistance);
-    mark(`plantarflexion reached ${fmt(pf, 1)} deg`);
-    let ev = probe(ank, 1, 1.0, resistance);
-    mark(`eversion reached ${fmt(ev, 1)} deg`);
-    let inv = probe(ank, 1, -1.0, resistance);
-    mark(`inversion reached ${fmt(inv, 1)} deg`);
+    for end in [[0, 1.0, "dorsiflexion"], [0, -1.0, "plantarflexion"], [1, 1.0, "eversion"], [1, -1.0, "inversion"]] {
+        let r = probe(ank, end[0], end[1], resistance);
+        mark(`${end[2]} reached ${fmt(r[0], 1)} deg, ended by ${r[1]}`);
+    }
 });
