@@ -65,6 +65,11 @@ const END_STOPS: EndStops = EndStops {
     damping: 60.0,
 };
 
+/// Time to stand up from seated, or sit down, s: the thigh turns between
+/// horizontal and upright over it, and with it the direction of gravity on
+/// the shank (not in one tick).
+const POSTURE_S: f64 = 1.0;
+
 /// Gait patterns of the voluntary effort.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Gait {
@@ -156,6 +161,9 @@ pub struct KneeBody {
     t: f64,
     tau_sensor: f64,
     activity: Activity,
+    /// How upright the thigh is (0 seated, 1 standing), moving towards the
+    /// activity's posture over [`POSTURE_S`].
+    upright: f64,
     seq: u64,
     gait_t0: f64,
     /// exp((θ_e − θ_f)/s): turns the flexion-end exponential into a division.
@@ -225,6 +233,7 @@ impl KneeBody {
             t: 0.0,
             tau_sensor: 0.0,
             activity: Activity::Seated,
+            upright: 0.0,
             seq: 0,
             gait_t0: 0.0,
         };
@@ -265,22 +274,31 @@ impl KneeBody {
     }
 
     /// Gravity moment about the knee, Nm: seated with the thigh horizontal the
-    /// shank hangs at 90° of flexion; standing, it hangs at full extension.
+    /// shank hangs at 90° of flexion; standing, it hangs at full extension;
+    /// between the two while the patient stands up or sits down.
     pub fn gravity_moment(&self, theta: f64) -> f64 {
-        let mgc = self.prm.mass_kg * G * self.prm.com_m;
-        match self.activity {
-            Activity::Seated => mgc * theta.cos(),
-            _ => -mgc * theta.sin(),
-        }
+        self.gravity_of(theta.cos(), theta.sin())
     }
 
     /// Gravity moment at the current angle, from the carried cos θ / sin θ.
     fn gravity_now(&mut self) -> f64 {
-        let mgc = self.prm.mass_kg * G * self.prm.com_m;
         let (cos, sin) = self.trig.at(self.theta);
-        match self.activity {
-            Activity::Seated => mgc * cos,
-            _ => -mgc * sin,
+        self.gravity_of(cos, sin)
+    }
+
+    /// The gravity moment for cos θ and sin θ in the current posture.
+    fn gravity_of(&self, cos: f64, sin: f64) -> f64 {
+        let mgc = self.prm.mass_kg * G * self.prm.com_m;
+        let w = self.upright;
+        mgc * ((1.0 - w) * cos - w * sin)
+    }
+
+    /// How upright the thigh is: 0 seated (horizontal), 1 standing.
+    fn upright_target(&self) -> f64 {
+        if self.activity == Activity::Seated {
+            0.0
+        } else {
+            1.0
         }
     }
 
@@ -353,6 +371,8 @@ impl Plant for KneeBody {
 
     fn actuate(&mut self, command: &[f64], dt: f64) {
         let js = self.js;
+        let step = dt / POSTURE_S;
+        self.upright += (self.upright_target() - self.upright).clamp(-step, step);
         let gravity = self.gravity_now();
         let x = self.end_exponent(self.theta.to_degrees());
         let e = self.end_exp.at(x);
@@ -379,6 +399,7 @@ impl Plant for KneeBody {
         if self.t == 0.0 {
             // Strapped in before the session: the sensor carries the load
             // of the posture the session starts in.
+            self.upright = self.upright_target();
             self.tau_sensor = -self.leg_at_rest();
         }
     }

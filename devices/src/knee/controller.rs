@@ -13,11 +13,12 @@
 //! - `transparent`: torque control with zero reference (Fig. 11), a PI loop on
 //!   the F/T interaction torque plus friction feed-forward.
 //! - `hold` (the mode at session start, and the protective stop): the
-//!   inner velocity loop towards a yielding speed, ω_cmd = −τ_s·[`YIELD_ADMITTANCE`]
-//!   within ±[`YIELD_SPEED`]: the knee is braked to rest, then gives way to
-//!   the load the limb puts on it, slowly, so a gravity-loaded shank is
-//!   lowered under control and never dropped, and a limb pushing against
-//!   the orthosis is not fought.
+//!   inner velocity loop towards a yielding speed ([`yield_speed`]): the
+//!   knee is braked to rest, then gives way to the load the limb puts on it,
+//!   slowly (at most [`YIELD_SPEED`]) while the load is that of a limb's
+//!   weight (up to [`HOLD_TORQUE`]), so a gravity-loaded shank is lowered
+//!   under control and never dropped; a patient pushing harder against the
+//!   orthosis is given way to at once, not fought.
 //! - `assist`: transparent plus Table II. Table II is written with flexion
 //!   negative (ω < 0 in flexion, θ > −θ_max); with our flexion-positive
 //!   convention every sign of ω and θ is flipped: flexion onset is ω_last < 0
@@ -29,7 +30,7 @@ use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
 use thera_engine::spec::DeviceSpec;
 
 use super::chain;
-use super::{ch, mode, p, SPEC, VELOCITY_SATURATION, YIELD_SPEED};
+use super::{ch, limit, mode, p, HOLD_TORQUE, SPEC, VELOCITY_SATURATION, YIELD_SPEED};
 use crate::carry::CarriedTrig;
 
 /// Sensor indexes in the plant's output.
@@ -62,9 +63,45 @@ const KT_I: f64 = 40.0;
 const FRICTION_FF: f64 = 0.5;
 /// Soft end stop: speed allowed per degree left to the envelope edge, 1/s.
 const END_STOP_GAIN: f64 = 4.0;
+/// Virtual end stops of the torque modes: the deceleration they plan with,
+/// deg/s² (a shank at 300 deg/s is braked over 30 deg).
+const END_DECEL: f64 = 1500.0;
+/// Virtual end stops of the torque modes: where they plan to stop, deg
+/// inside the angle envelope.
+const END_MARGIN_DEG: f64 = 2.0;
+/// Virtual end stops of the torque modes: braking torque per degree of
+/// predicted overrun, Nm/deg.
+const END_BRAKE_STIFFNESS: f64 = 2.0;
+/// Virtual end stops of the torque modes: braking torque per deg/s, Nm·s/deg.
+const END_BRAKE_DAMPING: f64 = 0.1;
 /// Hold: yielding speed per Nm of interaction torque, deg/s per Nm (the
 /// yield saturates at [`YIELD_SPEED`] from 4 Nm of load on).
 pub const YIELD_ADMITTANCE: f64 = 0.5;
+/// Hold: yielding speed per Nm of interaction torque beyond [`HOLD_TORQUE`],
+/// deg/s per Nm: a push of 5 Nm more than a limb's weight is given way to
+/// at 50 deg/s.
+pub const GIVE_ADMITTANCE: f64 = 10.0;
+
+/// The hold's speed command for the measured interaction torque `tau_s`
+/// (the torque the orthosis applies to the shank; the limb pushes the
+/// other way), deg/s: the limb's push is given way to, at most
+/// [`YIELD_SPEED`] up to `carry` Nm and quickly beyond.
+pub fn yield_speed(tau_s: f64, carry: f64) -> f64 {
+    let push = -tau_s;
+    let slow = (push * YIELD_ADMITTANCE).clamp(-YIELD_SPEED, YIELD_SPEED);
+    let beyond = (push.abs() - carry).max(0.0) * GIVE_ADMITTANCE;
+    (slow + beyond.copysign(push)).clamp(-VELOCITY_SATURATION, VELOCITY_SATURATION)
+}
+
+/// What the hold carries before it gives way, when the orthosis applies
+/// `tau_s` to the shank within the torque envelope `(lo, hi)`, Nm: a limb's
+/// weight ([`HOLD_TORQUE`]), and never more than four fifths of the
+/// envelope on that side (the rest is room for the device's own inertia
+/// when the limb moves it).
+pub fn carried(tau_s: f64, (lo, hi): (f64, f64)) -> f64 {
+    let edge = if tau_s >= 0.0 { hi } else { -lo };
+    HOLD_TORQUE.min(0.8 * edge.max(0.0))
+}
 /// Hysteresis of the singularity notice.
 const WARN_CLEAR: f64 = 0.3;
 
@@ -226,6 +263,28 @@ impl KneeController {
         self.min_margin = self.min_margin.min(margin);
     }
 
+    /// Virtual end stops of the torque modes (transparent, assist): a
+    /// torque against the motion once the knee, moving towards an edge of
+    /// the angle envelope, could no longer stop [`END_MARGIN_DEG`] short of
+    /// it at [`END_DECEL`], within ±`limit` Nm. Without them a limb left
+    /// free runs into the supervisor's range at full speed, and on to the
+    /// mechanical end stops before any stop can brake it.
+    fn end_stop_brake(&self, io: &TickIo<'_>, limit: f64) -> f64 {
+        let angle = io.sensors[sensor::ANGLE];
+        let v = self.velocity;
+        let (lo, hi) = io.envelope.limit(limit::ANGLE);
+        let run_out = v * v.abs() / (2.0 * END_DECEL);
+        let over = if v > 0.0 {
+            (angle + run_out - (hi - END_MARGIN_DEG)).max(0.0)
+        } else {
+            (angle + run_out - (lo + END_MARGIN_DEG)).min(0.0)
+        };
+        if over == 0.0 {
+            return 0.0;
+        }
+        (-END_BRAKE_STIFFNESS * over - END_BRAKE_DAMPING * v).clamp(-limit, limit)
+    }
+
     /// Torque loop towards `tau_ref` on the measured interaction torque.
     fn torque_loop(&mut self, tau_ref: f64, measured: f64, dt: f64, limit: f64) -> f64 {
         let e = tau_ref - measured;
@@ -234,26 +293,31 @@ impl KneeController {
         tau_ref + KT * e + self.torque_integral + ff
     }
 
-    /// The inner velocity loop towards `w_cmd`, deg/s, within ±`limit` Nm.
-    /// The integral stands still while the output is saturated in the
+    /// The inner velocity loop towards `w_cmd`, deg/s, within `lo ..= hi`
+    /// Nm. The integral stands still while the output is saturated in the
     /// direction of the error (no wind-up while braking hard).
-    fn velocity_loop(&mut self, w_cmd: f64, dt: f64, limit: f64) -> f64 {
+    fn velocity_loop(&mut self, w_cmd: f64, dt: f64, (lo, hi): (f64, f64)) -> f64 {
         let e = w_cmd - self.velocity;
         let u = KV * e + self.vel_integral;
-        if u.abs() < limit || u * e < 0.0 {
-            self.vel_integral = (self.vel_integral + KV_I * e * dt).clamp(-limit, limit);
+        if (lo < u && u < hi) || u * e < 0.0 {
+            self.vel_integral = (self.vel_integral + KV_I * e * dt).clamp(lo, hi);
         }
-        (KV * e + self.vel_integral).clamp(-limit, limit)
+        (KV * e + self.vel_integral).clamp(lo, hi)
     }
 
     /// The hold (mode `hold` and the protective stop): brake to rest, then
     /// yield to the limb's own load (see the module docs).
     fn hold(&mut self, io: &TickIo<'_>) -> f64 {
         let measured = io.sensors[sensor::TORQUE];
-        let w_cmd = (-measured * YIELD_ADMITTANCE).clamp(-YIELD_SPEED, YIELD_SPEED);
+        let (lo, hi) = io.envelope.limit(limit::TORQUE);
+        let w_cmd = yield_speed(measured, carried(measured, (lo, hi)));
         self.tau_ref = 0.0;
         self.reference = io.sensors[sensor::ANGLE];
-        self.velocity_loop(w_cmd, io.dt, io.envelope.actuator_max(0))
+        // Within the interaction-torque envelope too: at rest the motor's
+        // torque is the torque applied to the shank, and braking must not
+        // load the limb past what the patient and protocol allow.
+        let m = io.envelope.actuator_max(0);
+        self.velocity_loop(w_cmd, io.dt, (lo.max(-m), hi.min(m)))
     }
 
     fn position(&mut self, io: &mut TickIo<'_>) -> f64 {
@@ -291,7 +355,7 @@ impl KneeController {
             }
         }
         // Never aim outside the envelope.
-        let (lo, hi) = io.envelope.limit(0);
+        let (lo, hi) = io.envelope.limit(limit::ANGLE);
         self.reference = self.reference.clamp(lo, hi);
 
         let k = io.params[p::STIFFNESS];
@@ -311,7 +375,8 @@ impl KneeController {
             .min(END_STOP_GAIN * (hi - 0.5 - angle))
             .max(END_STOP_GAIN * (lo + 0.5 - angle));
         self.tau_ref = tau_p;
-        self.velocity_loop(w_cmd, io.dt, io.envelope.actuator_max(0))
+        let m = io.envelope.actuator_max(0);
+        self.velocity_loop(w_cmd, io.dt, (-m, m))
     }
 
     fn assist_reference(&mut self, io: &TickIo<'_>) -> f64 {
@@ -408,12 +473,14 @@ impl Controller for KneeController {
             mode::ASSIST => {
                 let r = self.assist_reference(io);
                 self.tau_ref = r;
-                self.torque_loop(r, measured, io.dt, limit)
+                let brake = self.end_stop_brake(io, limit);
+                self.torque_loop(r + brake, measured, io.dt, limit)
             }
             _ => {
                 self.tau_ref = 0.0;
                 self.reference = io.sensors[sensor::ANGLE];
-                self.torque_loop(0.0, measured, io.dt, limit)
+                let brake = self.end_stop_brake(io, limit);
+                self.torque_loop(brake, measured, io.dt, limit)
             }
         };
         io.command[0] = cmd;
@@ -572,6 +639,26 @@ mod tests {
         let (_, tel) = tick_tel(&mut c, 0.3, &[16.0, -6.0, 0.0, 0.25, 0.0], Some(0.1));
         assert_eq!(tel[ch::REFERENCE], 16.0);
         assert_eq!(tel[ch::TAU_REF], 0.0);
+    }
+
+    /// The hold gives way slowly to a limb's weight and quickly to a push.
+    #[test]
+    fn the_hold_yields_slowly_to_weight_and_quickly_to_a_push() {
+        assert_eq!(yield_speed(0.0, HOLD_TORQUE), 0.0);
+        // Holding a seated shank (the orthosis pushes it into extension,
+        // tau_s < 0): the shank is lowered into flexion, slowly.
+        assert!((yield_speed(-1.0, HOLD_TORQUE) - 0.5).abs() < 1e-12);
+        assert_eq!(yield_speed(-10.0, HOLD_TORQUE), YIELD_SPEED);
+        assert_eq!(yield_speed(10.0, HOLD_TORQUE), -YIELD_SPEED);
+        assert_eq!(yield_speed(-HOLD_TORQUE, HOLD_TORQUE), YIELD_SPEED);
+        // A push 5 Nm beyond a limb's weight: 52 deg/s the way it pushes.
+        assert!((yield_speed(-(HOLD_TORQUE + 5.0), HOLD_TORQUE) - 52.0).abs() < 1e-9);
+        assert!((yield_speed(HOLD_TORQUE + 5.0, HOLD_TORQUE) + 52.0).abs() < 1e-9);
+        assert_eq!(yield_speed(-1000.0, HOLD_TORQUE), VELOCITY_SATURATION);
+        // A narrowed torque envelope: the hold gives way before its edge.
+        assert_eq!(carried(5.0, (-45.0, 9.0)), 0.8 * 9.0);
+        assert_eq!(carried(-5.0, (-45.0, 9.0)), HOLD_TORQUE);
+        assert_eq!(carried(5.0, (-45.0, 45.0)), HOLD_TORQUE);
     }
 
     /// Table II with flexion positive: an assist fires once per flexion

@@ -71,6 +71,16 @@ pub mod p {
     pub const FLEX_DURATION: usize = 7;
 }
 
+/// Limit indexes (into `SPEC.limits`).
+pub mod limit {
+    /// Knee angle, deg.
+    pub const ANGLE: usize = 0;
+    /// Angular velocity, deg/s.
+    pub const VELOCITY: usize = 1;
+    /// Interaction torque, Nm.
+    pub const TORQUE: usize = 2;
+}
+
 /// Mode indexes.
 pub mod mode {
     /// The limb held where it is, yielding slowly to its own load (the
@@ -115,7 +125,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     modes: &[
         ModeSpec {
             name: "hold",
-            doc: "the limb held where it is: a velocity loop brings the knee to rest and then yields to the limb's own load at most 2 deg/s, so a gravity-loaded shank is lowered slowly, never dropped; the mode at session start, until the protocol sets another",
+            doc: "the limb held where it is: a velocity loop brings the knee to rest and then yields to the limb's own load at most 2 deg/s up to 15 Nm, quickly beyond, so a gravity-loaded shank is lowered slowly, never dropped, and a push is given way to; the mode at session start, until the protocol sets another",
         },
         ModeSpec {
             name: "transparent",
@@ -236,7 +246,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "ramp theta_ref linearly to target over duration (slower if max_velocity requires); blocks until done",
     }],
     stop: StopSpec {
-        doc: "the hold mode: the velocity loop brakes the knee to rest (up to the motor torque), then yields to the limb's own load at most 2 deg/s within 15 Nm; a seated shank is lowered slowly towards where it hangs, never dropped",
+        doc: "the hold mode: the velocity loop brakes the knee to rest (up to the motor torque and the torque envelope), then yields to the limb's own load at most 2 deg/s up to 15 Nm (a shank's weight) and gives way quickly beyond (10 deg/s per Nm): a seated shank is lowered slowly towards where it hangs, never dropped, and a patient pushing against the knee is not fought",
         bound_s: 0.3,
         settle_s: 0.2,
         rest: &[
@@ -303,4 +313,16 @@ pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DevicePart
         controller: Box::new(controller::KneeController::new()),
         plant: Box::new(body),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limit_indexes_name_their_channels() {
+        assert_eq!(SPEC.limits[limit::ANGLE].channel, "angle");
+        assert_eq!(SPEC.limits[limit::VELOCITY].channel, "velocity");
+        assert_eq!(SPEC.limits[limit::TORQUE].channel, "torque");
+    }
 }
