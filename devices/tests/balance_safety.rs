@@ -2,11 +2,12 @@
 //! engine's control loop with the real controller and simulated walker:
 //! the lateral force is clamped to the actuator, a lateral excursion past the
 //! envelope starts the protective stop, and a non-finite sensor does too;
-//! every stop ramps the force to zero within the device's bound.
+//! every stop ramps the force to zero within 100 ms, the virtual end stops
+//! staying on, and is judged safe from the measured force.
 
 use crossbeam::channel::Receiver;
 use thera_devices::balance::controller::BalanceController;
-use thera_devices::balance::walker::Walker;
+use thera_devices::balance::walker::{Walker, END_STOPS};
 use thera_devices::balance::{mode, BALANCE, SPEC};
 use thera_engine::control::ControlLoop;
 use thera_engine::patient::PatientProfile;
@@ -60,7 +61,10 @@ fn balance_force_commands_are_clamped_to_the_actuator_limit() {
 }
 
 /// The walker pushed hard to one side, assistance off: the lateral excursion
-/// (or its speed) leaves the envelope and the stop starts.
+/// (or its speed) leaves the envelope and the stop starts. The virtual end
+/// stops stay on in the stop and hold the walker who leans on them at the
+/// envelope's edge, within the drive's force; as the device still pushes,
+/// no safe state (zero force) is claimed, and the missed bound is recorded.
 #[test]
 fn balance_excursion_past_the_envelope_stops_safely() {
     let mut w = walker();
@@ -79,7 +83,31 @@ fn balance_excursion_past_the_envelope_stops_safely() {
         }) => {}
         other => panic!("expected an envelope breach, got {other:?}"),
     }
-    assert_safe_stop(&mut c, &rx);
+    let max = SPEC.actuators[0].max;
+    for _ in 0..2000 {
+        c.tick();
+        let t = c.snapshot().devices[0].telemetry;
+        assert!(t[SPEC.channels.len()].abs() <= max + 1e-9);
+        // Held at the edge: never past the mechanical end stops' bumpers.
+        assert!(t[0] < END_STOPS.hi + 0.015, "pelvis at {} m", t[0]);
+    }
+    let t = c.snapshot().devices[0].telemetry;
+    assert!(
+        (t[0] - 0.2).abs() < 0.01,
+        "leaning on the virtual end stop: {} m",
+        t[0]
+    );
+    assert!(
+        !c.all_safe(),
+        "the device still holds the walker: not at rest"
+    );
+    assert!(events(&rx).iter().any(|e| matches!(
+        e,
+        EventKind::Safety {
+            fault: Fault::StopBoundExceeded { .. },
+            ..
+        }
+    )));
 }
 
 #[test]

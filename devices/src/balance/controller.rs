@@ -27,14 +27,27 @@ pub mod sensor {
 /// Virtual end stops (§2.2: "virtual and mechanical endstops would stop the
 /// subject's lateral excursion in case the assistance failed"): braking
 /// starts where the pelvis, moving outwards, could no longer stop before the
-/// position envelope less [`END_STOP_MARGIN_M`] at [`END_STOP_DECEL`].
+/// position envelope less [`END_STOP_MARGIN_M`] at the deceleration the
+/// drive can give there ([`end_stop_decel`]), at most this, m/s².
 const END_STOP_DECEL: f64 = 2.5;
+/// The least deceleration the virtual end stops plan with, m/s²: where
+/// the drive cannot even hold the walker at the edge, braking starts as
+/// early as this predicts.
+const END_STOP_DECEL_MIN: f64 = 0.5;
 /// Distance kept from the position envelope by the virtual end stops, m.
 pub const END_STOP_MARGIN_M: f64 = 0.01;
 /// Stiffness of the virtual end stops, N/m of predicted overrun.
 const END_STOP_STIFFNESS: f64 = 20000.0;
 /// Damping of the virtual end stops, N per m/s of outward speed.
 const END_STOP_DAMPING: f64 = 800.0;
+
+/// Index of the pelvis position in `SPEC.limits`.
+const POSITION_LIMIT: usize = 0;
+/// Index of the interaction force in `SPEC.limits`.
+const FORCE_LIMIT: usize = 2;
+
+/// The protective stop ramps the force set-point to zero over this time, s.
+pub const STOP_RAMP_S: f64 = 0.1;
 
 /// Velocity estimate low-pass cut-off, rad/s (30 Hz).
 const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 30.0;
@@ -245,7 +258,7 @@ impl BalanceController {
         if self.phase == Phase::Idle && xcom.abs() > bos / 2.0 {
             // The XCoM has left the base of support: plan the trapezoid.
             // The plateau may not exceed the actuator nor the force envelope.
-            let (f_lo, f_hi) = io.envelope.limit(2);
+            let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
             let limit = io.envelope.actuator_max(0).min(f_lo.abs()).min(f_hi.abs());
             match uprighting::plan(
                 model,
@@ -343,25 +356,44 @@ impl BalanceController {
 /// outward speed, towards the centre, limited by the actuator. Nothing pushes
 /// a pelvis that is not moving outwards, nor one in the inner half of the
 /// range, so the stops neither bounce it back nor fight an intervention.
+/// The deceleration the drive's `limit` N gives a walker of `model` at the
+/// edge `edge` m from the line, where the inverted pendulum pulls outwards
+/// with m_h g |x| / l (eq. 2), within [`END_STOP_DECEL_MIN`] ..
+/// [`END_STOP_DECEL`], m/s².
+fn end_stop_decel(model: &Lipm, limit: f64, edge: f64) -> f64 {
+    let pull = model.human_mass * uprighting::G * edge.abs() / model.length;
+    ((limit - pull) / (model.human_mass + model.robot_mass))
+        .clamp(END_STOP_DECEL_MIN, END_STOP_DECEL)
+}
+
 fn end_stop_force(io: &TickIo<'_>) -> f64 {
     let x = io.telemetry[ch::POSITION];
     let v = io.telemetry[ch::VELOCITY];
-    let (lo, hi) = io.envelope.limit(0);
-    let limit = io.envelope.actuator_max(0);
-    let brake = |x: f64, v_out: f64, edge: f64| -> f64 {
-        // Only moving outwards, and only in the outer half of the range.
-        if v_out <= 0.0 || x < 0.5 * edge {
+    let (lo, hi) = io.envelope.limit(POSITION_LIMIT);
+    // The drive's limit, and the force envelope on each side less a tenth
+    // for the force loop's tracking error: braking a walker moving right
+    // pushes left (a negative force), and the reverse.
+    let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
+    let (f_lo, f_hi) = (0.9 * f_lo, 0.9 * f_hi);
+    let m = io.envelope.actuator_max(0);
+    let model = BalanceController::model(io.params);
+    let brake = |x: f64, v_out: f64, edge: f64, limit: f64| -> f64 {
+        let decel = end_stop_decel(&model, limit, edge);
+        // Only moving outwards. Wherever the pelvis is: a walker falling
+        // fast from the middle (pushed over by a too-strong intervention)
+        // must be braked from there, or it reaches the edge.
+        if v_out <= 0.0 {
             return 0.0;
         }
-        let over = x + v_out * v_out / (2.0 * END_STOP_DECEL) - (edge - END_STOP_MARGIN_M);
+        let over = x + v_out * v_out / (2.0 * decel) - (edge - END_STOP_MARGIN_M);
         if over <= 0.0 {
             return 0.0;
         }
         (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out).min(limit)
     };
     // Distances measured outwards from the centre on each side.
-    let right = brake(x, v, hi);
-    let left = brake(-x, -v, -lo);
+    let right = brake(x, v, hi, m.min(-f_lo));
+    let left = brake(-x, -v, -lo, m.min(f_hi));
     left - right
 }
 
@@ -426,19 +458,22 @@ impl Controller for BalanceController {
         self.publish(io.telemetry);
     }
 
+    /// The protective stop: the force set-point ramped to zero within
+    /// [`STOP_RAMP_S`], then zero force; the virtual end stops stay active
+    /// throughout (§2.2), so a walker who falls once the force is gone is
+    /// braked before the envelope's edge, not left to the mechanical stops.
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) {
         self.estimate(io);
         let f0 = *self.stop_f0.get_or_insert(self.force_ref);
-        let bound = SPEC.stop.bound_s;
-        let force = if since < bound - 1e-9 {
-            f0 * (1.0 - since / bound)
+        let ramp = if since < STOP_RAMP_S - 1e-9 {
+            f0 * (1.0 - since / STOP_RAMP_S)
         } else {
             0.0
         };
         self.phase = Phase::Idle;
         self.state_code = 0.0;
-        self.force_ref = force;
-        io.command[0] = force;
+        self.force_ref = ramp;
+        io.command[0] = ramp + end_stop_force(io);
         self.publish(io.telemetry);
     }
 
@@ -497,5 +532,16 @@ impl Controller for BalanceController {
             row(&|c| format!("{:.2} s", c.assisted_s)),
         ));
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limit_indexes_name_their_channels() {
+        assert_eq!(SPEC.limits[POSITION_LIMIT].channel, "position");
+        assert_eq!(SPEC.limits[FORCE_LIMIT].channel, "force");
     }
 }

@@ -147,13 +147,13 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     }],
     primitives: &[],
     stop: StopSpec {
-        doc: "force set-point ramped linearly to zero within 100 ms, then zero force: the device neither pushes nor holds the pelvis, so the walker keeps their own balance as without the device (it carries no weight)",
+        doc: "force set-point ramped linearly to zero within 100 ms, then zero force: the device neither pushes nor holds the pelvis, so the walker keeps their own balance as without the device (it carries no weight); the virtual end stops stay active, so a walker who falls is braked before the position envelope's edge (section 2.2)",
         bound_s: 0.3,
         settle_s: 0.2,
-        rest: &[
-            RestSpec { channel: "lateral_force", max: 5.0 },
-            RestSpec { channel: "force", max: 20.0 },
-        ],
+        // The measured interaction force alone: a walker caught by the
+        // virtual end stops is not at rest, and the end stops' force must
+        // not be narrowed away if the bound is missed.
+        rest: &[RestSpec { channel: "force", max: 20.0 }],
     },
     monitor: &["xcom", "position", "force", "lateral_force"],
 };
