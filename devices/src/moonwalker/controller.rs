@@ -36,6 +36,8 @@ pub const MAX_REF_SPEED: f64 = 1.2;
 /// Largest acceleration of the beam reference, m/s².
 pub const MAX_REF_ACCEL: f64 = 25.0;
 /// Centre speed of the protective stop, m/s.
+/// Index of the beam position `x` in `SPEC.limits`.
+const X_LIMIT: usize = 0;
 const STOP_SPEED: f64 = 0.5;
 
 /// Per report segment: what the summary gives.
@@ -195,6 +197,11 @@ impl MoonWalkerController {
     /// target, never overshooting it), and the PID acts on the error to that
     /// reference, with the holding force of eq. (4) fed forward.
     fn pid(&mut self, io: &TickIo<'_>, target: f64, max_speed: f64) -> f64 {
+        // Never aim outside the beam's position envelope in force, nor keep
+        // a reference that a narrowed envelope has left behind.
+        let (lo, hi) = io.envelope.limit(X_LIMIT);
+        let target = target.clamp(lo, hi);
+        self.x_ref = self.x_ref.clamp(lo, hi);
         let e_target = target - self.x_ref;
         let brake = (2.0 * MAX_REF_ACCEL * e_target.abs()).sqrt();
         let want = e_target.signum() * max_speed.min(brake);
@@ -357,5 +364,15 @@ impl Controller for MoonWalkerController {
             ));
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_position_limit_index_names_the_beam_position() {
+        assert_eq!(SPEC.limits[X_LIMIT].channel, "x");
     }
 }
