@@ -1,0 +1,418 @@
+//! The envelope holds for every device, whatever a protocol asks: random
+//! sequences of script requests (modes, motion targets far outside the
+//! range, narrowed limits, parameters at their extremes, activities) over
+//! random patients, each planned as the script host plans it and run
+//! through the engine's control loop with the real controller and
+//! simulated body, checked tick by tick:
+//!
+//! - before a stop, every limited channel and every reference is within
+//!   the envelope in force (a channel may leave it only in the tick its
+//!   stop starts);
+//! - every actuator command is within its clamp, stopped or not;
+//! - after a stop, no load the device applies grows beyond what it was at
+//!   the stop or the envelope's edge, whichever is larger (within 5 % and
+//!   the sensor's noise: a limb heavier than a narrowed torque limit still
+//!   weighs what it weighs).
+//!
+//! CI runs a fixed seed and a few cases per device; a longer run is the
+//! benchmark-style job of the README:
+//! `THERA_PROPTEST_CASES=2000 THERA_PROPTEST_SEED=7 cargo test --release -p thera-devices --test envelope_property`.
+
+mod common;
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
+use thera_devices::SimRegistry;
+use thera_engine::control::{Command, ControlLoop};
+use thera_engine::device::{Activity, DeviceKind, Registry, MAX_ARGS};
+use thera_engine::patient::PatientProfile;
+use thera_engine::record::Origin;
+use thera_engine::spec::{DeviceSpec, LimitKind};
+use thera_engine::supervisor::StopCause;
+
+/// One request a protocol could make; numbers are fractions mapped onto the
+/// device's own ranges when applied.
+#[derive(Debug, Clone)]
+enum Op {
+    Mode(usize),
+    Primitive(usize, [f64; MAX_ARGS]),
+    Limit(usize, f64, f64),
+    Param(usize, f64),
+    Activity(usize),
+    Wait(f64),
+}
+
+fn op() -> impl Strategy<Value = Op> {
+    prop_oneof![
+        2 => (0usize..8).prop_map(Op::Mode),
+        4 => (0usize..4, prop::array::uniform4(0.0f64..1.0)).prop_map(|(p, a)| Op::Primitive(p, a)),
+        2 => (0usize..16, 0.0f64..1.0, 0.0f64..1.0).prop_map(|(l, a, b)| Op::Limit(l, a, b)),
+        // Parameters at either extreme half the time.
+        3 => (0usize..32, prop_oneof![Just(0.0), Just(1.0), 0.0f64..1.0]).prop_map(|(p, x)| Op::Param(p, x)),
+        1 => (0usize..7).prop_map(Op::Activity),
+        4 => (0.05f64..2.0).prop_map(Op::Wait),
+    ]
+}
+
+/// A patient profile of `kind` with body values drawn inside the ranges the
+/// device is specified for (fractions `f`, one per key).
+fn patient(kind: &str, f: &[f64]) -> PatientProfile {
+    let keys: &[(&str, f64, f64)] = match kind {
+        "knee" => &[
+            ("mass_kg", 2.5, 6.0),
+            ("com_m", 0.18, 0.32),
+            ("damping", 0.0, 2.0),
+            ("flexion_end_deg", 50.0, 140.0),
+            ("end_moment_nm", 1.0, 10.0),
+            ("initial_deg", 0.0, 60.0),
+            ("strength_nm", 0.0, 40.0),
+        ],
+        "balance" => &[
+            ("mass_kg", 45.0, 110.0),
+            ("cop_range_m", 0.02, 0.1),
+            ("perturb_per_min", 0.0, 20.0),
+            ("perturb_n", 0.0, 80.0),
+            ("gain", 0.0, 0.6),
+        ],
+        "moonwalker" => &[
+            ("mass_kg", 45.0, 110.0),
+            ("load_kg", 0.0, 20.0),
+            ("support_n", 100.0, 300.0),
+            ("cadence_spm", 60.0, 120.0),
+        ],
+        _ => &[
+            ("plantar_end_deg", -45.0, -20.0),
+            ("dorsi_end_deg", 10.0, 30.0),
+            ("inversion_end_deg", -25.0, -8.0),
+            ("eversion_end_deg", 8.0, 25.0),
+            ("end_moment_nm", 1.0, 6.0),
+            ("strength_nm", 0.0, 15.0),
+        ],
+    };
+    let mut text = format!("name = \"random\"\n[{kind}.body]\n");
+    for ((k, lo, hi), x) in keys.iter().zip(f.iter().cycle()) {
+        text += &format!("{k} = {}\n", lo + (hi - lo) * x);
+    }
+    PatientProfile::parse(&text, None).expect("a profile inside the accepted ranges")
+}
+
+/// The reference channels that must stay inside a position limit:
+/// (reference channel, limited channel).
+fn references(kind: &str) -> &'static [(&'static str, &'static str)] {
+    match kind {
+        "knee" => &[("reference", "angle")],
+        "ankle" => &[("ref_dorsi", "dorsi"), ("ref_eversion", "eversion")],
+        "moonwalker" => &[("x_ref", "x")],
+        _ => &[],
+    }
+}
+
+/// The limited loads a device applies to the patient, which a stop must
+/// not increase, with what "the same load" allows besides 5 %: three
+/// standard deviations of the sensor's noise. The MoonWalker's `f_b` is the
+/// passive balancer's pull (the body weight it carries), which no stop
+/// changes.
+fn driven_loads(kind: &str) -> &'static [(&'static str, f64)] {
+    match kind {
+        "knee" => &[("torque", 0.3)],
+        "ankle" => &[("torque_dp", 0.3), ("torque_ie", 0.3)],
+        "balance" => &[("force", 6.0)],
+        _ => &[],
+    }
+}
+
+/// Apply `op` as the script host would: modes through `check_mode`,
+/// primitives through `plan_primitive` (refusals are skipped, as a script
+/// error would end the protocol there), parameters inside their ranges.
+fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
+    let spec = kind.spec();
+    let snap = c.snapshot();
+    let d = &snap.devices[0];
+    let tel = &d.telemetry[..spec.telemetry_len()];
+    match *op {
+        Op::Mode(m) => {
+            let m = m % spec.modes.len();
+            if kind.check_mode(m, tel).is_ok() {
+                c.apply(
+                    1,
+                    Command::SetMode {
+                        device: 0,
+                        mode: m,
+                        by: Origin::Script,
+                    },
+                );
+            }
+            0.0
+        }
+        Op::Primitive(p, fr) => {
+            let p = p % spec.primitives.len().max(1);
+            let Some(prim) = spec.primitives.get(p) else {
+                return 0.0;
+            };
+            if !prim.modes.contains(&spec.modes[d.mode].name) {
+                return 0.0;
+            }
+            let mut args = [0.0; MAX_ARGS];
+            for (k, name) in prim.args.iter().enumerate() {
+                // Durations up to 3 s; anything else anywhere in ±150 (far
+                // outside every envelope: the planning must clamp it).
+                args[k] = if name.ends_with("_s") {
+                    3.0 * fr[k]
+                } else {
+                    -150.0 + 300.0 * fr[k]
+                };
+            }
+            let n = prim.args.len();
+            match kind.plan_primitive(p, &mut args[..n], &d.params, tel, &d.envelope) {
+                Ok(_) => {
+                    c.apply(
+                        1,
+                        Command::Primitive {
+                            device: 0,
+                            primitive: p,
+                            args,
+                            n,
+                        },
+                    );
+                    kind.primitive_duration(p, &args[..n])
+                }
+                Err(_) => 0.0,
+            }
+        }
+        Op::Limit(l, a, b) => {
+            let l = l % spec.limits.len();
+            let (lo, hi) = d.envelope.limit(l);
+            let (a, b) = (a.min(b), a.max(b));
+            let (min, max) = if spec.limits[l].kind == LimitKind::Load {
+                // A load envelope keeps the unloaded state inside it (one
+                // that does not is a protocol stopped at its first tick):
+                // each edge at least a fifth of the way out.
+                (lo * (0.2 + 0.8 * (1.0 - a)), hi * (0.2 + 0.8 * b))
+            } else {
+                (lo + (hi - lo) * a * 0.5, hi - (hi - lo) * (1.0 - b) * 0.5)
+            };
+            c.apply(
+                1,
+                Command::Limit {
+                    device: 0,
+                    limit: l,
+                    min,
+                    max,
+                    by: Origin::Script,
+                },
+            );
+            0.0
+        }
+        Op::Param(i, x) => {
+            if spec.params.is_empty() {
+                return 0.0;
+            }
+            let i = i % spec.params.len();
+            let ps = &spec.params[i];
+            c.apply(
+                1,
+                Command::SetParam {
+                    device: 0,
+                    param: i,
+                    value: ps.min + (ps.max - ps.min) * x,
+                    by: Origin::Script,
+                },
+            );
+            0.0
+        }
+        Op::Activity(a) => {
+            c.apply(
+                1,
+                Command::Activity(Activity::ALL[a % Activity::ALL.len()].0),
+            );
+            0.0
+        }
+        Op::Wait(s) => s,
+    }
+}
+
+/// Tolerance for comparing a recorded value with its bound.
+const EPS: f64 = 1e-9;
+
+struct Checker {
+    spec: &'static DeviceSpec,
+    loads: &'static [(&'static str, f64)],
+    refs: Vec<(usize, usize)>,
+    /// Per Load limit, once stopped: the largest magnitude allowed from now on.
+    load_cap: Vec<Option<f64>>,
+    /// The actuators' clamps in force when this tick's commands were
+    /// applied (the envelope before the tick: a change made during a tick
+    /// holds from the next one).
+    clamps: Vec<f64>,
+}
+
+impl Checker {
+    fn new(kind: &'static str, spec: &'static DeviceSpec) -> Checker {
+        let refs = references(kind)
+            .iter()
+            .map(|(r, l)| {
+                (
+                    spec.channel_index(r).expect("reference channel"),
+                    spec.limit_index(l).expect("limited channel"),
+                )
+            })
+            .collect();
+        Checker {
+            spec,
+            loads: driven_loads(kind),
+            refs,
+            load_cap: vec![None; spec.limits.len()],
+            clamps: spec.actuators.iter().map(|a| a.max).collect(),
+        }
+    }
+
+    /// Check the tick just run.
+    fn tick(&mut self, c: &ControlLoop) -> Result<(), TestCaseError> {
+        let snap = c.snapshot();
+        let d = &snap.devices[0];
+        let spec = self.spec;
+        let tel = &d.telemetry;
+        let stopped = d.stop.is_some();
+        let t = snap.t;
+        for (i, a) in spec.actuators.iter().enumerate() {
+            let cmd = tel[spec.channels.len() + i];
+            let max = self.clamps[i];
+            prop_assert!(
+                cmd.is_finite() && cmd.abs() <= max + EPS,
+                "t={t}: {} = {cmd} past its clamp {max}",
+                a.name
+            );
+            self.clamps[i] = d.envelope.actuator_max(i);
+        }
+        if !stopped {
+            for (i, l) in spec.limits.iter().enumerate() {
+                let Some(ch) = spec.channel_index(l.channel) else {
+                    continue;
+                };
+                let (lo, hi) = d.envelope.limit(i);
+                let v = tel[ch];
+                prop_assert!(
+                    v >= lo - EPS && v <= hi + EPS,
+                    "t={t}: {} = {v} outside {lo} .. {hi} without a stop",
+                    l.channel
+                );
+            }
+            for &(r, l) in &self.refs {
+                let (lo, hi) = d.envelope.limit(l);
+                let v = tel[r];
+                prop_assert!(
+                    v >= lo - EPS && v <= hi + EPS,
+                    "t={t}: reference {} = {v} outside {lo} .. {hi}",
+                    spec.telemetry_column(r).0
+                );
+            }
+        } else {
+            for (i, l) in spec.limits.iter().enumerate() {
+                let Some(&(_, noise)) = self.loads.iter().find(|(c, _)| *c == l.channel) else {
+                    continue;
+                };
+                let Some(ch) = spec.channel_index(l.channel) else {
+                    continue;
+                };
+                let v = tel[ch];
+                let (lo, hi) = d.envelope.limit(i);
+                // The load at the stop, or the envelope's edge on its side,
+                // whichever is larger.
+                let edge = if v >= 0.0 { hi.abs() } else { lo.abs() };
+                let cap = *self.load_cap[i].get_or_insert(v.abs().max(edge) * 1.05 + noise);
+                let v = v.abs();
+                prop_assert!(
+                    v <= cap,
+                    "t={t}: {} grew to {v} after the stop (at most {cap})",
+                    l.channel
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+fn run_case(
+    kind: &'static dyn DeviceKind,
+    body: &[f64],
+    seed: u64,
+    ops: &[Op],
+) -> Result<(), TestCaseError> {
+    let spec = kind.spec();
+    let p = patient(spec.kind, body);
+    let parts = SimRegistry
+        .build_simulated(spec.kind, &p, seed)
+        .expect("a simulated device");
+    let (mut c, _rx) = common::rig(kind, parts.controller, parts.plant);
+    let mut check = Checker::new(spec.kind, spec);
+    let mut run = |c: &mut ControlLoop, secs: f64| -> Result<(), TestCaseError> {
+        for _ in 0..(secs * 1000.0).round() as usize {
+            c.tick();
+            check.tick(c)?;
+        }
+        Ok(())
+    };
+    for op in ops {
+        let busy = apply(&mut c, kind, op);
+        // A blocking primitive runs to its end (as `move_to` blocks), then
+        // a little more.
+        run(&mut c, busy.min(4.0) + 0.02)?;
+    }
+    if c.stop_cause().is_none() {
+        c.latch_all(StopCause::Operator);
+    }
+    run(&mut c, spec.stop.record_max_s())
+}
+
+fn runner(salt: u8) -> TestRunner {
+    let cases = std::env::var("THERA_PROPTEST_CASES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(12);
+    let seed: u8 = std::env::var("THERA_PROPTEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    let config = Config {
+        cases,
+        failure_persistence: None,
+        ..Config::default()
+    };
+    let mut key = [seed; 32];
+    key[0] = salt;
+    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
+}
+
+fn envelope_holds(kind: &'static dyn DeviceKind, salt: u8) {
+    let strategy = (
+        prop::collection::vec(0.0f64..1.0, 7),
+        0u64..1000,
+        prop::collection::vec(op(), 1..10),
+    );
+    let result = runner(salt).run(&strategy, |(body, seed, ops)| {
+        run_case(kind, &body, seed, &ops)
+    });
+    if let Err(e) = result {
+        panic!("{}: {e}", kind.spec().kind);
+    }
+}
+
+#[test]
+fn the_knee_envelope_holds_whatever_the_protocol_asks() {
+    envelope_holds(&thera_devices::knee::KNEE, 1);
+}
+
+#[test]
+fn the_balance_envelope_holds_whatever_the_protocol_asks() {
+    envelope_holds(&thera_devices::balance::BALANCE, 2);
+}
+
+#[test]
+fn the_moonwalker_envelope_holds_whatever_the_protocol_asks() {
+    envelope_holds(&thera_devices::moonwalker::MOONWALKER, 3);
+}
+
+#[test]
+fn the_ankle_envelope_holds_whatever_the_protocol_asks() {
+    envelope_holds(&thera_devices::ankle::ANKLE, 4);
+}
