@@ -16,7 +16,16 @@
 //!
 //! CI runs a fixed seed and a few cases per device; a longer run is the
 //! benchmark-style job of the README:
-//! `THERA_PROPTEST_CASES=2000 THERA_PROPTEST_SEED=7 cargo test --release -p thera-devices --test envelope_property`.
+//! `THERA_PROPTEST_CASES=1000 THERA_PROPTEST_SEED=11 cargo test --release -p thera-devices --test envelope_property`.
+//!
+//! What the longer runs still find (open, and not hidden by tolerances):
+//! - balance: a heavy or unsteady walker falling outwards after a stop can
+//!   pass the virtual end stops, whose 250 N drive cannot hold a pendulum
+//!   pulling harder at the edge, and meets the mechanical end stops
+//!   (several hundred N on the force sensor);
+//! - knee: a strong patient pushing against the stopped knee with a torque
+//!   limit narrowed below the push loads the shank up to about 8 % past the
+//!   limit, through the orthosis's own inertia that the push accelerates.
 
 mod common;
 
@@ -238,8 +247,9 @@ struct Checker {
     spec: &'static DeviceSpec,
     loads: &'static [(&'static str, f64)],
     refs: Vec<(usize, usize)>,
-    /// Per Load limit, once stopped: the largest magnitude allowed from now on.
-    load_cap: Vec<Option<f64>>,
+    /// Per Load limit, once stopped: the largest load allowed from now on
+    /// on either side (negative, positive).
+    load_cap: Vec<Option<(f64, f64)>>,
     /// The actuators' clamps in force when this tick's commands were
     /// applied (the envelope before the tick: a change made during a tick
     /// holds from the next one).
@@ -316,14 +326,13 @@ impl Checker {
                 };
                 let v = tel[ch];
                 let (lo, hi) = d.envelope.limit(i);
-                // The load at the stop, or the envelope's edge on its side,
-                // whichever is larger.
-                let edge = if v >= 0.0 { hi.abs() } else { lo.abs() };
-                let cap = *self.load_cap[i].get_or_insert(v.abs().max(edge) * 1.05 + noise);
-                let v = v.abs();
+                // On each side: the load at the stop, or the envelope's
+                // edge, whichever is further out.
+                let (cap_lo, cap_hi) = *self.load_cap[i]
+                    .get_or_insert((v.min(lo) * 1.05 - noise, v.max(hi) * 1.05 + noise));
                 prop_assert!(
-                    v <= cap,
-                    "t={t}: {} grew to {v} after the stop (at most {cap})",
+                    v >= cap_lo && v <= cap_hi,
+                    "t={t}: {} grew to {v} after the stop (allowed {cap_lo} .. {cap_hi})",
                     l.channel
                 );
             }

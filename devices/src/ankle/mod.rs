@@ -85,7 +85,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         ModeSpec { name: "compliant", doc: "low-impedance following of the foot: the reference moves the way the foot pushes, admittance deg/s per Nm of the foot's effort (active range assessment); a relaxed foot is not moved" },
     ],
     params: &[
-        ParamSpec { name: "max_speed", unit: "deg/s", min: 1.0, max: 120.0, default: 20.0, live: true, doc: "speed limit of the references (Table VI: the foot can reach about 10 rad/s)" },
+        ParamSpec { name: "max_speed", unit: "deg/s", min: 1.0, max: 120.0, default: 20.0, live: true, doc: "speed limit of the references, not of the foot, which follows through the strap's compliance and can briefly pass it; the supervisor's vel_dp and vel_ie envelope is what protects (Table VI: the foot can reach about 10 rad/s)" },
         ParamSpec { name: "admittance", unit: "deg/s/Nm", min: 0.5, max: 20.0, default: 4.0, live: true, doc: "compliant mode: reference speed per Nm the foot applies" },
     ],
     channels: &[

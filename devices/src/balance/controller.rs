@@ -473,7 +473,10 @@ impl Controller for BalanceController {
         self.phase = Phase::Idle;
         self.state_code = 0.0;
         self.force_ref = ramp;
-        io.command[0] = ramp + end_stop_force(io);
+        // The fading force and the end stops' together stay within the
+        // force envelope (less a tenth for the force loop's tracking error).
+        let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
+        io.command[0] = (ramp + end_stop_force(io)).clamp(0.9 * f_lo, 0.9 * f_hi);
         self.publish(io.telemetry);
     }
 

@@ -166,7 +166,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
             max: VELOCITY_SATURATION,
             default: 30.0,
             live: true,
-            doc: "speed limit of position mode (hardware saturation 150 deg/s, Fig. 15)",
+            doc: "speed limit of position mode: it limits the speed the speed-driven spring commands and the move_to ramp, not the limb, which a load can carry briefly past it (about 20 % under a seated shank's weight); the supervisor's velocity envelope is what protects (hardware saturation 150 deg/s, Fig. 15)",
         },
         ParamSpec {
             name: "flex_threshold",
