@@ -44,4 +44,13 @@ phase("final hold", || {
 });
 log(`stretch reached ${fmt(knee.angle, 1)} deg (target ${target} deg)`);
 
-phase("release", || knee.move_to(5.0, 2.0 * ramp));
+// Release back to the first target: the spring is soft (a seated shank
+// rests where its weight and the spring balance), so a release to full
+// extension would end far from its reference. move_to returns how far the
+// knee ended from it.
+phase("release", || {
+    let off = knee.move_to(start, 2.0 * ramp);
+    if off > 2.0 {
+        log(`released to ${fmt(knee.angle, 1)} deg, ${fmt(off, 1)} deg short of ${start} deg: the shank's weight holds it there`);
+    }
+});

@@ -289,6 +289,16 @@ pub enum EventKind {
         /// Number of arguments.
         n: usize,
     },
+    /// A motion primitive ended: how far the measured state was from its
+    /// reference then (see [`crate::spec::PrimitiveSpec::tracking`]).
+    MotionEnd {
+        /// Device index.
+        device: usize,
+        /// Primitive index.
+        primitive: usize,
+        /// The largest |reference − measured| at the end.
+        error: f64,
+    },
     /// A primitive's request was clamped into the envelope before it started.
     Clamped {
         /// Device index.
@@ -403,6 +413,7 @@ impl EventKind {
             EventKind::Mode { .. } => "mode",
             EventKind::Limit { .. } => "limit",
             EventKind::Primitive { .. } => "primitive",
+            EventKind::MotionEnd { .. } => "motion_end",
             EventKind::Clamped { .. } => "clamped",
             EventKind::CommandClamp { .. } => "command_clamp",
             EventKind::Notice { .. } => "notice",
@@ -593,6 +604,25 @@ impl Layout {
                     .collect::<Vec<_>>()
                     .join(", ")
             ),
+            EventKind::MotionEnd {
+                device,
+                primitive,
+                error,
+            } => {
+                let p = &self.dev(*device).1.primitives[*primitive];
+                let unit = self.dev(*device).1.channel_index(p.tracking.first().map_or("", |t| t.1))
+                    .map_or("", |i| self.dev(*device).1.telemetry_column(i).1);
+                if *error > p.tolerance {
+                    format!(
+                        "{}.{} ended {error:.2} {unit} from its reference, beyond its tolerance of {} {unit}",
+                        dev(device),
+                        p.name,
+                        p.tolerance
+                    )
+                } else {
+                    format!("{}.{} ended on target ({error:.2} {unit})", dev(device), p.name)
+                }
+            }
             EventKind::Clamped { device, what } => format!("{}: {what}", dev(device)),
             EventKind::CommandClamp {
                 device,
@@ -700,6 +730,17 @@ impl Layout {
                 let (d, s) = self.dev(*device);
                 json!({"t": t, "type": ty, "device": d, "primitive": s.primitives[*primitive].name,
                        "args": &args[..*n]})
+            }
+            EventKind::MotionEnd {
+                device,
+                primitive,
+                error,
+            } => {
+                let (d, s) = self.dev(*device);
+                let p = &s.primitives[*primitive];
+                json!({"t": t, "type": ty, "device": d, "primitive": p.name,
+                       "tracking_error": round6(*error), "tolerance": p.tolerance,
+                       "on_target": *error <= p.tolerance})
             }
             EventKind::Clamped { device, what } => {
                 json!({"t": t, "type": ty, "device": self.dev(*device).0, "what": what})

@@ -318,6 +318,18 @@ pub struct Report {
     pub recording: Option<PathBuf>,
 }
 
+/// The ends of one device's motions of one primitive, summarised.
+struct Motions {
+    /// (device, primitive).
+    key: (usize, usize),
+    count: usize,
+    /// How many ended further off than the primitive's tolerance.
+    off: usize,
+    /// The largest tracking error and when.
+    worst: (f64, f64),
+    worst_text: String,
+}
+
 /// Repeated clamps of one kind on one device, summarised.
 struct ClampRun {
     first: f64,
@@ -372,6 +384,7 @@ impl EventsRead {
         let mut plan_clamps: Vec<(String, ClampRun)> = Vec::new();
         let mut breach = None;
         let mut overrun = None;
+        let mut motions: Vec<Motions> = Vec::new();
         for e in events {
             match &e.kind {
                 EventKind::PhaseBegin { name } => {
@@ -393,6 +406,36 @@ impl EventsRead {
                 EventKind::Mark { label } => log.push((e.t, format!("mark: {label}"))),
                 EventKind::Abort { reason } => log.push((e.t, format!("abort: {reason}"))),
                 EventKind::Pause { .. } => log.push((e.t, layout.event_text(e))),
+                EventKind::MotionEnd {
+                    device,
+                    primitive,
+                    error,
+                } => {
+                    let key = (*device, *primitive);
+                    let off = *error > layout.devices[*device].1.primitives[*primitive].tolerance;
+                    let i = match motions.iter().position(|m| m.key == key) {
+                        Some(i) => i,
+                        None => {
+                            motions.push(Motions {
+                                key,
+                                count: 0,
+                                off: 0,
+                                worst: (0.0, 0.0),
+                                worst_text: String::new(),
+                            });
+                            motions.len() - 1
+                        }
+                    };
+                    let m = &mut motions[i];
+                    m.count += 1;
+                    if off {
+                        m.off += 1;
+                    }
+                    if *error > m.worst.0 {
+                        m.worst = (*error, e.t);
+                        m.worst_text = layout.event_text(e);
+                    }
+                }
                 EventKind::ScriptError {
                     message,
                     line,
@@ -474,6 +517,16 @@ impl EventsRead {
                 _ => {}
             }
         }
+        for m in motions.iter().filter(|m| m.off > 0) {
+            log.push((
+                m.worst.1,
+                format!(
+                    "{} of {} motions ended off their reference; the worst: {}",
+                    m.off, m.count, m.worst_text
+                ),
+            ));
+        }
+        log.sort_by(|a, b| a.0.total_cmp(&b.0));
         safety.extend(command_clamps.iter().map(|(_, r)| r.line("command_clamp")));
         safety.extend(plan_clamps.iter().map(|(_, r)| r.line("clamped")));
         // Stable: events of one instant keep their recorded order.

@@ -454,7 +454,10 @@ impl Host {
         Ok(())
     }
 
-    fn primitive(&mut self, h: DeviceHandle, name: &str, args: &[Dynamic]) -> RResult<()> {
+    /// Run a motion primitive to its end. Returns its tracking error (the
+    /// largest |reference − measured| of its tracked channels at its end,
+    /// also recorded), or `()` for a primitive that tracks nothing.
+    fn primitive(&mut self, h: DeviceHandle, name: &str, args: &[Dynamic]) -> RResult<Dynamic> {
         self.check_stop()?;
         let kind = self.kind(h);
         let spec = kind.spec();
@@ -538,7 +541,7 @@ impl Host {
         loop {
             let s = &self.snap;
             if s.applied_seq >= seq && !s.devices[h.index].busy {
-                return Ok(());
+                return Ok(self.motion_end(h, pi));
             }
             if s.script_t > t_end {
                 return err(format!(
@@ -548,6 +551,31 @@ impl Host {
             }
             self.step()?;
         }
+    }
+}
+
+impl Host {
+    /// The tracking error of primitive `pi` of device `h` now, recorded.
+    fn motion_end(&mut self, h: DeviceHandle, pi: usize) -> Dynamic {
+        let spec = self.kind(h).spec();
+        let p = &spec.primitives[pi];
+        if p.tracking.is_empty() {
+            return Dynamic::UNIT;
+        }
+        let tel = &self.snap.devices[h.index].telemetry;
+        let error = p
+            .tracking
+            .iter()
+            .filter_map(|(r, m)| {
+                Some((tel[spec.channel_index(r)?] - tel[spec.channel_index(m)?]).abs())
+            })
+            .fold(0.0, f64::max);
+        self.send(Command::Event(EventKind::MotionEnd {
+            device: h.index,
+            primitive: pi,
+            error,
+        }));
+        Dynamic::from_float(error)
     }
 }
 
@@ -755,7 +783,7 @@ pub fn register_api(
             types.extend(std::iter::repeat_n(TypeId::of::<Dynamic>(), p.args.len()));
             let h = host.clone();
             let name = p.name;
-            engine.register_raw_fn(name, types, move |_ctx, args| -> RResult<()> {
+            engine.register_raw_fn(name, types, move |_ctx, args| -> RResult<Dynamic> {
                 let d = *args[0].read_lock::<DeviceHandle>().ok_or_else(|| {
                     Box::new(EvalAltResult::ErrorRuntime(
                         "not a device".into(),

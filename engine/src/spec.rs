@@ -94,6 +94,13 @@ pub struct PrimitiveSpec {
     pub modes: &'static [&'static str],
     /// What it does; whether it blocks.
     pub doc: &'static str,
+    /// How far the motion ended from where it was sent: (reference
+    /// channel, measured channel) pairs; the primitive returns the largest
+    /// |reference − measured| at its end, and an end further off than
+    /// `tolerance` is recorded. Empty for primitives that are not motions.
+    pub tracking: &'static [(&'static str, &'static str)],
+    /// The tracking error accepted at a motion's end, in the channels' unit.
+    pub tolerance: f64,
 }
 
 /// One condition of a device's safe state, on a telemetry column (a

@@ -98,6 +98,8 @@ static MOCK: DeviceSpec = DeviceSpec {
         args: &["x"],
         modes: &["run"],
         doc: "",
+        tracking: &[],
+        tolerance: 0.0,
     }],
     stop: StopSpec {
         doc: "ramp to zero in 50 ms; safe once the speed is at most 1 deg/s and the torque at most 5 Nm for 20 ms",

@@ -468,3 +468,36 @@ fn ankle_target_past_the_patients_rom_is_clamped_and_recorded() {
         "inversion stayed inside the profile's -12 deg: {lo}"
     );
 }
+
+/// Issue: a motion that cannot reach its target says so. `move_to` returns
+/// its tracking error, the recording has it, and the report names the miss.
+#[test]
+fn a_motion_that_cannot_reach_its_target_says_so() {
+    let (o, out) = dry_run("tracking", &["tests/fixtures/good/tracking_error.rhai"]);
+    let (so, _) = out_str(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}");
+    let s = only_session(&out);
+    let ev = events(&s);
+    let end = ev
+        .iter()
+        .find(|e| e["type"] == "motion_end")
+        .expect("motion_end recorded");
+    let err = end["tracking_error"].as_f64().unwrap();
+    assert!(err > 2.0 && end["on_target"] == false, "{end}");
+    // What the script was given is what was recorded.
+    let logged = ev
+        .iter()
+        .find(|e| e["type"] == "log")
+        .and_then(|e| e["message"].as_str())
+        .unwrap()
+        .to_string();
+    assert!(
+        logged.starts_with(&format!("off {err:.3} deg")),
+        "{logged} vs {err}"
+    );
+    assert!(
+        so.contains("1 of 1 motions ended off their reference")
+            && so.contains("from its reference, beyond its tolerance of 2 deg"),
+        "{so}"
+    );
+}

@@ -114,6 +114,23 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
     )
 }
 
+/// What a motion primitive returns, for the API reference.
+fn tracking_text(p: &thera_engine::spec::PrimitiveSpec) -> String {
+    if p.tracking.is_empty() {
+        return String::new();
+    }
+    let pairs = p
+        .tracking
+        .iter()
+        .map(|(r, m)| format!("|{r} - {m}|"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!(
+        " -> tracking error at its end (the larger of {pairs}; recorded, and reported when over {})",
+        p.tolerance
+    )
+}
+
 /// The script API reference.
 pub fn api_text(kinds: &[&'static dyn DeviceKind]) -> String {
     let mut s = String::from(
@@ -146,7 +163,7 @@ Device handles
   dev.mode / dev.mode = \"m\"    the device's modes
   dev.stopped                  true once the protective stop is latched
   dev.limit(channel, min, max) narrow the envelope for this protocol (never widen)
-  motion primitives            blocking; see below
+  motion primitives            blocking; a motion returns its tracking error; see below
 
 Sandbox: no imports, no eval, no wall clock, strict variables; bounded call depth,
 string, array and map sizes, and operations between two blocking calls. Every way
@@ -191,10 +208,11 @@ out of a script (end, abort, error, limit, Ctrl-C) ends in a protective stop.
         );
         for p in d.primitives {
             s += &format!(
-                "  {}.{}({}): {}\n",
+                "  {}.{}({}){}: {}\n",
                 d.kind,
                 p.name,
                 p.args.join(", "),
+                tracking_text(p),
                 p.doc
             );
         }
