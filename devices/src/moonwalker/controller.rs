@@ -96,7 +96,7 @@ impl MoonWalkerController {
     /// A controller with the actuator off, uncalibrated.
     pub fn new() -> MoonWalkerController {
         MoonWalkerController {
-            mode: mode::OFF,
+            mode: mode::CENTER,
             filters: [LowPass::new(); 6],
             p_min: [f64::INFINITY; 6],
             p_max: [f64::NEG_INFINITY; 6],

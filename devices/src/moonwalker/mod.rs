@@ -96,10 +96,11 @@ pub mod p {
 
 /// Mode indexes.
 pub mod mode {
+    /// Beam held at the centre: both sticks share F_b equally (the safe
+    /// state, and the mode at session start).
+    pub const CENTER: usize = 0;
     /// Actuator off.
-    pub const OFF: usize = 0;
-    /// Beam held at the centre: both sticks share F_b equally.
-    pub const CENTER: usize = 1;
+    pub const OFF: usize = 1;
     /// Beam follows ε = f(η).
     pub const SUPPORT: usize = 2;
 }
@@ -110,8 +111,8 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     doc: "bodyweight support by a force-sharing beam driven from foot pressure (seed 000, Krut et al.)",
     control_rate_hz: 1000.0,
     modes: &[
+        ModeSpec { name: "center", doc: "beam held at the centre: each stick carries F_b/2 (the safe state; the mode at session start, until the protocol sets another)" },
         ModeSpec { name: "off", doc: "beam actuator off (the balancer still pulls; the beam is free)" },
-        ModeSpec { name: "center", doc: "beam held at the centre: each stick carries F_b/2" },
         ModeSpec { name: "support", doc: "beam follows epsilon = f(eta) of eq. (14), theta_d of eq. (13), PID; needs calibrate() first" },
     ],
     params: &[
