@@ -10,9 +10,8 @@
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
 use crate::clock::Stopwatch;
-use crate::device::SummaryItem;
 use crate::device::{
-    Activity, Controller, DeviceKind, Notices, Plant, TickIo, MAX_ACTUATORS, MAX_ARGS,
+    Activity, Controller, DeviceKind, Notices, Plant, SummaryItem, TickIo, MAX_ACTUATORS, MAX_ARGS,
     MAX_CHANNELS, MAX_PARAMS, MAX_SENSORS,
 };
 use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S, MAX_DEVICES};

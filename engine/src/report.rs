@@ -318,30 +318,58 @@ pub struct Report {
     pub recording: Option<PathBuf>,
 }
 
-/// The ends of one device's motions of one primitive, summarised.
-struct Motions {
-    /// (device, primitive).
-    key: (usize, usize),
-    count: usize,
-    /// How many ended further off than the primitive's tolerance.
-    off: usize,
-    /// The largest tracking error and when.
-    worst: (f64, f64),
-    worst_text: String,
-}
-
-/// Repeated clamps of one kind on one device, summarised.
-struct ClampRun {
+/// Recurring events of one key (a device's actuator, a plan note, a
+/// device's primitive), summarised: how many, the first, the worst.
+struct Run<K> {
+    key: K,
     first: f64,
     count: usize,
-    /// The text of the first clamp (of the worst, for command clamps).
-    text: String,
-    /// |requested − applied| of the worst command clamp.
+    /// How many came above the caller's threshold.
+    over: usize,
+    /// The worst value, when, and that event in words.
     worst: f64,
+    worst_t: f64,
+    text: String,
 }
 
-impl ClampRun {
-    fn line(&self, kind: &str) -> SafetyLine {
+/// Count event `e` of `key` with `value` (the worst is the largest; ties
+/// keep the first) into `runs`; `over` says whether it passed a threshold.
+fn tally<K: PartialEq>(
+    runs: &mut Vec<Run<K>>,
+    key: K,
+    e: &Event,
+    value: f64,
+    over: bool,
+    layout: &Layout,
+) {
+    let run = match runs.iter().position(|r| r.key == key) {
+        Some(i) => &mut runs[i],
+        None => {
+            runs.push(Run {
+                key,
+                first: e.t,
+                count: 0,
+                over: 0,
+                worst: f64::NEG_INFINITY,
+                worst_t: e.t,
+                text: String::new(),
+            });
+            let last = runs.len() - 1;
+            &mut runs[last]
+        }
+    };
+    run.count += 1;
+    run.over += usize::from(over);
+    if value > run.worst {
+        run.worst = value;
+        run.worst_t = e.t;
+        run.text = layout.event_text(e);
+    }
+}
+
+impl<K> Run<K> {
+    /// A clamp's line: its own text once, else how many, the first and the worst.
+    fn clamp_line(&self, kind: &str) -> SafetyLine {
         let text = if self.count == 1 {
             self.text.clone()
         } else {
@@ -380,11 +408,11 @@ impl EventsRead {
         let mut log = Vec::new();
         let mut script_error = None;
         // Repeated clamps: by (device, actuator) for commands, by text for plans.
-        let mut command_clamps: Vec<((usize, usize), ClampRun)> = Vec::new();
-        let mut plan_clamps: Vec<(String, ClampRun)> = Vec::new();
+        let mut command_clamps: Vec<Run<(usize, usize)>> = Vec::new();
+        let mut plan_clamps: Vec<Run<String>> = Vec::new();
         let mut breach = None;
         let mut overrun = None;
-        let mut motions: Vec<Motions> = Vec::new();
+        let mut motions: Vec<Run<(usize, usize)>> = Vec::new();
         for e in events {
             match &e.kind {
                 EventKind::PhaseBegin { name } => {
@@ -411,30 +439,8 @@ impl EventsRead {
                     primitive,
                     error,
                 } => {
-                    let key = (*device, *primitive);
                     let off = *error > layout.devices[*device].1.primitives[*primitive].tolerance;
-                    let i = match motions.iter().position(|m| m.key == key) {
-                        Some(i) => i,
-                        None => {
-                            motions.push(Motions {
-                                key,
-                                count: 0,
-                                off: 0,
-                                worst: (0.0, 0.0),
-                                worst_text: String::new(),
-                            });
-                            motions.len() - 1
-                        }
-                    };
-                    let m = &mut motions[i];
-                    m.count += 1;
-                    if off {
-                        m.off += 1;
-                    }
-                    if *error > m.worst.0 {
-                        m.worst = (*error, e.t);
-                        m.worst_text = layout.event_text(e);
-                    }
+                    tally(&mut motions, (*device, *primitive), e, *error, off, layout);
                 }
                 EventKind::ScriptError {
                     message,
@@ -450,41 +456,18 @@ impl EventsRead {
                     requested,
                     applied,
                 } => {
-                    let key = (*device, *actuator);
                     let excess = (requested - applied).abs();
-                    match command_clamps.iter_mut().find(|(k, _)| *k == key) {
-                        Some((_, run)) => {
-                            run.count += 1;
-                            if excess > run.worst {
-                                run.worst = excess;
-                                run.text = layout.event_text(e);
-                            }
-                        }
-                        None => command_clamps.push((
-                            key,
-                            ClampRun {
-                                first: e.t,
-                                count: 1,
-                                text: layout.event_text(e),
-                                worst: excess,
-                            },
-                        )),
-                    }
+                    tally(
+                        &mut command_clamps,
+                        (*device, *actuator),
+                        e,
+                        excess,
+                        true,
+                        layout,
+                    );
                 }
                 EventKind::Clamped { .. } => {
-                    let text = layout.event_text(e);
-                    match plan_clamps.iter_mut().find(|(k, _)| *k == text) {
-                        Some((_, run)) => run.count += 1,
-                        None => plan_clamps.push((
-                            text.clone(),
-                            ClampRun {
-                                first: e.t,
-                                count: 1,
-                                text,
-                                worst: 0.0,
-                            },
-                        )),
-                    }
+                    tally(&mut plan_clamps, layout.event_text(e), e, 0.0, true, layout);
                 }
                 EventKind::Safety { fault, .. } => {
                     let text = layout.event_text(e);
@@ -517,18 +500,18 @@ impl EventsRead {
                 _ => {}
             }
         }
-        for m in motions.iter().filter(|m| m.off > 0) {
+        for m in motions.iter().filter(|m| m.over > 0) {
             log.push((
-                m.worst.1,
+                m.worst_t,
                 format!(
                     "{} of {} motions ended off their reference; the worst: {}",
-                    m.off, m.count, m.worst_text
+                    m.over, m.count, m.text
                 ),
             ));
         }
         log.sort_by(|a, b| a.0.total_cmp(&b.0));
-        safety.extend(command_clamps.iter().map(|(_, r)| r.line("command_clamp")));
-        safety.extend(plan_clamps.iter().map(|(_, r)| r.line("clamped")));
+        safety.extend(command_clamps.iter().map(|r| r.clamp_line("command_clamp")));
+        safety.extend(plan_clamps.iter().map(|r| r.clamp_line("clamped")));
         // Stable: events of one instant keep their recorded order.
         safety.sort_by(|a, b| a.t.total_cmp(&b.t));
         EventsRead {
