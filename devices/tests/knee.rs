@@ -202,3 +202,26 @@ fn the_mechanical_end_stops_hold_a_shank_that_nothing_stops() {
         body.angle_deg()
     );
 }
+
+#[test]
+fn a_torque_envelope_without_zero_stops_at_once_and_the_hold_stays_within_the_motor() {
+    // A protocol narrowing the torque to 41 .. 45 Nm (beyond the 40 Nm
+    // motor, and without the unloaded state): the supervisor stops at
+    // once, and the hold neither fails nor commands past the motor.
+    let (mut c, _rx) = knee(&PatientProfile::default_patient(), Activity::Seated);
+    c.apply(
+        1,
+        Command::Limit {
+            device: 0,
+            limit: thera_devices::knee::limit::TORQUE,
+            min: 41.0,
+            max: 45.0,
+            by: thera_engine::record::Origin::Script,
+        },
+    );
+    for _ in 0..1000 {
+        c.tick();
+        assert!(motor(&c).abs() <= 40.0 + 1e-9, "{}", motor(&c));
+    }
+    assert!(c.stop_cause().is_some());
+}

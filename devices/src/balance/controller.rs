@@ -392,8 +392,9 @@ fn end_stop_force(io: &TickIo<'_>) -> f64 {
         (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out).min(limit)
     };
     // Distances measured outwards from the centre on each side.
-    let right = brake(x, v, hi, m.min(-f_lo));
-    let left = brake(-x, -v, -lo, m.min(f_hi));
+    // An envelope without zero in it leaves no room to brake on that side.
+    let right = brake(x, v, hi, m.min(-f_lo).max(0.0));
+    let left = brake(-x, -v, -lo, m.min(f_hi).max(0.0));
     left - right
 }
 
@@ -476,7 +477,7 @@ impl Controller for BalanceController {
         // The fading force and the end stops' together stay within the
         // force envelope (less a tenth for the force loop's tracking error).
         let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
-        io.command[0] = (ramp + end_stop_force(io)).clamp(0.9 * f_lo, 0.9 * f_hi);
+        io.command[0] = (ramp + end_stop_force(io)).clamp(0.9 * f_lo.min(0.0), 0.9 * f_hi.max(0.0));
         self.publish(io.telemetry);
     }
 

@@ -315,9 +315,11 @@ impl KneeController {
         self.reference = io.sensors[sensor::ANGLE];
         // Within the interaction-torque envelope too: at rest the motor's
         // torque is the torque applied to the shank, and braking must not
-        // load the limb past what the patient and protocol allow.
+        // load the limb past what the patient and protocol allow. Zero
+        // stays inside (an envelope without it has stopped the session).
         let m = io.envelope.actuator_max(0);
-        self.velocity_loop(w_cmd, io.dt, (lo.max(-m), hi.min(m)))
+        let range = (lo.max(-m).min(0.0), hi.min(m).max(0.0));
+        self.velocity_loop(w_cmd, io.dt, range)
     }
 
     fn position(&mut self, io: &mut TickIo<'_>) -> f64 {
