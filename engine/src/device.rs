@@ -216,6 +216,11 @@ pub struct PlanNote {
 pub trait DeviceKind: Send + Sync {
     /// The static description.
     fn spec(&self) -> &'static DeviceSpec;
+    /// The sections of a patient profile's `[KIND]` table this kind reads
+    /// besides `limits` and `params` (which the engine reads).
+    fn profile_sections(&self) -> &'static [&'static str] {
+        &["body"]
+    }
     /// Refuse a mode change the device cannot make now (e.g. uncalibrated).
     fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), String> {
         Ok(())

@@ -127,31 +127,34 @@ impl PatientProfile {
         self.table.get(kind)?.as_table()?.get(section)?.as_table()
     }
 
-    /// A TOML value as a number (float or integer); `what` names it in the error.
-    fn as_number(&self, v: &toml::Value, what: &str) -> Result<f64, PatientError> {
-        match v {
-            toml::Value::Float(f) => Ok(*f),
-            toml::Value::Integer(i) => Ok(*i as f64),
-            other => Err(PatientError::Field {
-                path: self.origin(),
-                message: format!("{what} must be a number, got {}", other.type_str()),
-            }),
-        }
-    }
-
-    /// Read `[KIND.SECTION] key` as a number, with its accepted range.
-    pub fn number(
+    /// The `[KIND.SECTION]` table deserialized into `T`, whose unknown
+    /// fields are denied (`#[serde(deny_unknown_fields)]`): a misspelled
+    /// key is an error that names it and lists the accepted ones. An absent
+    /// section gives `T::default()`.
+    pub fn section_as<T: serde::de::DeserializeOwned + Default>(
         &self,
         kind: &str,
         section: &str,
-        key: &str,
+    ) -> Result<T, PatientError> {
+        let Some(t) = self.section(kind, section) else {
+            return Ok(T::default());
+        };
+        T::deserialize(toml::Value::Table(t.clone())).map_err(|e| PatientError::Field {
+            path: self.origin(),
+            message: format!("[{kind}.{section}] {}", e.message()),
+        })
+    }
+
+    /// `value` (the profile's, or `default` when it gives none) checked
+    /// against its accepted range; `[KIND.SECTION] key` names it in the error.
+    pub fn in_range(
+        &self,
+        (kind, section, key): (&str, &str, &str),
+        value: Option<f64>,
         default: f64,
         range: (f64, f64),
     ) -> Result<f64, PatientError> {
-        let Some(v) = self.section(kind, section).and_then(|t| t.get(key)) else {
-            return Ok(default);
-        };
-        let x = self.as_number(v, &format!("[{kind}.{section}] {key}"))?;
+        let x = value.unwrap_or(default);
         if !(x.is_finite() && x >= range.0 && x <= range.1) {
             return Err(PatientError::Field {
                 path: self.origin(),
@@ -164,67 +167,96 @@ impl PatientProfile {
         Ok(x)
     }
 
-    /// Read `[KIND.SECTION] key` as a string.
-    pub fn string(
+    /// Refuse what the profile says of devices that are not there:
+    /// `known` are the device kinds with the profile sections each accepts
+    /// besides `limits` and `params`; `used` are the kinds the protocol
+    /// uses. An unknown kind, a kind the protocol does not use, an unknown
+    /// section, or a section that is not a table is an error naming it and
+    /// what is accepted.
+    pub fn check_kinds(
         &self,
-        kind: &str,
-        section: &str,
-        key: &str,
-        default: &str,
-        accepted: &[&str],
-    ) -> Result<String, PatientError> {
-        let Some(v) = self.section(kind, section).and_then(|t| t.get(key)) else {
-            return Ok(default.to_string());
+        known: &[(&str, &[&str])],
+        used: &[&str],
+    ) -> Result<(), PatientError> {
+        let field = |message: String| PatientError::Field {
+            path: self.origin(),
+            message,
         };
-        match v {
-            toml::Value::String(s) if accepted.contains(&s.as_str()) => Ok(s.clone()),
-            other => Err(PatientError::Field {
-                path: self.origin(),
-                message: format!(
-                    "[{kind}.{section}] {key} = {other} is not accepted: use one of {}",
-                    accepted.join(", ")
-                ),
-            }),
+        for (kind, v) in &self.table {
+            if kind == "name" || kind == "description" {
+                continue;
+            }
+            let Some(&(_, sections)) = known.iter().find(|(k, _)| k == kind) else {
+                let kinds: Vec<&str> = known.iter().map(|(k, _)| *k).collect();
+                return Err(field(format!(
+                    "unknown key or device kind `{kind}`: a profile has name, description and a table per device kind ({})",
+                    kinds.join(", ")
+                )));
+            };
+            if !used.contains(&kind.as_str()) {
+                return Err(field(format!(
+                    "[{kind}] is for a device kind the protocol does not use (it uses {}): this profile is not for this protocol",
+                    used.join(", ")
+                )));
+            }
+            let Some(t) = v.as_table() else {
+                return Err(field(format!("`{kind}` must be a table of sections")));
+            };
+            for (section, sv) in t {
+                let accepted: Vec<&str> = ["limits", "params"]
+                    .into_iter()
+                    .chain(sections.iter().copied())
+                    .collect();
+                if !accepted.contains(&section.as_str()) {
+                    return Err(field(format!(
+                        "[{kind}.{section}] is not a section of a {kind} profile: accepted: {}",
+                        accepted.join(", ")
+                    )));
+                }
+                if !sv.is_table() {
+                    return Err(field(format!("[{kind}.{section}] must be a table")));
+                }
+            }
         }
+        Ok(())
     }
 
     /// The `[KIND.limits]` entries as (channel, min, max).
     pub fn limits(&self, kind: &str) -> Result<Vec<(String, f64, f64)>, PatientError> {
-        let mut out = Vec::new();
-        let Some(t) = self.section(kind, "limits") else {
-            return Ok(out);
+        self.entries::<[f64; 2]>(kind, "limits", "[min, max], two numbers")
+            .map(|v| v.into_iter().map(|(k, [lo, hi])| (k, lo, hi)).collect())
+    }
+
+    /// Every entry of `[KIND.SECTION]` deserialized as `T`; a value that is
+    /// not one names its key and what is accepted (`expected`).
+    fn entries<T: serde::de::DeserializeOwned>(
+        &self,
+        kind: &str,
+        section: &str,
+        expected: &str,
+    ) -> Result<Vec<(String, T)>, PatientError> {
+        let Some(t) = self.section(kind, section) else {
+            return Ok(Vec::new());
         };
-        for (k, v) in t {
-            let pair = v.as_array().and_then(|a| {
-                let n = |x: &toml::Value| x.as_float().or_else(|| x.as_integer().map(|i| i as f64));
-                match a.as_slice() {
-                    [lo, hi] => Some((n(lo)?, n(hi)?)),
-                    _ => None,
-                }
-            });
-            let Some((lo, hi)) = pair else {
-                return Err(PatientError::Field {
-                    path: self.origin(),
-                    message: format!("[{kind}.limits] {k} must be [min, max], two numbers"),
-                });
-            };
-            out.push((k.clone(), lo, hi));
-        }
-        Ok(out)
+        t.iter()
+            .map(|(k, v)| {
+                T::deserialize(v.clone())
+                    .map(|x| (k.clone(), x))
+                    .map_err(|e| PatientError::Field {
+                        path: self.origin(),
+                        message: format!(
+                            "[{kind}.{section}] {k} must be {expected}: {}",
+                            e.message()
+                        ),
+                    })
+            })
+            .collect()
     }
 
     /// The `[KIND.params]` entries as (parameter, value): device parameters
     /// that belong to the patient (e.g. body mass for a balance model). The
     /// session checks each name and range against the device kind.
     pub fn params(&self, kind: &str) -> Result<Vec<(String, f64)>, PatientError> {
-        let mut out = Vec::new();
-        let Some(t) = self.section(kind, "params") else {
-            return Ok(out);
-        };
-        for (k, v) in t {
-            let x = self.as_number(v, &format!("[{kind}.params] {k}"))?;
-            out.push((k.clone(), x));
-        }
-        Ok(out)
+        self.entries(kind, "params", "a number")
     }
 }

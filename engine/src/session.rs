@@ -306,6 +306,16 @@ fn prepare_source(
             devices.len()
         )));
     }
+    // The patient profile speaks of these devices and nothing else.
+    let kinds = registry.kinds();
+    let known: Vec<(&str, &[&str])> = kinds
+        .iter()
+        .map(|k| (k.spec().kind, k.profile_sections()))
+        .collect();
+    let used: Vec<&str> = devices.iter().map(|(_, k)| k.spec().kind).collect();
+    opts.patient
+        .check_kinds(&known, &used)
+        .map_err(|e| SessionError::Setup(e.to_string()))?;
     let declared: Vec<String> = scan.params.iter().map(|(n, _)| n.clone()).collect();
     for name in opts.sets.keys() {
         if !declared.contains(name) {

@@ -134,3 +134,18 @@ pub fn dry_run(name: &str, args: &[&str]) -> (Output, PathBuf) {
     a.extend(["--out", out_s.as_str()]);
     (run(&a), out)
 }
+
+/// Whether a patient profile fits a protocol: every device kind the
+/// profile speaks of is one the protocol uses (`device("KIND")`, the shipped
+/// protocols name each device after its kind).
+pub fn fits(protocol: &Path, patient: &Path) -> bool {
+    let source = std::fs::read_to_string(protocol).unwrap_or_default();
+    let text = std::fs::read_to_string(patient).unwrap_or_default();
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return false;
+    };
+    table
+        .iter()
+        .filter(|(_, v)| v.is_table())
+        .all(|(kind, _)| source.contains(&format!("device(\"{kind}\")")))
+}

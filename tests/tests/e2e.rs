@@ -42,13 +42,37 @@ fn range(session: &Path, name: &str) -> (f64, f64) {
         })
 }
 
+/// Every shipped protocol with every shipped patient that fits it runs
+/// clean; a profile for a device the protocol does not use is refused
+/// before anything moves, saying so.
 #[test]
-fn every_protocol_dry_runs_clean_with_every_patient() {
+fn every_protocol_dry_runs_clean_with_every_fitting_patient() {
     let protocols = protocols();
     let patients = patients();
     assert!(protocols.len() >= 2 && patients.len() >= 2);
+    let mut fitting = 0;
     for proto in &protocols {
         for patient in &patients {
+            if !fits(proto, patient) {
+                let (o, out) = dry_run(
+                    "misfit",
+                    &[
+                        proto.to_str().unwrap(),
+                        "--patient",
+                        patient.to_str().unwrap(),
+                    ],
+                );
+                let (_, se) = out_str(&o);
+                assert_eq!(o.status.code(), Some(1), "{proto:?} × {patient:?}: {se}");
+                assert!(
+                    se.contains("is for a device kind the protocol does not use"),
+                    "{se}"
+                );
+                let nothing = std::fs::read_dir(&out).map_or(true, |mut d| d.next().is_none());
+                assert!(nothing, "no session was recorded");
+                continue;
+            }
+            fitting += 1;
             let (o, out) = dry_run(
                 "matrix",
                 &[
@@ -81,6 +105,9 @@ fn every_protocol_dry_runs_clean_with_every_patient() {
             assert_eq!(manifest(&s)["outcome"]["code"], "completed");
         }
     }
+    // Two knee protocols with two knee profiles each, and one protocol with
+    // two profiles for each of the other kinds.
+    assert_eq!(fitting, 10, "protocol × fitting patient pairs");
 }
 
 #[test]
@@ -500,4 +527,32 @@ fn a_motion_that_cannot_reach_its_target_says_so() {
             && so.contains("from its reference, beyond its tolerance of 2 deg"),
         "{so}"
     );
+}
+
+/// Patient profiles are strict: each fixture in `fixtures/bad_profiles/`
+/// is refused before anything moves, with the error its header expects.
+#[test]
+fn bad_patient_profiles_are_refused_with_what_was_wrong() {
+    let fixtures = list(&root().join("tests/fixtures/bad_profiles"), "toml");
+    assert!(fixtures.len() >= 9, "{fixtures:?}");
+    for f in fixtures {
+        let text = std::fs::read_to_string(&f).unwrap();
+        let want = text
+            .lines()
+            .find_map(|l| l.strip_prefix("# expect-stderr: "))
+            .unwrap_or_else(|| panic!("{f:?} has no expect-stderr header"));
+        let (o, out) = dry_run(
+            "badprofile",
+            &[
+                "protocols/knee_progressive_stretch.rhai",
+                "--patient",
+                f.to_str().unwrap(),
+            ],
+        );
+        let (_, se) = out_str(&o);
+        assert_eq!(o.status.code(), Some(1), "{f:?}: {se}");
+        assert!(se.contains(want), "{f:?}: stderr lacks {want:?}:\n{se}");
+        let nothing = std::fs::read_dir(&out).map_or(true, |mut d| d.next().is_none());
+        assert!(nothing, "{f:?}: no session was recorded");
+    }
 }

@@ -56,20 +56,49 @@ pub struct AnkleParams {
     pub torque_noise_nm: f64,
 }
 
+/// `[ankle.body]` as written in a profile: every key optional, unknown
+/// keys refused (the error names the key and lists these).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AnkleBodyFile {
+    plantar_end_deg: Option<f64>,
+    dorsi_end_deg: Option<f64>,
+    inversion_end_deg: Option<f64>,
+    eversion_end_deg: Option<f64>,
+    end_moment_nm: Option<f64>,
+    end_width_deg: Option<f64>,
+    stj_stop_nm_per_deg: Option<f64>,
+    strength_nm: Option<f64>,
+    torque_noise_nm: Option<f64>,
+}
+
 impl AnkleParams {
     /// Read `[ankle.body]`, each value with its accepted range.
     pub fn from_profile(p: &PatientProfile) -> Result<AnkleParams, PatientError> {
-        let n = |k: &str, d: f64, r: (f64, f64)| p.number("ankle", "body", k, d, r);
+        let f: AnkleBodyFile = p.section_as("ankle", "body")?;
+        let n = |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| {
+            p.in_range(("ankle", "body", k), v, d, r)
+        };
         Ok(AnkleParams {
-            plantar_end_deg: n("plantar_end_deg", -40.0, (-60.0, -5.0))?,
-            dorsi_end_deg: n("dorsi_end_deg", 25.0, (0.0, 40.0))?,
-            inversion_end_deg: n("inversion_end_deg", -20.0, (-35.0, -2.0))?,
-            eversion_end_deg: n("eversion_end_deg", 15.0, (2.0, 30.0))?,
-            end_moment_nm: n("end_moment_nm", 2.0, (0.2, 30.0))?,
-            end_width_deg: n("end_width_deg", 4.0, (1.0, 20.0))?,
-            stj_stop_nm_per_deg: n("stj_stop_nm_per_deg", 1.5, (0.1, 20.0))?,
-            strength_nm: n("strength_nm", 8.0, (0.0, 100.0))?,
-            torque_noise_nm: n("torque_noise_nm", 0.1, (0.0, 5.0))?,
+            plantar_end_deg: n("plantar_end_deg", f.plantar_end_deg, -40.0, (-60.0, -5.0))?,
+            dorsi_end_deg: n("dorsi_end_deg", f.dorsi_end_deg, 25.0, (0.0, 40.0))?,
+            inversion_end_deg: n(
+                "inversion_end_deg",
+                f.inversion_end_deg,
+                -20.0,
+                (-35.0, -2.0),
+            )?,
+            eversion_end_deg: n("eversion_end_deg", f.eversion_end_deg, 15.0, (2.0, 30.0))?,
+            end_moment_nm: n("end_moment_nm", f.end_moment_nm, 2.0, (0.2, 30.0))?,
+            end_width_deg: n("end_width_deg", f.end_width_deg, 4.0, (1.0, 20.0))?,
+            stj_stop_nm_per_deg: n(
+                "stj_stop_nm_per_deg",
+                f.stj_stop_nm_per_deg,
+                1.5,
+                (0.1, 20.0),
+            )?,
+            strength_nm: n("strength_nm", f.strength_nm, 8.0, (0.0, 100.0))?,
+            torque_noise_nm: n("torque_noise_nm", f.torque_noise_nm, 0.1, (0.0, 5.0))?,
         })
     }
 }

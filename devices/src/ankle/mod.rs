@@ -141,31 +141,65 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     monitor: &["dorsi", "eversion", "torque_dp", "torque_ie"],
 };
 
+/// `[ankle.axes]` as written in a profile: every key optional, unknown keys
+/// refused (the error names the key and lists these).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AxesFile {
+    uaj_incline_deg: Option<f64>,
+    uaj_rotation_deg: Option<f64>,
+    stj_incline_deg: Option<f64>,
+    stj_deviation_deg: Option<f64>,
+    stj_x_m: Option<f64>,
+    stj_z_m: Option<f64>,
+    ankle_height_m: Option<f64>,
+}
+
 /// Read the foot's axes from `[ankle.axes]` (degrees and metres).
 pub fn axes_from_profile(p: &PatientProfile) -> Result<FootAxes, PatientError> {
     let d = FootAxes::default();
-    let n = |k: &str, v: f64, r: (f64, f64)| p.number("ankle", "axes", k, v, r);
+    let f: AxesFile = p.section_as("ankle", "axes")?;
+    let n =
+        |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| p.in_range(("ankle", "axes", k), v, d, r);
+    let deg = |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| {
+        n(k, v, d.to_degrees(), r).map(f64::to_radians)
+    };
     Ok(FootAxes {
-        uaj_incline: n("uaj_incline_deg", d.uaj_incline.to_degrees(), (0.0, 25.0))?.to_radians(),
-        uaj_rotation: n(
+        uaj_incline: deg(
+            "uaj_incline_deg",
+            f.uaj_incline_deg,
+            d.uaj_incline,
+            (0.0, 25.0),
+        )?,
+        uaj_rotation: deg(
             "uaj_rotation_deg",
-            d.uaj_rotation.to_degrees(),
+            f.uaj_rotation_deg,
+            d.uaj_rotation,
             (-10.0, 25.0),
-        )?
-        .to_radians(),
-        stj_incline: n("stj_incline_deg", d.stj_incline.to_degrees(), (20.0, 68.0))?.to_radians(),
-        stj_deviation: n(
+        )?,
+        stj_incline: deg(
+            "stj_incline_deg",
+            f.stj_incline_deg,
+            d.stj_incline,
+            (20.0, 68.0),
+        )?,
+        stj_deviation: deg(
             "stj_deviation_deg",
-            d.stj_deviation.to_degrees(),
+            f.stj_deviation_deg,
+            d.stj_deviation,
             (4.0, 47.0),
-        )?
-        .to_radians(),
+        )?,
         stj_point: [
-            n("stj_x_m", d.stj_point[0], (-0.05, 0.05))?,
+            n("stj_x_m", f.stj_x_m, d.stj_point[0], (-0.05, 0.05))?,
             0.0,
-            n("stj_z_m", d.stj_point[2], (-0.06, 0.0))?,
+            n("stj_z_m", f.stj_z_m, d.stj_point[2], (-0.06, 0.0))?,
         ],
-        ankle_height: n("ankle_height_m", d.ankle_height, (0.04, 0.12))?,
+        ankle_height: n(
+            "ankle_height_m",
+            f.ankle_height_m,
+            d.ankle_height,
+            (0.04, 0.12),
+        )?,
     })
 }
 
@@ -179,6 +213,10 @@ pub static ANKLE: AnkleKind = AnkleKind;
 impl DeviceKind for AnkleKind {
     fn spec(&self) -> &'static DeviceSpec {
         &SPEC
+    }
+
+    fn profile_sections(&self) -> &'static [&'static str] {
+        &["body", "axes"]
     }
 
     fn plan_primitive(

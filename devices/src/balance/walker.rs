@@ -107,38 +107,76 @@ pub struct WalkerParams {
     pub yield_n: f64,
 }
 
+/// `[balance.body]` as written in a profile: every key optional, unknown
+/// keys refused (the error names the key and lists these).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WalkerFile {
+    height_m: Option<f64>,
+    mass_kg: Option<f64>,
+    pendulum_m: Option<f64>,
+    cop_range_m: Option<f64>,
+    latency_s: Option<f64>,
+    gain: Option<f64>,
+    sway_m: Option<f64>,
+    stride_hz: Option<f64>,
+    cop_noise_m: Option<f64>,
+    perturb_per_min: Option<f64>,
+    perturb_n: Option<f64>,
+    step_out_m: Option<f64>,
+    force_noise_n: Option<f64>,
+    position_noise_m: Option<f64>,
+    yield_n: Option<f64>,
+}
+
 impl WalkerParams {
     /// Read `[balance.body]` of a profile, each value with its accepted range.
     pub fn from_profile(p: &PatientProfile) -> Result<WalkerParams, PatientError> {
-        let model_mass = p.number("balance", "params", "subject_mass", 75.0, (20.0, 200.0))?;
-        let n = |k: &str, d: f64, r: (f64, f64)| p.number("balance", "body", k, d, r);
-        let height_m = n("height_m", 1.73, (1.0, 2.2))?;
+        // The balance model's own parameters (`[balance.params]`, checked by
+        // the session against the device's ranges) are the walker's defaults.
+        let params = p.params("balance")?;
+        let param = |k: &str| params.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
+        let model_mass = p.in_range(
+            ("balance", "params", "subject_mass"),
+            param("subject_mass"),
+            75.0,
+            (20.0, 200.0),
+        )?;
+        let f: WalkerFile = p.section_as("balance", "body")?;
+        let n = |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| {
+            p.in_range(("balance", "body", k), v, d, r)
+        };
+        let height_m = n("height_m", f.height_m, 1.73, (1.0, 2.2))?;
         // The whole-body CoM sits at about 55 % of height (Winter 2009,
         // Biomechanics and Motor Control of Human Movement, ch. 4); the model's
         // own length, when the profile gives one, is the better guess.
-        let model_len = p.number(
-            "balance",
-            "params",
-            "pendulum_length",
+        let model_len = p.in_range(
+            ("balance", "params", "pendulum_length"),
+            param("pendulum_length"),
             0.55 * height_m,
             (0.4, 1.4),
         )?;
         Ok(WalkerParams {
-            mass_kg: n("mass_kg", model_mass, (20.0, 200.0))?,
+            mass_kg: n("mass_kg", f.mass_kg, model_mass, (20.0, 200.0))?,
             height_m,
-            pendulum_m: n("pendulum_m", model_len, (0.4, 1.4))?,
-            cop_range_m: n("cop_range_m", 0.06, (0.01, 0.4))?,
-            latency_s: n("latency_s", 0.2, (0.0, 0.5))?,
-            gain: n("gain", 0.3, (0.0, 1.0))?,
-            sway_m: n("sway_m", 0.02, (0.0, 0.06))?,
-            stride_hz: n("stride_hz", 0.8, (0.3, 1.5))?,
-            cop_noise_m: n("cop_noise_m", 0.004, (0.0, 0.03))?,
-            perturb_per_min: n("perturb_per_min", 1.0, (0.0, 60.0))?,
-            perturb_n: n("perturb_n", 40.0, (0.0, 200.0))?,
-            step_out_m: n("step_out_m", 0.15, (0.05, 0.3))?,
-            force_noise_n: n("force_noise_n", 2.0, (0.0, 20.0))?,
-            position_noise_m: n("position_noise_m", 0.00001, (0.0, 0.005))?,
-            yield_n: n("yield_n", 20.0, (1.0, 300.0))?,
+            pendulum_m: n("pendulum_m", f.pendulum_m, model_len, (0.4, 1.4))?,
+            cop_range_m: n("cop_range_m", f.cop_range_m, 0.06, (0.01, 0.4))?,
+            latency_s: n("latency_s", f.latency_s, 0.2, (0.0, 0.5))?,
+            gain: n("gain", f.gain, 0.3, (0.0, 1.0))?,
+            sway_m: n("sway_m", f.sway_m, 0.02, (0.0, 0.06))?,
+            stride_hz: n("stride_hz", f.stride_hz, 0.8, (0.3, 1.5))?,
+            cop_noise_m: n("cop_noise_m", f.cop_noise_m, 0.004, (0.0, 0.03))?,
+            perturb_per_min: n("perturb_per_min", f.perturb_per_min, 1.0, (0.0, 60.0))?,
+            perturb_n: n("perturb_n", f.perturb_n, 40.0, (0.0, 200.0))?,
+            step_out_m: n("step_out_m", f.step_out_m, 0.15, (0.05, 0.3))?,
+            force_noise_n: n("force_noise_n", f.force_noise_n, 2.0, (0.0, 20.0))?,
+            position_noise_m: n(
+                "position_noise_m",
+                f.position_noise_m,
+                0.00001,
+                (0.0, 0.005),
+            )?,
+            yield_n: n("yield_n", f.yield_n, 20.0, (1.0, 300.0))?,
         })
     }
 }

@@ -71,7 +71,8 @@ const END_STOPS: EndStops = EndStops {
 const POSTURE_S: f64 = 1.0;
 
 /// Gait patterns of the voluntary effort.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Gait {
     /// Unimpaired gait: ~5° at contact, ~18° loading response, ~60° in swing.
     Normal,
@@ -114,39 +115,49 @@ pub struct KneeBodyParams {
     pub angle_noise_deg: f64,
 }
 
+/// `[knee.body]` as written in a profile: every key optional, unknown keys
+/// refused (the error names the key and lists these).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KneeBodyFile {
+    mass_kg: Option<f64>,
+    com_m: Option<f64>,
+    gyration_m: Option<f64>,
+    damping: Option<f64>,
+    extension_end_deg: Option<f64>,
+    flexion_end_deg: Option<f64>,
+    end_moment_nm: Option<f64>,
+    end_width_deg: Option<f64>,
+    initial_deg: Option<f64>,
+    strength_nm: Option<f64>,
+    gait: Option<Gait>,
+    stride_s: Option<f64>,
+    torque_noise_nm: Option<f64>,
+    angle_noise_deg: Option<f64>,
+}
+
 impl KneeBodyParams {
     /// Read `[knee.body]` of a profile, each value with its accepted range.
     pub fn from_profile(p: &PatientProfile) -> Result<KneeBodyParams, PatientError> {
-        let n = |k: &str, d: f64, r: (f64, f64)| p.number("knee", "body", k, d, r);
-        let gait = match p
-            .string(
-                "knee",
-                "body",
-                "gait",
-                "normal",
-                &["normal", "crouch", "stiff_knee"],
-            )?
-            .as_str()
-        {
-            "crouch" => Gait::Crouch,
-            "stiff_knee" => Gait::StiffKnee,
-            _ => Gait::Normal,
+        let f: KneeBodyFile = p.section_as("knee", "body")?;
+        let n = |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| {
+            p.in_range(("knee", "body", k), v, d, r)
         };
         Ok(KneeBodyParams {
-            mass_kg: n("mass_kg", 4.3, (1.0, 15.0))?,
-            com_m: n("com_m", 0.25, (0.1, 0.5))?,
-            gyration_m: n("gyration_m", 0.13, (0.05, 0.3))?,
-            damping: n("damping", 0.4, (0.0, 10.0))?,
-            extension_end_deg: n("extension_end_deg", 0.0, (-15.0, 40.0))?,
-            flexion_end_deg: n("flexion_end_deg", 130.0, (20.0, 160.0))?,
-            end_moment_nm: n("end_moment_nm", 3.0, (0.5, 50.0))?,
-            end_width_deg: n("end_width_deg", 8.0, (1.0, 40.0))?,
-            initial_deg: n("initial_deg", 10.0, (-5.0, 120.0))?,
-            strength_nm: n("strength_nm", 40.0, (0.0, 150.0))?,
-            gait,
-            stride_s: n("stride_s", 1.3, (0.6, 3.0))?,
-            torque_noise_nm: n("torque_noise_nm", 0.1, (0.0, 5.0))?,
-            angle_noise_deg: n("angle_noise_deg", 0.01, (0.0, 1.0))?,
+            mass_kg: n("mass_kg", f.mass_kg, 4.3, (1.0, 15.0))?,
+            com_m: n("com_m", f.com_m, 0.25, (0.1, 0.5))?,
+            gyration_m: n("gyration_m", f.gyration_m, 0.13, (0.05, 0.3))?,
+            damping: n("damping", f.damping, 0.4, (0.0, 10.0))?,
+            extension_end_deg: n("extension_end_deg", f.extension_end_deg, 0.0, (-15.0, 40.0))?,
+            flexion_end_deg: n("flexion_end_deg", f.flexion_end_deg, 130.0, (20.0, 160.0))?,
+            end_moment_nm: n("end_moment_nm", f.end_moment_nm, 3.0, (0.5, 50.0))?,
+            end_width_deg: n("end_width_deg", f.end_width_deg, 8.0, (1.0, 40.0))?,
+            initial_deg: n("initial_deg", f.initial_deg, 10.0, (-5.0, 120.0))?,
+            strength_nm: n("strength_nm", f.strength_nm, 40.0, (0.0, 150.0))?,
+            gait: f.gait.unwrap_or(Gait::Normal),
+            stride_s: n("stride_s", f.stride_s, 1.3, (0.6, 3.0))?,
+            torque_noise_nm: n("torque_noise_nm", f.torque_noise_nm, 0.1, (0.0, 5.0))?,
+            angle_noise_deg: n("angle_noise_deg", f.angle_noise_deg, 0.01, (0.0, 1.0))?,
         })
     }
 }

@@ -52,7 +52,8 @@ const FSR_FULL_V: f64 = 4.0;
 const CLEARANCE: f64 = 0.05;
 
 /// Which leg is weak.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Side {
     /// Neither.
     None,
@@ -87,35 +88,46 @@ pub struct WalkerParams {
     pub fsr_noise_v: f64,
 }
 
+/// `[moonwalker.body]` as written in a profile: every key optional, unknown
+/// keys refused (the error names the key and lists these).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WalkerFile {
+    mass_kg: Option<f64>,
+    load_kg: Option<f64>,
+    support_n: Option<f64>,
+    cadence_spm: Option<f64>,
+    weak_leg: Option<Side>,
+    weak_stance: Option<f64>,
+    stair_height_m: Option<f64>,
+    slope_grade: Option<f64>,
+    step_length_m: Option<f64>,
+    fsr_noise_v: Option<f64>,
+}
+
 impl WalkerParams {
     /// Read `[moonwalker.body]`, each value with its accepted range.
     pub fn from_profile(p: &PatientProfile) -> Result<WalkerParams, PatientError> {
-        let n = |k: &str, d: f64, r: (f64, f64)| p.number("moonwalker", "body", k, d, r);
-        let weak = match p
-            .string(
-                "moonwalker",
-                "body",
-                "weak_leg",
-                "none",
-                &["none", "left", "right"],
-            )?
-            .as_str()
-        {
-            "left" => Side::Left,
-            "right" => Side::Right,
-            _ => Side::None,
+        let f: WalkerFile = p.section_as("moonwalker", "body")?;
+        let n = |k: &str, v: Option<f64>, d: f64, r: (f64, f64)| {
+            p.in_range(("moonwalker", "body", k), v, d, r)
         };
         Ok(WalkerParams {
-            mass_kg: n("mass_kg", 75.0, (30.0, 150.0))?,
-            load_kg: n("load_kg", 0.0, (0.0, 60.0))?,
-            support_n: n("support_n", 200.0, (0.0, super::BALANCER_MAX_N))?,
-            cadence_spm: n("cadence_spm", 95.0, (40.0, 130.0))?,
-            weak,
-            weak_stance: n("weak_stance", 0.6, (0.5, 0.6))?,
-            stair_height_m: n("stair_height_m", 0.17, (0.05, 0.22))?,
-            slope_grade: n("slope_grade", 0.06, (0.0, 0.15))?,
-            step_length_m: n("step_length_m", 0.6, (0.3, 0.9))?,
-            fsr_noise_v: n("fsr_noise_v", 0.02, (0.0, 0.3))?,
+            mass_kg: n("mass_kg", f.mass_kg, 75.0, (30.0, 150.0))?,
+            load_kg: n("load_kg", f.load_kg, 0.0, (0.0, 60.0))?,
+            support_n: n(
+                "support_n",
+                f.support_n,
+                200.0,
+                (0.0, super::BALANCER_MAX_N),
+            )?,
+            cadence_spm: n("cadence_spm", f.cadence_spm, 95.0, (40.0, 130.0))?,
+            weak: f.weak_leg.unwrap_or(Side::None),
+            weak_stance: n("weak_stance", f.weak_stance, 0.6, (0.5, 0.6))?,
+            stair_height_m: n("stair_height_m", f.stair_height_m, 0.17, (0.05, 0.22))?,
+            slope_grade: n("slope_grade", f.slope_grade, 0.06, (0.0, 0.15))?,
+            step_length_m: n("step_length_m", f.step_length_m, 0.6, (0.3, 0.9))?,
+            fsr_noise_v: n("fsr_noise_v", f.fsr_noise_v, 0.02, (0.0, 0.3))?,
         })
     }
 }
