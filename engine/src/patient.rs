@@ -31,7 +31,7 @@ pub struct PatientProfile {
 #[non_exhaustive]
 pub enum PatientError {
     /// The file could not be read.
-    #[error("cannot read patient profile {path}: {source}")]
+    #[error("cannot read patient profile {path}")]
     Read {
         /// The path.
         path: String,

@@ -489,7 +489,13 @@ impl Layout {
             StopCause::Operator => "operator pressed stop".into(),
             StopCause::Signal(2) => "interrupted by SIGINT (Ctrl-C)".into(),
             StopCause::Signal(15) => "terminated by SIGTERM".into(),
-            StopCause::Signal(s) => format!("signal {s}"),
+            StopCause::Signal(s) => match s {
+                1 => "signal SIGHUP (the terminal closed)".to_string(),
+                2 => "signal SIGINT (Ctrl-C)".to_string(),
+                3 => "signal SIGQUIT".to_string(),
+                15 => "signal SIGTERM".to_string(),
+                s => format!("signal {s}"),
+            },
             StopCause::MonitorLost => "the monitor stopped responding".into(),
             StopCause::ScriptLost => "the script thread stopped responding".into(),
         }

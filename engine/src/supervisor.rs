@@ -212,7 +212,7 @@ pub enum StopCause {
     SessionTimeLimit,
     /// The operator pressed the stop key.
     Operator,
-    /// The process received a signal (SIGINT = 2, SIGTERM = 15).
+    /// The process received a signal (SIGINT = 2, SIGTERM = 15, SIGHUP = 1, SIGQUIT = 3).
     Signal(i32),
     /// The monitor died or its channel closed.
     MonitorLost,

@@ -365,6 +365,82 @@ fn run_stops_safely_on_sigterm() {
     interrupt(libc::SIGTERM);
 }
 
+/// A closed terminal (SIGHUP) is a protective stop like Ctrl-C.
+#[test]
+fn run_stops_safely_on_sighup() {
+    interrupt(libc::SIGHUP);
+}
+
+#[test]
+fn run_stops_safely_on_sigquit() {
+    interrupt(libc::SIGQUIT);
+}
+
+/// The headless status line goes to stderr; a reader that goes away must
+/// not end the session with a panic: it goes on, and stops on SIGTERM as
+/// any session does, recorded.
+#[test]
+fn a_closed_stderr_never_kills_a_session() {
+    let out = scratch("closed-stderr");
+    let mut child = start_realtime_session(&out);
+    // Close our end of the status line's pipe.
+    drop(child.stderr.take());
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(child.try_wait().unwrap().is_none(), "still running");
+    #[allow(unsafe_code)]
+    // SAFETY: kill(2) on our own child's pid with a standard signal.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(6), "not a panic (101)");
+    let ev = events(&only_session(&out));
+    assert!(ev
+        .iter()
+        .any(|e| e["type"] == "stop_begin" && e["cause"] == "signal"));
+}
+
+/// `thera dry-run … | head -1`: the report's reader goes away after one
+/// line; the dry-run still ends with its own outcome, not a panic.
+#[test]
+fn a_closed_stdout_never_turns_a_report_into_a_panic() {
+    let out = scratch("closed-stdout");
+    let mut child = thera()
+        .args(["dry-run", "tests/fixtures/good/leg_drop.rhai", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let (_, se) = out_str(&o);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "the session's own exit code: {se}"
+    );
+    assert!(!se.contains("panicked"), "{se}");
+}
+
+/// A profile that cannot be read says why once.
+#[test]
+fn an_unreadable_profile_gives_its_os_error_once() {
+    let o = run(&[
+        "dry-run",
+        "protocols/knee_progressive_stretch.rhai",
+        "--patient",
+        "no-such-profile.toml",
+    ]);
+    let (_, se) = out_str(&o);
+    assert_eq!(o.status.code(), Some(1), "{se}");
+    assert!(
+        se.contains("cannot read patient profile no-such-profile.toml"),
+        "{se}"
+    );
+    assert_eq!(se.matches("os error 2").count(), 1, "{se}");
+}
+
 #[test]
 fn a_killed_process_leaves_a_recording_that_parses_and_says_interrupted() {
     let out = scratch("kill");

@@ -2,7 +2,7 @@
 //! the engine to the device registry: dry-runs protocols in virtual time,
 //! checks them, lists the device kinds and the script API, and runs sessions
 //! in real time under the live monitor (`monitor/`), or headless with a
-//! status line; Space/Esc in the monitor, Ctrl-C or SIGTERM is a protective
+//! status line; Space/Esc in the monitor, Ctrl-C, SIGTERM, SIGHUP or SIGQUIT is a protective
 //! stop.
 
 mod catalog;
@@ -12,6 +12,29 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+
+// Output is best effort: a closed stdout or stderr (a pipe to `head`, a
+// terminal gone) must never end a session or a report with a panic, so
+// these write and ignore the error where println! and eprintln! would
+// panic.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+macro_rules! say_raw {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
+macro_rules! warn {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
 
 use anyhow::{anyhow, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -33,7 +56,7 @@ const EXIT_CODES: &str = "Exit codes:
   3  protective stop by the safety supervisor (envelope breach, sensor fault, ...)
   4  the protocol called abort()
   5  script error or sandbox limit during the session
-  6  stopped by the operator or a signal (Ctrl-C, SIGTERM)
+  6  stopped by the operator or a signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT)
   7  the session reached its maximum length (--max-duration)
   8  a session thread was lost";
 
@@ -170,13 +193,13 @@ fn print_session_error(e: &SessionError) -> ExitCode {
             message,
             source_line,
         } => {
-            eprintln!("{path}:{line}:{column}: error: {message}");
+            warn!("{path}:{line}:{column}: error: {message}");
             print_source_caret(*line, *column, source_line);
-            eprintln!("nothing was moved: the protocol was rejected before the session started");
+            warn!("nothing was moved: the protocol was rejected before the session started");
             ExitCode::from(exit::REJECTED as u8)
         }
         SessionError::Setup(m) => {
-            eprintln!("error: {m}");
+            warn!("error: {m}");
             let code = if m.starts_with("--set") {
                 exit::REJECTED
             } else {
@@ -185,11 +208,11 @@ fn print_session_error(e: &SessionError) -> ExitCode {
             ExitCode::from(code as u8)
         }
         SessionError::Io { .. } => {
-            eprintln!("error: {e}");
+            warn!("error: {e}");
             ExitCode::from(exit::SETUP as u8)
         }
         _ => {
-            eprintln!("error: {e}");
+            warn!("error: {e}");
             ExitCode::from(exit::SETUP as u8)
         }
     }
@@ -200,9 +223,9 @@ fn print_source_caret(line: usize, column: usize, source_line: &str) {
         return;
     }
     let w = line.to_string().len();
-    eprintln!("{:w$} |", "");
-    eprintln!("{line} | {source_line}");
-    eprintln!("{:w$} | {}^", "", " ".repeat(column.saturating_sub(1)));
+    warn!("{:w$} |", "");
+    warn!("{line} | {source_line}");
+    warn!("{:w$} | {}^", "", " ".repeat(column.saturating_sub(1)));
 }
 
 /// A runtime script error, shown with its source line.
@@ -210,15 +233,17 @@ fn print_runtime_error(report: &Report, protocol: &std::path::Path) {
     if let Some((line, col, msg)) = &report.script_error {
         let src = std::fs::read_to_string(protocol).unwrap_or_default();
         let text = src.lines().nth(line.saturating_sub(1)).unwrap_or("");
-        eprintln!("{}:{line}:{col}: error: {msg}", protocol.display());
+        warn!("{}:{line}:{col}: error: {msg}", protocol.display());
         print_source_caret(*line, *col, text);
     }
 }
 
 fn stop_flag_on_signals(controls: &SessionControls) -> Result<()> {
-    use signal_hook::consts::{SIGINT, SIGTERM};
-    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
-        .context("cannot install the SIGINT/SIGTERM handlers")?;
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGQUIT, SIGTERM};
+    // A closed terminal (SIGHUP) and Ctrl-\ (SIGQUIT) stop the session like
+    // Ctrl-C and SIGTERM: a protective stop, recorded with the signal.
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP, SIGQUIT])
+        .context("cannot install the SIGINT/SIGTERM/SIGHUP/SIGQUIT handlers")?;
     let c = controls.clone();
     std::thread::Builder::new()
         .name("thera-signals".into())
@@ -240,9 +265,9 @@ fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
         Err(e) => return Ok(print_session_error(&e)),
     };
     if json {
-        println!("{}", serde_json::to_string_pretty(&r.report)?);
+        say!("{}", serde_json::to_string_pretty(&r.report)?);
     } else {
-        print!("{}", r.report.to_text());
+        say_raw!("{}", r.report.to_text());
     }
     print_runtime_error(&r.report, &opts.protocol_path);
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
@@ -283,7 +308,7 @@ fn check(protocols: &[PathBuf], patient: &Option<PathBuf>, sets: &[String]) -> R
                     .iter()
                     .filter(|s| s.kind == "safety" || s.kind == "clamped")
                     .count();
-                println!(
+                say!(
                     "{}: {} ({:.1} s simulated, {} phases, {} safety/clamp events) — {}",
                     p.display(),
                     if out.exit_code == 0 { "ok" } else { "FAILED" },
@@ -329,7 +354,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     use std::io::IsTerminal;
     let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
     if !headless && !tty {
-        eprintln!(
+        warn!(
             "error: the live monitor needs a terminal (stdin and stdout); use `thera run --headless` for scripts and CI"
         );
         return Ok(ExitCode::from(exit::SETUP as u8));
@@ -343,9 +368,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     let mut plan = Vec::new();
     let mut expected_s = None;
     if skip_preflight {
-        eprintln!(
-            "warning: pre-flight dry-run skipped (--skip-preflight); recorded in the manifest"
-        );
+        warn!("warning: pre-flight dry-run skipped (--skip-preflight); recorded in the manifest");
         opts.manifest_extra.insert(
             "preflight".into(),
             serde_json::json!({"skipped": true, "by": "--skip-preflight"}),
@@ -366,7 +389,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
                     })
                     .collect();
                 expected_s = Some(r.report.duration_s);
-                eprintln!(
+                warn!(
                     "pre-flight dry-run: ok ({:.1} s simulated)",
                     r.report.duration_s
                 );
@@ -376,7 +399,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
                 );
             }
             Ok(r) => {
-                eprintln!(
+                warn!(
                     "pre-flight dry-run refused the session: {} — {}",
                     r.report.outcome.code, r.report.outcome.detail
                 );
@@ -425,7 +448,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
             if let Ok(s) = orx.recv_timeout(Duration::from_millis(100)) {
                 if watch.elapsed_s() >= next {
                     next = watch.elapsed_s() + 1.0;
-                    eprintln!("{}", status_line(&s, &SimRegistry, &names));
+                    warn!("{}", status_line(&s, &SimRegistry, &names));
                 }
             }
         }
@@ -456,11 +479,11 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         match watched {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
-                eprintln!("error: the monitor failed ({e:#}); the session was stopped")
+                warn!("error: the monitor failed ({e:#}); the session was stopped")
             }
             Err(_) => {
                 controls.request_stop(thera_engine::session::EXTERNAL_OPERATOR);
-                eprintln!("error: the monitor panicked; the session was stopped");
+                warn!("error: the monitor panicked; the session was stopped");
             }
         }
         // Quitting is only possible once stopped; any other way out stopped it.
@@ -472,7 +495,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         Ok(r) => r,
         Err(e) => return Ok(print_session_error(&e)),
     };
-    print!("{}", r.report.to_text());
+    say_raw!("{}", r.report.to_text());
     print_runtime_error(&r.report, &opts.protocol_path);
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
@@ -495,25 +518,25 @@ fn main() -> ExitCode {
         Cmd::Devices { json } => {
             let kinds = SimRegistry.kinds();
             if *json {
-                println!(
+                say!(
                     "{}",
                     serde_json::to_string_pretty(&catalog::devices_json(&kinds))
                         .unwrap_or_default()
                 );
             } else {
-                print!("{}", catalog::devices_text(&kinds));
+                say_raw!("{}", catalog::devices_text(&kinds));
             }
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Api => {
-            print!("{}", catalog::api_text(&SimRegistry.kinds()));
+            say_raw!("{}", catalog::api_text(&SimRegistry.kinds()));
             Ok(ExitCode::SUCCESS)
         }
     };
     match result {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            warn!("error: {e:#}");
             ExitCode::from(exit::SETUP as u8)
         }
     }
