@@ -594,6 +594,50 @@ pub struct Scan {
     pub devices: Vec<(String, Position)>,
     /// Parameter names with their positions.
     pub params: Vec<(String, Position)>,
+    /// What each literal `param()` call declares, where its arguments are
+    /// constants: so that a `--set` is checked before any motion.
+    pub param_literals: Vec<ParamLiteral>,
+}
+
+/// A `param(name, default, #{ min, max })` call's constant arguments.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamLiteral {
+    /// The parameter's name.
+    pub name: String,
+    /// Where it is declared.
+    pub pos: Position,
+    /// The default is a whole number (the parameter takes whole numbers).
+    pub whole: bool,
+    /// `min`, when the options are constants.
+    pub min: Option<f64>,
+    /// `max`, when the options are constants.
+    pub max: Option<f64>,
+}
+
+impl ParamLiteral {
+    /// Why `value` cannot be given to this parameter, if it cannot.
+    pub fn refuse(&self, value: f64) -> Option<String> {
+        let name = &self.name;
+        if self.whole && value.fract() != 0.0 {
+            return Some(format!(
+                "--set {name}={value}: {name} takes whole numbers (its default is one)"
+            ));
+        }
+        let low = self.min.is_some_and(|m| value < m);
+        let high = self.max.is_some_and(|m| value > m);
+        if low || high {
+            let range = match (self.min, self.max) {
+                (Some(a), Some(b)) => format!("{a} to {b}"),
+                (Some(a), None) => format!("at least {a}"),
+                (None, Some(b)) => format!("at most {b}"),
+                (None, None) => unreachable!("out of range needs a bound"),
+            };
+            return Some(format!(
+                "--set {name}={value} is out of range: {name} accepts {range}"
+            ));
+        }
+        None
+    }
 }
 
 /// Walk the AST for literal `device()` and `param()` calls.
@@ -609,11 +653,37 @@ pub fn scan(ast: &AST) -> Scan {
             };
             if let (Some(list), Some(Expr::StringConstant(name, _))) = (target, call.args.first()) {
                 list.push((name.to_string(), *pos));
+                if call.name.as_str() == "param" {
+                    if let Some(lit) = param_literal(name, *pos, &call.args[1..]) {
+                        s.param_literals.push(lit);
+                    }
+                }
             }
         }
         true
     });
     s
+}
+
+/// The constant arguments of a `param(name, default[, options])` call
+/// (those after the name); none when the default is not a constant number.
+fn param_literal(name: &str, pos: Position, args: &[rhai::Expr]) -> Option<ParamLiteral> {
+    let default = args.first()?.get_literal_value(None)?;
+    if !(default.is_int() || default.is_float()) {
+        return None;
+    }
+    let opts = args
+        .get(1)
+        .and_then(|e| e.get_literal_value(None))
+        .and_then(|d| d.try_cast::<Map>());
+    let bound = |k: &str| opts.as_ref().and_then(|m| m.get(k)).and_then(number);
+    Some(ParamLiteral {
+        name: name.to_string(),
+        pos,
+        whole: default.is_int(),
+        min: bound("min"),
+        max: bound("max"),
+    })
 }
 
 /// Build the sandboxed engine with the script API bound to `host`.
@@ -1026,6 +1096,11 @@ fn declare_param(
         return err(format!("param(\"{name}\") is declared twice"));
     }
     let (value, source) = match b.overrides.get(name) {
+        Some(v) if default.is_int() && v.fract() != 0.0 => {
+            return err(format!(
+                "--set {name}={v}: {name} takes whole numbers (its default is one)"
+            ))
+        }
         Some(v) if !in_range(*v) => {
             return err(format!(
                 "--set {name}={v} is out of range: {name} accepts {}",

@@ -317,6 +317,18 @@ fn prepare_source(
         .check_kinds(&known, &used)
         .map_err(|e| SessionError::Setup(e.to_string()))?;
     let declared: Vec<String> = scan.params.iter().map(|(n, _)| n.clone()).collect();
+    for (name, value) in &opts.sets {
+        for lit in scan.param_literals.iter().filter(|l| &l.name == name) {
+            if let Some(why) = lit.refuse(*value) {
+                return Err(SessionError::Setup(format!(
+                    "{why} (declared at {}:{}:{})",
+                    path.display(),
+                    lit.pos.line().unwrap_or(0),
+                    lit.pos.position().unwrap_or(0)
+                )));
+            }
+        }
+    }
     for name in opts.sets.keys() {
         if !declared.contains(name) {
             return Err(SessionError::Setup(format!(

@@ -145,20 +145,40 @@ struct Common {
     max_duration: f64,
 }
 
-fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>> {
+/// A `--set` that cannot be used: the protocol is rejected before any
+/// motion (exit 2, as for a bad `--set` the protocol itself refuses).
+#[derive(Debug)]
+struct BadSet(String);
+
+impl std::fmt::Display for BadSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadSet {}
+
+fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>, BadSet> {
     let mut out = BTreeMap::new();
     for s in sets {
-        let (k, v) = s
-            .split_once('=')
-            .ok_or_else(|| anyhow!("--set {s}: expected NAME=VALUE, e.g. --set hold_s=30"))?;
+        let (k, v) = s.split_once('=').ok_or_else(|| {
+            BadSet(format!(
+                "--set {s}: expected NAME=VALUE, e.g. --set hold_s=30"
+            ))
+        })?;
         let x: f64 = v
             .trim()
             .parse()
-            .map_err(|_| anyhow!("--set {s}: `{v}` is not a number"))?;
+            .map_err(|_| BadSet(format!("--set {s}: `{v}` is not a number")))?;
         if !x.is_finite() {
-            return Err(anyhow!("--set {s}: the value must be finite"));
+            return Err(BadSet(format!("--set {s}: the value must be finite")));
         }
-        out.insert(k.trim().to_string(), x);
+        if let Some(before) = out.insert(k.trim().to_string(), x) {
+            return Err(BadSet(format!(
+                "--set {}: given twice ({before} and {x}); give each parameter once",
+                k.trim()
+            )));
+        }
     }
     Ok(out)
 }
@@ -537,7 +557,12 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             warn!("error: {e:#}");
-            ExitCode::from(exit::SETUP as u8)
+            if e.downcast_ref::<BadSet>().is_some() {
+                warn!("nothing was moved: the protocol was rejected before the session started");
+                ExitCode::from(exit::REJECTED as u8)
+            } else {
+                ExitCode::from(exit::SETUP as u8)
+            }
         }
     }
 }

@@ -24,9 +24,10 @@ fn help_documents_every_exit_code() {
 }
 
 #[test]
-fn bad_set_syntax_is_a_setup_error_that_says_what_is_accepted() {
+fn bad_set_syntax_rejects_the_protocol_and_says_what_is_accepted() {
+    // `thera --help`: 2, rejected before any motion (bad --set).
     let o = thera(&["dry-run", "x.rhai", "--set", "hold_s"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("expected NAME=VALUE"), "{err}");
 }
