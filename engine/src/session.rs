@@ -252,12 +252,46 @@ pub fn prepare(opts: &SessionOptions, registry: &dyn Registry) -> Result<Prepare
 
 /// The protocol's source text.
 fn read_protocol(opts: &SessionOptions) -> Result<String, SessionError> {
+    use std::io::Read as _;
     let path = &opts.protocol_path;
-    std::fs::read_to_string(path).map_err(|source| SessionError::Io {
+    let io = |source| SessionError::Io {
         what: format!("cannot read protocol {}", path.display()),
         source,
-    })
+    };
+    // Looked at before it is opened: opening a FIFO would block, and a
+    // device (/dev/zero) would be read until memory runs out.
+    let meta = std::fs::metadata(path).map_err(io)?;
+    if !meta.is_file() {
+        return Err(SessionError::Setup(format!(
+            "protocol {} is not a regular file: a protocol is a .rhai text file",
+            path.display()
+        )));
+    }
+    let too_big = || {
+        SessionError::Setup(format!(
+            "protocol {} is larger than {} KiB: a protocol is a script, not data",
+            path.display(),
+            MAX_PROTOCOL_BYTES / 1024
+        ))
+    };
+    if meta.len() > MAX_PROTOCOL_BYTES {
+        return Err(too_big());
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_PROTOCOL_BYTES + 1).read_to_string(&mut text))
+        .map_err(io)?;
+    // It may have grown since it was looked at.
+    if text.len() as u64 > MAX_PROTOCOL_BYTES {
+        return Err(too_big());
+    }
+    Ok(text)
 }
+
+/// The largest protocol file accepted, bytes: far above any protocol (the
+/// shipped ones are under 4 KiB), far below what would burden the manifest
+/// that records the source.
+pub const MAX_PROTOCOL_BYTES: u64 = 256 * 1024;
 
 /// [`prepare`] with the source already read.
 fn prepare_source(

@@ -632,3 +632,29 @@ fn bad_patient_profiles_are_refused_with_what_was_wrong() {
         assert!(nothing, "{f:?}: no session was recorded");
     }
 }
+
+/// A protocol is a regular text file of bounded size: a FIFO (which would
+/// block), a device (read until memory runs out) and an oversized file are
+/// refused at once, saying why.
+#[test]
+fn only_regular_protocol_files_of_bounded_size_are_read() {
+    let dir = scratch("protocol-files");
+    let fifo = dir.join("fifo.rhai");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let big = dir.join("big.rhai");
+    std::fs::write(&big, " ".repeat(300 * 1024)).unwrap();
+    for (path, want) in [
+        (fifo.to_str().unwrap(), "is not a regular file"),
+        ("/dev/zero", "is not a regular file"),
+        (big.to_str().unwrap(), "is larger than 256 KiB"),
+    ] {
+        let o = run(&["dry-run", path, "--out", dir.join("out").to_str().unwrap()]);
+        let (_, se) = out_str(&o);
+        assert_eq!(o.status.code(), Some(1), "{path}: {se}");
+        assert!(se.contains(want), "{path}: {se}");
+    }
+}
