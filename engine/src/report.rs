@@ -252,6 +252,26 @@ impl Verdict {
     }
 }
 
+/// `text` fit for a terminal: every control character (C0, DEL and C1:
+/// escape sequences, carriage returns, line feeds, bells) written as a
+/// visible `\xNN` escape, so that text from a script can neither retitle
+/// the terminal nor overwrite a line of the report. The recording keeps
+/// the exact text; this is for what is shown.
+pub fn terminal_safe(text: &str) -> std::borrow::Cow<'_, str> {
+    if !text.chars().any(char::is_control) {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len() + 8);
+    for c in text.chars() {
+        if c.is_control() {
+            out.push_str(&format!("\\x{:02x}", c as u32));
+        } else {
+            out.push(c);
+        }
+    }
+    std::borrow::Cow::Owned(out)
+}
+
 /// A number to at most four decimals, without trailing zeros.
 fn fmt_num(x: f64) -> String {
     let s = format!("{x:.4}");
@@ -573,8 +593,10 @@ impl Report {
     /// The report as text for a terminal.
     pub fn to_text(&self) -> String {
         let mut s = String::new();
+        // Every line passes through `terminal_safe`: what a script wrote
+        // (logs, marks, abort reasons, docs) never reaches the terminal raw.
         let line = |s: &mut String, t: &str| {
-            s.push_str(t);
+            s.push_str(&terminal_safe(t));
             s.push('\n');
         };
         line(&mut s, &format!("verdict    {}", self.verdict.text));
@@ -875,5 +897,17 @@ mod tests {
             },
         )];
         assert!(EventsRead::from(&layout(), &events).breach.is_some());
+    }
+
+    #[test]
+    fn script_text_reaches_the_terminal_escaped() {
+        assert_eq!(
+            terminal_safe("plain text, 12.5 deg"),
+            "plain text, 12.5 deg"
+        );
+        assert_eq!(terminal_safe("\x1b]0;pwned\x07"), "\\x1b]0;pwned\\x07");
+        assert_eq!(terminal_safe("a\rb\nc"), "a\\x0db\\x0ac");
+        assert_eq!(terminal_safe("\u{9b}31m"), "\\x9b31m");
+        assert_eq!(terminal_safe("été"), "été");
     }
 }

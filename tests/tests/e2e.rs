@@ -658,3 +658,27 @@ fn only_regular_protocol_files_of_bounded_size_are_read() {
         assert!(se.contains(want), "{path}: {se}");
     }
 }
+
+/// Script text never reaches the terminal raw: control characters from
+/// `log` and `mark` are escaped in the report; the recording keeps them.
+#[test]
+fn script_text_reaches_the_terminal_escaped_and_the_recording_exact() {
+    let (o, out) = dry_run("ctl", &["tests/fixtures/good/control_characters.rhai"]);
+    assert_eq!(o.status.code(), Some(0));
+    let raw = &o.stdout;
+    for bad in [0x1bu8, 0x07, b'\r'] {
+        assert!(!raw.contains(&bad), "byte {bad:#x} reached the terminal");
+    }
+    let (so, _) = out_str(&o);
+    assert!(so.contains("\\x1b]0;pwned\\x07"), "{so}");
+    assert!(so.contains("mark: line one\\x0dOVERWRITTEN"), "{so}");
+    let ev = events(&only_session(&out));
+    assert!(
+        ev.iter().any(|e| e["message"] == "\u{1b}]0;pwned\u{7}"),
+        "{ev:?}"
+    );
+    assert!(
+        ev.iter().any(|e| e["label"] == "line one\rOVERWRITTEN"),
+        "{ev:?}"
+    );
+}

@@ -29,10 +29,13 @@ macro_rules! say_raw {
         let _ = write!(std::io::stdout(), $($arg)*);
     }};
 }
+/// One line to stderr, best effort, with control characters escaped (it
+/// may carry a script's text: an error message, a source line).
 macro_rules! warn {
     ($($arg:tt)*) => {{
         use std::io::Write as _;
-        let _ = writeln!(std::io::stderr(), $($arg)*);
+        let text = format!($($arg)*);
+        let _ = writeln!(std::io::stderr(), "{}", thera_engine::report::terminal_safe(&text));
     }};
 }
 

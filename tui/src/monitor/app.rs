@@ -259,8 +259,11 @@ impl App {
             EventKind::PhaseEnd { .. } => self.phase = None,
             _ => {}
         }
-        self.events
-            .push_back(format!("{:>8.2}  {}", e.t, self.layout.event_text(e)));
+        self.events.push_back(format!(
+            "{:>8.2}  {}",
+            e.t,
+            thera_engine::report::terminal_safe(&self.layout.event_text(e))
+        ));
         while self.events.len() > EVENT_LINES {
             self.events.pop_front();
         }
