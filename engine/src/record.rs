@@ -448,6 +448,19 @@ pub struct Layout {
     pub devices: Vec<(String, &'static DeviceSpec)>,
 }
 
+/// A number for text meant to be read: at most four decimals, without
+/// trailing zeros (`0.12`, not `0.12000000000000001`; `-6.6667`, not
+/// `-6.666666666666667`). The recording's JSON keeps the full value.
+pub fn fmt_num(x: f64) -> String {
+    let s = format!("{x:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
 impl Layout {
     /// Total telemetry columns after `t`.
     pub fn width(&self) -> usize {
@@ -555,7 +568,10 @@ impl Layout {
                 name,
                 value,
                 source,
-            } => format!("protocol parameter {name} = {value} ({source})"),
+            } => format!(
+                "protocol parameter {name} = {} ({source})",
+                fmt_num(*value)
+            ),
             EventKind::Param {
                 device,
                 param,
@@ -565,9 +581,11 @@ impl Layout {
             } => {
                 let p = &self.dev(*device).1.params[*param];
                 format!(
-                    "{}.{} {old} -> {new} {} (by {})",
+                    "{}.{} {} -> {} {} (by {})",
                     dev(device),
                     p.name,
+                    fmt_num(*old),
+                    fmt_num(*new),
                     p.unit,
                     by.name()
                 )
@@ -606,7 +624,7 @@ impl Layout {
                 self.dev(*device).1.primitives[*primitive].name,
                 args[..*n]
                     .iter()
-                    .map(|a| format!("{a}"))
+                    .map(|a| fmt_num(*a))
                     .collect::<Vec<_>>()
                     .join(", ")
             ),
@@ -1162,6 +1180,16 @@ mod tests {
         assert!(rows * 8 * 129 <= MAX_BLOCK_BYTES);
         // Real time: a quarter of a second.
         assert_eq!(RowPool::rows_within(100.0, BLOCK_S, 13), 25);
+    }
+
+    #[test]
+    fn numbers_in_text_are_shown_to_four_decimals_at_most() {
+        assert_eq!(fmt_num(0.12000000000000001), "0.12");
+        assert_eq!(fmt_num(-6.666666666666667), "-6.6667");
+        assert_eq!(fmt_num(0.888888888888889), "0.8889");
+        assert_eq!(fmt_num(30.0), "30");
+        assert_eq!(fmt_num(-0.00001), "0");
+        assert_eq!(fmt_num(2.5), "2.5");
     }
 
     #[test]

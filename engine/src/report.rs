@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::control::DeviceEnd;
-use crate::record::{Event, EventKind, Layout};
+use crate::record::{fmt_num, Event, EventKind, Layout};
 use crate::script::ProtocolParam;
 use crate::session::{protocol_description, Prepared, SessionOptions};
 use crate::supervisor::{Fault, StopCause};
@@ -270,17 +270,6 @@ pub fn terminal_safe(text: &str) -> std::borrow::Cow<'_, str> {
         }
     }
     std::borrow::Cow::Owned(out)
-}
-
-/// A number to at most four decimals, without trailing zeros.
-fn fmt_num(x: f64) -> String {
-    let s = format!("{x:.4}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s == "-0" {
-        "0".into()
-    } else {
-        s.to_string()
-    }
 }
 
 /// A summary line (serialisable form of [`SummaryItem`]).
