@@ -584,8 +584,12 @@ impl Report {
         let mut s = String::new();
         // Every line passes through `terminal_safe`: what a script wrote
         // (logs, marks, abort reasons, docs) never reaches the terminal raw.
+        // Only the blank lines the report itself puts before a section
+        // (leading line feeds, never script text) stay as they are.
         let line = |s: &mut String, t: &str| {
-            s.push_str(&terminal_safe(t));
+            let body = t.trim_start_matches('\n');
+            s.push_str(&t[..t.len() - body.len()]);
+            s.push_str(&terminal_safe(body));
             s.push('\n');
         };
         line(&mut s, &format!("verdict    {}", self.verdict.text));
