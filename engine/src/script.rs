@@ -142,6 +142,9 @@ pub struct Host {
     limits: ScriptLimits,
     /// Conditions evaluated natively, by closure name (see [`crate::condition`]).
     conditions: HashMap<String, crate::condition::Compiled>,
+    /// How many `wait_until` conditions are being evaluated by Rhai now:
+    /// inside one, nothing may block or move (a condition is a test).
+    in_condition: u32,
 }
 
 impl crate::condition::Resolver for Host {
@@ -210,6 +213,7 @@ impl Host {
             halt: None,
             limits,
             conditions: HashMap::new(),
+            in_condition: 0,
         }
     }
 
@@ -310,7 +314,19 @@ impl Host {
     }
 
     /// Let one script period pass.
+    /// Refuse `what` inside a `wait_until` condition: a condition tests
+    /// the state at one instant; it must not let time pass or move a device.
+    fn not_in_condition(&self, what: &str) -> RResult<()> {
+        if self.in_condition > 0 {
+            return err(format!(
+                "{what} cannot be called inside a wait_until condition: a condition only tests the state (no wait, wait_until or motion)"
+            ));
+        }
+        Ok(())
+    }
+
     fn step(&mut self) -> RResult<()> {
+        self.not_in_condition("a blocking call")?;
         self.check_stop()?;
         if let Err(e) = self.advance() {
             return Err(self.terminated(&e));
@@ -458,6 +474,7 @@ impl Host {
     /// largest |reference − measured| of its tracked channels at its end,
     /// also recorded), or `()` for a primitive that tracks nothing.
     fn primitive(&mut self, h: DeviceHandle, name: &str, args: &[Dynamic]) -> RResult<Dynamic> {
+        self.not_in_condition(name)?;
         self.check_stop()?;
         let kind = self.kind(h);
         let spec = kind.spec();
@@ -913,6 +930,7 @@ pub fn register_api(
     {
         let h = host.clone();
         engine.register_fn("wait", move |secs: Dynamic| -> RResult<()> {
+            h.borrow().not_in_condition("wait()")?;
             let Some(s) = number(&secs).filter(|s| s.is_finite() && *s >= 0.0) else {
                 return err(format!(
                     "wait(secs): secs must be a finite number >= 0, got {secs}"
@@ -935,6 +953,7 @@ pub fn register_api(
         engine.register_fn(
             "wait_until",
             move |ctx: NativeCallContext, cond: FnPtr, timeout: Dynamic| -> RResult<bool> {
+                h.borrow().not_in_condition("wait_until()")?;
                 let Some(s) = number(&timeout).filter(|s| s.is_finite() && *s >= 0.0) else {
                     return err(format!(
                         "wait_until(condition, timeout): timeout must be a finite number of seconds >= 0, got {timeout}"
@@ -968,7 +987,10 @@ pub fn register_api(
                 }
                 loop {
                     h.borrow_mut().check_stop()?;
-                    let v = cond.call_within_context::<Dynamic>(&ctx, ())?;
+                    h.borrow_mut().in_condition += 1;
+                    let v = cond.call_within_context::<Dynamic>(&ctx, ());
+                    h.borrow_mut().in_condition -= 1;
+                    let v = v?;
                     let Ok(b) = v.as_bool() else {
                         return err(format!(
                             "wait_until: the condition must return true or false, got {}",

@@ -670,6 +670,11 @@ fn script_text_reaches_the_terminal_escaped_and_the_recording_exact() {
         assert!(!raw.contains(&bad), "byte {bad:#x} reached the terminal");
     }
     let (so, _) = out_str(&o);
+    // The report's own blank lines between sections stay blank lines.
+    assert!(
+        so.contains("\n\noutcome    ") && !so.contains("\\x0a"),
+        "{so}"
+    );
     assert!(so.contains("\\x1b]0;pwned\\x07"), "{so}");
     assert!(so.contains("mark: line one\\x0dOVERWRITTEN"), "{so}");
     let ev = events(&only_session(&out));
@@ -681,4 +686,17 @@ fn script_text_reaches_the_terminal_escaped_and_the_recording_exact() {
         ev.iter().any(|e| e["label"] == "line one\rOVERWRITTEN"),
         "{ev:?}"
     );
+}
+
+/// A motion inside a `wait_until` condition is refused before it starts:
+/// no motion primitive reaches the device.
+#[test]
+fn a_motion_inside_a_condition_never_starts() {
+    let (o, out) = dry_run(
+        "cond-motion",
+        &["tests/fixtures/bad/motion_in_condition.rhai"],
+    );
+    assert_eq!(o.status.code(), Some(5));
+    let ev = events(&only_session(&out));
+    assert!(!ev.iter().any(|e| e["type"] == "primitive"), "{ev:?}");
 }
