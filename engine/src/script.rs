@@ -58,6 +58,12 @@ impl Default for ScriptLimits {
     }
 }
 
+/// The longest text one `log`, `mark` or `print` may record, bytes.
+pub const MAX_TEXT_EVENT: usize = 4 * 1024;
+/// The most text a session's script may record in all, bytes: the event
+/// log stays readable and the disk is never filled by a loop of marks.
+pub const MAX_TEXT_SESSION: usize = 1024 * 1024;
+
 /// Stack for the script thread: ample for `max_call_levels`.
 pub const SCRIPT_STACK_BYTES: usize = 256 * 1024 * 1024;
 
@@ -142,6 +148,8 @@ pub struct Host {
     limits: ScriptLimits,
     /// Conditions evaluated natively, by closure name (see [`crate::condition`]).
     conditions: HashMap<String, crate::condition::Compiled>,
+    /// Bytes of text the script has recorded so far (`log`, `mark`, `print`).
+    text_bytes: usize,
     /// How many `wait_until` conditions are being evaluated by Rhai now:
     /// inside one, nothing may block or move (a condition is a test).
     in_condition: u32,
@@ -214,6 +222,7 @@ impl Host {
             limits,
             conditions: HashMap::new(),
             in_condition: 0,
+            text_bytes: 0,
         }
     }
 
@@ -323,6 +332,27 @@ impl Host {
             ));
         }
         Ok(())
+    }
+
+    /// Count `text` of `what` (`log`, `mark`, `print`) against the text
+    /// budget: a text longer than [`MAX_TEXT_EVENT`], or one past
+    /// [`MAX_TEXT_SESSION`] in all, ends the script as a sandbox limit.
+    fn text_budget(&mut self, what: &str, text: &str) -> RResult<()> {
+        let why = if text.len() > MAX_TEXT_EVENT {
+            format!(
+                "{what}: {} bytes of text, more than the {MAX_TEXT_EVENT} one event may record",
+                text.len()
+            )
+        } else if self.text_bytes + text.len() > MAX_TEXT_SESSION {
+            format!(
+                "{what}: the script has recorded {MAX_TEXT_SESSION} bytes of text, all a session may record"
+            )
+        } else {
+            self.text_bytes += text.len();
+            return Ok(());
+        };
+        self.halt = Some(Halt::Limit(why.clone()));
+        Err(self.terminated(&why))
     }
 
     fn step(&mut self) -> RResult<()> {
@@ -767,13 +797,19 @@ pub fn register_api(
     {
         let h = host.clone();
         engine.on_print(move |s| {
-            h.borrow_mut()
-                .send(Command::Event(EventKind::Log { msg: s.to_string() }));
+            // A print cannot fail: past the budget it records nothing, and
+            // the limit ends the script at its next step.
+            let mut b = h.borrow_mut();
+            if b.text_budget("print", s).is_ok() {
+                b.send(Command::Event(EventKind::Log { msg: s.to_string() }));
+            }
         });
         let h = host.clone();
         engine.on_debug(move |s, _, _| {
-            h.borrow_mut()
-                .send(Command::Event(EventKind::Log { msg: s.to_string() }));
+            let mut b = h.borrow_mut();
+            if b.text_budget("debug", s).is_ok() {
+                b.send(Command::Event(EventKind::Log { msg: s.to_string() }));
+            }
         });
     }
 
@@ -1023,16 +1059,20 @@ pub fn register_api(
         let h = host.clone();
         engine.register_fn("now", move || -> f64 { h.borrow().snap.script_t });
         let h = host.clone();
-        engine.register_fn("log", move |msg: Dynamic| {
-            h.borrow_mut().send(Command::Event(EventKind::Log {
-                msg: msg.to_string(),
-            }));
+        engine.register_fn("log", move |msg: Dynamic| -> RResult<()> {
+            let msg = msg.to_string();
+            let mut b = h.borrow_mut();
+            b.text_budget("log", &msg)?;
+            b.send(Command::Event(EventKind::Log { msg }));
+            Ok(())
         });
         let h = host.clone();
-        engine.register_fn("mark", move |label: Dynamic| {
-            h.borrow_mut().send(Command::Event(EventKind::Mark {
-                label: label.to_string(),
-            }));
+        engine.register_fn("mark", move |label: Dynamic| -> RResult<()> {
+            let label = label.to_string();
+            let mut b = h.borrow_mut();
+            b.text_budget("mark", &label)?;
+            b.send(Command::Event(EventKind::Mark { label }));
+            Ok(())
         });
         let h = host.clone();
         engine.register_fn("activity", move |name: &str| -> RResult<()> {
