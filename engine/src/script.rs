@@ -659,6 +659,8 @@ pub struct ParamLiteral {
     pub min: Option<f64>,
     /// `max`, when the options are constants.
     pub max: Option<f64>,
+    /// `unit`, when the options are constants (else empty).
+    pub unit: String,
 }
 
 impl ParamLiteral {
@@ -670,20 +672,22 @@ impl ParamLiteral {
                 "--set {name}={value}: {name} takes whole numbers (its default is one)"
             ));
         }
-        let low = self.min.is_some_and(|m| value < m);
-        let high = self.max.is_some_and(|m| value > m);
-        if low || high {
-            let range = match (self.min, self.max) {
-                (Some(a), Some(b)) => format!("{a} to {b}"),
-                (Some(a), None) => format!("at least {a}"),
-                (None, Some(b)) => format!("at most {b}"),
-                (None, None) => unreachable!("out of range needs a bound"),
-            };
-            return Some(format!(
-                "--set {name}={value} is out of range: {name} accepts {range}"
-            ));
-        }
-        None
+        // A dimensionless "1" is not worth saying.
+        let unit = if self.unit == "1" {
+            ""
+        } else {
+            self.unit.as_str()
+        };
+        let range = match (self.min, self.max) {
+            (Some(a), Some(b)) if value < a || value > b => format!("{a} to {b} {unit}"),
+            (Some(a), None) if value < a => format!("at least {a} {unit}"),
+            (None, Some(b)) if value > b => format!("at most {b} {unit}"),
+            _ => return None,
+        };
+        Some(format!(
+            "--set {name}={value} is out of range: {name} accepts {}",
+            range.trim_end()
+        ))
     }
 }
 
@@ -730,6 +734,11 @@ fn param_literal(name: &str, pos: Position, args: &[rhai::Expr]) -> Option<Param
         whole: default.is_int(),
         min: bound("min"),
         max: bound("max"),
+        unit: opts
+            .as_ref()
+            .and_then(|m| m.get("unit"))
+            .map(|u| u.to_string())
+            .unwrap_or_default(),
     })
 }
 
@@ -1157,19 +1166,21 @@ fn declare_param(
     if b.params.iter().any(|p| p.name == name) {
         return err(format!("param(\"{name}\") is declared twice"));
     }
+    // The same judgement as before the session (`ParamLiteral::refuse`),
+    // now with the values the script computed.
+    let declared = ParamLiteral {
+        name: name.to_string(),
+        pos: Position::NONE,
+        whole: default.is_int(),
+        min,
+        max,
+        unit: unit.clone(),
+    };
     let (value, source) = match b.overrides.get(name) {
-        Some(v) if default.is_int() && v.fract() != 0.0 => {
-            return err(format!(
-                "--set {name}={v}: {name} takes whole numbers (its default is one)"
-            ))
-        }
-        Some(v) if !in_range(*v) => {
-            return err(format!(
-                "--set {name}={v} is out of range: {name} accepts {}",
-                range_text()
-            ))
-        }
-        Some(v) => (*v, "--set"),
+        Some(v) => match declared.refuse(*v) {
+            Some(why) => return err(why),
+            None => (*v, "--set"),
+        },
         None => (def, "default"),
     };
     b.params.push(ProtocolParam {
