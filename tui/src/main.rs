@@ -77,7 +77,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run a session in real time (simulated devices unless a session file names hardware).
+    /// Run a session in real time on simulated devices, under the live monitor.
     #[command(after_help = EXIT_CODES)]
     Run {
         #[command(flatten)]
