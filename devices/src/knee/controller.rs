@@ -293,6 +293,22 @@ impl KneeController {
         tau_ref + KT * e + self.torque_integral + ff
     }
 
+    /// The end of every tick, running or stopping: the command out, what it
+    /// was (within the motor's limit) for the next tick's bumpless
+    /// transfers, and the controller's telemetry.
+    fn finish_tick(&mut self, io: &mut TickIo<'_>, cmd: f64) {
+        let limit = io.envelope.actuator_max(0);
+        io.command[0] = cmd;
+        self.last_command = cmd.clamp(-limit, limit);
+        self.peak_motor = self.peak_motor.max(self.last_command.abs());
+        self.started = true;
+        let t = &mut *io.telemetry;
+        t[ch::REFERENCE] = self.reference;
+        t[ch::TAU_REF] = self.tau_ref;
+        t[ch::DISP_FLEX] = self.disp_flex;
+        t[ch::ASSISTS] = self.assists as f64;
+    }
+
     /// The inner velocity loop towards `w_cmd`, deg/s, within `lo ..= hi`
     /// Nm. The integral stands still while the output is saturated in the
     /// direction of the error (no wind-up while braking hard).
@@ -485,15 +501,7 @@ impl Controller for KneeController {
                 self.torque_loop(brake, measured, io.dt, limit)
             }
         };
-        io.command[0] = cmd;
-        self.last_command = cmd.clamp(-limit, limit);
-        self.peak_motor = self.peak_motor.max(self.last_command.abs());
-        self.started = true;
-        let t = &mut *io.telemetry;
-        t[ch::REFERENCE] = self.reference;
-        t[ch::TAU_REF] = self.tau_ref;
-        t[ch::DISP_FLEX] = self.disp_flex;
-        t[ch::ASSISTS] = self.assists as f64;
+        self.finish_tick(io, cmd);
     }
 
     /// Hold state of the knee: in position mode the `move_to` ramp stands
@@ -517,15 +525,7 @@ impl Controller for KneeController {
             self.vel_integral = self.last_command;
         }
         let cmd = self.hold(io);
-        io.command[0] = cmd;
-        self.last_command = cmd;
-        self.peak_motor = self.peak_motor.max(cmd.abs());
-        self.started = true;
-        let t = &mut *io.telemetry;
-        t[ch::REFERENCE] = self.reference;
-        t[ch::TAU_REF] = 0.0;
-        t[ch::DISP_FLEX] = self.disp_flex;
-        t[ch::ASSISTS] = self.assists as f64;
+        self.finish_tick(io, cmd);
     }
 
     fn summary(&self) -> Vec<SummaryItem> {
