@@ -356,6 +356,14 @@ impl BalanceController {
 /// outward speed, towards the centre, limited by the actuator. Nothing pushes
 /// a pelvis that is not moving outwards, nor one in the inner half of the
 /// range, so the stops neither bounce it back nor fight an intervention.
+/// The force the protective stop may apply on each side, N: the force
+/// envelope less a tenth for the force loop's tracking error, with zero
+/// always inside (an envelope without it leaves no room on that side).
+fn force_room(io: &TickIo<'_>) -> (f64, f64) {
+    let (lo, hi) = io.envelope.limit(FORCE_LIMIT);
+    (0.9 * lo.min(0.0), 0.9 * hi.max(0.0))
+}
+
 /// The deceleration the drive's `limit` N gives a walker of `model` at the
 /// edge `edge` m from the line, where the inverted pendulum pulls outwards
 /// with m_h g |x| / l (eq. 2), within [`END_STOP_DECEL_MIN`] ..
@@ -370,11 +378,9 @@ fn end_stop_force(io: &TickIo<'_>) -> f64 {
     let x = io.telemetry[ch::POSITION];
     let v = io.telemetry[ch::VELOCITY];
     let (lo, hi) = io.envelope.limit(POSITION_LIMIT);
-    // The drive's limit, and the force envelope on each side less a tenth
-    // for the force loop's tracking error: braking a walker moving right
-    // pushes left (a negative force), and the reverse.
-    let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
-    let (f_lo, f_hi) = (0.9 * f_lo, 0.9 * f_hi);
+    // The drive's limit, and the force room on each side: braking a walker
+    // moving right pushes left (a negative force), and the reverse.
+    let (f_lo, f_hi) = force_room(io);
     let m = io.envelope.actuator_max(0);
     let model = BalanceController::model(io.params);
     let brake = |x: f64, v_out: f64, edge: f64, limit: f64| -> f64 {
@@ -392,9 +398,8 @@ fn end_stop_force(io: &TickIo<'_>) -> f64 {
         (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out).min(limit)
     };
     // Distances measured outwards from the centre on each side.
-    // An envelope without zero in it leaves no room to brake on that side.
-    let right = brake(x, v, hi, m.min(-f_lo).max(0.0));
-    let left = brake(-x, -v, -lo, m.min(f_hi).max(0.0));
+    let right = brake(x, v, hi, m.min(-f_lo));
+    let left = brake(-x, -v, -lo, m.min(f_hi));
     left - right
 }
 
@@ -475,9 +480,9 @@ impl Controller for BalanceController {
         self.state_code = 0.0;
         self.force_ref = ramp;
         // The fading force and the end stops' together stay within the
-        // force envelope (less a tenth for the force loop's tracking error).
-        let (f_lo, f_hi) = io.envelope.limit(FORCE_LIMIT);
-        io.command[0] = (ramp + end_stop_force(io)).clamp(0.9 * f_lo.min(0.0), 0.9 * f_hi.max(0.0));
+        // force room.
+        let (f_lo, f_hi) = force_room(io);
+        io.command[0] = (ramp + end_stop_force(io)).clamp(f_lo, f_hi);
         self.publish(io.telemetry);
     }
 
