@@ -288,8 +288,6 @@ pub struct ControlLoop {
     /// Rows in the current block at which the wall clock is next read.
     next_wall_check: usize,
     stop: Option<StopCause>,
-    /// Session time the stop began, s.
-    stop_t0: f64,
     applied_seq: u64,
     max_duration_s: f64,
     stats: LoopStats,
@@ -335,7 +333,6 @@ impl ControlLoop {
             since_handover: Stopwatch::start(),
             next_wall_check: handover_rows,
             stop: None,
-            stop_t0: 0.0,
             applied_seq: 0,
             max_duration_s,
             stats: LoopStats::default(),
@@ -377,7 +374,13 @@ impl ControlLoop {
     /// `max_s` seconds have passed since the stop began without it (false
     /// while running).
     pub fn stop_over(&self, max_s: f64) -> bool {
-        self.stop.is_some() && (self.all_safe() || self.t() - self.stop_t0 >= max_s)
+        // Every device latches in the same `latch_all`: its time is the stop's.
+        let t0 = self
+            .slots
+            .iter()
+            .filter_map(|s| s.sup.stop_state().map(|st| st.t0))
+            .fold(f64::INFINITY, f64::min);
+        self.stop.is_some() && (self.all_safe() || self.t() - t0 >= max_s)
     }
 
     /// Every device has reached its safe state (false while running).
@@ -458,7 +461,6 @@ impl ControlLoop {
         let t = self.t();
         if self.stop.is_none() {
             self.stop = Some(cause);
-            self.stop_t0 = t;
         }
         for i in 0..self.slots.len() {
             if self.slots[i].sup.latch(cause, t) {
