@@ -26,9 +26,12 @@ phase("stretch", || {
     while target < max_flex && !stopped_on_resistance {
         target = min(target + step, max_flex);
         knee.move_to(target, ramp);
-        let hit = wait_until(|| knee.torque > resistance, hold);
+        // The joint's resistance is what the spring pulls with, eq. (5):
+        // the torque sensor also reads the shank's weight, which the
+        // position mode carries as it was when the mode was entered.
+        let hit = wait_until(|| knee.tau_ref > resistance, hold);
         if hit {
-            mark(`resistance ${fmt(knee.torque, 1)} Nm at ${fmt(knee.angle, 1)} deg`);
+            mark(`resistance ${fmt(knee.tau_ref, 1)} Nm at ${fmt(knee.angle, 1)} deg`);
             stopped_on_resistance = true;
         }
     }

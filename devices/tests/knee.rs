@@ -126,6 +126,32 @@ fn a_session_starts_holding_the_limb_where_it_is() {
     }
 }
 
+/// The stiff-knee stretch's start: position mode with the paper's soft
+/// spring (0.5 Nm/deg), set before the first tick, no motion asked. The
+/// spring acts about the load carried at entry, so the seated shank stays
+/// where it is instead of sagging until the spring balances its weight
+/// (some 26 deg at 30 deg/s without the load bias).
+#[test]
+fn entering_position_mode_holds_the_limb_where_it_is() {
+    for (name, p) in patients() {
+        for posture in [Activity::Seated, Activity::Standing] {
+            let (mut c, _rx) = knee(&p, posture);
+            set_mode(&mut c, mode::POSITION);
+            c.tick();
+            let a0 = tel(&c)[ch::ANGLE];
+            let mut fastest: f64 = 0.0;
+            for _ in 0..2000 {
+                c.tick();
+                fastest = fastest.max(tel(&c)[ch::VELOCITY].abs());
+            }
+            let moved = (tel(&c)[ch::ANGLE] - a0).abs();
+            assert!(moved <= 2.0, "{name} {posture:?}: moved {moved} deg in 2 s");
+            assert!(fastest <= REST_SPEED, "{name} {posture:?}: {fastest} deg/s");
+            assert_eq!(c.stop_cause(), None);
+        }
+    }
+}
+
 #[test]
 fn a_stop_mid_motion_brakes_and_holds_every_knee_patient() {
     for (name, p) in patients() {

@@ -10,6 +10,14 @@
 //!   resistance equals the spring torque K(θ_ref − θ): the stretch stops
 //!   where the spring balances the joint, which is what static progressive
 //!   stretch asks for.
+//!   The spring acts about the load the orthosis carried when the mode was
+//!   entered ([`KneeController`]'s load bias: a seated shank's weight, at
+//!   most what the hold carries): eq. (5)'s 0.5 Nm/deg alone would let a
+//!   seated shank held near extension sag by some 26 deg before the
+//!   protocol moves it. With the bias, entering position mode holds the
+//!   limb where it is and the spring answers the change in load, the
+//!   joint's resistance (and the change of the limb's weight with angle,
+//!   which the tracking error of `move_to` reports).
 //! - `transparent`: torque control with zero reference (Fig. 11), a PI loop on
 //!   the F/T interaction torque plus friction feed-forward.
 //! - `hold` (the mode at session start, and the protective stop): the
@@ -149,6 +157,9 @@ pub struct KneeController {
     started: bool,
     warned: bool,
     hold_here: bool,
+    /// Position mode: the interaction torque measured when the mode was
+    /// entered (within what the hold carries), Nm; the spring acts about it.
+    load_bias: f64,
     // Summary.
     angle_min: f64,
     angle_max: f64,
@@ -194,6 +205,7 @@ impl KneeController {
             started: false,
             warned: false,
             hold_here: true,
+            load_bias: 0.0,
             angle_min: f64::INFINITY,
             angle_max: f64::NEG_INFINITY,
             peak_torque: 0.0,
@@ -348,6 +360,9 @@ impl KneeController {
         if self.hold_here {
             self.hold_here = false;
             self.reference = io.sensors[sensor::ANGLE];
+            let tau = self.torque_filtered;
+            let carry = carried(tau, io.envelope.limit(limit::TORQUE));
+            self.load_bias = tau.clamp(-carry, carry);
         }
         // The reference ramp (move_to).
         if let Some((to, duration)) = self.pending.take() {
@@ -382,7 +397,7 @@ impl KneeController {
             self.damping_cache = (d, 1.0 / d);
         }
         let angle = io.sensors[sensor::ANGLE];
-        let measured = self.torque_filtered;
+        let measured = self.torque_filtered - self.load_bias;
         // eq. (5): the proportional virtual spring.
         let tau_p = -k * (angle - self.reference);
         // Driven by speed (§V): admittance speed command, saturated.
