@@ -2,8 +2,9 @@
 //!
 //! - `manifest.json`: protocol source and hash, parameters, devices and their
 //!   envelopes, patient, seed, versions, outcome. Written before the first
-//!   tick with outcome `interrupted`, rewritten atomically at the end, so a
-//!   killed process leaves a manifest that says it was interrupted.
+//!   tick with outcome `unfinished`, rewritten atomically at the end, so a
+//!   killed (`kill -9`) or crashed process leaves a manifest that says its
+//!   session never finished, distinct from a stop on a signal it caught.
 //! - `events.jsonl`: one JSON object per line (phases, logs, marks, parameter
 //!   changes, safety events, the stop and its cause).
 //! - `telemetry.csv`: `t[s]` then every channel as `device.channel[unit]`.
@@ -500,14 +501,12 @@ impl Layout {
             StopCause::ScriptLimit => "script exceeded a sandbox limit".into(),
             StopCause::SessionTimeLimit => "session reached its maximum length".into(),
             StopCause::Operator => "operator pressed stop".into(),
-            StopCause::Signal(2) => "interrupted by SIGINT (Ctrl-C)".into(),
-            StopCause::Signal(15) => "terminated by SIGTERM".into(),
             StopCause::Signal(s) => match s {
-                1 => "signal SIGHUP (the terminal closed)".to_string(),
-                2 => "signal SIGINT (Ctrl-C)".to_string(),
-                3 => "signal SIGQUIT".to_string(),
-                15 => "signal SIGTERM".to_string(),
-                s => format!("signal {s}"),
+                1 => "stopped by SIGHUP (the terminal closed)".to_string(),
+                2 => "stopped by SIGINT (Ctrl-C)".to_string(),
+                3 => "stopped by SIGQUIT".to_string(),
+                15 => "stopped by SIGTERM".to_string(),
+                s => format!("stopped by signal {s}"),
             },
             StopCause::MonitorLost => "the monitor stopped responding".into(),
             StopCause::ScriptLost => "the script thread stopped responding".into(),
@@ -915,7 +914,7 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
     Err(std::io::Error::other("no free session directory name"))
 }
 
-/// Write the manifest of a session's start (outcome "interrupted") as
+/// Write the manifest of a session's start (outcome "unfinished") as
 /// pretty JSON to `dir/manifest.json`, atomically (a temporary file renamed
 /// over it), without waiting for the disk: [`run_recorder`] syncs it as its
 /// first step. The final manifest is written in two steps instead
@@ -931,7 +930,7 @@ const MANIFEST_DRAFT: &str = "manifest.json.tmp";
 
 /// Write `value` to `dir/manifest.json.tmp` and force it to disk. The
 /// manifest in force is untouched until [`commit_manifest`]: a crash in
-/// between leaves the recording as it was (interrupted).
+/// between leaves the recording as it was (unfinished).
 pub fn write_manifest_draft(dir: &Path, value: &Value) -> std::io::Result<()> {
     write_draft(dir, value, true)
 }
@@ -1077,7 +1076,7 @@ pub fn record(
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
 ) -> std::io::Result<(RecorderStats, WrittenFiles)> {
-    // The manifest written at the start (outcome "interrupted") reaches the
+    // The manifest written at the start (outcome "unfinished") reaches the
     // disk from here, off the session's critical path.
     if let Ok(m) = File::open(dir.join("manifest.json")) {
         m.sync_all()?;

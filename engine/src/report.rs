@@ -63,7 +63,7 @@ pub struct Verdict {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Outcome {
     /// `completed`, `safety_stop`, `aborted`, `script_error`, `script_limit`,
-    /// `operator_stop`, `interrupted`, `session_time_limit`, `lost_thread`.
+    /// `operator_stop`, `signal_stop`, `session_time_limit`, `lost_thread`.
     pub code: &'static str,
     /// In words.
     pub detail: String,
@@ -112,7 +112,7 @@ impl Outcome {
             StopCause::ScriptLimit => ("script_limit", exit::SCRIPT_ERROR, with(detail)),
             StopCause::SessionTimeLimit => ("session_time_limit", exit::TIME_LIMIT, text.clone()),
             StopCause::Operator => ("operator_stop", exit::STOPPED, text.clone()),
-            StopCause::Signal(_) => ("interrupted", exit::STOPPED, text.clone()),
+            StopCause::Signal(_) => ("signal_stop", exit::STOPPED, text.clone()),
             StopCause::MonitorLost | StopCause::ScriptLost => {
                 ("lost_thread", exit::LOST, with(detail))
             }

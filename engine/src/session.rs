@@ -29,6 +29,9 @@ use crate::supervisor::{Envelope, StopCause};
 
 /// Value of the external stop cause meaning "operator pressed stop".
 pub const EXTERNAL_OPERATOR: i32 = -1;
+/// [`SessionControls::request_stop`]'s cause for a monitor that failed or
+/// panicked (a lost thread, exit 8), not an operator's stop.
+pub const EXTERNAL_MONITOR_LOST: i32 = -2;
 /// No stop requested yet (the cause's initial value; signals are positive).
 const NO_CAUSE: i32 = 0;
 
@@ -93,7 +96,7 @@ impl SessionOptions {
 pub struct SessionControls {
     /// Set to request the protective stop.
     pub stop: Arc<AtomicBool>,
-    /// Why: a signal number, or [`EXTERNAL_OPERATOR`].
+    /// Why: a signal number, [`EXTERNAL_OPERATOR`] or [`EXTERNAL_MONITOR_LOST`].
     pub cause: Arc<AtomicI32>,
     operator_tx: Sender<(u64, Command)>,
     operator_rx: Receiver<(u64, Command)>,
@@ -143,6 +146,7 @@ impl SessionControls {
     fn stop_cause(&self) -> StopCause {
         match self.cause.load(Ordering::SeqCst) {
             EXTERNAL_OPERATOR => StopCause::Operator,
+            EXTERNAL_MONITOR_LOST => StopCause::MonitorLost,
             s => StopCause::Signal(s),
         }
     }
@@ -892,7 +896,7 @@ pub fn run_session(
         "sets": opts.sets,
         "devices": device_manifest,
         "files": {"events": "events.jsonl", "telemetry": "telemetry.csv"},
-        "outcome": {"code": "interrupted", "detail": "the session did not finish writing its recording (the process was killed or crashed)"},
+        "outcome": {"code": "unfinished", "detail": "the session never closed its recording: the process was killed (e.g. kill -9) or crashed, and no protective stop was recorded"},
     });
     for (k, v) in &opts.manifest_extra {
         manifest[k] = v.clone();

@@ -1042,7 +1042,9 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
         None,
     )
     .expect("the session ends with an outcome, not an error");
-    assert_ne!(r.report.outcome.exit_code, 0);
+    // The exit-code table's row 8: a session thread was lost.
+    assert_eq!(r.report.outcome.exit_code, thera_engine::report::exit::LOST);
+    assert_eq!(r.report.outcome.code, "lost_thread");
     let rec = r.recording.expect("recorded");
     let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
     let ev: Vec<serde_json::Value> = text
@@ -1061,7 +1063,29 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
     assert_eq!(ev.last().unwrap()["type"], "session_end");
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap()).unwrap();
-    assert_ne!(m["outcome"]["code"], "interrupted");
+    assert_eq!(m["outcome"]["code"], "lost_thread");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A monitor that fails or panics requests the stop as a lost thread
+/// (exit 8, `monitor_lost` in the recording), never as an operator's stop.
+#[test]
+fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
+    let dir = std::env::temp_dir().join(format!("thera-monitor-lost-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("hold.rhai");
+    std::fs::write(&path, "let m = device(\"mock\");\nwait(5.0);\n").unwrap();
+    let mut o = thera_engine::session::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    let controls = thera_engine::session::SessionControls::default();
+    controls.request_stop(thera_engine::session::EXTERNAL_MONITOR_LOST);
+    let r =
+        thera_engine::session::run_session(&o, &MockRegistry(&MOCK_KIND), &controls, None).unwrap();
+    assert_eq!(r.report.outcome.code, "lost_thread");
+    assert_eq!(r.report.outcome.exit_code, thera_engine::report::exit::LOST);
+    let text = std::fs::read_to_string(r.recording.unwrap().join("events.jsonl")).unwrap();
+    assert!(text.contains("\"cause\":\"monitor_lost\""), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

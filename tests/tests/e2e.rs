@@ -346,13 +346,22 @@ fn interrupt(signal: i32) {
     assert!(reached["after_s"].as_f64().unwrap() <= reached["bound_s"].as_f64().unwrap() + 1e-9);
     let last = ev.last().unwrap();
     assert_eq!(last["type"], "session_end");
-    assert_eq!(last["outcome"], "interrupted");
+    assert_eq!(last["outcome"], "signal_stop");
     let t_stop = stop["t"].as_f64().unwrap();
     assert!(
         t_stop > 1.0 && t_stop < 30.0,
         "stopped mid-session at {t_stop}"
     );
-    assert_eq!(manifest(&s)["outcome"]["code"], "interrupted");
+    let m = manifest(&s);
+    assert_eq!(m["outcome"]["code"], "signal_stop");
+    let name = match signal {
+        libc::SIGINT => "SIGINT",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGHUP => "SIGHUP",
+        _ => "SIGQUIT",
+    };
+    let detail = m["outcome"]["detail"].as_str().unwrap();
+    assert!(detail.contains(name), "{detail}");
 }
 
 #[test]
@@ -442,14 +451,15 @@ fn an_unreadable_profile_gives_its_os_error_once() {
 }
 
 #[test]
-fn a_killed_process_leaves_a_recording_that_parses_and_says_interrupted() {
+fn a_killed_process_leaves_a_recording_that_parses_and_says_unfinished() {
     let out = scratch("kill");
     let mut child = start_realtime_session(&out);
     std::thread::sleep(Duration::from_millis(2500));
     child.kill().unwrap();
     child.wait().unwrap();
     let s = only_session(&out);
-    assert_eq!(manifest(&s)["outcome"]["code"], "interrupted");
+    // Not a signal stop: no protective stop was recorded.
+    assert_eq!(manifest(&s)["outcome"]["code"], "unfinished");
     // Everything flushed parses; at most a torn last line is lost.
     let text = std::fs::read_to_string(s.join("events.jsonl")).unwrap();
     let lines: Vec<&str> = text.lines().collect();
@@ -699,4 +709,129 @@ fn a_motion_inside_a_condition_never_starts() {
     assert_eq!(o.status.code(), Some(5));
     let ev = events(&only_session(&out));
     assert!(!ev.iter().any(|e| e["type"] == "primitive"), "{ev:?}");
+}
+
+/// Every row of the exit-code table in `thera --help` is the code the
+/// command really exits with. Rows 6 (a signal stop) and 8 (a lost session
+/// thread) need a live session or a panicking thread: they are tested by
+/// `run_stops_safely_on_sig*` here and by
+/// `a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop` in the
+/// engine's safety tests; this test checks that the table lists them.
+#[test]
+fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
+    let help = out_str(&run(&["--help"])).0;
+    let rows: Vec<i32> = help
+        .lines()
+        .skip_while(|l| !l.starts_with("Exit codes:"))
+        .skip(1)
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    assert_eq!(rows, (0..=8).collect::<Vec<_>>(), "{help}");
+    let stretch = "protocols/knee_progressive_stretch.rhai";
+    let cases: &[(i32, &[&str], &str)] = &[
+        (
+            0,
+            &["dry-run", "tests/fixtures/good/past_own_limit.rhai"],
+            "completed",
+        ),
+        // Bad usage: 1, whatever part of the command line is wrong.
+        (1, &["dry-runn", stretch], "unrecognized subcommand"),
+        (
+            1,
+            &["dry-run", stretch, "--seed", "-1"],
+            "expected a whole number",
+        ),
+        (
+            1,
+            &["dry-run", stretch, "--seed", "1.5"],
+            "expected a whole number",
+        ),
+        (
+            1,
+            &["dry-run", stretch, "--max-duration", "abc"],
+            "expected a positive number of seconds",
+        ),
+        (
+            1,
+            &["dry-run", stretch, "--max-duration", "-1"],
+            "expected a positive number of seconds",
+        ),
+        (
+            1,
+            &["dry-run", stretch, "--max-duration", "inf"],
+            "expected a positive number of seconds",
+        ),
+        (
+            1,
+            &["dry-run", "no-such-protocol.rhai"],
+            "no-such-protocol.rhai",
+        ),
+        (
+            1,
+            &["dry-run", stretch, "--no-such-option"],
+            "unexpected argument",
+        ),
+        (1, &[], "Usage"),
+        // A protocol or --set refused before any motion: 2.
+        (
+            2,
+            &["dry-run", stretch, "--set", "hold_s=abc"],
+            "is not a number",
+        ),
+        (
+            2,
+            &["dry-run", stretch, "--set", "hold_s"],
+            "expected NAME=VALUE",
+        ),
+        (2, &["dry-run", stretch, "--set", "hold_s=1"], "hold_s"),
+        (
+            2,
+            &["dry-run", "tests/fixtures/bad/syntax_error.rhai"],
+            "syntax_error.rhai:",
+        ),
+        (
+            3,
+            &["dry-run", "tests/fixtures/good/leg_drop.rhai"],
+            "safety_stop",
+        ),
+        (
+            4,
+            &["dry-run", "tests/fixtures/bad/abort_in_try.rhai"],
+            "aborted",
+        ),
+        (
+            5,
+            &["dry-run", "tests/fixtures/bad/wrong_type.rhai"],
+            "script_error",
+        ),
+        (
+            7,
+            &[
+                "dry-run",
+                "tests/fixtures/bad/endless_wait.rhai",
+                "--max-duration",
+                "30",
+            ],
+            "session_time_limit",
+        ),
+    ];
+    let out = scratch("exit-table");
+    let out_s = out.display().to_string();
+    for (code, args, says) in cases {
+        let mut a = args.to_vec();
+        if a.first() == Some(&"dry-run") {
+            a.extend(["--out", out_s.as_str()]);
+        }
+        let o = run(&a);
+        let (so, se) = out_str(&o);
+        assert_eq!(o.status.code(), Some(*code), "{a:?}\n{so}\n{se}");
+        assert!(
+            so.contains(says) || se.contains(says),
+            "{a:?}: neither stdout nor stderr says {says:?}\n{so}\n{se}"
+        );
+        assert!(!se.contains("panicked"), "{a:?}: {se}");
+    }
+    assert_eq!(out_str(&run(&["--help"])).1, "", "help is not an error");
+    assert_eq!(run(&["--help"]).status.code(), Some(0));
+    assert_eq!(run(&["--version"]).status.code(), Some(0));
 }

@@ -39,7 +39,7 @@ macro_rules! warn {
     }};
 }
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use thera_devices::SimRegistry;
 use thera_engine::clock::{ClockKind, Stopwatch};
@@ -134,8 +134,8 @@ struct Common {
     /// Protocol parameter override, name=value (repeatable).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     sets: Vec<String>,
-    /// Seed of the simulated patient.
-    #[arg(long, default_value_t = 1)]
+    /// Seed of the simulated patient (0 ..= 18446744073709551615).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = parse_seed)]
     seed: u64,
     /// Directory for session recordings.
     #[arg(long, default_value = "sessions")]
@@ -143,9 +143,24 @@ struct Common {
     /// Record telemetry at the full control rate (default 100 Hz).
     #[arg(long)]
     full_rate: bool,
-    /// Maximum session length, s.
-    #[arg(long, default_value_t = 14_400.0)]
+    /// Maximum session length, s (a positive number).
+    #[arg(long, default_value_t = 14_400.0, allow_negative_numbers = true, value_parser = parse_duration)]
     max_duration: f64,
+}
+
+/// `--seed`: a whole number, said so when it is not.
+fn parse_seed(s: &str) -> Result<u64, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| format!("expected a whole number from 0 to {}", u64::MAX))
+}
+
+/// `--max-duration`: a positive, finite number of seconds.
+fn parse_duration(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err("expected a positive number of seconds, e.g. 600".to_string()),
+    }
 }
 
 /// A `--set` that cannot be used: the protocol is rejected before any
@@ -195,12 +210,6 @@ fn options(c: &Common) -> Result<SessionOptions> {
     o.seed = c.seed;
     o.out_root = Some(c.out.clone());
     o.full_rate_telemetry = c.full_rate;
-    if !(c.max_duration.is_finite() && c.max_duration > 0.0) {
-        return Err(anyhow!(
-            "--max-duration {}: must be a positive number of seconds",
-            c.max_duration
-        ));
-    }
     o.max_duration_s = c.max_duration;
     o.version = env!("CARGO_PKG_VERSION").to_string();
     Ok(o)
@@ -502,10 +511,11 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         match watched {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
+                controls.request_stop(thera_engine::session::EXTERNAL_MONITOR_LOST);
                 warn!("error: the monitor failed ({e:#}); the session was stopped")
             }
             Err(_) => {
-                controls.request_stop(thera_engine::session::EXTERNAL_OPERATOR);
+                controls.request_stop(thera_engine::session::EXTERNAL_MONITOR_LOST);
                 warn!("error: the monitor panicked; the session was stopped");
             }
         }
@@ -524,7 +534,19 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    // Bad usage exits 1, as the table in --help says (clap's own default is 2,
+    // the code this table gives a rejected protocol); help and version exit 0.
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            let _ = e.print();
+            return match e.kind() {
+                ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => ExitCode::SUCCESS,
+                _ => ExitCode::from(exit::SETUP as u8),
+            };
+        }
+    };
     let result = match &cli.command {
         Cmd::Run {
             common,
