@@ -298,6 +298,9 @@ pub struct ControlLoop {
     /// from the same loop copies them only when they changed.
     id: u64,
     settings_gen: u64,
+    /// The recorder has gone (it could not write: a full disk, a file size
+    /// limit, an I/O error): the next tick stops the session.
+    recorder_gone: bool,
 }
 
 /// Identities of control loops (see [`ControlLoop::snapshot_into`]); 0 is
@@ -340,6 +343,7 @@ impl ControlLoop {
             paused_ticks: 0,
             id: NEXT_LOOP_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             settings_gen: 0,
+            recorder_gone: false,
         }
     }
 
@@ -393,20 +397,34 @@ impl ControlLoop {
             })
     }
 
+    /// Hand a message to the recorder. The recorder ends before the
+    /// session only when it cannot write; that is noted here and the next
+    /// tick stops the session ([`StopCause::RecorderLost`]).
     fn send(&mut self, msg: RecordMsg) {
         if self.blocking_sink {
-            // The recorder only goes away at the end of the session.
-            let _ = self.sink.send(msg);
-        } else if let Err(TrySendError::Full(m)) = self.sink.try_send(msg) {
-            match m {
+            if self.sink.send(msg).is_err() {
+                self.recorder_gone = true;
+            }
+            return;
+        }
+        match self.sink.try_send(msg) {
+            Ok(()) => {}
+            Err(TrySendError::Full(m)) => match m {
                 RecordMsg::Rows(b) => {
                     self.stats.dropped_rows += b.len() as u64;
                     // Back to the pool rather than freed on the control thread.
                     let _ = self.pool.recycler().try_send(b);
                 }
                 _ => self.stats.dropped_events += 1,
-            }
+            },
+            Err(TrySendError::Disconnected(_)) => self.recorder_gone = true,
         }
+    }
+
+    /// Whether the recorder went away during the session (it could not
+    /// write), which stopped the session.
+    pub fn recorder_lost(&self) -> bool {
+        self.recorder_gone
     }
 
     /// Record an event now. Before an urgent event (safety, stop, end) the
@@ -583,6 +601,12 @@ impl ControlLoop {
         let t = self.t();
         if self.stop.is_none() && t >= self.max_duration_s {
             self.latch_all(StopCause::SessionTimeLimit);
+        }
+        // Nothing runs unrecorded: a recorder that could not write stops the
+        // session at once (what it could not write is lost, the motion is not
+        // continued without a record).
+        if self.recorder_gone && self.stop.is_none() {
+            self.latch_all(StopCause::RecorderLost);
         }
         // Pass 1: read every sensor and check it, so that a fault on any device
         // stops all of them before any command of this tick is computed. The

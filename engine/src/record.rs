@@ -510,6 +510,7 @@ impl Layout {
             },
             StopCause::MonitorLost => "the monitor stopped responding".into(),
             StopCause::ScriptLost => "the script thread stopped responding".into(),
+            StopCause::RecorderLost => "the recording could not be written".into(),
         }
     }
 
@@ -975,8 +976,8 @@ pub fn run_recorder(
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
 ) -> std::io::Result<RecorderStats> {
-    let (stats, files) = record(dir, layout, rx, recycle, tap)?;
-    files.sync()?;
+    let mut stats = RecorderStats::default();
+    record(dir, layout, rx, recycle, tap, &mut stats)?.sync()?;
     Ok(stats)
 }
 
@@ -1068,14 +1069,17 @@ impl Drop for TelemetrySyncer {
 }
 
 /// The recorder's work up to the end of the session, as [`run_recorder`],
-/// without the final sync to disk: returns what was written and the files.
+/// without the final sync to disk: returns the files. `stats` counts what
+/// was written, also when a write fails (the error ends the recorder, and
+/// the account says what the recording holds).
 pub fn record(
     dir: &Path,
     layout: Layout,
     rx: Receiver<RecordMsg>,
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
-) -> std::io::Result<(RecorderStats, WrittenFiles)> {
+    stats: &mut RecorderStats,
+) -> std::io::Result<WrittenFiles> {
     // The manifest written at the start (outcome "unfinished") reaches the
     // disk from here, off the session's critical path.
     if let Ok(m) = File::open(dir.join("manifest.json")) {
@@ -1091,7 +1095,6 @@ pub fn record(
         .iter()
         .flat_map(|(_, s)| (0..s.telemetry_len()).map(|i| s.telemetry_column(i).2))
         .collect();
-    let mut stats = RecorderStats::default();
     let mut since_flush = Stopwatch::start();
     let mut line: Vec<u8> = Vec::with_capacity(1 << 14);
     let mut dirty = false;
@@ -1155,14 +1158,11 @@ pub fn record(
     }
     let telemetry = tel.into_inner().map_err(|e| e.into_error())?;
     let events = ev.into_inner().map_err(|e| e.into_error())?;
-    Ok((
-        stats,
-        WrittenFiles {
-            telemetry,
-            events,
-            syncer,
-        },
-    ))
+    Ok(WrittenFiles {
+        telemetry,
+        events,
+        syncer,
+    })
 }
 
 #[cfg(test)]

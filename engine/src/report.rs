@@ -63,7 +63,8 @@ pub struct Verdict {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Outcome {
     /// `completed`, `safety_stop`, `aborted`, `script_error`, `script_limit`,
-    /// `operator_stop`, `signal_stop`, `session_time_limit`, `lost_thread`.
+    /// `operator_stop`, `signal_stop`, `session_time_limit`, `lost_thread`,
+    /// `recording_failed`.
     pub code: &'static str,
     /// In words.
     pub detail: String,
@@ -89,7 +90,8 @@ pub mod exit {
     pub const STOPPED: i32 = 6;
     /// The session reached its maximum length.
     pub const TIME_LIMIT: i32 = 7;
-    /// A session thread was lost.
+    /// A session thread was lost (the monitor, the script, or the recorder,
+    /// which ends when it cannot write).
     pub const LOST: i32 = 8;
 }
 
@@ -116,6 +118,7 @@ impl Outcome {
             StopCause::MonitorLost | StopCause::ScriptLost => {
                 ("lost_thread", exit::LOST, with(detail))
             }
+            StopCause::RecorderLost => ("recording_failed", exit::LOST, with(detail)),
         };
         Outcome {
             code,

@@ -929,10 +929,17 @@ pub fn run_session(
     let recorder = std::thread::Builder::new()
         .name("thera-recorder".into())
         .spawn(move || {
-            let (stats, files) =
-                record::record(&rec_dir, rec_layout, rec_rx, Some(recycle), event_tap)?;
+            let mut stats = RecorderStats::default();
+            let written = record::record(
+                &rec_dir,
+                rec_layout,
+                rec_rx,
+                Some(recycle),
+                event_tap,
+                &mut stats,
+            );
             let _ = written_tx.send(stats);
-            files.sync()
+            written?.sync()
         })
         .map_err(|source| SessionError::Io {
             what: "cannot start the recorder thread".into(),
@@ -1028,9 +1035,11 @@ pub fn run_session(
         )?
     };
 
-    // Outcome.
+    // Outcome. A recorder that could not write (a full disk, a file size
+    // limit) has stopped the session; whatever the stop, a recording that
+    // could not be completed is the outcome, with the recorder's own error.
     let stop = control_out.stop.unwrap_or(StopCause::Completed);
-    let outcome = Outcome::from_end(stop, &layout, &script_out_detail(&script_out.end));
+    let mut outcome = Outcome::from_end(stop, &layout, &script_out_detail(&script_out.end));
     let _ = rec_tx.send(RecordMsg::Event(record::Event {
         t: control_out.t_end,
         kind: EventKind::SessionEnd {
@@ -1040,17 +1049,28 @@ pub fn run_session(
     }));
     let _ = rec_tx.send(RecordMsg::Finish);
     drop(rec_tx);
-    let recorder_failed = |joined: std::thread::Result<std::io::Result<()>>| match joined {
-        Ok(Err(source)) => SessionError::Io {
-            what: format!("writing the recording in {}", dir.display()),
-            source,
-        },
-        Ok(Ok(())) => SessionError::Setup("the recorder ended without its account".into()),
-        Err(_) => SessionError::Setup("the recorder thread panicked".into()),
+    let recorder_error = |joined: std::thread::Result<std::io::Result<()>>| match joined {
+        Ok(Err(source)) => format!("writing the recording in {}: {source}", dir.display()),
+        Ok(Ok(())) => "the recorder ended without its account".to_string(),
+        Err(_) => "the recorder thread panicked".to_string(),
     };
-    let Ok(stats) = written_rx.recv() else {
-        return Err(recorder_failed(recorder.join()));
+    let mut recorder = Some(recorder);
+    let mut join_recorder = || recorder.take().map_or(Ok(Ok(())), |r| r.join());
+    // The account of what was written comes first (also from a recorder
+    // that failed, up to its failure), then whether it all reached the disk.
+    let (stats, mut failed) = match written_rx.recv() {
+        Ok(stats) => (stats, None),
+        Err(_) => (
+            RecorderStats::default(),
+            Some(recorder_error(join_recorder())),
+        ),
     };
+    let fail = |outcome: &mut Outcome, why: &str| {
+        *outcome = Outcome::from_end(StopCause::RecorderLost, &layout, why);
+    };
+    if let Some(why) = &failed {
+        fail(&mut outcome, why);
+    }
 
     manifest["outcome"] = serde_json::to_value(&outcome).unwrap_or(Value::Null);
     manifest["parameters"] = serde_json::to_value(&script_out.params).unwrap_or(Value::Null);
@@ -1068,19 +1088,39 @@ pub fn run_session(
         manifest["realtime"] = serde_json::to_value(rt).unwrap_or(Value::Null);
     }
     manifest["finished_utc"] = json!(crate::clock::wall_clock_utc());
-    // The final manifest goes to disk while the recorder syncs its files,
-    // and is put in force only once they are there.
-    let draft = record::write_manifest_draft(&dir, &manifest);
-    match recorder.join() {
-        Ok(Ok(())) => {}
-        other => return Err(recorder_failed(other)),
+    if failed.is_none() {
+        // The final manifest goes to disk while the recorder syncs its
+        // files, and is put in force only once they are there.
+        let draft = record::write_manifest_draft(&dir, &manifest);
+        match join_recorder() {
+            Ok(Ok(())) => {}
+            other => {
+                let why = recorder_error(other);
+                fail(&mut outcome, &why);
+                failed = Some(why);
+                manifest["outcome"] = serde_json::to_value(&outcome).unwrap_or(Value::Null);
+            }
+        }
+        if failed.is_none() {
+            draft
+                .and_then(|()| record::commit_manifest(&dir))
+                .map_err(|source| SessionError::Io {
+                    what: format!("cannot write {}", dir.join("manifest.json").display()),
+                    source,
+                })?;
+        }
     }
-    draft
-        .and_then(|()| record::commit_manifest(&dir))
-        .map_err(|source| SessionError::Io {
-            what: format!("cannot write {}", dir.join("manifest.json").display()),
-            source,
-        })?;
+    if failed.is_some() {
+        // Wherever it can still be written: the manifest says why the
+        // recording ends where it does (a full disk may refuse this too,
+        // which the outcome then says as well).
+        if let Err(e) = record::write_manifest(&dir, &manifest) {
+            outcome.detail = format!(
+                "{}; the manifest could not be updated either ({e})",
+                outcome.detail
+            );
+        }
+    }
 
     let report = Report::build(
         opts,

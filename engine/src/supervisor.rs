@@ -218,6 +218,9 @@ pub enum StopCause {
     MonitorLost,
     /// The script thread died or its channel closed.
     ScriptLost,
+    /// The recorder could not write the recording (a full disk, a file
+    /// size limit, an I/O error) and ended.
+    RecorderLost,
 }
 
 impl StopCause {
@@ -234,6 +237,7 @@ impl StopCause {
             StopCause::Signal(_) => "signal",
             StopCause::MonitorLost => "monitor_lost",
             StopCause::ScriptLost => "script_lost",
+            StopCause::RecorderLost => "recorder_lost",
         }
     }
 }

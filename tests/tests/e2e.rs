@@ -835,3 +835,69 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
     assert_eq!(run(&["--help"]).status.code(), Some(0));
     assert_eq!(run(&["--version"]).status.code(), Some(0));
 }
+
+/// The disk fills up during `run` (a file size limit, `ulimit -f`, makes the
+/// recorder's write fail as ENOSPC would): the session stops at once with a
+/// protective stop, instead of moving on unrecorded; the cause is printed
+/// and written where it still can be (the manifest), and the exit code is
+/// the lost thread's, not "nothing ran".
+#[test]
+fn a_full_disk_during_run_stops_the_session_at_once_and_says_why() {
+    use std::os::unix::process::CommandExt;
+    let out = scratch("disk-full");
+    let mut cmd = thera();
+    cmd.args([
+        "run",
+        "--headless",
+        "--no-rt",
+        "--full-rate",
+        // The pre-flight's own scratch recording would meet the limit first
+        // (and refuse the session, exit 2): the session itself is tested.
+        "--skip-preflight",
+        "tests/fixtures/good/long_hold.rhai",
+        "--out",
+    ])
+    .arg(&out)
+    .stdout(std::process::Stdio::piped())
+    .stderr(std::process::Stdio::piped());
+    #[allow(unsafe_code)]
+    // SAFETY: setrlimit(2) only, between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            // 48 KiB per file: the manifest fits, the 1 kHz telemetry not for
+            // a second.
+            let lim = libc::rlimit {
+                rlim_cur: 48 * 1024,
+                rlim_max: 48 * 1024,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("the session went on after its recording failed");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = child.wait_with_output().unwrap();
+    let (so, se) = out_str(&o);
+    assert_eq!(o.status.code(), Some(8), "{so}\n{se}");
+    assert!(se.contains("the recording could not be written"), "{se}");
+    assert!(se.contains("File too large"), "the OS error: {se}");
+    assert!(so.contains("outcome    recording_failed"), "{so}");
+    let s = only_session(&out);
+    let m = manifest(&s);
+    assert_eq!(m["outcome"]["code"], "recording_failed", "{m}");
+    // Stopped within moments of the failure: the recording holds about a
+    // second of 1 kHz rows, the session (60 s of holding) ended soon after.
+    let session_s = m["stats"]["session_s"].as_f64().unwrap();
+    assert!(session_s < 10.0, "the session ran on to {session_s} s");
+    // The stop was a real one, decided from the measured state.
+    assert!(so.contains("safe state measured"), "{so}");
+}

@@ -61,7 +61,8 @@ const EXIT_CODES: &str = "Exit codes:
   5  script error or sandbox limit during the session
   6  stopped by the operator or a signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT)
   7  the session reached its maximum length (--max-duration)
-  8  a session thread was lost";
+  8  a session thread was lost: the monitor, the script, or the recorder (it could not
+     write the recording: a full disk, a file size limit)";
 
 #[derive(Parser)]
 #[command(
@@ -262,6 +263,12 @@ fn print_source_caret(line: usize, column: usize, source_line: &str) {
 
 /// A runtime script error, shown with its source line.
 fn print_runtime_error(report: &Report, protocol: &std::path::Path) {
+    if report.outcome.code == "recording_failed" {
+        warn!(
+            "error: {}; the session was stopped (protective stop) rather than run on unrecorded",
+            report.outcome.detail
+        );
+    }
     if let Some((line, col, msg)) = &report.script_error {
         let src = std::fs::read_to_string(protocol).unwrap_or_default();
         let text = src.lines().nth(line.saturating_sub(1)).unwrap_or("");
@@ -534,6 +541,14 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
 }
 
 fn main() -> ExitCode {
+    // A file size limit (ulimit -f) must make a write fail with EFBIG, as a
+    // full disk fails it with ENOSPC, instead of killing the process with
+    // SIGXFSZ before it could stop the session: with a handler installed
+    // the recorder sees the error, and the error stops the session.
+    let _ = signal_hook::flag::register(
+        signal_hook::consts::SIGXFSZ,
+        std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+    );
     // Bad usage exits 1, as the table in --help says (clap's own default is 2,
     // the code this table gives a rejected protocol); help and version exit 0.
     let cli = match Cli::try_parse() {
