@@ -312,6 +312,8 @@ pub struct Report {
     pub duration_s: f64,
     /// Wall-clock time the run took, s.
     pub wall_s: f64,
+    /// The session ran in real time (`thera run`), not in virtual time.
+    pub realtime: bool,
     /// Protocol parameters.
     pub parameters: Vec<ProtocolParam>,
     /// Phases.
@@ -571,6 +573,7 @@ impl Report {
             seed: opts.seed,
             duration_s,
             wall_s,
+            realtime: opts.clock == crate::clock::ClockKind::Realtime,
             parameters,
             phases,
             devices,
@@ -602,9 +605,10 @@ impl Report {
         }
         line(&mut s, &format!("patient    {}", self.patient));
         line(&mut s, &format!("seed       {}", self.seed));
-        line(
-            &mut s,
-            &format!(
+        let duration = if self.realtime {
+            format!("duration   {:.2} s in real time", self.duration_s)
+        } else {
+            format!(
                 "duration   {:.2} s simulated in {:.2} s wall ({:.0}x)",
                 self.duration_s,
                 self.wall_s,
@@ -613,8 +617,9 @@ impl Report {
                 } else {
                     0.0
                 }
-            ),
-        );
+            )
+        };
+        line(&mut s, &duration);
         if !self.parameters.is_empty() {
             line(&mut s, "\nparameters");
             for p in &self.parameters {

@@ -333,6 +333,9 @@ fn interrupt(signal: i32) {
     let (so, se) = out_str(&o);
     assert_eq!(o.status.code(), Some(6), "{so}\n{se}");
     let s = only_session(&out);
+    // A real-time report does not call its duration simulated.
+    assert!(so.contains(" s in real time"), "{so}");
+    assert!(!so.contains("simulated in"), "{so}");
     let ev = events(&s);
     let stop = ev
         .iter()

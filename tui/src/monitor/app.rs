@@ -365,9 +365,10 @@ impl App {
         }
     }
 
-    /// Session time and the expected total, for the header.
-    pub fn clock(&self) -> (f64, Option<f64>) {
-        (self.snap.map_or(0.0, |s| s.script_t), self.expected_s)
+    /// The session clock, for the header: the time the event log is
+    /// written in (pauses included), so the two always agree.
+    pub fn clock(&self) -> f64 {
+        self.snap.map_or(0.0, |s| s.t)
     }
 
     /// Progress through the planned phases, 0..1.

@@ -226,6 +226,40 @@ mod tests {
         assert!(s.contains("Space/Esc stop"), "{s}");
     }
 
+    /// One clock: after a pause the header shows the time the event log is
+    /// written in, not the protocol's own (which the pause held still).
+    #[test]
+    fn the_header_and_the_event_log_keep_one_clock_across_a_pause() {
+        let (mut app, mut c) = knee_app();
+        let run = |c: &mut ControlLoop, app: &mut App, ticks: usize| {
+            for _ in 0..ticks {
+                c.tick();
+            }
+            app.on_snapshot(c.snapshot());
+        };
+        run(&mut c, &mut app, 1000);
+        c.apply(2, thera_engine::control::Command::Pause(true));
+        run(&mut c, &mut app, 2000);
+        c.apply(3, thera_engine::control::Command::Pause(false));
+        run(&mut c, &mut app, 500);
+        let snap = c.snapshot();
+        assert!(
+            snap.t > snap.script_t + 1.9,
+            "the pause held the protocol still"
+        );
+        app.on_event(&Event {
+            t: snap.t,
+            kind: EventKind::Log {
+                msg: "resumed".into(),
+            },
+        });
+        let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        t.draw(|f| view::render(f, &app)).unwrap();
+        let s = text(&t);
+        assert!(s.contains(&format!("t {:.1} s", snap.t)), "{s}");
+        assert!(!s.contains(&format!("t {:.1}", snap.script_t)), "{s}");
+    }
+
     #[test]
     fn renders_something_sensible_when_tiny_and_never_panics() {
         let (mut app, mut c) = knee_app();

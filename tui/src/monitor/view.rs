@@ -60,7 +60,7 @@ pub fn render(f: &mut Frame, app: &App) {
 
 fn header_line(app: &App) -> Line<'static> {
     let state = app.state();
-    let (t, total) = app.clock();
+    let t = app.clock();
     let badge = if app.simulated {
         Span::styled(
             " SIMULATED ",
@@ -72,9 +72,12 @@ fn header_line(app: &App) -> Line<'static> {
             Style::default().fg(Color::White).bg(Color::Red),
         )
     };
-    let clock = match total {
-        Some(e) => format!("  t {t:.1} / {e:.1} s"),
-        None => format!("  t {t:.1} s"),
+    // One clock, the event log's; the protocol's progress through its
+    // plan (which a pause holds still) as a share, not as a second time.
+    let clock = if app.expected_s.is_some() {
+        format!("  t {t:.1} s  plan {:.0} %", 100.0 * app.progress())
+    } else {
+        format!("  t {t:.1} s")
     };
     Line::from(vec![
         Span::styled("THERA ", Style::default().add_modifier(Modifier::BOLD)),
@@ -313,7 +316,7 @@ fn render_help(f: &mut Frame, area: Rect) {
 
 fn render_compact(f: &mut Frame, app: &App, area: Rect) {
     let state = app.state();
-    let (t, _) = app.clock();
+    let t = app.clock();
     let lines = vec![
         Line::from(vec![
             Span::styled("THERA ", Style::default().add_modifier(Modifier::BOLD)),
