@@ -1102,12 +1102,12 @@ pub fn run_session(
             }
         }
         if failed.is_none() {
-            draft
-                .and_then(|()| record::commit_manifest(&dir))
-                .map_err(|source| SessionError::Io {
-                    what: format!("cannot write {}", dir.join("manifest.json").display()),
-                    source,
-                })?;
+            if let Err(e) = draft.and_then(|()| record::commit_manifest(&dir)) {
+                let why = format!("cannot write {}: {e}", dir.join("manifest.json").display());
+                fail(&mut outcome, &why);
+                failed = Some(why);
+                manifest["outcome"] = serde_json::to_value(&outcome).unwrap_or(Value::Null);
+            }
         }
     }
     if failed.is_some() {
