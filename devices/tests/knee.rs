@@ -102,19 +102,25 @@ fn assert_stop_holds_the_limb(
     );
 }
 
+/// Two seconds from the first tick, nothing asked: how far the knee moved,
+/// deg, and the fastest it went, deg/s.
+fn two_seconds(c: &mut ControlLoop) -> (f64, f64) {
+    c.tick();
+    let a0 = tel(c)[ch::ANGLE];
+    let mut fastest: f64 = 0.0;
+    for _ in 0..2000 {
+        c.tick();
+        fastest = fastest.max(tel(c)[ch::VELOCITY].abs());
+    }
+    ((tel(c)[ch::ANGLE] - a0).abs(), fastest)
+}
+
 #[test]
 fn a_session_starts_holding_the_limb_where_it_is() {
     for (name, p) in patients() {
         for posture in [Activity::Seated, Activity::Standing] {
             let (mut c, _rx) = knee(&p, posture);
-            c.tick();
-            let a0 = tel(&c)[ch::ANGLE];
-            let mut fastest: f64 = 0.0;
-            for _ in 0..2000 {
-                c.tick();
-                fastest = fastest.max(tel(&c)[ch::VELOCITY].abs());
-            }
-            let moved = (tel(&c)[ch::ANGLE] - a0).abs();
+            let (moved, fastest) = two_seconds(&mut c);
             assert_eq!(c.snapshot().devices[0].mode, mode::HOLD);
             assert!(
                 moved <= 2.0 * YIELD_SPEED + 1.0,
@@ -137,14 +143,7 @@ fn entering_position_mode_holds_the_limb_where_it_is() {
         for posture in [Activity::Seated, Activity::Standing] {
             let (mut c, _rx) = knee(&p, posture);
             set_mode(&mut c, mode::POSITION);
-            c.tick();
-            let a0 = tel(&c)[ch::ANGLE];
-            let mut fastest: f64 = 0.0;
-            for _ in 0..2000 {
-                c.tick();
-                fastest = fastest.max(tel(&c)[ch::VELOCITY].abs());
-            }
-            let moved = (tel(&c)[ch::ANGLE] - a0).abs();
+            let (moved, fastest) = two_seconds(&mut c);
             assert!(moved <= 2.0, "{name} {posture:?}: moved {moved} deg in 2 s");
             assert!(fastest <= REST_SPEED, "{name} {posture:?}: {fastest} deg/s");
             assert_eq!(c.stop_cause(), None);
