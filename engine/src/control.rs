@@ -421,12 +421,6 @@ impl ControlLoop {
         }
     }
 
-    /// Whether the recorder went away during the session (it could not
-    /// write), which stopped the session.
-    pub fn recorder_lost(&self) -> bool {
-        self.recorder_gone
-    }
-
     /// Record an event now. Before an urgent event (safety, stop, end) the
     /// rows held so far go to the recorder, which flushes after the event.
     pub fn emit(&mut self, kind: EventKind) {
