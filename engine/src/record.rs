@@ -462,6 +462,21 @@ pub fn fmt_num(x: f64) -> String {
     }
 }
 
+/// `x`, known to exceed `bound`, with as many decimals as it takes for
+/// the text to show that it does (`2.004` beyond `2`, not `2.00`), and at
+/// least two; at most nine, past which the two are the same to a reader.
+pub fn fmt_beyond(x: f64, bound: f64) -> String {
+    let mut decimals = 2;
+    loop {
+        let s = format!("{x:.decimals$}");
+        let shown: f64 = s.parse().unwrap_or(x);
+        if shown > bound || decimals >= 9 {
+            return s;
+        }
+        decimals += 1;
+    }
+}
+
 impl Layout {
     /// Total telemetry columns after `t`.
     pub fn width(&self) -> usize {
@@ -638,10 +653,11 @@ impl Layout {
                     .map_or("", |i| self.dev(*device).1.telemetry_column(i).1);
                 if *error > p.tolerance {
                     format!(
-                        "{}.{} ended {error:.2} {unit} from its reference, beyond its tolerance of {} {unit}",
+                        "{}.{} ended {} {unit} from its reference, beyond its tolerance of {} {unit}",
                         dev(device),
                         p.name,
-                        p.tolerance
+                        fmt_beyond(*error, p.tolerance),
+                        fmt_num(p.tolerance)
                     )
                 } else {
                     format!("{}.{} ended on target ({error:.2} {unit})", dev(device), p.name)
@@ -1179,6 +1195,14 @@ mod tests {
         assert!(rows * 8 * 129 <= MAX_BLOCK_BYTES);
         // Real time: a quarter of a second.
         assert_eq!(RowPool::rows_within(100.0, BLOCK_S, 13), 25);
+    }
+
+    #[test]
+    fn a_value_beyond_its_bound_is_shown_beyond_it() {
+        assert_eq!(fmt_beyond(2.004, 2.0), "2.004");
+        assert_eq!(fmt_beyond(2.5, 2.0), "2.50");
+        assert_eq!(fmt_beyond(2.000_03, 2.0), "2.00003");
+        assert_eq!(fmt_beyond(-1.5, -2.0), "-1.50");
     }
 
     #[test]
