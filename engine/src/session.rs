@@ -182,6 +182,11 @@ pub enum SessionError {
     /// The setup is wrong (options, patient, devices).
     #[error("{0}")]
     Setup(String),
+    /// A `--set` the protocol refuses (an undeclared name, a fraction for a
+    /// whole-number parameter, a value out of range): the protocol is
+    /// rejected before anything moves.
+    #[error("{0}")]
+    BadSet(String),
     /// A file could not be read or written.
     #[error("{what}: {source}")]
     Io {
@@ -358,7 +363,7 @@ fn prepare_source(
     for (name, value) in &opts.sets {
         for lit in scan.param_literals.iter().filter(|l| &l.name == name) {
             if let Some(why) = lit.refuse(*value) {
-                return Err(SessionError::Setup(format!(
+                return Err(SessionError::BadSet(format!(
                     "{why} (declared at {}:{}:{})",
                     path.display(),
                     lit.pos.line().unwrap_or(0),
@@ -369,7 +374,7 @@ fn prepare_source(
     }
     for name in opts.sets.keys() {
         if !declared.contains(name) {
-            return Err(SessionError::Setup(format!(
+            return Err(SessionError::BadSet(format!(
                 "--set {name}: {} declares no parameter `{name}`; it declares: {}",
                 path.display(),
                 if declared.is_empty() {

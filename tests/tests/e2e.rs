@@ -775,6 +775,11 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
             "unexpected argument",
         ),
         (1, &[], "Usage"),
+        (
+            1,
+            &["check", "no-such-protocol.rhai"],
+            "no-such-protocol.rhai",
+        ),
         // A protocol or --set refused before any motion: 2.
         (
             2,
@@ -787,6 +792,12 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
             "expected NAME=VALUE",
         ),
         (2, &["dry-run", stretch, "--set", "hold_s=1"], "hold_s"),
+        (
+            2,
+            &["check", stretch, "--set", "no_such_parameter=1"],
+            "declares a parameter `no_such_parameter`",
+        ),
+        (2, &["check", stretch, "--set", "hold_s=1"], "out of range"),
         (
             2,
             &["dry-run", "tests/fixtures/bad/syntax_error.rhai"],

@@ -164,36 +164,28 @@ fn parse_duration(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A `--set` that cannot be used: the protocol is rejected before any
-/// motion (exit 2, as for a bad `--set` the protocol itself refuses).
-#[derive(Debug)]
-struct BadSet(String);
-
-impl std::fmt::Display for BadSet {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for BadSet {}
-
-fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>, BadSet> {
+/// The `--set NAME=VALUE` options, each a finite number, each name once. A
+/// `--set` that cannot be used rejects the protocol before any motion
+/// (exit 2, as a value the protocol itself refuses does).
+fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>, SessionError> {
     let mut out = BTreeMap::new();
     for s in sets {
         let (k, v) = s.split_once('=').ok_or_else(|| {
-            BadSet(format!(
+            SessionError::BadSet(format!(
                 "--set {s}: expected NAME=VALUE, e.g. --set hold_s=30"
             ))
         })?;
         let x: f64 = v
             .trim()
             .parse()
-            .map_err(|_| BadSet(format!("--set {s}: `{v}` is not a number")))?;
+            .map_err(|_| SessionError::BadSet(format!("--set {s}: `{v}` is not a number")))?;
         if !x.is_finite() {
-            return Err(BadSet(format!("--set {s}: the value must be finite")));
+            return Err(SessionError::BadSet(format!(
+                "--set {s}: the value must be finite"
+            )));
         }
         if let Some(before) = out.insert(k.trim().to_string(), x) {
-            return Err(BadSet(format!(
+            return Err(SessionError::BadSet(format!(
                 "--set {}: given twice ({before} and {x}); give each parameter once",
                 k.trim()
             )));
@@ -217,7 +209,7 @@ fn options(c: &Common) -> Result<SessionOptions> {
 }
 
 /// Print a pre-motion error the way compilers do: file:line:col, the line, a caret.
-fn print_session_error(e: &SessionError) -> ExitCode {
+fn print_session_error(e: &SessionError) -> u8 {
     match e {
         SessionError::Script {
             path,
@@ -229,24 +221,17 @@ fn print_session_error(e: &SessionError) -> ExitCode {
             warn!("{path}:{line}:{column}: error: {message}");
             print_source_caret(*line, *column, source_line);
             warn!("nothing was moved: the protocol was rejected before the session started");
-            ExitCode::from(exit::REJECTED as u8)
+            exit::REJECTED as u8
         }
-        SessionError::Setup(m) => {
+        SessionError::BadSet(m) => {
             warn!("error: {m}");
-            let code = if m.starts_with("--set") {
-                exit::REJECTED
-            } else {
-                exit::SETUP
-            };
-            ExitCode::from(code as u8)
+            warn!("nothing was moved: the protocol was rejected before the session started");
+            exit::REJECTED as u8
         }
-        SessionError::Io { .. } => {
-            warn!("error: {e}");
-            ExitCode::from(exit::SETUP as u8)
-        }
+        // Setup, Io, and any kind a later engine adds: nothing ran.
         _ => {
             warn!("error: {e}");
-            ExitCode::from(exit::SETUP as u8)
+            exit::SETUP as u8
         }
     }
 }
@@ -301,7 +286,7 @@ fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
     stop_flag_on_signals(&controls)?;
     let r = match run_session(&opts, &SimRegistry, &controls, None) {
         Ok(r) => r,
-        Err(e) => return Ok(print_session_error(&e)),
+        Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
     };
     if json {
         say!("{}", serde_json::to_string_pretty(&r.report)?);
@@ -318,19 +303,41 @@ fn check(protocols: &[PathBuf], patient: &Option<PathBuf>, sets: &[String]) -> R
         Some(p) => PatientProfile::load(p)?,
         None => PatientProfile::default_patient(),
     };
+    // Each protocol is prepared first, so that a `--set` no protocol
+    // declares is refused before any of them is dry-run.
     let mut worst = 0;
+    let mut prepared = Vec::new();
     for p in protocols {
         let mut o = SessionOptions::new(p);
         o.patient = patient.clone();
+        match prepare(&o, &SimRegistry) {
+            Ok(prep) => prepared.push((o, prep.declared_params)),
+            Err(e) => worst = worst.max(print_session_error(&e)),
+        }
+    }
+    if worst == 0 {
+        if let Some(name) = sets
+            .keys()
+            .find(|k| !prepared.iter().any(|(_, d)| d.contains(k)))
+        {
+            let declared: std::collections::BTreeSet<&String> =
+                prepared.iter().flat_map(|(_, d)| d.iter()).collect();
+            let declared: Vec<&str> = declared.into_iter().map(String::as_str).collect();
+            let e = SessionError::BadSet(format!(
+                "--set {name}: no protocol checked declares a parameter `{name}`; they declare: {}",
+                if declared.is_empty() {
+                    "none".to_string()
+                } else {
+                    declared.join(", ")
+                }
+            ));
+            return Ok(ExitCode::from(print_session_error(&e)));
+        }
+    }
+    for (mut o, declared) in prepared {
+        let p = o.protocol_path.clone();
+        let p = &p;
         // Only the parameters a protocol declares apply to it.
-        let declared = match prepare(&o, &SimRegistry) {
-            Ok(prep) => prep.declared_params,
-            Err(e) => {
-                let _ = print_session_error(&e);
-                worst = worst.max(exit::REJECTED);
-                continue;
-            }
-        };
         o.sets = sets
             .iter()
             .filter(|(k, _)| declared.contains(k))
@@ -357,15 +364,12 @@ fn check(protocols: &[PathBuf], patient: &Option<PathBuf>, sets: &[String]) -> R
                     out.detail
                 );
                 print_runtime_error(&r.report, p);
-                worst = worst.max(out.exit_code);
+                worst = worst.max(out.exit_code as u8);
             }
-            Err(e) => {
-                let _ = print_session_error(&e);
-                worst = worst.max(exit::REJECTED);
-            }
+            Err(e) => worst = worst.max(print_session_error(&e)),
         }
     }
-    Ok(ExitCode::from(worst as u8))
+    Ok(ExitCode::from(worst))
 }
 
 fn status_line(s: &Snapshot, registry: &SimRegistry, names: &[(String, String)]) -> String {
@@ -401,7 +405,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     let mut opts = options(common)?;
     let prepared = match prepare(&opts, &SimRegistry) {
         Ok(p) => p,
-        Err(e) => return Ok(print_session_error(&e)),
+        Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
     };
     // Pre-flight: the same protocol, patient and parameters in virtual time.
     let mut plan = Vec::new();
@@ -445,7 +449,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
                 print_runtime_error(&r.report, &opts.protocol_path);
                 return Ok(ExitCode::from(exit::REJECTED as u8));
             }
-            Err(e) => return Ok(print_session_error(&e)),
+            Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
         }
     }
     opts.clock = ClockKind::Realtime;
@@ -533,7 +537,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         .map_err(|_| anyhow::anyhow!("the session thread panicked"))?;
     let r = match result {
         Ok(r) => r,
-        Err(e) => return Ok(print_session_error(&e)),
+        Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
     };
     say_raw!("{}", r.report.to_text());
     print_runtime_error(&r.report, &opts.protocol_path);
@@ -596,11 +600,12 @@ fn main() -> ExitCode {
     match result {
         Ok(c) => c,
         Err(e) => {
-            warn!("error: {e:#}");
-            if e.downcast_ref::<BadSet>().is_some() {
-                warn!("nothing was moved: the protocol was rejected before the session started");
-                ExitCode::from(exit::REJECTED as u8)
+            // The code follows the error's type: a refused protocol or
+            // `--set` is 2, anything else that stopped the setup is 1.
+            if let Some(se) = e.downcast_ref::<SessionError>() {
+                ExitCode::from(print_session_error(se))
             } else {
+                warn!("error: {e:#}");
                 ExitCode::from(exit::SETUP as u8)
             }
         }
