@@ -388,6 +388,64 @@ fn run_stops_safely_on_sigquit() {
     interrupt(libc::SIGQUIT);
 }
 
+/// Whether `pid` has a handler installed for `signal` (its `SigCgt` mask
+/// in /proc), so that a test signals it only once it listens.
+fn catches(pid: u32, signal: i32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("SigCgt:"))
+        .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+        .is_some_and(|m| m & (1 << (signal - 1)) != 0)
+}
+
+/// SIGTERM while `run` is still in its pre-flight dry-run stops it like a
+/// signal during the session (exit 6, said why), and the session never
+/// starts: nothing moved, nothing recorded under `--out`.
+#[test]
+fn sigterm_during_the_preflight_stops_it_and_the_session_never_starts() {
+    let out = scratch("preflight-sigterm");
+    // A pre-flight of hours of virtual time: far longer than the test.
+    let protocol = out.join("long.rhai");
+    std::fs::write(
+        &protocol,
+        "let knee = device(\"knee\");\nknee.mode = \"position\";\nwait(36000.0);\n",
+    )
+    .unwrap();
+    let sessions = out.join("sessions");
+    let mut child = thera()
+        .args(["run", "--headless", "--no-rt", "--max-duration", "40000"])
+        .arg(&protocol)
+        .arg("--out")
+        .arg(&sessions)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !catches(child.id(), libc::SIGTERM) {
+        if t0.elapsed() > Duration::from_secs(60) || child.try_wait().unwrap().is_some() {
+            let _ = child.kill();
+            panic!("thera never installed its SIGTERM handler");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    #[allow(unsafe_code)]
+    // SAFETY: kill(2) on our own child's pid with a standard signal.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let o = child.wait_with_output().unwrap();
+    let (so, se) = out_str(&o);
+    assert_eq!(o.status.code(), Some(6), "{so}\n{se}");
+    assert!(
+        se.contains("pre-flight dry-run stopped by SIGTERM: the session did not start"),
+        "{se}"
+    );
+    let recorded = std::fs::read_dir(&sessions).map_or(0, |d| d.count());
+    assert_eq!(recorded, 0, "no session may be recorded: {se}");
+}
+
 /// The headless status line goes to stderr; a reader that goes away must
 /// not end the session with a panic: it goes on, and stops on SIGTERM as
 /// any session does, recorded.

@@ -407,6 +407,10 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         Ok(p) => p,
         Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
     };
+    // The signal handlers are in place before the pre-flight: a signal
+    // during it stops it (exit 6), and the session does not start.
+    let controls = SessionControls::default();
+    stop_flag_on_signals(&controls)?;
     // Pre-flight: the same protocol, patient and parameters in virtual time.
     let mut plan = Vec::new();
     let mut expected_s = None;
@@ -419,7 +423,14 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     } else {
         let mut pre = opts.clone();
         pre.out_root = None;
-        match run_session(&pre, &SimRegistry, &SessionControls::default(), None) {
+        match run_session(&pre, &SimRegistry, &controls, None) {
+            Ok(r) if controls.stop.load(std::sync::atomic::Ordering::SeqCst) => {
+                warn!(
+                    "pre-flight dry-run {}: the session did not start, nothing was moved",
+                    r.report.outcome.detail
+                );
+                return Ok(ExitCode::from(exit::STOPPED as u8));
+            }
             Ok(r) if r.report.outcome.exit_code == 0 => {
                 plan = r
                     .report
@@ -454,8 +465,6 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     }
     opts.clock = ClockKind::Realtime;
     opts.realtime_scheduling = !no_rt;
-    let controls = SessionControls::default();
-    stop_flag_on_signals(&controls)?;
     let names: Vec<(String, String)> = prepared
         .devices
         .iter()
