@@ -250,3 +250,47 @@ fn a_torque_envelope_without_zero_stops_at_once_and_the_hold_stays_within_the_mo
     }
     assert!(c.stop_cause().is_some());
 }
+
+/// A patient walking in the orthosis when it stops, with the torque
+/// envelope narrowed below what their swing can put through it: the hold
+/// gives way rather than load the shank past the envelope, although the
+/// push accelerates the orthosis's own inertia as well as the motor's
+/// brake (the interaction torque would exceed the motor's by that part).
+/// Stopped at twenty instants of a stride, for every knee patient.
+#[test]
+fn a_walker_pushing_through_the_stopped_knee_is_not_loaded_past_the_torque_envelope() {
+    let (lo, hi) = (-12.0, 12.0);
+    for (name, patient) in patients() {
+        for k in 0..20 {
+            let (mut c, _rx) = knee(&patient, Activity::Walking);
+            set_mode(&mut c, mode::TRANSPARENT);
+            c.apply(
+                1,
+                Command::Limit {
+                    device: 0,
+                    limit: thera_devices::knee::limit::TORQUE,
+                    min: lo,
+                    max: hi,
+                    by: thera_engine::record::Origin::Script,
+                },
+            );
+            for _ in 0..(2000 + 65 * k) {
+                c.tick();
+            }
+            if c.stop_cause().is_none() {
+                c.latch_all(StopCause::Operator);
+            }
+            for _ in 0..3000 {
+                c.tick();
+                let tau = tel(&c)[ch::TORQUE];
+                // Three standard deviations of the sensor's noise.
+                let over = (lo - 0.3 - tau).max(tau - hi - 0.3);
+                assert!(
+                    over <= 0.0,
+                    "{name}, stopped at {} s: {tau} Nm on the shank, envelope {lo} .. {hi}",
+                    2.0 + 0.065 * k as f64
+                );
+            }
+        }
+    }
+}

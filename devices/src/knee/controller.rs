@@ -110,6 +110,10 @@ pub fn carried(tau_s: f64, (lo, hi): (f64, f64)) -> f64 {
     let edge = if tau_s >= 0.0 { hi } else { -lo };
     HOLD_TORQUE.min(0.8 * edge.max(0.0))
 }
+/// Hold: the share of the torque envelope the motor may use (the rest
+/// covers the one tick by which the measured offset of the interaction
+/// torque from the motor's lags a push that keeps accelerating the knee).
+const HOLD_ENVELOPE_SHARE: f64 = 0.97;
 /// Hysteresis of the singularity notice.
 const WARN_CLEAR: f64 = 0.3;
 
@@ -345,8 +349,23 @@ impl KneeController {
         // torque is the torque applied to the shank, and braking must not
         // load the limb past what the patient and protocol allow. Zero
         // stays inside (an envelope without it has stopped the session).
+        //
+        // The shank feels the motor's torque less what the orthosis's own
+        // inertia and friction take: a patient who pushes the knee through
+        // the hold accelerates the orthosis too, and the interaction torque
+        // then exceeds the motor's. That part, measured last tick as the
+        // interaction torque less the command that produced it, narrows the
+        // motor's range on its side, so that the measured load stays within
+        // the envelope (it never widens it: the motor stays within the
+        // envelope as well).
         let m = io.envelope.actuator_max(0);
-        let range = (lo.max(-m).min(0.0), hi.min(m).max(0.0));
+        let offset = measured - self.last_command;
+        let range = (
+            (HOLD_ENVELOPE_SHARE * lo - offset.min(0.0))
+                .max(-m)
+                .min(0.0),
+            (HOLD_ENVELOPE_SHARE * hi - offset.max(0.0)).min(m).max(0.0),
+        );
         self.velocity_loop(w_cmd, io.dt, range)
     }
 
@@ -506,6 +525,8 @@ impl Controller for KneeController {
             mode::ASSIST => {
                 let r = self.assist_reference(io);
                 self.tau_ref = r;
+                // Torque-controlled: no position reference, the angle.
+                self.reference = io.sensors[sensor::ANGLE];
                 let brake = self.end_stop_brake(io, limit);
                 self.torque_loop(r + brake, measured, io.dt, limit)
             }

@@ -218,7 +218,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         ChannelSpec { name: "angle", unit: "deg", decimals: 3, doc: "knee flexion angle from the axis potentiometer; flexion +, 0 = full extension" },
         ChannelSpec { name: "velocity", unit: "deg/s", decimals: 2, doc: "filtered angular velocity (20 Hz low-pass of the differentiated angle); flexion +" },
         ChannelSpec { name: "torque", unit: "Nm", decimals: 3, doc: "interaction torque the orthosis applies to the shank (force/torque sensor); flexion +" },
-        ChannelSpec { name: "reference", unit: "deg", decimals: 3, doc: "position reference theta_ref of eq. (5)" },
+        ChannelSpec { name: "reference", unit: "deg", decimals: 3, doc: "position reference theta_ref of eq. (5) in position mode; in the other modes, which control torque or speed, the measured angle" },
         ChannelSpec { name: "tau_ref", unit: "Nm", decimals: 3, doc: "torque reference: spring torque of eq. (5) in position mode (at rest, the joint's resistance beyond the load carried when the mode was entered), Table II assist torque in assist mode" },
         ChannelSpec { name: "disp_flex", unit: "deg", decimals: 2, doc: "Table II Disp_flex, flexion accumulated since the last flexion onset" },
         ChannelSpec { name: "assists", unit: "1", decimals: 0, doc: "flexion assists triggered so far" },
