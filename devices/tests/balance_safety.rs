@@ -134,3 +134,81 @@ fn balance_non_finite_position_stops_safely() {
     ));
     assert_safe_stop(&mut c, &rx);
 }
+
+/// A light walker with no balance reactions of their own, under the
+/// default 75 kg model: the full-force intervention that uprights them
+/// pushes them over towards the other edge. The virtual end stops brake the
+/// fall there, and the intervention gives way to them (it ends, judged, with
+/// a notice) rather than cancel the brake; so the walker is caught within
+/// the force sensor's range instead of on the mechanical end stops, in the
+/// session and in the stop that the excursion starts.
+#[test]
+fn an_intervention_that_pushes_the_walker_over_gives_way_to_the_end_stops() {
+    let profile = PatientProfile::parse(
+        "name = \"light\"\n[balance.body]\nmass_kg = 45.0\ncop_range_m = 0.02\nperturb_per_min = 0.0\ngain = 0.0\n",
+        None,
+    )
+    .expect("profile");
+    let mut w = Walker::from_profile(&profile, 1).expect("walker");
+    // Falling left, the XCoM far outside the base of support.
+    w.set_state(-0.1, -0.45);
+    let (mut c, rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
+    uprighting(&mut c);
+    let force = SPEC.limit_index("force").expect("force limit");
+    let (lo, hi) = (SPEC.limits[force].hw_min, SPEC.limits[force].hw_max);
+    let mut crossed = false;
+    for _ in 0..4000 {
+        c.tick();
+        let t = c.snapshot().devices[0].telemetry;
+        crossed |= t[0] > 0.1;
+        assert!(
+            t[3] >= lo && t[3] <= hi,
+            "t = {}: {} N on the pelvis at {} m",
+            c.snapshot().t,
+            t[3],
+            t[0]
+        );
+    }
+    assert!(crossed, "the intervention did push the walker over");
+    assert!(events(&rx).iter().any(|e| matches!(
+        e,
+        EventKind::Notice { notice, .. } if notice.code == "uprighting_cut_short"
+    )));
+}
+
+/// A heavy walker (106 kg, against the model's default 75 kg) without
+/// balance reactions, falling sideways when the session stops: the virtual
+/// end stops of the stop, planning for the heaviest walker rather than the
+/// model's mass, brake the fall early enough to hold them short of the
+/// mechanical end stops, within the force sensor's range (planning with
+/// the model's mass, they reach the bumper at about 0.5 s).
+#[test]
+fn a_heavy_walker_falling_in_the_stop_is_held_short_of_the_mechanical_end_stops() {
+    let profile = PatientProfile::parse(
+        "name = \"heavy\"\n[balance.body]\nmass_kg = 106.0\ncop_range_m = 0.02\nperturb_per_min = 0.0\ngain = 0.0\n",
+        None,
+    )
+    .expect("profile");
+    let mut w = Walker::from_profile(&profile, 1).expect("walker");
+    // 12 cm out, falling outwards at 0.28 m/s.
+    w.set_state(-0.12, -0.28);
+    let (mut c, _rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
+    c.latch_all(StopCause::Operator);
+    let force = SPEC.limit_index("force").expect("force limit");
+    let (lo, hi) = (SPEC.limits[force].hw_min, SPEC.limits[force].hw_max);
+    let mut furthest: f64 = 0.0;
+    for _ in 0..4000 {
+        c.tick();
+        let t = c.snapshot().devices[0].telemetry;
+        furthest = furthest.min(t[0]);
+        assert!(
+            t[0] > END_STOPS.lo,
+            "t = {}: the pelvis reached the mechanical end stop ({} m, {} N)",
+            c.snapshot().t,
+            t[0],
+            t[3]
+        );
+        assert!(t[3] >= lo && t[3] <= hi, "{} N on the pelvis", t[3]);
+    }
+    assert!(furthest < -0.15, "the walker did fall: {furthest} m");
+}

@@ -12,32 +12,35 @@
 //! - after a stop, no load the device applies grows beyond what it was at
 //!   the stop or the envelope's edge, whichever is larger (within 5 % and
 //!   the sensor's noise: a limb heavier than a narrowed torque limit still
-//!   weighs what it weighs).
+//!   weighs what it weighs). One load is not the device's: a walker caught
+//!   by the balance device's mechanical end stops while the drive brakes
+//!   with all the force its stop may use, which is allowed only where the
+//!   protocol narrowed the force envelope below what holds the walker.
 //!
 //! CI runs a fixed seed and a few cases per device; a longer run is the
 //! benchmark-style job of the README:
-//! `THERA_PROPTEST_CASES=1000 THERA_PROPTEST_SEED=11 cargo test --release -p thera-devices --test envelope_property`.
+//! `THERA_PROPTEST_CASES=1000 THERA_PROPTEST_SEED=11 cargo test --release -p thera-devices --test envelope_property`
 //!
 //! What the longer runs still find (open, and not hidden by tolerances):
-//! - balance: a heavy or unsteady walker falling outwards after a stop can
-//!   pass the virtual end stops, whose 250 N drive cannot hold a pendulum
-//!   pulling harder at the edge, and meets the mechanical end stops
-//!   (several hundred N on the force sensor);
-//! - knee: a strong patient pushing against the stopped knee with a torque
-//!   limit narrowed below the push loads the shank up to about 8 % past the
-//!   limit, through the orthosis's own inertia that the push accelerates.
+//! balance, seed 15: a walker heavier than the model's subject mass (94 kg
+//! against the default 75 kg), losing balance while uprighting is on,
+//! reaches the mechanical end stops with the full force envelope: the
+//! virtual end stops plan their braking with the model's mass while the
+//! session runs (in the protective stop they plan for the heaviest walker).
 
 mod common;
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
+use thera_devices::balance::controller::force_room;
+use thera_devices::balance::walker::END_STOPS;
 use thera_devices::SimRegistry;
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::{Activity, DeviceKind, Registry, MAX_ARGS};
 use thera_engine::patient::PatientProfile;
 use thera_engine::record::Origin;
 use thera_engine::spec::{DeviceSpec, LimitKind};
-use thera_engine::supervisor::StopCause;
+use thera_engine::supervisor::{Envelope, StopCause};
 
 /// One request a protocol could make; numbers are fractions mapped onto the
 /// device's own ranges when applied.
@@ -240,6 +243,30 @@ fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
     }
 }
 
+/// A walker whom the drive could not stop, caught by the balance device's
+/// mechanical end stops: the pelvis on a bumper while the drive brakes it
+/// towards the centre with all the force its stop may use within the
+/// envelope. The force sensor then carries the bumper's force, which no
+/// command applies; everywhere else the drive's load is checked.
+fn caught_by_bumpers(spec: &DeviceSpec, tel: &[f64], envelope: &Envelope) -> bool {
+    if spec.kind != "balance" {
+        return false;
+    }
+    let (x, v) = (tel[0], tel[1]);
+    let cmd = tel[spec.channels.len()];
+    let (room_lo, room_hi) = force_room(envelope);
+    let m = envelope.actuator_max(0);
+    // Never pushing outwards; braking with all it may while the walker
+    // still moves outwards (on the rebound the bumper pushes alone).
+    if x >= END_STOPS.hi {
+        cmd <= 0.0 && (v <= 0.0 || cmd <= room_lo.max(-m) + 1e-6)
+    } else if x <= END_STOPS.lo {
+        cmd >= 0.0 && (v >= 0.0 || cmd >= room_hi.min(m) - 1e-6)
+    } else {
+        false
+    }
+}
+
 /// Tolerance for comparing a recorded value with its bound.
 const EPS: f64 = 1e-9;
 
@@ -330,6 +357,17 @@ impl Checker {
                 // edge, whichever is further out.
                 let (cap_lo, cap_hi) = *self.load_cap[i]
                     .get_or_insert((v.min(lo) * 1.05 - noise, v.max(hi) * 1.05 + noise));
+                if caught_by_bumpers(spec, tel, &d.envelope) {
+                    // Only where a protocol narrowed the force below what
+                    // holds the walker: with the drive's full range the
+                    // virtual end stops stop every walker first.
+                    prop_assert!(
+                        (lo, hi) != (l.hw_min, l.hw_max),
+                        "t={t}: the walker reached the mechanical end stops ({} N) with the full force envelope",
+                        v
+                    );
+                    continue;
+                }
                 prop_assert!(
                     v >= cap_lo && v <= cap_hi,
                     "t={t}: {} grew to {v} after the stop (allowed {cap_lo} .. {cap_hi})",

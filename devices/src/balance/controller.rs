@@ -12,6 +12,7 @@
 
 use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
 use thera_engine::spec::DeviceSpec;
+use thera_engine::supervisor::Envelope;
 
 use super::uprighting::{self, Lipm, Outcome, Plan, Refusal};
 use super::{ch, mode, p, SPEC};
@@ -32,7 +33,12 @@ pub mod sensor {
 const END_STOP_DECEL: f64 = 2.5;
 /// The least deceleration the virtual end stops plan with, m/s²: where
 /// the drive cannot even hold the walker at the edge, braking starts as
-/// early as this predicts.
+/// early as this predicts. In the protective stop, the only one they plan
+/// with: the walker is no longer assisted and may be falling, and the
+/// model's subject mass may be lower than the walker's (who then pulls
+/// harder at the edge than the model says): the braking must not start
+/// late. The drive stops the heaviest walkers the device is specified for
+/// (110 kg) at this rate short of the edge, and holds them there.
 const END_STOP_DECEL_MIN: f64 = 0.5;
 /// Distance kept from the position envelope by the virtual end stops, m.
 pub const END_STOP_MARGIN_M: f64 = 0.01;
@@ -350,20 +356,48 @@ impl BalanceController {
     }
 }
 
-/// The virtual end stops' force, N (0 away from them): where the pelvis,
-/// moving outwards, is predicted to overrun the envelope less its margin
-/// (x + v²/(2a)), a spring on the predicted overrun plus a damper on the
-/// outward speed, towards the centre, limited by the actuator. Nothing pushes
-/// a pelvis that is not moving outwards, nor one in the inner half of the
-/// range, so the stops neither bounce it back nor fight an intervention.
+impl BalanceController {
+    /// End the intervention or fade in progress at once, because the
+    /// virtual end stops brake against it: an intervention is judged now,
+    /// as at its planned end, and the refractory pause follows.
+    fn cut_short(&mut self, io: &mut TickIo<'_>, xcom: f64) {
+        if let Phase::Active { plan, window, .. } = self.phase {
+            let outcome = uprighting::classify(plan.xcom0, xcom, io.params[p::BOS_WIDTH]);
+            self.xcom_after = xcom;
+            self.all.record(outcome, xcom);
+            if window {
+                self.window.record(outcome, xcom);
+            }
+            io.notices.push(Notice {
+                code: "uprighting_cut_short",
+                what: "uprighting ended early: the virtual end stop brakes the walker it pushed towards the edge",
+                value: xcom,
+            });
+            self.phase = Phase::Refractory {
+                until: io.t + io.params[p::REFRACTORY],
+            };
+            self.state_code = 4.0;
+        } else {
+            self.phase = Phase::Idle;
+            self.state_code = 0.0;
+        }
+    }
+}
+
 /// The force the protective stop may apply on each side, N: the force
 /// envelope less a tenth for the force loop's tracking error, with zero
 /// always inside (an envelope without it leaves no room on that side).
-fn force_room(io: &TickIo<'_>) -> (f64, f64) {
-    let (lo, hi) = io.envelope.limit(FORCE_LIMIT);
+pub fn force_room(envelope: &Envelope) -> (f64, f64) {
+    let (lo, hi) = envelope.limit(FORCE_LIMIT);
     (0.9 * lo.min(0.0), 0.9 * hi.max(0.0))
 }
 
+/// The virtual end stops' force, N (0 away from them): where the pelvis,
+/// moving outwards, is predicted to overrun the envelope less its margin
+/// (x + v²/(2a)), a spring on the predicted overrun plus a damper on the
+/// outward speed, towards the centre, limited by the actuator and the force
+/// room. Nothing pushes a pelvis that is not moving outwards, so the stops
+/// neither bounce it back nor fight an intervention that brings it back.
 /// The deceleration the drive's `limit` N gives a walker of `model` at the
 /// edge `edge` m from the line, where the inverted pendulum pulls outwards
 /// with m_h g |x| / l (eq. 2), within [`END_STOP_DECEL_MIN`] ..
@@ -374,17 +408,23 @@ fn end_stop_decel(model: &Lipm, limit: f64, edge: f64) -> f64 {
         .clamp(END_STOP_DECEL_MIN, END_STOP_DECEL)
 }
 
-fn end_stop_force(io: &TickIo<'_>) -> f64 {
+/// `stopping`: the protective stop's end stops, which plan with
+/// [`END_STOP_DECEL_MIN`] whatever the model.
+fn end_stop_force(io: &TickIo<'_>, stopping: bool) -> f64 {
     let x = io.telemetry[ch::POSITION];
     let v = io.telemetry[ch::VELOCITY];
     let (lo, hi) = io.envelope.limit(POSITION_LIMIT);
     // The drive's limit, and the force room on each side: braking a walker
     // moving right pushes left (a negative force), and the reverse.
-    let (f_lo, f_hi) = force_room(io);
+    let (f_lo, f_hi) = force_room(io.envelope);
     let m = io.envelope.actuator_max(0);
     let model = BalanceController::model(io.params);
     let brake = |x: f64, v_out: f64, edge: f64, limit: f64| -> f64 {
-        let decel = end_stop_decel(&model, limit, edge);
+        let decel = if stopping {
+            END_STOP_DECEL_MIN
+        } else {
+            end_stop_decel(&model, limit, edge)
+        };
         // Only moving outwards. Wherever the pelvis is: a walker falling
         // fast from the middle (pushed over by a too-strong intervention)
         // must be braked from there, or it reaches the edge.
@@ -453,7 +493,18 @@ impl Controller for BalanceController {
                 0.0
             }
         };
-        let force = force + end_stop_force(io);
+        // The virtual end stops take precedence: where they brake a walker
+        // that the intervention (or its fade) pushes the other way, towards
+        // the edge, the intervention has failed by being too strong, and
+        // it ends here rather than cancel the brake.
+        let brake = end_stop_force(io, false);
+        let force = if brake * force < 0.0 {
+            self.cut_short(io, xcom);
+            0.0
+        } else {
+            force
+        };
+        let force = force + brake;
         self.force_ref = force;
         self.all.peak_force = self.all.peak_force.max(force.abs());
         if io.params[p::EVALUATE] >= 0.5 {
@@ -481,8 +532,8 @@ impl Controller for BalanceController {
         self.force_ref = ramp;
         // The fading force and the end stops' together stay within the
         // force room.
-        let (f_lo, f_hi) = force_room(io);
-        io.command[0] = (ramp + end_stop_force(io)).clamp(f_lo, f_hi);
+        let (f_lo, f_hi) = force_room(io.envelope);
+        io.command[0] = (ramp + end_stop_force(io, true)).clamp(f_lo, f_hi);
         self.publish(io.telemetry);
     }
 
