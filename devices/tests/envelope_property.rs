@@ -1,7 +1,8 @@
 //! The envelope holds for every device, whatever a protocol asks: random
 //! sequences of script requests (modes, motion targets far outside the
 //! range, narrowed limits, parameters at their extremes, activities) over
-//! random patients, each planned as the script host plans it and run
+//! random patients (for the ankle, its joint axes anywhere a profile may
+//! put them too), each planned as the script host plans it and run
 //! through the engine's control loop with the real controller and
 //! simulated body, checked tick by tick:
 //!
@@ -67,8 +68,10 @@ fn op() -> impl Strategy<Value = Op> {
 }
 
 /// A patient profile of `kind` with body values drawn inside the ranges the
-/// device is specified for (fractions `f`, one per key).
-fn patient(kind: &str, f: &[f64]) -> PatientProfile {
+/// device is specified for (fractions `f`, one per key); for the ankle, the
+/// foot's joint axes too, anywhere in the ranges a profile may give them
+/// (fractions `axes`).
+fn patient(kind: &str, f: &[f64], axes: &[f64]) -> PatientProfile {
     let keys: &[(&str, f64, f64)] = match kind {
         "knee" => &[
             ("mass_kg", 2.5, 6.0),
@@ -104,6 +107,21 @@ fn patient(kind: &str, f: &[f64]) -> PatientProfile {
     let mut text = format!("name = \"random\"\n[{kind}.body]\n");
     for ((k, lo, hi), x) in keys.iter().zip(f.iter().cycle()) {
         text += &format!("{k} = {}\n", lo + (hi - lo) * x);
+    }
+    if kind == "ankle" {
+        text += "[ankle.axes]\n";
+        let keys = [
+            ("uaj_incline_deg", 0.0, 25.0),
+            ("uaj_rotation_deg", -10.0, 25.0),
+            ("stj_incline_deg", 20.0, 68.0),
+            ("stj_deviation_deg", 4.0, 47.0),
+            ("stj_x_m", -0.05, 0.05),
+            ("stj_z_m", -0.06, 0.0),
+            ("ankle_height_m", 0.04, 0.12),
+        ];
+        for ((k, lo, hi), x) in keys.iter().zip(axes.iter().cycle()) {
+            text += &format!("{k} = {}\n", lo + (hi - lo) * x);
+        }
     }
     PatientProfile::parse(&text, None).expect("a profile inside the accepted ranges")
 }
@@ -381,12 +399,12 @@ impl Checker {
 
 fn run_case(
     kind: &'static dyn DeviceKind,
-    body: &[f64],
+    (body, axes): (&[f64], &[f64]),
     seed: u64,
     ops: &[Op],
 ) -> Result<(), TestCaseError> {
     let spec = kind.spec();
-    let p = patient(spec.kind, body);
+    let p = patient(spec.kind, body, axes);
     let parts = SimRegistry
         .build_simulated(spec.kind, &p, seed)
         .expect("a simulated device");
@@ -431,13 +449,21 @@ fn runner(salt: u8) -> TestRunner {
 }
 
 fn envelope_holds(kind: &'static dyn DeviceKind, salt: u8) {
-    let strategy = (
-        prop::collection::vec(0.0f64..1.0, 7),
-        0u64..1000,
-        prop::collection::vec(op(), 1..10),
-    );
-    let result = runner(salt).run(&strategy, |(body, seed, ops)| {
-        run_case(kind, &body, seed, &ops)
+    // The ankle's axes are drawn last, and only for the ankle: the other
+    // devices' cases stay those of their seed.
+    let fractions = || prop::collection::vec(0.0f64..1.0, 7);
+    let cases = (fractions(), 0u64..1000, prop::collection::vec(op(), 1..10));
+    let strategy = if kind.spec().kind == "ankle" {
+        (cases, fractions())
+            .prop_map(|((body, seed, ops), axes)| (body, seed, ops, axes))
+            .boxed()
+    } else {
+        cases
+            .prop_map(|(body, seed, ops)| (body, seed, ops, Vec::new()))
+            .boxed()
+    };
+    let result = runner(salt).run(&strategy, |(body, seed, ops, axes)| {
+        run_case(kind, (&body, &axes), seed, &ops)
     });
     if let Err(e) = result {
         panic!("{}: {e}", kind.spec().kind);

@@ -37,8 +37,9 @@ const END_STOP_DECEL: f64 = 2.5;
 /// with: the walker is no longer assisted and may be falling, and the
 /// model's subject mass may be lower than the walker's (who then pulls
 /// harder at the edge than the model says): the braking must not start
-/// late. The drive stops the heaviest walkers the device is specified for
-/// (110 kg) at this rate short of the edge, and holds them there.
+/// late. The drive stops the heaviest walkers of the design range
+/// (110 kg, our design figure) at this rate short of the edge, and holds
+/// them there.
 const END_STOP_DECEL_MIN: f64 = 0.5;
 /// Distance kept from the position envelope by the virtual end stops, m.
 pub const END_STOP_MARGIN_M: f64 = 0.01;

@@ -147,7 +147,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     }],
     primitives: &[],
     stop: StopSpec {
-        doc: "force set-point ramped linearly to zero within 100 ms, then zero force: the device neither pushes nor holds the pelvis, so the walker keeps their own balance as without the device (it carries no weight); the virtual end stops stay active, planning their braking for the heaviest walker the device is specified for (110 kg) whatever the subject mass set, so a walker who falls is braked before the position envelope's edge (section 2.2)",
+        doc: "force set-point ramped linearly to zero within 100 ms, then zero force: the device neither pushes nor holds the pelvis, so the walker keeps their own balance as without the device (it carries no weight); the virtual end stops stay active, planning their braking for the heaviest walker of the device's design range (110 kg, our design figure) whatever the subject mass set, so a walker who falls is braked before the position envelope's edge (section 2.2)",
         bound_s: 0.3,
         settle_s: 0.2,
         // The measured interaction force alone: a walker caught by the
