@@ -1,8 +1,9 @@
-//! Helpers for the end-to-end tests: locate the `thera` binary built by the
-//! same `cargo test --workspace` run, run it, and read session recordings.
+//! Helpers for the end-to-end tests, which are test targets of the `thera`
+//! package (see its `Cargo.toml`) kept here beside their fixtures: run the
+//! `thera` binary cargo built for them ([`binary_helpers!`]), and read
+//! session recordings.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 /// The workspace root.
 pub fn root() -> PathBuf {
@@ -12,30 +13,48 @@ pub fn root() -> PathBuf {
         .unwrap_or_default()
 }
 
-/// Path of the `thera` binary (built by `cargo test --workspace`).
-pub fn thera_bin() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("target"));
-    let bin = target.join("debug").join("thera");
-    assert!(
-        bin.exists(),
-        "{} not found: run the tests with `cargo test --workspace` (it builds the binary)",
-        bin.display()
-    );
-    bin
-}
+/// Defines, in the calling test target, the helpers that run the `thera`
+/// binary: `thera_bin()`, `thera()`, `run(args)` and `dry_run(name, args)`.
+/// They live in the test target, not here, because the binary's path is
+/// `env!("CARGO_BIN_EXE_thera")`, which cargo sets only when it builds an
+/// integration test of the `thera` package, and only after building that
+/// binary from the same sources: the tests never run a stale `thera`.
+#[macro_export]
+macro_rules! binary_helpers {
+    () => {
+        /// The `thera` binary cargo built for this test run.
+        #[allow(dead_code)]
+        pub fn thera_bin() -> std::path::PathBuf {
+            std::path::PathBuf::from(env!("CARGO_BIN_EXE_thera"))
+        }
 
-/// A `thera` command run from the workspace root.
-pub fn thera() -> Command {
-    let mut c = Command::new(thera_bin());
-    c.current_dir(root());
-    c
-}
+        /// A `thera` command run from the workspace root.
+        #[allow(dead_code)]
+        pub fn thera() -> std::process::Command {
+            let mut c = std::process::Command::new(thera_bin());
+            c.current_dir($crate::root());
+            c
+        }
 
-/// Run `thera` with `args`.
-pub fn run(args: &[&str]) -> Output {
-    thera().args(args).output().expect("thera runs")
+        /// Run `thera` with `args`.
+        #[allow(dead_code)]
+        pub fn run(args: &[&str]) -> std::process::Output {
+            thera().args(args).output().expect("thera runs")
+        }
+
+        /// `thera dry-run ARGS --out DIR` with DIR a fresh scratch directory
+        /// named after `name`: the output and DIR (holding the session, if
+        /// one was recorded).
+        #[allow(dead_code)]
+        pub fn dry_run(name: &str, args: &[&str]) -> (std::process::Output, std::path::PathBuf) {
+            let out = $crate::scratch(name);
+            let mut a = vec!["dry-run"];
+            a.extend_from_slice(args);
+            let out_s = out.display().to_string();
+            a.extend(["--out", out_s.as_str()]);
+            (run(&a), out)
+        }
+    };
 }
 
 /// A fresh, empty scratch directory for one test.
@@ -122,17 +141,6 @@ pub fn list(dir: &Path, ext: &str) -> Vec<PathBuf> {
         .collect();
     v.sort();
     v
-}
-
-/// `thera dry-run ARGS --out DIR` with DIR a fresh scratch directory named
-/// after `name`: the output and DIR (holding the session, if one was recorded).
-pub fn dry_run(name: &str, args: &[&str]) -> (Output, PathBuf) {
-    let out = scratch(name);
-    let mut a = vec!["dry-run"];
-    a.extend_from_slice(args);
-    let out_s = out.display().to_string();
-    a.extend(["--out", out_s.as_str()]);
-    (run(&a), out)
 }
 
 /// Whether a patient profile fits a protocol: every device kind the

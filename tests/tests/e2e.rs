@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 
 use thera_tests::*;
 
+thera_tests::binary_helpers!();
+
 fn out_str(o: &std::process::Output) -> (String, String) {
     (
         String::from_utf8_lossy(&o.stdout).into_owned(),

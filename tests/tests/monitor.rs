@@ -9,7 +9,9 @@
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use thera_tests::{events, manifest, only_session, root, scratch, thera_bin};
+use thera_tests::{events, manifest, only_session, root, scratch};
+
+thera_tests::binary_helpers!();
 
 /// A tmux session that is killed however the test ends.
 struct Tmux(String);

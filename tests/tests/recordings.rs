@@ -16,6 +16,8 @@ use std::path::Path;
 use sha2::{Digest, Sha256};
 use thera_tests::*;
 
+thera_tests::binary_helpers!();
+
 const GOLDEN: &str = "tests/golden/recordings.txt";
 
 fn sha256(path: &Path) -> String {
@@ -73,7 +75,7 @@ fn the_recordings_of_every_shipped_protocol_are_unchanged() {
     let now = record_all();
     let golden_path = root().join(GOLDEN);
     let header = "# protocol, patient, SHA-256 of telemetry.csv, SHA-256 of events.jsonl\n\
-                  # (written by `THERA_BLESS=1 cargo test -p thera-tests --test recordings`)\n";
+                  # (written by `THERA_BLESS=1 cargo test -p thera --test recordings`)\n";
     if std::env::var_os("THERA_BLESS").is_some() {
         std::fs::write(&golden_path, format!("{header}{}\n", now.join("\n"))).unwrap();
         return;
@@ -98,7 +100,7 @@ fn the_recordings_of_every_shipped_protocol_are_unchanged() {
         differ.is_empty() && gone.is_empty() && now.len() == golden.len(),
         "recordings differ from {GOLDEN}:\nnow:\n{}\nrecorded:\n{}\n\
          A refactoring must not change them; if the change in behaviour is intended, \
-         run `THERA_BLESS=1 cargo test -p thera-tests --test recordings` and commit the file.",
+         run `THERA_BLESS=1 cargo test -p thera --test recordings` and commit the file.",
         differ.join("\n"),
         gone.join("\n")
     );
