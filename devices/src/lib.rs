@@ -6,7 +6,6 @@
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
 //! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
-//! | `carry.rs` | — | cos/sin and exp of joint angles advanced by the tick's step |
 //! | `end_stop.rs` | — | elastic mechanical end stops of the simulated bodies |
 //! | `plan.rs` | — | helpers of `plan_primitive`: targets kept in the envelope, motions slowed to a limit |
 //! | `ankle/` | `ankle` | 004 — Syrseloudis & Emiris, tripod with a yaw axis for the ankle |
@@ -14,11 +13,13 @@
 
 pub mod ankle;
 pub mod balance;
-pub mod carry;
 pub mod end_stop;
 pub mod knee;
 pub mod moonwalker;
 pub mod plan;
+
+/// Standard gravity, m/s² (every device model's one value).
+pub const G: f64 = 9.81;
 
 use thera_engine::device::{DeviceKind, DeviceParts, Registry};
 use thera_engine::patient::PatientProfile;

@@ -180,8 +180,6 @@ pub struct SummaryItem {
 /// path: implementations must not allocate, lock or do I/O in `update` and
 /// `protective_stop`.
 pub trait Controller: Send {
-    /// The static description of the device kind.
-    fn spec(&self) -> &'static DeviceSpec;
     /// Switch mode (the engine has validated the index and `check_mode`).
     fn set_mode(&mut self, mode: usize, io_telemetry: &[f64]);
     /// Start a motion primitive with arguments already validated and clamped

@@ -202,9 +202,6 @@ struct MockCtl {
     nan_effort_at: Option<f64>,
 }
 impl Controller for MockCtl {
-    fn spec(&self) -> &'static DeviceSpec {
-        &MOCK
-    }
     fn set_mode(&mut self, _: usize, _: &[f64]) {}
     fn start_primitive(&mut self, _: usize, _: &[f64], _: &[f64]) {}
     fn busy(&self) -> bool {

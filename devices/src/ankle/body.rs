@@ -21,11 +21,10 @@ use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
 use super::kinematics::{Foot, FootAxes, Tripod, TripodPose};
+use super::LEG_SPEED;
 
 /// Leg servo lag, s.
 const LAG_S: f64 = 0.015;
-/// Leg speed limit, m/s.
-pub const LEG_SPEED: f64 = 0.25;
 /// Yaw axis speed limit, deg/s.
 const YAW_SPEED: f64 = 200.0;
 /// Interface stiffness, Nm/deg.

@@ -10,11 +10,10 @@
 //! legs can, nor leave the stroke.
 
 use thera_engine::device::{Controller, SummaryItem, TickIo};
-use thera_engine::spec::DeviceSpec;
 
-use super::body::LEG_SPEED;
 use super::kinematics::{workspace, Foot, FootAxes, Tripod, TripodPose};
-use super::{ch, mode, p, SPEC, STROKE, TARGET_MARGIN};
+use super::LEG_SPEED;
+use super::{ch, mode, p, STROKE, TARGET_MARGIN};
 
 /// Raw sensor indexes (see `body.rs`).
 pub mod sensor {
@@ -227,10 +226,6 @@ impl AnkleController {
 }
 
 impl Controller for AnkleController {
-    fn spec(&self) -> &'static DeviceSpec {
-        &SPEC
-    }
-
     fn set_mode(&mut self, mode: usize, telemetry: &[f64]) {
         if mode != self.mode {
             self.ramp = None;

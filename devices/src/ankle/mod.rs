@@ -72,6 +72,9 @@ pub mod mode {
 
 /// Leg stroke of the simulated tripod, m (our design; the paper sizes none).
 pub const STROKE: (f64, f64) = (0.22, 0.42);
+/// Leg actuator speed limit, m/s (the hardware's: the controller's rate
+/// limit and the simulated legs' alike).
+pub const LEG_SPEED: f64 = 0.25;
 /// Margin kept inside the angle envelope by `move_to` targets, deg.
 pub const TARGET_MARGIN: f64 = 1.0;
 

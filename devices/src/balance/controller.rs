@@ -11,11 +11,10 @@
 //! trapezoid during one.
 
 use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
-use thera_engine::spec::DeviceSpec;
 use thera_engine::supervisor::Envelope;
 
 use super::uprighting::{self, Lipm, Outcome, Plan, Refusal};
-use super::{ch, mode, p, SPEC};
+use super::{ch, mode, p};
 
 /// Raw sensor indexes (see `walker.rs`).
 pub mod sensor {
@@ -404,7 +403,7 @@ pub fn force_room(envelope: &Envelope) -> (f64, f64) {
 /// with m_h g |x| / l (eq. 2), within [`END_STOP_DECEL_MIN`] ..
 /// [`END_STOP_DECEL`], m/s².
 fn end_stop_decel(model: &Lipm, limit: f64, edge: f64) -> f64 {
-    let pull = model.human_mass * uprighting::G * edge.abs() / model.length;
+    let pull = model.human_mass * crate::G * edge.abs() / model.length;
     ((limit - pull) / (model.human_mass + model.robot_mass))
         .clamp(END_STOP_DECEL_MIN, END_STOP_DECEL)
 }
@@ -445,10 +444,6 @@ fn end_stop_force(io: &TickIo<'_>, stopping: bool) -> f64 {
 }
 
 impl Controller for BalanceController {
-    fn spec(&self) -> &'static DeviceSpec {
-        &SPEC
-    }
-
     fn set_mode(&mut self, mode: usize, _telemetry: &[f64]) {
         if self.mode == mode::UPRIGHTING && mode != mode::UPRIGHTING {
             if let Phase::Active { plan, .. } = self.phase {
@@ -599,6 +594,7 @@ impl Controller for BalanceController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::balance::SPEC;
 
     #[test]
     fn limit_indexes_name_their_channels() {

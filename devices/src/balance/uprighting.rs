@@ -25,8 +25,7 @@
 //! F_c (1 − a)(1 − a b)/(T_r ω²) with a = e^{−ωT_r}, b = e^{−ωT_c}, which
 //! gives eq. (9); b ∈ (0, 1] is eqs. (6)–(8).
 
-/// Gravity, m/s².
-pub const G: f64 = 9.81;
+use crate::G;
 
 /// The pendulum model the controller uses.
 #[derive(Debug, Clone, Copy, PartialEq)]

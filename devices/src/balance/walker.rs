@@ -52,8 +52,8 @@ use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
-use super::uprighting::G;
 use super::ROBOT_MASS_KG;
+use crate::G;
 
 /// Time constant of the drive's force loop, s.
 const FORCE_LAG_S: f64 = 0.010;

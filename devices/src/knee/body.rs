@@ -34,10 +34,10 @@ use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
-use crate::carry::{CarriedExp, CarriedTrig};
+use super::carry::{CarriedExp, CarriedTrig};
+use super::smooth_sign;
 use crate::end_stop::EndStops;
-
-const G: f64 = 9.81;
+use crate::G;
 /// Reflected inertia of motor and transmission at the knee axis, kg·m²
 /// (our estimate for a brushless motor behind 100:1).
 const J_DEVICE: f64 = 0.08;
@@ -201,12 +201,6 @@ pub fn motor_torque(tau: f64, omega: f64) -> f64 {
     } else {
         tau
     }
-}
-
-/// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
-/// at rest (the algebraic sigmoid, cheaper per tick than tanh).
-pub fn smooth_sign(x: f64) -> f64 {
-    x / (1.0 + x * x).sqrt()
 }
 
 /// Smooth bump centred at `c` of width `w` on the gait cycle phase, and its

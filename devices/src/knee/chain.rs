@@ -46,7 +46,7 @@ pub fn evaluate(q2: f64, q4: f64, q5: f64) -> (f64, f64) {
 }
 
 /// [`evaluate`] from cos q2 and (cos q5, sin q5), which the controller
-/// carries from tick to tick ([`crate::carry`]).
+/// carries from tick to tick ([`super::carry`]).
 pub fn evaluate_trig(c2: f64, q4: f64, (c5, s5): (f64, f64)) -> (f64, f64) {
     let third = -q4 * s5 + X_H * c5 + X_B;
     let det = -q4 * c2 * third;

@@ -35,11 +35,10 @@
 //!   reference is a triangle of peak τ_flex (the paper's "triangular signal").
 
 use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
-use thera_engine::spec::DeviceSpec;
 
+use super::carry::CarriedTrig;
 use super::chain;
-use super::{ch, limit, mode, p, HOLD_TORQUE, SPEC, VELOCITY_SATURATION, YIELD_SPEED};
-use crate::carry::CarriedTrig;
+use super::{ch, limit, mode, p, HOLD_TORQUE, VELOCITY_SATURATION, YIELD_SPEED};
 
 /// Sensor indexes in the plant's output.
 pub mod sensor {
@@ -305,7 +304,7 @@ impl KneeController {
     fn torque_loop(&mut self, tau_ref: f64, measured: f64, dt: f64, limit: f64) -> f64 {
         let e = tau_ref - measured;
         self.torque_integral = (self.torque_integral + KT_I * e * dt).clamp(-limit, limit);
-        let ff = FRICTION_FF * super::body::smooth_sign(self.velocity * 0.5);
+        let ff = FRICTION_FF * super::smooth_sign(self.velocity * 0.5);
         tau_ref + KT * e + self.torque_integral + ff
     }
 
@@ -482,10 +481,6 @@ impl KneeController {
 }
 
 impl Controller for KneeController {
-    fn spec(&self) -> &'static DeviceSpec {
-        &SPEC
-    }
-
     fn set_mode(&mut self, mode: usize, telemetry: &[f64]) {
         if mode == self.mode {
             return;
@@ -599,6 +594,7 @@ impl Controller for KneeController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::knee::SPEC;
     use thera_engine::device::Notices;
     use thera_engine::supervisor::Envelope;
 

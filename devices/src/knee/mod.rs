@@ -13,8 +13,10 @@
 //! | `controller.rs` | eq. (5) virtual spring driven by speed, zero-torque transparency (Figs. 11–13), Table II flexion assist, protective stop |
 //! | `chain.rs` | the passive chain: det J(O) and the distance from singularity |
 //! | `body.rs` | the simulated shank and foot, passive joint moment, voluntary effort, sensors |
+//! | `carry.rs` | cos/sin and exp of joint angles advanced by the tick's step |
 
 pub mod body;
+pub mod carry;
 pub mod chain;
 pub mod controller;
 
@@ -22,6 +24,14 @@ use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
 use thera_engine::supervisor::Envelope;
+
+/// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
+/// at rest (the algebraic sigmoid, cheaper per tick than tanh). The
+/// simulated transmission's friction and the controller's feed-forward of
+/// it both use it.
+pub fn smooth_sign(x: f64) -> f64 {
+    x / (1.0 + x * x).sqrt()
+}
 
 /// Telemetry channel indexes.
 pub mod ch {

@@ -10,10 +10,9 @@
 //! pinion and rack); the PID closes the position loop on the absolute encoder.
 
 use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
-use thera_engine::spec::DeviceSpec;
 
 use super::model::{self, LowPass};
-use super::{ch, mode, p, END_MARGIN_M, HALF_BEAM_M, PINION_M, SPEC};
+use super::{ch, mode, p, END_MARGIN_M, HALF_BEAM_M, PINION_M};
 
 /// Raw sensor indexes (see `walker.rs`).
 pub mod sensor {
@@ -254,10 +253,6 @@ impl MoonWalkerController {
 }
 
 impl Controller for MoonWalkerController {
-    fn spec(&self) -> &'static DeviceSpec {
-        &SPEC
-    }
-
     fn set_mode(&mut self, mode: usize, telemetry: &[f64]) {
         if self.mode != mode {
             // Start the new mode from where the beam is, without a jump.
@@ -370,6 +365,7 @@ impl Controller for MoonWalkerController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::moonwalker::SPEC;
 
     #[test]
     fn the_position_limit_index_names_the_beam_position() {

@@ -35,7 +35,7 @@ use thera_engine::rng::Rng;
 
 use super::{END_MARGIN_M, HALF_BEAM_M};
 
-const G: f64 = 9.81;
+use crate::G;
 /// Reflected mass of the beam, rack and motor at the rack, kg (our estimate).
 const BEAM_MASS: f64 = 2.0;
 /// Viscous friction of the beam guide, N·s/m (our estimate).

@@ -86,9 +86,6 @@ pub struct Overdrive<C: Controller> {
 }
 
 impl<C: Controller> Controller for Overdrive<C> {
-    fn spec(&self) -> &'static thera_engine::spec::DeviceSpec {
-        self.inner.spec()
-    }
     fn set_mode(&mut self, m: usize, t: &[f64]) {
         self.inner.set_mode(m, t)
     }
