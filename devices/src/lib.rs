@@ -21,7 +21,7 @@ pub mod plan;
 /// Standard gravity, m/s² (every device model's one value).
 pub const G: f64 = 9.81;
 
-use thera_engine::device::{DeviceKind, DeviceParts, Registry};
+use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, Registry};
 use thera_engine::patient::PatientProfile;
 
 /// The registry of every device kind, with simulated plants.
@@ -43,13 +43,21 @@ impl Registry for SimRegistry {
         kind: &str,
         patient: &PatientProfile,
         seed: u64,
-    ) -> Result<DeviceParts, String> {
+    ) -> Result<DeviceParts, DeviceError> {
         match kind {
             "knee" => knee::build_simulated(patient, seed),
             "balance" => balance::build_simulated(patient, seed),
             "moonwalker" => moonwalker::build_simulated(patient, seed),
             "ankle" => ankle::build_simulated(patient, seed),
-            other => Err(format!("no device kind `{other}`")),
+            other => Err(DeviceError::UnknownKind {
+                kind: other.to_string(),
+                known: self
+                    .kinds()
+                    .iter()
+                    .map(|k| k.spec().kind)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }),
         }
     }
 }

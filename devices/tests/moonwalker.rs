@@ -11,7 +11,7 @@ use thera_devices::moonwalker::controller::MoonWalkerController;
 use thera_devices::moonwalker::walker::{Walker, WalkerParams};
 use thera_devices::moonwalker::{ch, mode, MOONWALKER, SPEC};
 use thera_engine::control::{Command, ControlLoop};
-use thera_engine::device::{Activity, DeviceKind};
+use thera_engine::device::{Activity, DeviceError, DeviceKind};
 use thera_engine::patient::PatientProfile;
 use thera_engine::supervisor::{Fault, StopCause};
 
@@ -56,7 +56,8 @@ fn calibrated_support(c: &mut ControlLoop) {
 fn support_is_refused_until_calibrated() {
     let tel = [0.0; 32];
     let e = MOONWALKER.check_mode(mode::SUPPORT, &tel).unwrap_err();
-    assert!(e.contains("calibrate(secs)"), "{e}");
+    assert!(matches!(e, DeviceError::Refused(_)), "{e:?}");
+    assert!(e.to_string().contains("calibrate(secs)"), "{e}");
     assert!(MOONWALKER.check_mode(mode::CENTER, &tel).is_ok());
 }
 

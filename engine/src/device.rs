@@ -220,7 +220,7 @@ pub trait DeviceKind: Send + Sync {
         &["body"]
     }
     /// Refuse a mode change the device cannot make now (e.g. uncalibrated).
-    fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), String> {
+    fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), DeviceError> {
         Ok(())
     }
     /// Validate a primitive call and clamp its arguments into the envelope.
@@ -232,9 +232,32 @@ pub trait DeviceKind: Send + Sync {
         params: &[f64],
         telemetry: &[f64],
         envelope: &Envelope,
-    ) -> Result<Vec<PlanNote>, String>;
+    ) -> Result<Vec<PlanNote>, DeviceError>;
     /// How long the primitive is expected to take, s (for the script-side timeout).
     fn primitive_duration(&self, primitive: usize, args: &[f64]) -> f64;
+}
+
+/// Why a device kind refused a request, or could not be built. Crosses the
+/// device contract typed: the engine says where (the script position, the
+/// device's name) and the kind says what.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DeviceError {
+    /// A mode or motion the device will not take now, or arguments it
+    /// cannot use: why, and what it accepts.
+    #[error("{0}")]
+    Refused(String),
+    /// The patient profile gives this device no body it can simulate.
+    #[error(transparent)]
+    Patient(#[from] crate::patient::PatientError),
+    /// No device of this kind is registered.
+    #[error("no device kind `{kind}`; kinds: {known}")]
+    UnknownKind {
+        /// The kind asked for.
+        kind: String,
+        /// The kinds there are, comma-separated.
+        known: String,
+    },
 }
 
 /// A device ready to run: its kind, controller and plant.
@@ -257,7 +280,7 @@ pub trait Registry: Sync {
         kind: &str,
         patient: &crate::patient::PatientProfile,
         seed: u64,
-    ) -> Result<DeviceParts, String>;
+    ) -> Result<DeviceParts, DeviceError>;
     /// Look a kind up by name.
     fn kind(&self, name: &str) -> Option<&'static dyn DeviceKind> {
         self.kinds().into_iter().find(|k| k.spec().kind == name)

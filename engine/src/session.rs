@@ -187,6 +187,18 @@ pub enum SessionError {
     /// rejected before anything moves.
     #[error("{0}")]
     BadSet(String),
+    /// The patient profile cannot be used for this protocol (its cause
+    /// kept as the error's source).
+    #[error(transparent)]
+    Patient(#[from] crate::patient::PatientError),
+    /// A device could not be built for the session.
+    #[error("{source}")]
+    Device {
+        /// The device's name in the protocol.
+        device: String,
+        /// Why.
+        source: crate::device::DeviceError,
+    },
     /// A file could not be read or written.
     #[error("{what}: {source}")]
     Io {
@@ -356,9 +368,7 @@ fn prepare_source(
         .map(|k| (k.spec().kind, k.profile_sections()))
         .collect();
     let used: Vec<&str> = devices.iter().map(|(_, k)| k.spec().kind).collect();
-    opts.patient
-        .check_kinds(&known, &used)
-        .map_err(|e| SessionError::Setup(e.to_string()))?;
+    opts.patient.check_kinds(&known, &used)?;
     let declared: Vec<String> = scan.params.iter().map(|(n, _)| n.clone()).collect();
     for (name, value) in &opts.sets {
         for lit in scan.param_literals.iter().filter(|l| &l.name == name) {
@@ -404,9 +414,7 @@ pub fn patient_envelope(
     let spec = kind.spec();
     let mut env = Envelope::hardware(spec);
     let mut applied = Vec::new();
-    let lims = patient
-        .limits(spec.kind)
-        .map_err(|e| SessionError::Setup(e.to_string()))?;
+    let lims = patient.limits(spec.kind)?;
     for (ch, lo, hi) in lims {
         let Some(i) = spec.limit_index(&ch) else {
             return Err(SessionError::Setup(format!(
@@ -436,9 +444,7 @@ pub fn patient_params(
 ) -> Result<Vec<(usize, f64)>, SessionError> {
     let spec = kind.spec();
     let mut out = Vec::new();
-    let entries = patient
-        .params(spec.kind)
-        .map_err(|e| SessionError::Setup(e.to_string()))?;
+    let entries = patient.params(spec.kind)?;
     for (name, v) in entries {
         let Some(i) = spec.param_index(&name) else {
             return Err(SessionError::Setup(format!(
@@ -823,7 +829,10 @@ pub fn run_session(
                 &opts.patient,
                 opts.seed.wrapping_add(i as u64),
             )
-            .map_err(SessionError::Setup)?;
+            .map_err(|source| SessionError::Device {
+                device: name.clone(),
+                source,
+            })?;
         let spec = kind.spec();
         device_manifest.push(json!({
             "name": name,

@@ -9,7 +9,8 @@
 use crossbeam::channel::{unbounded, Receiver};
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{
-    Activity, Controller, DeviceKind, PlanNote, Plant, PlantFault, SenseStatus, SummaryItem, TickIo,
+    Activity, Controller, DeviceError, DeviceKind, PlanNote, Plant, PlantFault, SenseStatus,
+    SummaryItem, TickIo,
 };
 use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
 use thera_engine::spec::*;
@@ -128,7 +129,7 @@ impl DeviceKind for MockKind {
     fn spec(&self) -> &'static DeviceSpec {
         &MOCK
     }
-    fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), String> {
+    fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), DeviceError> {
         assert!(!self.panics, "a bug in a device kind's mode check");
         Ok(())
     }
@@ -139,7 +140,7 @@ impl DeviceKind for MockKind {
         _: &[f64],
         _: &[f64],
         _: &Envelope,
-    ) -> Result<Vec<PlanNote>, String> {
+    ) -> Result<Vec<PlanNote>, DeviceError> {
         Ok(vec![])
     }
     fn primitive_duration(&self, _: usize, _: &[f64]) -> f64 {
@@ -1001,7 +1002,7 @@ impl thera_engine::device::Registry for MockRegistry {
         _kind: &str,
         _patient: &thera_engine::patient::PatientProfile,
         _seed: u64,
-    ) -> Result<thera_engine::device::DeviceParts, String> {
+    ) -> Result<thera_engine::device::DeviceParts, DeviceError> {
         let s = Script::default();
         *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
         Ok(thera_engine::device::DeviceParts {

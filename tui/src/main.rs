@@ -228,12 +228,28 @@ fn print_session_error(e: &SessionError) -> u8 {
             warn!("nothing was moved: the protocol was rejected before the session started");
             exit::REJECTED as u8
         }
-        // Setup, Io, and any kind a later engine adds: nothing ran.
+        // Setup, Io, the patient profile, a device that could not be built,
+        // and any kind a later engine adds: nothing ran.
         _ => {
-            warn!("error: {e}");
+            warn!("error: {}", with_sources(e));
             exit::SETUP as u8
         }
     }
+}
+
+/// An error and its sources, each said once (a message that already
+/// quotes its source does not repeat it).
+fn with_sources(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let t = s.to_string();
+        if !text.contains(&t) {
+            text = format!("{text}: {t}");
+        }
+        source = s.source();
+    }
+    text
 }
 
 fn print_source_caret(line: usize, column: usize, source_line: &str) {

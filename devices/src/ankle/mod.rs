@@ -19,7 +19,7 @@ pub mod body;
 pub mod controller;
 pub mod kinematics;
 
-use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
+use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::spec::*;
 use thera_engine::supervisor::Envelope;
@@ -229,10 +229,13 @@ impl DeviceKind for AnkleKind {
         params: &[f64],
         telemetry: &[f64],
         envelope: &Envelope,
-    ) -> Result<Vec<PlanNote>, String> {
+    ) -> Result<Vec<PlanNote>, DeviceError> {
         let mut notes = Vec::new();
         if args[2] < 0.0 {
-            return Err(format!("duration_s must be >= 0, got {}", args[2]));
+            return Err(DeviceError::Refused(format!(
+                "duration_s must be >= 0, got {}",
+                args[2]
+            )));
         }
         for (k, name) in [(0, "dorsi"), (1, "eversion")] {
             crate::plan::clamp_target(
@@ -263,9 +266,9 @@ impl DeviceKind for AnkleKind {
 }
 
 /// An ankle platform on a simulated foot for `patient`.
-pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, String> {
-    let axes = axes_from_profile(patient).map_err(|e| e.to_string())?;
-    let foot = body::AnkleBody::from_profile(patient, axes, seed).map_err(|e| e.to_string())?;
+pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {
+    let axes = axes_from_profile(patient)?;
+    let foot = body::AnkleBody::from_profile(patient, axes, seed)?;
     Ok(DeviceParts {
         kind: &ANKLE,
         controller: Box::new(controller::AnkleController::new(axes)),

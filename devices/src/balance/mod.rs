@@ -21,7 +21,7 @@ pub mod controller;
 pub mod uprighting;
 pub mod walker;
 
-use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
+use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
 use thera_engine::supervisor::Envelope;
@@ -177,10 +177,10 @@ impl DeviceKind for BalanceKind {
         _params: &[f64],
         _telemetry: &[f64],
         _envelope: &Envelope,
-    ) -> Result<Vec<PlanNote>, String> {
-        Err(format!(
+    ) -> Result<Vec<PlanNote>, DeviceError> {
+        Err(DeviceError::Refused(format!(
             "the balance device has no motion primitive #{primitive}"
-        ))
+        )))
     }
 
     fn primitive_duration(&self, _primitive: usize, _args: &[f64]) -> f64 {
@@ -189,8 +189,8 @@ impl DeviceKind for BalanceKind {
 }
 
 /// A balance device on a simulated walker for `patient`.
-pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, String> {
-    let walker = walker::Walker::from_profile(patient, seed).map_err(|e| e.to_string())?;
+pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {
+    let walker = walker::Walker::from_profile(patient, seed)?;
     Ok(DeviceParts {
         kind: &BALANCE,
         controller: Box::new(controller::BalanceController::new()),

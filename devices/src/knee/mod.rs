@@ -20,7 +20,7 @@ pub mod carry;
 pub mod chain;
 pub mod controller;
 
-use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
+use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
 use thera_engine::supervisor::Envelope;
@@ -288,10 +288,13 @@ impl DeviceKind for KneeKind {
         params: &[f64],
         telemetry: &[f64],
         envelope: &Envelope,
-    ) -> Result<Vec<PlanNote>, String> {
+    ) -> Result<Vec<PlanNote>, DeviceError> {
         let mut notes = Vec::new();
         if args[1] < 0.0 {
-            return Err(format!("duration_s must be >= 0, got {}", args[1]));
+            return Err(DeviceError::Refused(format!(
+                "duration_s must be >= 0, got {}",
+                args[1]
+            )));
         }
         crate::plan::clamp_target(
             envelope,
@@ -318,8 +321,8 @@ impl DeviceKind for KneeKind {
 }
 
 /// A knee orthosis on a simulated leg for `patient`.
-pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, String> {
-    let body = body::KneeBody::from_profile(patient, seed).map_err(|e| e.to_string())?;
+pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {
+    let body = body::KneeBody::from_profile(patient, seed)?;
     Ok(DeviceParts {
         kind: &KNEE,
         controller: Box::new(controller::KneeController::new()),

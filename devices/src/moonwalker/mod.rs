@@ -24,7 +24,7 @@ pub mod controller;
 pub mod model;
 pub mod walker;
 
-use thera_engine::device::{DeviceKind, DeviceParts, PlanNote};
+use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
 use thera_engine::supervisor::Envelope;
@@ -190,11 +190,11 @@ impl DeviceKind for MoonWalkerKind {
         &SPEC
     }
 
-    fn check_mode(&self, mode: usize, telemetry: &[f64]) -> Result<(), String> {
+    fn check_mode(&self, mode: usize, telemetry: &[f64]) -> Result<(), DeviceError> {
         if mode == mode::SUPPORT && telemetry[ch::CALIBRATED] < 0.5 {
-            return Err(
+            return Err(DeviceError::Refused(
                 "support follows the foot pressures, which must be calibrated first: call calibrate(secs) (for example 10 s of weight shifting) in mode off or center, then switch to support".into(),
-            );
+            ));
         }
         Ok(())
     }
@@ -206,12 +206,12 @@ impl DeviceKind for MoonWalkerKind {
         _params: &[f64],
         _telemetry: &[f64],
         _envelope: &Envelope,
-    ) -> Result<Vec<PlanNote>, String> {
+    ) -> Result<Vec<PlanNote>, DeviceError> {
         if !(2.0..=120.0).contains(&args[0]) {
-            return Err(format!(
+            return Err(DeviceError::Refused(format!(
                 "calibrate(duration_s): between 2 and 120 s, got {}",
                 args[0]
-            ));
+            )));
         }
         Ok(Vec::new())
     }
@@ -222,8 +222,8 @@ impl DeviceKind for MoonWalkerKind {
 }
 
 /// A MoonWalker on a simulated walker for `patient`.
-pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, String> {
-    let w = walker::Walker::from_profile(patient, seed).map_err(|e| e.to_string())?;
+pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {
+    let w = walker::Walker::from_profile(patient, seed)?;
     Ok(DeviceParts {
         kind: &MOONWALKER,
         controller: Box::new(controller::MoonWalkerController::new()),
