@@ -67,12 +67,18 @@ pub const MAX_TEXT_SESSION: usize = 1024 * 1024;
 /// Stack for the script thread: ample for `max_call_levels`.
 pub const SCRIPT_STACK_BYTES: usize = 256 * 1024 * 1024;
 
+/// The control loop is out of reach (its thread stopped responding): the
+/// script cannot go on. Says what was lost.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ControlLost(pub String);
+
 /// How the script side reaches the control loop.
 pub trait Backend {
     /// Hand a request over (virtual time: applied at once).
     fn send(&mut self, seq: u64, cmd: Command);
     /// Let one script period of session time pass and write the new state to `out`.
-    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String>;
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), ControlLost>;
     /// The newest state without letting time pass.
     fn refresh(&mut self) -> Snapshot;
     /// The backend itself, to take back what it owns at the end of a session.
@@ -245,11 +251,11 @@ impl Host {
 
     /// Let one script period pass and take the new state. A lost control loop
     /// is recorded as the halt reason and returned.
-    fn advance(&mut self) -> Result<(), String> {
+    fn advance(&mut self) -> Result<(), ControlLost> {
         match self.backend.step(self.period, &mut self.snap) {
             Ok(()) => Ok(()),
             Err(e) => {
-                self.halt = Some(Halt::ControlLost(e.clone()));
+                self.halt = Some(Halt::ControlLost(e.0.clone()));
                 Err(e)
             }
         }
@@ -272,7 +278,7 @@ impl Host {
 
     /// Let session time pass until the control loop reports the session safe
     /// (after a stop), for at most `max_s` seconds.
-    pub fn settle(&mut self, max_s: f64) -> Result<(), String> {
+    pub fn settle(&mut self, max_s: f64) -> Result<(), ControlLost> {
         let t_end = self.snap.t + max_s;
         while !self.snap.all_safe && self.snap.t < t_end {
             self.advance()?;
@@ -359,7 +365,7 @@ impl Host {
         self.not_in_condition("a blocking call")?;
         self.check_stop()?;
         if let Err(e) = self.advance() {
-            return Err(self.terminated(&e));
+            return Err(self.terminated(&e.0));
         }
         self.ops_mark.set(self.ops.get());
         self.check_stop()

@@ -24,7 +24,7 @@ use crate::record::{
     MAX_DEVICES, VIRTUAL_BLOCK_S,
 };
 use crate::report::{Outcome, Report};
-use crate::script::{self, Backend, Halt, Host, ProtocolParam, ScriptLimits};
+use crate::script::{self, Backend, ControlLost, Halt, Host, ProtocolParam, ScriptLimits};
 use crate::supervisor::{Envelope, StopCause};
 
 /// Value of the external stop cause meaning "operator pressed stop".
@@ -486,7 +486,7 @@ impl Backend for VirtualBackend {
     fn send(&mut self, seq: u64, cmd: Command) {
         self.control.apply(seq, cmd);
     }
-    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String> {
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), ControlLost> {
         let t = self.control.t() + period;
         self.control.run_until(t);
         self.control.snapshot_into(out);
@@ -511,7 +511,7 @@ impl Backend for RealtimeBackend {
         // A closed channel means the control thread is gone: the next step reports it.
         let _ = self.tx.send((seq, cmd));
     }
-    fn step(&mut self, _period: f64, out: &mut Snapshot) -> Result<(), String> {
+    fn step(&mut self, _period: f64, out: &mut Snapshot) -> Result<(), ControlLost> {
         match self.snaps.recv_timeout(Duration::from_secs(2)) {
             Ok(s) => {
                 self.latest = s;
@@ -521,7 +521,7 @@ impl Backend for RealtimeBackend {
                 *out = self.latest;
                 Ok(())
             }
-            Err(_) => Err("the control thread stopped responding".into()),
+            Err(_) => Err(ControlLost("the control thread stopped responding".into())),
         }
     }
     fn refresh(&mut self) -> Snapshot {
@@ -1191,7 +1191,7 @@ impl Backend for ExternalStopBackend {
     fn send(&mut self, seq: u64, cmd: Command) {
         self.inner.send(seq, cmd)
     }
-    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), String> {
+    fn step(&mut self, period: f64, out: &mut Snapshot) -> Result<(), ControlLost> {
         self.check();
         self.inner.step(period, out)
     }

@@ -884,7 +884,7 @@ impl thera_engine::script::Backend for NotYetLatched {
         &mut self,
         period: f64,
         out: &mut thera_engine::control::Snapshot,
-    ) -> Result<(), String> {
+    ) -> Result<(), thera_engine::script::ControlLost> {
         self.snap.t += period;
         self.snap.script_t += period;
         if let Some((at, flag)) = &self.raise_at {
