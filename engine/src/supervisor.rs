@@ -373,24 +373,10 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Whether every value of `v` is finite, without a branch per value and
-/// without a floating-point dependency chain. A value is a NaN or an
-/// infinity exactly when its exponent bits are all ones, that is when its
-/// magnitude's bits are at least those of infinity, `0x7ff0…0`; adding
-/// `2^52` to a magnitude's bits carries into bit 63 exactly then. The
-/// results are or-ed: integer operations of one cycle's latency, which the
-/// compiler does two values at a time, where a floating-point sum waits an
-/// addition's latency per value. (Measured: faster than the sum, and than
-/// the same or-ing forced to one value at a time; a maximum of the
-/// magnitudes vectorises into emulated 64-bit comparisons.)
+/// Whether every value of `v` is finite (no NaN, no infinity).
 #[inline]
 pub fn all_finite(v: &[f64]) -> bool {
-    const MAGNITUDE: u64 = !(1 << 63);
-    const CARRY: u64 = 1 << 52;
-    let bad = v
-        .iter()
-        .fold(0u64, |acc, x| acc | ((x.to_bits() & MAGNITUDE) + CARRY));
-    bad >> 63 == 0
+    v.iter().all(|x| x.is_finite())
 }
 
 /// A clamp that began this tick (recorded once per episode).
