@@ -26,6 +26,22 @@ fn uprighting(c: &mut ControlLoop) {
     set_mode(c, mode::UPRIGHTING);
 }
 
+/// A walker of `mass_kg` with no balance reactions of their own (no CoP
+/// control, the narrowest CoP range, no perturbations).
+fn helpless_walker(mass_kg: f64) -> Walker {
+    let text = format!(
+        "name = \"helpless\"\n[balance.body]\nmass_kg = {mass_kg}\ncop_range_m = 0.02\nperturb_per_min = 0.0\ngain = 0.0\n"
+    );
+    let profile = PatientProfile::parse(&text, None).expect("profile");
+    Walker::from_profile(&profile, 1).expect("walker")
+}
+
+/// The force sensor's range (the hardware force envelope), N.
+fn force_sensor_range() -> (f64, f64) {
+    let force = SPEC.limit_index("force").expect("force limit");
+    (SPEC.limits[force].hw_min, SPEC.limits[force].hw_max)
+}
+
 /// The stop reached its safe state within the bound, with zero force.
 fn assert_safe_stop(c: &mut ControlLoop, rx: &Receiver<RecordMsg>) {
     assert_stop_within_bound(c, rx, 600);
@@ -144,18 +160,12 @@ fn balance_non_finite_position_stops_safely() {
 /// session and in the stop that the excursion starts.
 #[test]
 fn an_intervention_that_pushes_the_walker_over_gives_way_to_the_end_stops() {
-    let profile = PatientProfile::parse(
-        "name = \"light\"\n[balance.body]\nmass_kg = 45.0\ncop_range_m = 0.02\nperturb_per_min = 0.0\ngain = 0.0\n",
-        None,
-    )
-    .expect("profile");
-    let mut w = Walker::from_profile(&profile, 1).expect("walker");
+    let mut w = helpless_walker(45.0);
     // Falling left, the XCoM far outside the base of support.
     w.set_state(-0.1, -0.45);
     let (mut c, rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
     uprighting(&mut c);
-    let force = SPEC.limit_index("force").expect("force limit");
-    let (lo, hi) = (SPEC.limits[force].hw_min, SPEC.limits[force].hw_max);
+    let (lo, hi) = force_sensor_range();
     let mut crossed = false;
     for _ in 0..4000 {
         c.tick();
@@ -184,18 +194,12 @@ fn an_intervention_that_pushes_the_walker_over_gives_way_to_the_end_stops() {
 /// the model's mass, they reach the bumper at about 0.5 s).
 #[test]
 fn a_heavy_walker_falling_in_the_stop_is_held_short_of_the_mechanical_end_stops() {
-    let profile = PatientProfile::parse(
-        "name = \"heavy\"\n[balance.body]\nmass_kg = 106.0\ncop_range_m = 0.02\nperturb_per_min = 0.0\ngain = 0.0\n",
-        None,
-    )
-    .expect("profile");
-    let mut w = Walker::from_profile(&profile, 1).expect("walker");
+    let mut w = helpless_walker(106.0);
     // 12 cm out, falling outwards at 0.28 m/s.
     w.set_state(-0.12, -0.28);
     let (mut c, _rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
     c.latch_all(StopCause::Operator);
-    let force = SPEC.limit_index("force").expect("force limit");
-    let (lo, hi) = (SPEC.limits[force].hw_min, SPEC.limits[force].hw_max);
+    let (lo, hi) = force_sensor_range();
     let mut furthest: f64 = 0.0;
     for _ in 0..4000 {
         c.tick();
