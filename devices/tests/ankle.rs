@@ -207,7 +207,7 @@ fn ankle_leg_stroke_breach_stops() {
     let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(foot()));
     set_mode(&mut c, mode::POSITION);
     run(&mut c, 0.05);
-    let l1 = c.snapshot().devices[0].telemetry[ch::LEG];
+    let l1 = c.snapshot().devices[0].telemetry[ch::LEG1];
     // A stroke narrowed to ±5 mm around where leg 1 is, then a large motion.
     narrow(&mut c, 6, l1 - 0.005, l1 + 0.005);
     move_to(&mut c, -30.0, 10.0, 3.0);

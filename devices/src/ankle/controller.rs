@@ -156,12 +156,12 @@ impl AnkleController {
         t[ch::DORSI] = self.angles[0];
         t[ch::EVERSION] = self.angles[1];
         t[ch::YAW] = yaw;
-        t[ch::LEG..ch::LEG + 3].copy_from_slice(&legs);
+        t[ch::LEG1..ch::LEG1 + 3].copy_from_slice(&legs);
         t[ch::TORQUE_DP] = io.sensors[sensor::TORQUE_DP];
         t[ch::TORQUE_IE] = io.sensors[sensor::TORQUE_IE];
         t[ch::VEL_DP] = self.vel[0];
         t[ch::VEL_IE] = self.vel[1];
-        t[ch::SING] = sing;
+        t[ch::SINGULARITY] = sing;
         if finite {
             for a in 0..2 {
                 self.rom[a] = (
@@ -290,7 +290,7 @@ impl Controller for AnkleController {
 
     /// The protective stop: the reference stops where the platform is
     /// measured (not where the ramp had got to), then yields to the load
-    /// the foot puts on it (see [`AnkleController::yield_to_foot`]), so the
+    /// the foot puts on it (see `AnkleController::yield_to_foot`), so the
     /// load that tripped the stop can only decay.
     fn protective_stop(&mut self, io: &mut TickIo<'_>, _since: f64) {
         self.estimate(io);

@@ -28,46 +28,55 @@ use kinematics::FootAxes;
 
 /// Telemetry channel indexes.
 pub mod ch {
-    /// Dorsi/plantarflexion θ_dp, deg.
-    pub const DORSI: usize = 0;
-    /// Inversion/eversion θ_ie, deg.
-    pub const EVERSION: usize = 1;
-    /// Platform yaw, deg.
-    pub const YAW: usize = 2;
-    /// Leg lengths, m (three channels).
-    pub const LEG: usize = 3;
-    /// Torque about the UAJ, Nm.
-    pub const TORQUE_DP: usize = 6;
-    /// Torque about the STJ, Nm.
-    pub const TORQUE_IE: usize = 7;
-    /// Reference θ_dp, deg.
-    pub const REF_DORSI: usize = 8;
-    /// Reference θ_ie, deg.
-    pub const REF_EVERSION: usize = 9;
-    /// Angular velocity about the UAJ, deg/s.
-    pub const VEL_DP: usize = 10;
-    /// Angular velocity about the STJ, deg/s.
-    pub const VEL_IE: usize = 11;
-    /// Fastest leg speed this tick, m/s.
-    pub const LEG_SPEED: usize = 12;
-    /// |det J| of the tripod relative to neutral.
-    pub const SING: usize = 13;
+    spec_indexes! {
+        super::SPEC.channels, name;
+        /// Dorsi/plantarflexion θ_dp, deg.
+        DORSI = 0;
+        /// Inversion/eversion θ_ie, deg.
+        EVERSION = 1;
+        /// Platform yaw, deg.
+        YAW = 2;
+        /// Leg lengths, m (three channels).
+        LEG1 = 3;
+        /// Torque about the UAJ, Nm.
+        TORQUE_DP = 6;
+        /// Torque about the STJ, Nm.
+        TORQUE_IE = 7;
+        /// Reference θ_dp, deg.
+        REF_DORSI = 8;
+        /// Reference θ_ie, deg.
+        REF_EVERSION = 9;
+        /// Angular velocity about the UAJ, deg/s.
+        VEL_DP = 10;
+        /// Angular velocity about the STJ, deg/s.
+        VEL_IE = 11;
+        /// Fastest leg speed this tick, m/s.
+        LEG_SPEED = 12;
+        /// |det J| of the tripod relative to neutral.
+        SINGULARITY = 13;
+    }
 }
 
 /// Parameter indexes.
 pub mod p {
-    /// Speed limit of references, deg/s.
-    pub const MAX_SPEED: usize = 0;
-    /// Compliant mode: admittance, deg/s per Nm.
-    pub const ADMITTANCE: usize = 1;
+    spec_indexes! {
+        super::SPEC.params, name;
+        /// Speed limit of references, deg/s.
+        MAX_SPEED = 0;
+        /// Compliant mode: admittance, deg/s per Nm.
+        ADMITTANCE = 1;
+    }
 }
 
 /// Mode indexes.
 pub mod mode {
-    /// Track the ankle-angle reference by leg-length control.
-    pub const POSITION: usize = 0;
-    /// Follow the foot with low impedance.
-    pub const COMPLIANT: usize = 1;
+    spec_indexes! {
+        super::SPEC.modes, name;
+        /// Track the ankle-angle reference by leg-length control.
+        POSITION = 0;
+        /// Follow the foot with low impedance.
+        COMPLIANT = 1;
+    }
 }
 
 /// Leg stroke of the simulated tripod, m (our design; the paper sizes none).

@@ -28,64 +28,73 @@ use thera_engine::supervisor::Envelope;
 
 /// Telemetry channel indexes.
 pub mod ch {
-    /// Pelvis lateral position, m.
-    pub const POSITION: usize = 0;
-    /// Pelvis lateral velocity, m/s.
-    pub const VELOCITY: usize = 1;
-    /// XCoM, eq. (3), m.
-    pub const XCOM: usize = 2;
-    /// Measured interaction force, N.
-    pub const FORCE: usize = 3;
-    /// Force reference (the trapezoid, applied direction), N.
-    pub const FORCE_REF: usize = 4;
-    /// State machine: 0 idle, 1 ramp up, 2 plateau, 3 ramp down, 4 refractory, 5 fading out.
-    pub const STATE: usize = 5;
-    /// |F_c| of the current or last intervention, N.
-    pub const F_C: usize = 6;
-    /// T_c of the current or last intervention, s.
-    pub const T_C: usize = 7;
-    /// Interventions started.
-    pub const INTERVENTIONS: usize = 8;
-    /// Interventions judged successful.
-    pub const SUCCESS: usize = 9;
-    /// Interventions judged too weak.
-    pub const TOO_WEAK: usize = 10;
-    /// Interventions judged too strong.
-    pub const TOO_STRONG: usize = 11;
-    /// Triggers refused (no solution within the envelope).
-    pub const REFUSED: usize = 12;
-    /// XCoM at the end of the last intervention, m.
-    pub const XCOM_AFTER: usize = 13;
-    /// ω (ω0 of eq. 2, or ω̃0 of eq. 10) in use, 1/s.
-    pub const OMEGA: usize = 14;
+    spec_indexes! {
+        super::SPEC.channels, name;
+        /// Pelvis lateral position, m.
+        POSITION = 0;
+        /// Pelvis lateral velocity, m/s.
+        VELOCITY = 1;
+        /// XCoM, eq. (3), m.
+        XCOM = 2;
+        /// Measured interaction force, N.
+        FORCE = 3;
+        /// Force reference (the trapezoid, applied direction), N.
+        FORCE_REF = 4;
+        /// State machine: 0 idle, 1 ramp up, 2 plateau, 3 ramp down, 4 refractory, 5 fading out.
+        STATE = 5;
+        /// |F_c| of the current or last intervention, N.
+        F_C = 6;
+        /// T_c of the current or last intervention, s.
+        T_C = 7;
+        /// Interventions started.
+        INTERVENTIONS = 8;
+        /// Interventions judged successful.
+        SUCCESS = 9;
+        /// Interventions judged too weak.
+        TOO_WEAK = 10;
+        /// Interventions judged too strong.
+        TOO_STRONG = 11;
+        /// Triggers refused (no solution within the envelope).
+        REFUSED = 12;
+        /// XCoM at the end of the last intervention, m.
+        XCOM_AFTER = 13;
+        /// ω (ω0 of eq. 2, or ω̃0 of eq. 10) in use, 1/s.
+        OMEGA = 14;
+    }
 }
 
 /// Parameter indexes.
 pub mod p {
-    /// Base of support width u, m.
-    pub const BOS_WIDTH: usize = 0;
-    /// Preferred plateau force F_c, N.
-    pub const PREFERRED_FORCE: usize = 1;
-    /// Ramp time T_r, s.
-    pub const RAMP_TIME: usize = 2;
-    /// Pause after an intervention, s.
-    pub const REFRACTORY: usize = 3;
-    /// Subject mass m_h, kg.
-    pub const SUBJECT_MASS: usize = 4;
-    /// Pendulum length l, m.
-    pub const PENDULUM_LENGTH: usize = 5;
-    /// Laterally moving robot mass m_r, kg.
-    pub const ROBOT_MASS: usize = 6;
-    /// 1 while interventions count towards the evaluation window.
-    pub const EVALUATE: usize = 7;
+    spec_indexes! {
+        super::SPEC.params, name;
+        /// Base of support width u, m.
+        BOS_WIDTH = 0;
+        /// Preferred plateau force F_c, N.
+        PREFERRED_FORCE = 1;
+        /// Ramp time T_r, s.
+        RAMP_TIME = 2;
+        /// Pause after an intervention, s.
+        REFRACTORY = 3;
+        /// Subject mass m_h, kg.
+        SUBJECT_MASS = 4;
+        /// Pendulum length l, m.
+        PENDULUM_LENGTH = 5;
+        /// Laterally moving robot mass m_r, kg.
+        ROBOT_MASS = 6;
+        /// 1 while interventions count towards the evaluation window.
+        EVALUATE = 7;
+    }
 }
 
 /// Mode indexes.
 pub mod mode {
-    /// Zero-force control.
-    pub const TRANSPARENT: usize = 0;
-    /// Transparent plus the XCoM-triggered feed-forward uprighting force.
-    pub const UPRIGHTING: usize = 1;
+    spec_indexes! {
+        super::SPEC.modes, name;
+        /// Zero-force control.
+        TRANSPARENT = 0;
+        /// Transparent plus the XCoM-triggered feed-forward uprighting force.
+        UPRIGHTING = 1;
+    }
 }
 
 /// Laterally moving mass of the pelvis module, kg: our estimate for the

@@ -35,73 +35,85 @@ pub fn smooth_sign(x: f64) -> f64 {
 
 /// Telemetry channel indexes.
 pub mod ch {
-    /// Knee angle, deg.
-    pub const ANGLE: usize = 0;
-    /// Angular velocity, deg/s.
-    pub const VELOCITY: usize = 1;
-    /// Interaction torque, Nm.
-    pub const TORQUE: usize = 2;
-    /// Position reference θ_ref, deg.
-    pub const REFERENCE: usize = 3;
-    /// Torque reference, Nm.
-    pub const TAU_REF: usize = 4;
-    /// Table II accumulated flexion displacement, deg.
-    pub const DISP_FLEX: usize = 5;
-    /// Assists triggered.
-    pub const ASSISTS: usize = 6;
-    /// Passive joint q2, deg.
-    pub const Q2: usize = 7;
-    /// Passive slider q4, m.
-    pub const Q4: usize = 8;
-    /// Passive joint q5, deg.
-    pub const Q5: usize = 9;
-    /// det J(O), m².
-    pub const DET_J: usize = 10;
-    /// Distance from singularity, 1.
-    pub const SING_MARGIN: usize = 11;
+    spec_indexes! {
+        super::SPEC.channels, name;
+        /// Knee angle, deg.
+        ANGLE = 0;
+        /// Angular velocity, deg/s.
+        VELOCITY = 1;
+        /// Interaction torque, Nm.
+        TORQUE = 2;
+        /// Position reference θ_ref, deg.
+        REFERENCE = 3;
+        /// Torque reference, Nm.
+        TAU_REF = 4;
+        /// Table II accumulated flexion displacement, deg.
+        DISP_FLEX = 5;
+        /// Assists triggered.
+        ASSISTS = 6;
+        /// Passive joint q2, deg.
+        Q2 = 7;
+        /// Passive slider q4, m.
+        Q4 = 8;
+        /// Passive joint q5, deg.
+        Q5 = 9;
+        /// det J(O), m².
+        DET_J = 10;
+        /// Distance from singularity, 1.
+        SING_MARGIN = 11;
+    }
 }
 
 /// Parameter indexes.
 pub mod p {
-    /// Virtual spring stiffness K of eq. (5), Nm/deg.
-    pub const STIFFNESS: usize = 0;
-    /// Virtual damping of the speed-driven admittance, Nm·s/deg.
-    pub const DAMPING: usize = 1;
-    /// Speed limit of the position mode, deg/s.
-    pub const MAX_VELOCITY: usize = 2;
-    /// Table II threshold_flexion, deg.
-    pub const FLEX_THRESHOLD: usize = 3;
-    /// Table II ε, deg/s.
-    pub const FLEX_EPSILON: usize = 4;
-    /// Table II θ_max-flexion, deg.
-    pub const FLEX_MAX_ANGLE: usize = 5;
-    /// Table II τ_flex (peak of the triangle), Nm.
-    pub const FLEX_TORQUE: usize = 6;
-    /// Duration of the triangular torque reference, s.
-    pub const FLEX_DURATION: usize = 7;
+    spec_indexes! {
+        super::SPEC.params, name;
+        /// Virtual spring stiffness K of eq. (5), Nm/deg.
+        STIFFNESS = 0;
+        /// Virtual damping of the speed-driven admittance, Nm·s/deg.
+        DAMPING = 1;
+        /// Speed limit of the position mode, deg/s.
+        MAX_VELOCITY = 2;
+        /// Table II threshold_flexion, deg.
+        FLEX_THRESHOLD = 3;
+        /// Table II ε, deg/s.
+        FLEX_EPSILON = 4;
+        /// Table II θ_max-flexion, deg.
+        FLEX_MAX_ANGLE = 5;
+        /// Table II τ_flex (peak of the triangle), Nm.
+        FLEX_TORQUE = 6;
+        /// Duration of the triangular torque reference, s.
+        FLEX_DURATION = 7;
+    }
 }
 
 /// Limit indexes (into `SPEC.limits`).
 pub mod limit {
-    /// Knee angle, deg.
-    pub const ANGLE: usize = 0;
-    /// Angular velocity, deg/s.
-    pub const VELOCITY: usize = 1;
-    /// Interaction torque, Nm.
-    pub const TORQUE: usize = 2;
+    spec_indexes! {
+        super::SPEC.limits, channel;
+        /// Knee angle, deg.
+        ANGLE = 0;
+        /// Angular velocity, deg/s.
+        VELOCITY = 1;
+        /// Interaction torque, Nm.
+        TORQUE = 2;
+    }
 }
 
 /// Mode indexes.
 pub mod mode {
-    /// The limb held where it is, yielding slowly to its own load (the
-    /// safe state; the mode at session start).
-    pub const HOLD: usize = 0;
-    /// Zero interaction torque.
-    pub const TRANSPARENT: usize = 1;
-    /// Eq. (5) virtual spring to θ_ref.
-    pub const POSITION: usize = 2;
-    /// Transparent plus the Table II flexion assist.
-    pub const ASSIST: usize = 3;
+    spec_indexes! {
+        super::SPEC.modes, name;
+        /// The limb held where it is, yielding slowly to its own load (the
+        /// safe state; the mode at session start).
+        HOLD = 0;
+        /// Zero interaction torque.
+        TRANSPARENT = 1;
+        /// Eq. (5) virtual spring to θ_ref.
+        POSITION = 2;
+        /// Transparent plus the Table II flexion assist.
+        ASSIST = 3;
+    }
 }
 
 /// Hardware velocity saturation of the actuated axis, deg/s. Fig. 15 shows

@@ -148,7 +148,7 @@ impl MoonWalkerController {
                 }
             }
         }
-        let f0 = io.params[p::F0];
+        let f0 = io.params[p::CUTOFF];
         let mut filtered = [0.0; 6];
         for (i, r) in raw.iter().enumerate() {
             let n = if self.calibrated {
@@ -173,7 +173,7 @@ impl MoonWalkerController {
         let eps_meas = (x / (HALF_BEAM_M - END_MARGIN_M)).clamp(-1.0, 1.0);
         let (fl, fr) = model::stick_forces(eps_meas, f_b);
         let t = &mut *io.telemetry;
-        t[ch::P..ch::P + 6].copy_from_slice(&filtered);
+        t[ch::P1..ch::P1 + 6].copy_from_slice(&filtered);
         t[ch::P_LEFT] = pl;
         t[ch::P_RIGHT] = pr;
         t[ch::ETA] = self.eta;
@@ -232,7 +232,7 @@ impl MoonWalkerController {
         seg.time_s += dt;
         seg.work_j += dw;
         seg.work_pos_j += dw.max(0.0);
-        let thr = io.params[p::SWING];
+        let thr = io.params[p::SWING_THRESHOLD];
         let (fl, fr) = (io.telemetry[ch::F_LEFT], io.telemetry[ch::F_RIGHT]);
         let stance = [pl >= thr, pr >= thr];
         for (k, f) in [fl, fr].into_iter().enumerate() {
@@ -295,7 +295,7 @@ impl Controller for MoonWalkerController {
         self.last_force = force;
         self.account(io, force, pl, pr);
         let t = &mut *io.telemetry;
-        t[ch::EPS] = eps;
+        t[ch::EPSILON] = eps;
         t[ch::THETA_D] = theta_d;
         t[ch::X_REF] = self.x_ref;
         t[ch::WORK] = self.work;
@@ -323,7 +323,7 @@ impl Controller for MoonWalkerController {
             self.account(io, force, pl, pr);
         }
         let t = &mut *io.telemetry;
-        t[ch::EPS] = 0.0;
+        t[ch::EPSILON] = 0.0;
         t[ch::THETA_D] = 0.0;
         t[ch::X_REF] = self.x_ref;
         t[ch::WORK] = self.work;

@@ -42,67 +42,76 @@ pub const BALANCER_MAX_N: f64 = 320.0;
 
 /// Telemetry channel indexes.
 pub mod ch {
-    /// Filtered normalised pressures p̃̂_1..6 (left heel, left fore ×2, right heel, right fore ×2).
-    pub const P: usize = 0;
-    /// p_left, eq. (10).
-    pub const P_LEFT: usize = 6;
-    /// p_right, eq. (11).
-    pub const P_RIGHT: usize = 7;
-    /// η, eq. (12).
-    pub const ETA: usize = 8;
-    /// ε commanded.
-    pub const EPS: usize = 9;
-    /// θ_d, eq. (13), rad of the pinion.
-    pub const THETA_D: usize = 10;
-    /// Beam position reference, m.
-    pub const X_REF: usize = 11;
-    /// Beam position, m.
-    pub const X: usize = 12;
-    /// Beam velocity, m/s.
-    pub const V: usize = 13;
-    /// Beam tilt θ, deg.
-    pub const TILT: usize = 14;
-    /// Left stick force, N, eq. (4).
-    pub const F_LEFT: usize = 15;
-    /// Right stick force, N, eq. (4).
-    pub const F_RIGHT: usize = 16;
-    /// Balancer force F_b (load cell), N.
-    pub const F_B: usize = 17;
-    /// Static actuator force −F_b sin θ, eq. (4), N.
-    pub const F_A: usize = 18;
-    /// 1 once calibrated.
-    pub const CALIBRATED: usize = 19;
-    /// Net mechanical work of the actuator so far, J.
-    pub const WORK: usize = 20;
+    spec_indexes! {
+        super::SPEC.channels, name;
+        /// Filtered normalised pressures p̃̂_1..6 (left heel, left fore ×2, right heel, right fore ×2).
+        P1 = 0;
+        /// p_left, eq. (10).
+        P_LEFT = 6;
+        /// p_right, eq. (11).
+        P_RIGHT = 7;
+        /// η, eq. (12).
+        ETA = 8;
+        /// ε commanded.
+        EPSILON = 9;
+        /// θ_d, eq. (13), rad of the pinion.
+        THETA_D = 10;
+        /// Beam position reference, m.
+        X_REF = 11;
+        /// Beam position, m.
+        X = 12;
+        /// Beam velocity, m/s.
+        V = 13;
+        /// Beam tilt θ, deg.
+        TILT = 14;
+        /// Left stick force, N, eq. (4).
+        F_LEFT = 15;
+        /// Right stick force, N, eq. (4).
+        F_RIGHT = 16;
+        /// Balancer force F_b (load cell), N.
+        F_B = 17;
+        /// Static actuator force −F_b sin θ, eq. (4), N.
+        F_A = 18;
+        /// 1 once calibrated.
+        CALIBRATED = 19;
+        /// Net mechanical work of the actuator so far, J.
+        WORK = 20;
+    }
 }
 
 /// Parameter indexes.
 pub mod p {
-    /// Step width τ of f(η), eq. (14).
-    pub const TAU: usize = 0;
-    /// Cut-off f0 of eq. (9), Hz.
-    pub const F0: usize = 1;
-    /// Beam PID proportional gain, N/m.
-    pub const KP: usize = 2;
-    /// Beam PID integral gain, N/(m·s).
-    pub const KI: usize = 3;
-    /// Beam PID derivative gain, N·s/m.
-    pub const KD: usize = 4;
-    /// Normalised foot pressure below which a foot counts as in swing.
-    pub const SWING: usize = 5;
-    /// Report segment: 0 level, 1 stairs up, 2 stairs down, 3 other.
-    pub const SEGMENT: usize = 6;
+    spec_indexes! {
+        super::SPEC.params, name;
+        /// Step width τ of f(η), eq. (14).
+        TAU = 0;
+        /// Cut-off f0 of eq. (9), Hz.
+        CUTOFF = 1;
+        /// Beam PID proportional gain, N/m.
+        KP = 2;
+        /// Beam PID integral gain, N/(m·s).
+        KI = 3;
+        /// Beam PID derivative gain, N·s/m.
+        KD = 4;
+        /// Normalised foot pressure below which a foot counts as in swing.
+        SWING_THRESHOLD = 5;
+        /// Report segment: 0 level, 1 stairs up, 2 stairs down, 3 other.
+        SEGMENT = 6;
+    }
 }
 
 /// Mode indexes.
 pub mod mode {
-    /// Beam held at the centre: both sticks share F_b equally (the safe
-    /// state, and the mode at session start).
-    pub const CENTER: usize = 0;
-    /// Actuator off.
-    pub const OFF: usize = 1;
-    /// Beam follows ε = f(η).
-    pub const SUPPORT: usize = 2;
+    spec_indexes! {
+        super::SPEC.modes, name;
+        /// Beam held at the centre: both sticks share F_b equally (the safe
+        /// state, and the mode at session start).
+        CENTER = 0;
+        /// Actuator off.
+        OFF = 1;
+        /// Beam follows ε = f(η).
+        SUPPORT = 2;
+    }
 }
 
 /// The MoonWalker's static description.
