@@ -442,9 +442,10 @@ pub enum RecordMsg {
     Finish,
 }
 
-/// Names the recorder needs to resolve indexes.
+/// The session's devices, by name and spec: what the recorder, the report
+/// and the monitor need to turn indexes into names, columns and text.
 #[derive(Debug, Clone)]
-pub struct Layout {
+pub struct SessionDevices {
     /// Session devices: name and spec.
     pub devices: Vec<(String, &'static DeviceSpec)>,
 }
@@ -477,7 +478,7 @@ pub fn fmt_beyond(x: f64, bound: f64) -> String {
     }
 }
 
-impl Layout {
+impl SessionDevices {
     /// Total telemetry columns after `t`.
     pub fn width(&self) -> usize {
         self.devices.iter().map(|(_, s)| s.telemetry_len()).sum()
@@ -987,7 +988,7 @@ pub const SYNC_EVERY_BYTES: usize = 256 * 1024;
 /// (a full tap drops the copy).
 pub fn run_recorder(
     dir: &Path,
-    layout: Layout,
+    layout: SessionDevices,
     rx: Receiver<RecordMsg>,
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,
@@ -1090,7 +1091,7 @@ impl Drop for TelemetrySyncer {
 /// the account says what the recording holds).
 pub fn record(
     dir: &Path,
-    layout: Layout,
+    layout: SessionDevices,
     rx: Receiver<RecordMsg>,
     recycle: Option<Sender<Box<RowBlock>>>,
     tap: Option<Sender<Event>>,

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::control::DeviceEnd;
-use crate::record::{fmt_num, Event, EventKind, Layout};
+use crate::record::{fmt_num, Event, EventKind, SessionDevices};
 use crate::script::ProtocolParam;
 use crate::session::{protocol_description, Prepared, SessionOptions};
 use crate::supervisor::{Fault, StopCause};
@@ -97,7 +97,7 @@ pub mod exit {
 
 impl Outcome {
     /// The outcome for the session's (first) stop cause.
-    pub fn from_end(stop: StopCause, layout: &Layout, detail: &str) -> Outcome {
+    pub fn from_end(stop: StopCause, layout: &SessionDevices, detail: &str) -> Outcome {
         let text = layout.cause_text(&stop);
         let with = |d: &str| {
             if d.is_empty() {
@@ -354,7 +354,7 @@ fn tally<K: PartialEq>(
     e: &Event,
     value: f64,
     over: bool,
-    layout: &Layout,
+    layout: &SessionDevices,
 ) {
     let run = match runs.iter().position(|r| r.key == key) {
         Some(i) => &mut runs[i],
@@ -415,7 +415,7 @@ struct EventsRead {
 }
 
 impl EventsRead {
-    fn from(layout: &Layout, events: &[Event]) -> EventsRead {
+    fn from(layout: &SessionDevices, events: &[Event]) -> EventsRead {
         let mut phases: Vec<PhaseRow> = Vec::new();
         let mut open: Vec<usize> = Vec::new();
         let mut safety = Vec::new();
@@ -546,7 +546,7 @@ impl Report {
     pub fn build(
         opts: &SessionOptions,
         prepared: &Prepared,
-        layout: &Layout,
+        layout: &SessionDevices,
         events: &[Event],
         devices: Vec<DeviceEnd>,
         parameters: Vec<ProtocolParam>,
@@ -743,8 +743,8 @@ mod tests {
         monitor: &["torque"],
     };
 
-    fn layout() -> Layout {
-        Layout {
+    fn layout() -> SessionDevices {
+        SessionDevices {
             devices: vec![("arm".into(), &ARM)],
         }
     }

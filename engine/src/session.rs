@@ -20,7 +20,7 @@ use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
 use crate::device::{DeviceKind, Registry};
 use crate::patient::PatientProfile;
 use crate::record::{
-    self, Event, EventKind, Layout, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S,
+    self, Event, EventKind, Origin, RecordMsg, RecorderStats, RowPool, SessionDevices, BLOCK_S,
     MAX_DEVICES, VIRTUAL_BLOCK_S,
 };
 use crate::report::{Outcome, Report};
@@ -255,8 +255,8 @@ pub struct Prepared {
 
 impl Prepared {
     /// The recording's layout: the session's devices, by name, with their specs.
-    pub fn layout(&self) -> Layout {
-        Layout {
+    pub fn layout(&self) -> SessionDevices {
+        SessionDevices {
             devices: self
                 .devices
                 .iter()

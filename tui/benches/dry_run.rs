@@ -27,7 +27,7 @@ use thera_engine::clock::Stopwatch;
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{Controller, Notices, Plant, Registry, TickIo};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::{self, EventKind, Layout, Origin, RecordMsg, RowPool};
+use thera_engine::record::{self, EventKind, Origin, RecordMsg, RowPool, SessionDevices};
 use thera_engine::session::{run_session, SessionControls, SessionOptions};
 use thera_engine::supervisor::Envelope;
 
@@ -66,7 +66,7 @@ fn knee_recorder(
     RowPool,
     JoinHandle<std::io::Result<record::RecorderStats>>,
 ) {
-    let layout = Layout {
+    let layout = SessionDevices {
         devices: vec![("knee".into(), &SPEC)],
     };
     let (tx, rx) = bounded::<RecordMsg>(4096);

@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use thera_engine::control::Snapshot;
-use thera_engine::record::{Event, EventKind, Layout};
+use thera_engine::record::{Event, EventKind, SessionDevices};
 use thera_engine::spec::DeviceSpec;
 use thera_engine::supervisor::StopCause;
 
@@ -142,7 +142,7 @@ pub struct App {
     /// Devices.
     pub devices: Vec<DeviceView>,
     /// Names to render events.
-    pub layout: Layout,
+    pub layout: SessionDevices,
     /// Newest snapshot.
     pub snap: Option<Snapshot>,
     /// Event log lines, newest last.
@@ -165,7 +165,7 @@ impl App {
         protocol: String,
         patient: String,
         simulated: bool,
-        layout: Layout,
+        layout: SessionDevices,
         phases: Vec<PlannedPhase>,
         expected_s: Option<f64>,
     ) -> App {

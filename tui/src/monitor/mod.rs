@@ -130,11 +130,11 @@ mod tests {
     use thera_devices::knee;
     use thera_engine::control::{ControlLoop, Slot};
     use thera_engine::patient::PatientProfile;
-    use thera_engine::record::{Event, EventKind, Layout, RowPool};
+    use thera_engine::record::{Event, EventKind, RowPool, SessionDevices};
     use thera_engine::supervisor::{Envelope, StopCause};
 
     fn knee_app() -> (App, ControlLoop) {
-        let layout = Layout {
+        let layout = SessionDevices {
             devices: vec![("knee".into(), &knee::SPEC)],
         };
         let parts = knee::build_simulated(&PatientProfile::default_patient(), 1).unwrap();
