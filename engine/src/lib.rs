@@ -13,7 +13,9 @@
 //! | [`script`] | the sandboxed Rhai host and the script API |
 //! | [`condition`] | `wait_until` conditions of the common shape, evaluated natively |
 //! | [`record`] | session directories: manifest, events, telemetry |
-//! | [`session`] | a session from validation to the final protective stop |
+//! | [`error`] | what stops a session before anything moves (`SessionError`) |
+//! | [`prepare`] | a session prepared: options, the protocol read and checked, the patient's envelope |
+//! | [`session`] | a session run, from the prepared protocol to the final protective stop |
 //! | [`report`] | the dry-run report and the outcome / exit codes |
 //! | [`patient`] | patient profiles |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
@@ -22,7 +24,9 @@ pub mod clock;
 pub mod condition;
 pub mod control;
 pub mod device;
+pub mod error;
 pub mod patient;
+pub mod prepare;
 pub mod record;
 pub mod report;
 pub mod rng;

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::control::DeviceEnd;
+use crate::prepare::{protocol_description, Prepared, SessionOptions};
 use crate::record::{fmt_num, Event, EventKind, SessionDevices};
 use crate::script::ProtocolParam;
-use crate::session::{protocol_description, Prepared, SessionOptions};
 use crate::supervisor::{Fault, StopCause};
 
 /// How close one limited channel came to its envelope.
@@ -275,7 +275,7 @@ pub fn terminal_safe(text: &str) -> std::borrow::Cow<'_, str> {
     std::borrow::Cow::Owned(out)
 }
 
-/// A summary line (serialisable form of [`SummaryItem`]).
+/// A summary line (serialisable form of [`SummaryItem`](crate::device::SummaryItem)).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SummaryLine {
     /// What.

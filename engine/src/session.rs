@@ -5,27 +5,31 @@
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use crossbeam::channel::{bounded, Receiver, Sender};
-use rhai::{Engine, EvalAltResult, Position, AST};
+use rhai::{Engine, EvalAltResult, AST};
 use serde_json::{json, Value};
 
 use crate::clock::{ClockKind, RealtimeClock, RealtimeReport};
 use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
 use crate::device::{DeviceKind, Registry};
-use crate::patient::PatientProfile;
 use crate::record::{
-    self, Event, EventKind, Origin, RecordMsg, RecorderStats, RowPool, SessionDevices, BLOCK_S,
-    MAX_DEVICES, VIRTUAL_BLOCK_S,
+    self, Event, EventKind, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S, VIRTUAL_BLOCK_S,
 };
 use crate::report::{Outcome, Report};
 use crate::script::{self, Backend, ControlLost, Halt, Host, ProtocolParam, ScriptLimits};
-use crate::supervisor::{Envelope, StopCause};
+use crate::supervisor::StopCause;
+
+use crate::error::SessionError;
+use crate::prepare::{
+    patient_envelope, patient_params, prepare_source, protocol_description, read_protocol,
+    Prepared, SessionOptions,
+};
 
 /// Value of the external stop cause meaning "operator pressed stop".
 pub const EXTERNAL_OPERATOR: i32 = -1;
@@ -34,62 +38,6 @@ pub const EXTERNAL_OPERATOR: i32 = -1;
 pub const EXTERNAL_MONITOR_LOST: i32 = -2;
 /// No stop requested yet (the cause's initial value; signals are positive).
 const NO_CAUSE: i32 = 0;
-
-/// How to run a session.
-#[derive(Debug, Clone)]
-pub struct SessionOptions {
-    /// The protocol file.
-    pub protocol_path: PathBuf,
-    /// The patient.
-    pub patient: PatientProfile,
-    /// `--set name=value` overrides of protocol parameters.
-    pub sets: BTreeMap<String, f64>,
-    /// Seed of the simulated patient.
-    pub seed: u64,
-    /// Where session directories go (`sessions/` by default). None: the
-    /// recording goes to a scratch directory that is removed afterwards.
-    pub out_root: Option<PathBuf>,
-    /// Virtual (dry-run) or real time.
-    pub clock: ClockKind,
-    /// Record telemetry at the full control rate instead of 100 Hz.
-    pub full_rate_telemetry: bool,
-    /// Maximum session length, s.
-    pub max_duration_s: f64,
-    /// Script rate, Hz (conditions are evaluated at this rate).
-    pub script_rate_hz: f64,
-    /// Control rate, Hz.
-    pub control_rate_hz: f64,
-    /// Sandbox limits.
-    pub limits: ScriptLimits,
-    /// Ask the OS for real-time scheduling (real-time clock only).
-    pub realtime_scheduling: bool,
-    /// Version string written to the manifest.
-    pub version: String,
-    /// Extra manifest fields (e.g. a pre-flight override).
-    pub manifest_extra: BTreeMap<String, Value>,
-}
-
-impl SessionOptions {
-    /// Defaults for a protocol: default patient, seed 1, `sessions/`, virtual time.
-    pub fn new(protocol_path: impl Into<PathBuf>) -> SessionOptions {
-        SessionOptions {
-            protocol_path: protocol_path.into(),
-            patient: PatientProfile::default_patient(),
-            sets: BTreeMap::new(),
-            seed: 1,
-            out_root: Some(PathBuf::from("sessions")),
-            clock: ClockKind::Virtual,
-            full_rate_telemetry: false,
-            max_duration_s: 4.0 * 3600.0,
-            script_rate_hz: 100.0,
-            control_rate_hz: 1000.0,
-            limits: ScriptLimits::default(),
-            realtime_scheduling: true,
-            version: String::new(),
-            manifest_extra: BTreeMap::new(),
-        }
-    }
-}
 
 /// External controls of a running session (signals, the monitor).
 #[derive(Debug, Clone)]
@@ -159,315 +107,6 @@ impl SessionControls {
             cause: Arc::new(move || controls.stop_cause()),
         }
     }
-}
-
-/// A problem found before any motion: nothing was commanded.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum SessionError {
-    /// The protocol is wrong at a position.
-    #[error("{path}:{line}:{column}: {message}")]
-    Script {
-        /// Protocol file.
-        path: String,
-        /// Line, 1-based (0 if unknown).
-        line: usize,
-        /// Column, 1-based (0 if unknown).
-        column: usize,
-        /// What is wrong and what is accepted.
-        message: String,
-        /// The offending source line.
-        source_line: String,
-    },
-    /// The setup is wrong (options, patient, devices).
-    #[error("{0}")]
-    Setup(String),
-    /// A `--set` the protocol refuses (an undeclared name, a fraction for a
-    /// whole-number parameter, a value out of range): the protocol is
-    /// rejected before anything moves.
-    #[error("{0}")]
-    BadSet(String),
-    /// The patient profile cannot be used for this protocol (its cause
-    /// kept as the error's source).
-    #[error(transparent)]
-    Patient(#[from] crate::patient::PatientError),
-    /// A device could not be built for the session.
-    #[error("{source}")]
-    Device {
-        /// The device's name in the protocol.
-        device: String,
-        /// Why.
-        source: crate::device::DeviceError,
-    },
-    /// A file could not be read or written.
-    #[error("{what}: {source}")]
-    Io {
-        /// What was being done.
-        what: String,
-        /// The error.
-        source: std::io::Error,
-    },
-}
-
-fn script_error(path: &Path, source: &str, pos: Position, message: String) -> SessionError {
-    let line = pos.line().unwrap_or(0);
-    let column = pos.position().unwrap_or(0);
-    SessionError::Script {
-        path: path.display().to_string(),
-        line,
-        column,
-        message,
-        source_line: source_line(source, line),
-    }
-}
-
-fn source_line(source: &str, line: usize) -> String {
-    if line == 0 {
-        return String::new();
-    }
-    source.lines().nth(line - 1).unwrap_or("").to_string()
-}
-
-/// The protocol's description: its leading `//!` lines.
-pub fn protocol_description(source: &str) -> String {
-    source
-        .lines()
-        .take_while(|l| l.trim_start().starts_with("//!") || l.trim().is_empty())
-        .filter_map(|l| l.trim_start().strip_prefix("//!"))
-        .map(|l| l.trim())
-        .collect::<Vec<_>>()
-        .join(" ")
-        .trim()
-        .to_string()
-}
-
-/// A compiled, validated protocol.
-pub struct Prepared {
-    /// Source text.
-    pub source: String,
-    /// Compiled script.
-    pub ast: rhai::AST,
-    /// Devices: name and kind, in order of first use.
-    pub devices: Vec<(String, &'static dyn DeviceKind)>,
-    /// Parameter names declared with literal `param("…")` calls.
-    pub declared_params: Vec<String>,
-}
-
-impl Prepared {
-    /// The recording's layout: the session's devices, by name, with their specs.
-    pub fn layout(&self) -> SessionDevices {
-        SessionDevices {
-            devices: self
-                .devices
-                .iter()
-                .map(|(n, k)| (n.clone(), k.spec()))
-                .collect(),
-        }
-    }
-}
-
-/// Parse and validate a protocol: syntax, device names, `--set` names.
-pub fn prepare(opts: &SessionOptions, registry: &dyn Registry) -> Result<Prepared, SessionError> {
-    prepare_source(opts, registry, read_protocol(opts)?)
-}
-
-/// The protocol's source text.
-fn read_protocol(opts: &SessionOptions) -> Result<String, SessionError> {
-    use std::io::Read as _;
-    let path = &opts.protocol_path;
-    let io = |source| SessionError::Io {
-        what: format!("cannot read protocol {}", path.display()),
-        source,
-    };
-    // Looked at before it is opened: opening a FIFO would block, and a
-    // device (/dev/zero) would be read until memory runs out.
-    let meta = std::fs::metadata(path).map_err(io)?;
-    if !meta.is_file() {
-        return Err(SessionError::Setup(format!(
-            "protocol {} is not a regular file: a protocol is a .rhai text file",
-            path.display()
-        )));
-    }
-    let too_big = || {
-        SessionError::Setup(format!(
-            "protocol {} is larger than {} KiB: a protocol is a script, not data",
-            path.display(),
-            MAX_PROTOCOL_BYTES / 1024
-        ))
-    };
-    if meta.len() > MAX_PROTOCOL_BYTES {
-        return Err(too_big());
-    }
-    let mut text = String::new();
-    std::fs::File::open(path)
-        .and_then(|f| f.take(MAX_PROTOCOL_BYTES + 1).read_to_string(&mut text))
-        .map_err(io)?;
-    // It may have grown since it was looked at.
-    if text.len() as u64 > MAX_PROTOCOL_BYTES {
-        return Err(too_big());
-    }
-    Ok(text)
-}
-
-/// The largest protocol file accepted, bytes: far above any protocol (the
-/// shipped ones are under 4 KiB), far below what would burden the manifest
-/// that records the source.
-pub const MAX_PROTOCOL_BYTES: u64 = 256 * 1024;
-
-/// [`prepare`] with the source already read.
-fn prepare_source(
-    opts: &SessionOptions,
-    registry: &dyn Registry,
-    source: String,
-) -> Result<Prepared, SessionError> {
-    let path = &opts.protocol_path;
-    let mut engine = rhai::Engine::new_raw();
-    engine.disable_symbol("eval");
-    engine.set_max_expr_depths(opts.limits.max_expr_depth.0, opts.limits.max_expr_depth.1);
-    let ast = engine.compile(&source).map_err(|e| {
-        let pos = e.position();
-        script_error(
-            path,
-            &source,
-            pos,
-            format!("syntax error: {}", e.err_type()),
-        )
-    })?;
-    let scan = script::scan(&ast);
-    let mut devices: Vec<(String, &'static dyn DeviceKind)> = Vec::new();
-    for (name, pos) in &scan.devices {
-        if devices.iter().any(|(n, _)| n == name) {
-            continue;
-        }
-        match registry.kind(name) {
-            Some(k) => devices.push((name.clone(), k)),
-            None => {
-                let kinds: Vec<_> = registry.kinds().iter().map(|k| k.spec().kind).collect();
-                return Err(script_error(
-                    path,
-                    &source,
-                    *pos,
-                    format!(
-                        "unknown device \"{name}\": the simulated session has the device kinds {}",
-                        kinds.join(", ")
-                    ),
-                ));
-            }
-        }
-    }
-    if devices.len() > MAX_DEVICES {
-        return Err(SessionError::Setup(format!(
-            "the protocol uses {} devices; a session holds at most {MAX_DEVICES}",
-            devices.len()
-        )));
-    }
-    // The patient profile speaks of these devices and nothing else.
-    let kinds = registry.kinds();
-    let known: Vec<(&str, &[&str])> = kinds
-        .iter()
-        .map(|k| (k.spec().kind, k.profile_sections()))
-        .collect();
-    let used: Vec<&str> = devices.iter().map(|(_, k)| k.spec().kind).collect();
-    opts.patient.check_kinds(&known, &used)?;
-    let declared: Vec<String> = scan.params.iter().map(|(n, _)| n.clone()).collect();
-    for (name, value) in &opts.sets {
-        for lit in scan.param_literals.iter().filter(|l| &l.name == name) {
-            if let Some(why) = lit.refuse(*value) {
-                return Err(SessionError::BadSet(format!(
-                    "{why} (declared at {}:{}:{})",
-                    path.display(),
-                    lit.pos.line().unwrap_or(0),
-                    lit.pos.position().unwrap_or(0)
-                )));
-            }
-        }
-    }
-    for name in opts.sets.keys() {
-        if !declared.contains(name) {
-            return Err(SessionError::BadSet(format!(
-                "--set {name}: {} declares no parameter `{name}`; it declares: {}",
-                path.display(),
-                if declared.is_empty() {
-                    "none".to_string()
-                } else {
-                    declared.join(", ")
-                }
-            )));
-        }
-    }
-    Ok(Prepared {
-        source,
-        ast,
-        devices,
-        declared_params: declared,
-    })
-}
-
-/// One limit the patient profile narrowed: (limit index, requested, in force).
-pub type PatientNarrowing = (usize, (f64, f64), (f64, f64));
-
-/// Hardware envelope narrowed by the patient's `[KIND.limits]` (SAFE-011).
-pub fn patient_envelope(
-    kind: &dyn DeviceKind,
-    patient: &PatientProfile,
-) -> Result<(Envelope, Vec<PatientNarrowing>), SessionError> {
-    let spec = kind.spec();
-    let mut env = Envelope::hardware(spec);
-    let mut applied = Vec::new();
-    let lims = patient.limits(spec.kind)?;
-    for (ch, lo, hi) in lims {
-        let Some(i) = spec.limit_index(&ch) else {
-            return Err(SessionError::Setup(format!(
-                "patient profile {}: [{}.limits] {ch}: no such limit; accepted: {}",
-                patient.origin(),
-                spec.kind,
-                crate::spec::DeviceSpec::names(spec.limits, |l| l.channel)
-            )));
-        };
-        let a = env.narrow(i, lo, hi).map_err(|e| {
-            SessionError::Setup(format!(
-                "patient profile {}: [{}.limits] {ch}: {e}",
-                patient.origin(),
-                spec.kind
-            ))
-        })?;
-        applied.push((i, (lo, hi), a));
-    }
-    Ok((env, applied))
-}
-
-/// Parameter values a patient profile sets (`[KIND.params]`), checked
-/// against the device kind: (index, value).
-pub fn patient_params(
-    kind: &dyn DeviceKind,
-    patient: &PatientProfile,
-) -> Result<Vec<(usize, f64)>, SessionError> {
-    let spec = kind.spec();
-    let mut out = Vec::new();
-    let entries = patient.params(spec.kind)?;
-    for (name, v) in entries {
-        let Some(i) = spec.param_index(&name) else {
-            return Err(SessionError::Setup(format!(
-                "patient profile {}: [{}.params] {name}: no such parameter; accepted: {}",
-                patient.origin(),
-                spec.kind,
-                crate::spec::DeviceSpec::names(spec.params, |p| p.name)
-            )));
-        };
-        let p = &spec.params[i];
-        if !(v.is_finite() && v >= p.min && v <= p.max) {
-            return Err(SessionError::Setup(format!(
-                "patient profile {}: [{}.params] {name} = {v} is out of range: accepts {} to {} {}",
-                patient.origin(),
-                spec.kind,
-                p.min,
-                p.max,
-                p.unit
-            )));
-        }
-        out.push((i, v));
-    }
-    Ok(out)
 }
 
 /// What a finished session gives back.

@@ -1031,7 +1031,7 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
         "let m = device(\"mock\");\nwait(0.5);\nm.mode = \"other\";\nwait(5.0);\n",
     )
     .unwrap();
-    let mut o = thera_engine::session::SessionOptions::new(&path);
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
     o.out_root = Some(dir.join("sessions"));
     let r = thera_engine::session::run_session(
         &o,
@@ -1074,7 +1074,7 @@ fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("hold.rhai");
     std::fs::write(&path, "let m = device(\"mock\");\nwait(5.0);\n").unwrap();
-    let mut o = thera_engine::session::SessionOptions::new(&path);
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
     o.out_root = Some(dir.join("sessions"));
     let controls = thera_engine::session::SessionControls::default();
     controls.request_stop(thera_engine::session::EXTERNAL_MONITOR_LOST);
@@ -1094,7 +1094,7 @@ fn dry_run_mock(name: &str, src: &str) -> (thera_engine::report::Report, Vec<ser
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(format!("{name}.rhai"));
     std::fs::write(&path, src).unwrap();
-    let mut o = thera_engine::session::SessionOptions::new(&path);
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
     o.out_root = Some(dir.join("sessions"));
     let r = thera_engine::session::run_session(
         &o,

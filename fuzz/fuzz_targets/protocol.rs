@@ -12,7 +12,8 @@ use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
 use thera_devices::SimRegistry;
-use thera_engine::session::{run_session, SessionControls, SessionOptions};
+use thera_engine::prepare::SessionOptions;
+use thera_engine::session::{run_session, SessionControls};
 
 /// This process's scratch directory, made once.
 fn scratch() -> &'static PathBuf {

@@ -45,11 +45,11 @@ use thera_devices::SimRegistry;
 use thera_engine::clock::{ClockKind, Stopwatch};
 use thera_engine::control::Snapshot;
 use thera_engine::device::Registry;
+use thera_engine::error::SessionError;
 use thera_engine::patient::PatientProfile;
+use thera_engine::prepare::{prepare, SessionOptions};
 use thera_engine::report::{exit, Report};
-use thera_engine::session::{
-    prepare, run_session, Observer, SessionControls, SessionError, SessionOptions,
-};
+use thera_engine::session::{run_session, Observer, SessionControls};
 
 const EXIT_CODES: &str = "Exit codes:
   0  completed: the protocol ran to its end and every device reached its safe state
