@@ -3,7 +3,7 @@
 //! said in a note that the recording keeps.
 
 use thera_engine::device::PlanNote;
-use thera_engine::supervisor::Envelope;
+use thera_engine::envelope::Envelope;
 
 /// Clamp `value` into limit `limit` of `envelope` less `margin` on each
 /// side. `what` names the argument, `channel` the limit, `unit` both.

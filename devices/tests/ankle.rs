@@ -230,7 +230,7 @@ fn ankle_leg_stroke_breach_stops() {
 #[test]
 fn targets_outside_the_patient_rom_are_clamped_and_noted() {
     use thera_engine::device::DeviceKind;
-    use thera_engine::supervisor::Envelope;
+    use thera_engine::envelope::Envelope;
     let mut env = Envelope::hardware(&thera_devices::ankle::SPEC);
     env.narrow(1, -12.0, 20.0).expect("narrow");
     let params: Vec<f64> = thera_devices::ankle::SPEC

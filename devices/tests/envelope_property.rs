@@ -36,12 +36,14 @@ use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRu
 use thera_devices::balance::controller::force_room;
 use thera_devices::balance::walker::END_STOPS;
 use thera_devices::SimRegistry;
+use thera_engine::capacity::MAX_ARGS;
 use thera_engine::control::{Command, ControlLoop};
-use thera_engine::device::{Activity, DeviceKind, Registry, MAX_ARGS};
+use thera_engine::device::{Activity, DeviceKind, Registry};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
 use thera_engine::record::Origin;
 use thera_engine::spec::{DeviceSpec, LimitKind};
-use thera_engine::supervisor::{Envelope, StopCause};
+use thera_engine::supervisor::StopCause;
 
 /// One request a protocol could make; numbers are fractions mapped onto the
 /// device's own ranges when applied.

@@ -9,16 +9,16 @@
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
-use crate::clock::Stopwatch;
-use crate::device::{
-    Activity, Controller, DeviceKind, Notices, Plant, SummaryItem, TickIo, MAX_ACTUATORS, MAX_ARGS,
-    MAX_CHANNELS, MAX_PARAMS, MAX_SENSORS,
+use crate::capacity::{
+    MAX_ACTUATORS, MAX_ARGS, MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS, MAX_SENSORS,
 };
-use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S, MAX_DEVICES};
+use crate::clock::Stopwatch;
+use crate::device::{Activity, Controller, DeviceKind, Notices, Plant, SummaryItem, TickIo};
+use crate::envelope::Envelope;
+use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
-    Approach, ClampEvent, ClampOutcome, Envelope, Fault, StopCause, StopProgress, StopState,
-    Supervisor,
+    Approach, ClampEvent, ClampOutcome, Fault, StopCause, StopProgress, StopState, Supervisor,
 };
 
 /// A request to the control loop.
@@ -708,7 +708,7 @@ impl ControlLoop {
     /// Record the notices device `i`'s controller raised this tick.
     #[cold]
     fn emit_notices(&mut self, i: usize) {
-        let mut out = [None; crate::device::MAX_NOTICES];
+        let mut out = [None; MAX_NOTICES];
         for (k, n) in self.slots[i].notices.drain().enumerate() {
             out[k] = Some(n);
         }

@@ -3,23 +3,9 @@
 //! engine steps both every control tick, with the safety supervisor between
 //! them, and never lets a script run inside a tick.
 
+use crate::capacity::MAX_NOTICES;
+use crate::envelope::Envelope;
 use crate::spec::DeviceSpec;
-use crate::supervisor::Envelope;
-
-/// Most telemetry columns one device may publish (controller channels plus actuators).
-pub const MAX_CHANNELS: usize = 32;
-/// Most parameters one device may declare.
-pub const MAX_PARAMS: usize = 24;
-/// Most actuator outputs one device may have.
-pub const MAX_ACTUATORS: usize = 4;
-/// Most raw sensor values one plant may report.
-pub const MAX_SENSORS: usize = 16;
-/// Most arguments of a motion primitive.
-pub const MAX_ARGS: usize = 4;
-/// Most envelope limits one device may declare.
-pub const MAX_LIMITS: usize = 12;
-/// Most notices a controller may raise in one tick.
-pub const MAX_NOTICES: usize = 4;
 
 /// What the simulated patient is doing, set by `activity()` in a protocol.
 /// Hardware plants record it and otherwise ignore it.

@@ -6,8 +6,10 @@
 //! | module | what it holds |
 //! |--------|---------------|
 //! | [`spec`] | static descriptions of device kinds: modes, parameters, channels, limits |
+//! | [`capacity`] | the capacities (`MAX_*`) of the control path's fixed-size arrays |
 //! | [`device`] | the `Controller` / `Plant` / `DeviceKind` / `Registry` traits |
-//! | [`supervisor`] | the envelope and the per-tick safety supervisor (SAFE-001…013) |
+//! | [`envelope`] | the envelope in force: hardware ∩ patient ∩ protocol, narrowed never widened |
+//! | [`supervisor`] | the per-tick safety supervisor (SAFE-001…013) |
 //! | [`control`] | the control loop stepping every device with the supervisor between |
 //! | [`clock`] | real-time pacing, the stopwatch, wall-clock stamps (only place that reads the wall clock) |
 //! | [`script`] | the sandboxed Rhai host and the script API |
@@ -20,10 +22,12 @@
 //! | [`patient`] | patient profiles |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
 
+pub mod capacity;
 pub mod clock;
 pub mod condition;
 pub mod control;
 pub mod device;
+pub mod envelope;
 pub mod error;
 pub mod patient;
 pub mod prepare;

@@ -8,13 +8,14 @@ use std::path::PathBuf;
 
 use serde_json::Value;
 
+use crate::capacity::MAX_DEVICES;
 use crate::clock::ClockKind;
 use crate::device::{DeviceKind, Registry};
+use crate::envelope::Envelope;
 use crate::error::{script_error, SessionError};
 use crate::patient::PatientProfile;
-use crate::record::{SessionDevices, MAX_DEVICES};
+use crate::record::SessionDevices;
 use crate::script::{self, ScriptLimits};
-use crate::supervisor::Envelope;
 
 /// How to run a session.
 #[derive(Debug, Clone)]

@@ -26,12 +26,11 @@ use crossbeam::channel::{bounded, Receiver, Sender};
 use crate::clock::Stopwatch;
 use serde_json::{json, Value};
 
-use crate::device::{Notice, MAX_ARGS, MAX_CHANNELS};
+use crate::capacity::{MAX_ARGS, MAX_CHANNELS, MAX_DEVICES};
+use crate::device::Notice;
 use crate::spec::DeviceSpec;
 use crate::supervisor::{Fault, StopCause};
 
-/// Most devices in one session.
-pub const MAX_DEVICES: usize = 4;
 /// Widest telemetry row.
 pub const ROW_MAX: usize = MAX_DEVICES * MAX_CHANNELS;
 /// Session time one [`RowBlock`] covers at most in real time, s; in virtual

@@ -23,10 +23,12 @@ use rhai::{
     Dynamic, Engine, EvalAltResult, FnPtr, ImmutableString, Map, NativeCallContext, Position, AST,
 };
 
+use crate::capacity::MAX_ARGS;
 use crate::control::{Command, Snapshot};
-use crate::device::{Activity, DeviceKind, MAX_ARGS};
+use crate::device::{Activity, DeviceKind};
+use crate::envelope::Envelope;
 use crate::record::{EventKind, Origin};
-use crate::supervisor::{Envelope, StopCause};
+use crate::supervisor::StopCause;
 
 /// Sandbox limits of a script.
 #[derive(Debug, Clone, Copy)]

@@ -12,9 +12,10 @@ use thera_engine::device::{
     Activity, Controller, DeviceError, DeviceKind, PlanNote, Plant, PlantFault, SenseStatus,
     SummaryItem, TickIo,
 };
+use thera_engine::envelope::Envelope;
 use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
 use thera_engine::spec::*;
-use thera_engine::supervisor::{Envelope, Fault, StopCause};
+use thera_engine::supervisor::{Fault, StopCause};
 
 static MOCK: DeviceSpec = DeviceSpec {
     kind: "mock",

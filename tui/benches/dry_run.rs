@@ -26,11 +26,11 @@ use thera_devices::SimRegistry;
 use thera_engine::clock::Stopwatch;
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{Controller, Notices, Plant, Registry, TickIo};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
 use thera_engine::prepare::SessionOptions;
 use thera_engine::record::{self, EventKind, Origin, RecordMsg, RowPool, SessionDevices};
 use thera_engine::session::{run_session, SessionControls};
-use thera_engine::supervisor::Envelope;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

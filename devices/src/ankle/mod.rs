@@ -20,9 +20,9 @@ pub mod controller;
 pub mod kinematics;
 
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::spec::*;
-use thera_engine::supervisor::Envelope;
 
 use kinematics::FootAxes;
 

@@ -11,7 +11,7 @@
 //! trapezoid during one.
 
 use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
-use thera_engine::supervisor::Envelope;
+use thera_engine::envelope::Envelope;
 
 use super::uprighting::{self, Lipm, Outcome, Plan, Refusal};
 use super::{ch, mode, p};

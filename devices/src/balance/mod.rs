@@ -22,9 +22,9 @@ pub mod uprighting;
 pub mod walker;
 
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
-use thera_engine::supervisor::Envelope;
 
 /// Telemetry channel indexes.
 pub mod ch {

@@ -596,7 +596,7 @@ mod tests {
     use super::*;
     use crate::knee::SPEC;
     use thera_engine::device::Notices;
-    use thera_engine::supervisor::Envelope;
+    use thera_engine::envelope::Envelope;
 
     fn tick(c: &mut KneeController, t: f64, sensors: &[f64; 5], stop: Option<f64>) -> f64 {
         tick_tel(c, t, sensors, stop).0

@@ -21,9 +21,9 @@ pub mod chain;
 pub mod controller;
 
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
-use thera_engine::supervisor::Envelope;
 
 /// A smooth sign, x/√(1 + x²): Coulomb friction without the discontinuity
 /// at rest (the algebraic sigmoid, cheaper per tick than tanh). The

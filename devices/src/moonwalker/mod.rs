@@ -25,9 +25,9 @@ pub mod model;
 pub mod walker;
 
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
+use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
 use thera_engine::spec::*;
-use thera_engine::supervisor::Envelope;
 
 /// Half the beam length l, m (2l = 300 mm, §IV).
 pub const HALF_BEAM_M: f64 = 0.15;

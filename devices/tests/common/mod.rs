@@ -6,8 +6,8 @@
 use crossbeam::channel::{unbounded, Receiver};
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{Controller, DeviceKind, Plant};
+use thera_engine::envelope::Envelope;
 use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
-use thera_engine::supervisor::Envelope;
 
 /// One device of `kind` in a virtual-time control loop at 1 kHz.
 pub fn rig(

@@ -129,9 +129,10 @@ mod tests {
     use ratatui::Terminal;
     use thera_devices::knee;
     use thera_engine::control::{ControlLoop, Slot};
+    use thera_engine::envelope::Envelope;
     use thera_engine::patient::PatientProfile;
     use thera_engine::record::{Event, EventKind, RowPool, SessionDevices};
-    use thera_engine::supervisor::{Envelope, StopCause};
+    use thera_engine::supervisor::StopCause;
 
     fn knee_app() -> (App, ControlLoop) {
         let layout = SessionDevices {
