@@ -248,8 +248,16 @@ pub(crate) fn prepare_source(
     })
 }
 
-/// One limit the patient profile narrowed: (limit index, requested, in force).
-pub type PatientNarrowing = (usize, (f64, f64), (f64, f64));
+/// One limit the patient profile narrowed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatientNarrowing {
+    /// Index into the device's `SPEC.limits`.
+    pub limit: usize,
+    /// What the profile asked for, (min, max).
+    pub requested: (f64, f64),
+    /// What is in force: the request within the hardware's range.
+    pub applied: (f64, f64),
+}
 
 /// Hardware envelope narrowed by the patient's `[KIND.limits]` (SAFE-011).
 pub fn patient_envelope(
@@ -276,7 +284,11 @@ pub fn patient_envelope(
                 spec.kind
             ))
         })?;
-        applied.push((i, (lo, hi), a));
+        applied.push(PatientNarrowing {
+            limit: i,
+            requested: (lo, hi),
+            applied: a,
+        });
     }
     Ok((env, applied))
 }

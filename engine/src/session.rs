@@ -17,7 +17,8 @@ use serde_json::{json, Value};
 
 use crate::clock::{ClockKind, RealtimeClock, RealtimeReport};
 use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
-use crate::device::{DeviceKind, Registry};
+use crate::device::{DeviceKind, DeviceParts, Registry};
+use crate::envelope::Envelope;
 use crate::record::{
     self, Event, EventKind, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S, VIRTUAL_BLOCK_S,
 };
@@ -28,7 +29,7 @@ use crate::supervisor::StopCause;
 use crate::error::SessionError;
 use crate::prepare::{
     patient_envelope, patient_params, prepare_source, protocol_description, read_protocol,
-    Prepared, SessionOptions,
+    PatientNarrowing, Prepared, SessionOptions,
 };
 
 /// Value of the external stop cause meaning "operator pressed stop".
@@ -491,7 +492,14 @@ pub fn run_session(
                 "settle_s": spec.stop.settle_s,
                 "rest": spec.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>()},
         }));
-        slots.push((name.clone(), *kind, parts, env, applied, from_patient));
+        slots.push(DeviceSetup {
+            name: name.clone(),
+            kind: *kind,
+            parts,
+            envelope: env,
+            narrowed: applied,
+            params: from_patient,
+        });
     }
 
     // The recording.
@@ -604,18 +612,25 @@ pub fn run_session(
         .max(1.0) as u64;
     let mut loop_slots = Vec::new();
     let mut initial_events = Vec::new();
-    for (i, (name, kind, parts, env, applied, from_patient)) in slots.into_iter().enumerate() {
-        for (limit, requested, applied) in applied {
+    for (i, setup) in slots.into_iter().enumerate() {
+        for n in setup.narrowed {
             initial_events.push(EventKind::Limit {
                 device: i,
-                limit,
-                requested,
-                applied,
+                limit: n.limit,
+                requested: n.requested,
+                applied: n.applied,
                 by: Origin::Patient,
             });
         }
-        let mut slot = Slot::new(name, kind, parts.controller, parts.plant, env);
-        for (param, value) in from_patient {
+        let parts = setup.parts;
+        let mut slot = Slot::new(
+            setup.name,
+            setup.kind,
+            parts.controller,
+            parts.plant,
+            setup.envelope,
+        );
+        for (param, value) in setup.params {
             let old = slot.set_param(param, value);
             initial_events.push(EventKind::Param {
                 device: i,
@@ -677,14 +692,14 @@ pub fn run_session(
             &kinds,
             controls,
             observer,
-            (
+            RealtimeScript {
                 devices,
                 period,
                 overrides,
                 limits,
                 settle_s,
                 ticks_per_script,
-            ),
+            },
         )?
     };
 
@@ -843,14 +858,35 @@ impl Backend for ExternalStopBackend {
     }
 }
 
-type RtArgs = (
-    Vec<(String, &'static dyn DeviceKind)>,
-    f64,
-    BTreeMap<String, f64>,
-    ScriptLimits,
-    f64,
-    u64,
-);
+/// One device as the session sets it up, before its slot in the loop.
+struct DeviceSetup {
+    /// Its name in the protocol.
+    name: String,
+    kind: &'static dyn DeviceKind,
+    parts: DeviceParts,
+    /// The envelope at the start: the hardware's, narrowed by the patient.
+    envelope: Envelope,
+    /// The limits the patient profile narrowed (recorded as events).
+    narrowed: Vec<PatientNarrowing>,
+    /// Parameters the patient profile sets: (index, value).
+    params: Vec<(usize, f64)>,
+}
+
+/// What the real-time script thread needs besides the session itself.
+struct RealtimeScript {
+    /// The session's devices, by name, in slot order.
+    devices: Vec<(String, &'static dyn DeviceKind)>,
+    /// Script period, s of session time.
+    period: f64,
+    /// `--set` values, by parameter name.
+    overrides: BTreeMap<String, f64>,
+    /// The sandbox's limits.
+    limits: ScriptLimits,
+    /// Time allowed after the script for every device to reach its safe state.
+    settle_s: f64,
+    /// Control ticks per script period (a snapshot is published every so many).
+    ticks_per_script: u64,
+}
 
 fn run_realtime(
     opts: &SessionOptions,
@@ -859,9 +895,16 @@ fn run_realtime(
     kinds: &[&'static dyn DeviceKind],
     controls: &SessionControls,
     observer: Option<Observer>,
-    args: RtArgs,
+    script: RealtimeScript,
 ) -> Result<(ScriptOutput, ControlOutput), SessionError> {
-    let (devices, period, overrides, limits, settle_s, ticks_per_script) = args;
+    let RealtimeScript {
+        devices,
+        period,
+        overrides,
+        limits,
+        settle_s,
+        ticks_per_script,
+    } = script;
     let (cmd_tx, cmd_rx) = bounded::<(u64, Command)>(1024);
     let (snap_tx, snap_rx) = bounded::<Snapshot>(1);
     let snap_rx_ctl = snap_rx.clone();
