@@ -358,7 +358,10 @@ impl KneeController {
         // the envelope (it never widens it: the motor stays within the
         // envelope as well).
         let m = io.envelope.actuator_max(0);
+        // A torque sensor gone non-finite (a fault, which stops the session
+        // anyway) narrows nothing and must not widen the range either.
         let offset = measured - self.last_command;
+        let offset = if offset.is_finite() { offset } else { 0.0 };
         let range = (
             (HOLD_ENVELOPE_SHARE * lo - offset.min(0.0))
                 .max(-m)
