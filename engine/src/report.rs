@@ -539,22 +539,47 @@ impl EventsRead {
     }
 }
 
+/// What a report is built from: the session as prepared, what it recorded,
+/// and what the control loop measured of each device at the end.
+pub struct ReportInput<'a> {
+    /// The session's options.
+    pub opts: &'a SessionOptions,
+    /// The protocol as prepared.
+    pub prepared: &'a Prepared,
+    /// The session's devices by name and spec.
+    pub layout: &'a SessionDevices,
+    /// Every recorded event, in order.
+    pub events: &'a [Event],
+    /// Each device's end as the control loop measured it.
+    pub devices: Vec<DeviceEnd>,
+    /// The protocol's parameters as they were used.
+    pub parameters: Vec<ProtocolParam>,
+    /// How the session ended.
+    pub outcome: Outcome,
+    /// Session time, s.
+    pub duration_s: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// The session directory (none for a scratch recording).
+    pub recording: Option<PathBuf>,
+}
+
 impl Report {
     /// Build the report from the recorded events and what the control
     /// loop measured of each device.
-    #[allow(clippy::too_many_arguments)]
-    pub fn build(
-        opts: &SessionOptions,
-        prepared: &Prepared,
-        layout: &SessionDevices,
-        events: &[Event],
-        devices: Vec<DeviceEnd>,
-        parameters: Vec<ProtocolParam>,
-        outcome: Outcome,
-        duration_s: f64,
-        wall_s: f64,
-        recording: Option<PathBuf>,
-    ) -> Report {
+    pub fn build(input: ReportInput<'_>) -> Report {
+        let ReportInput {
+            opts,
+            prepared,
+            layout,
+            events,
+            devices,
+            parameters,
+            outcome,
+            duration_s,
+            wall_s,
+            recording,
+        } = input;
         let EventsRead {
             phases,
             safety,

@@ -22,7 +22,7 @@ use crate::envelope::Envelope;
 use crate::record::{
     self, Event, EventKind, Origin, RecordMsg, RecorderStats, RowPool, BLOCK_S, VIRTUAL_BLOCK_S,
 };
-use crate::report::{Outcome, Report};
+use crate::report::{Outcome, Report, ReportInput};
 use crate::script::{self, Backend, ControlLost, Halt, Host, ProtocolParam, ScriptLimits};
 use crate::supervisor::StopCause;
 
@@ -790,18 +790,18 @@ pub fn run_session(
         }
     }
 
-    let report = Report::build(
+    let report = Report::build(ReportInput {
         opts,
-        &prepared,
-        &layout,
-        &stats.event_log,
-        control_out.summaries,
-        script_out.params,
+        prepared: &prepared,
+        layout: &layout,
+        events: &stats.event_log,
+        devices: control_out.summaries,
+        parameters: script_out.params,
         outcome,
-        control_out.t_end,
-        wall.elapsed_s(),
-        if scratch { None } else { Some(dir.clone()) },
-    );
+        duration_s: control_out.t_end,
+        wall_s: wall.elapsed_s(),
+        recording: if scratch { None } else { Some(dir.clone()) },
+    });
     if scratch {
         let _ = std::fs::remove_dir_all(&root);
     }
