@@ -937,7 +937,7 @@ pub fn create_session_dir(root: &Path, stem: &str, stamp: &str) -> std::io::Resu
 /// first step. The final manifest is written in two steps instead
 /// ([`write_manifest_draft`] while the recorder syncs its files,
 /// [`commit_manifest`] once they are on disk).
-pub fn write_manifest(dir: &Path, value: &Value) -> std::io::Result<()> {
+pub fn write_manifest(dir: &Path, value: &impl serde::Serialize) -> std::io::Result<()> {
     write_draft(dir, value, false)?;
     std::fs::rename(dir.join(MANIFEST_DRAFT), dir.join("manifest.json"))
 }
@@ -948,7 +948,7 @@ const MANIFEST_DRAFT: &str = "manifest.json.tmp";
 /// Write `value` to `dir/manifest.json.tmp` and force it to disk. The
 /// manifest in force is untouched until [`commit_manifest`]: a crash in
 /// between leaves the recording as it was (unfinished).
-pub fn write_manifest_draft(dir: &Path, value: &Value) -> std::io::Result<()> {
+pub fn write_manifest_draft(dir: &Path, value: &impl serde::Serialize) -> std::io::Result<()> {
     write_draft(dir, value, true)
 }
 
@@ -960,7 +960,7 @@ pub fn commit_manifest(dir: &Path) -> std::io::Result<()> {
     sync_dir(dir)
 }
 
-fn write_draft(dir: &Path, value: &Value, sync: bool) -> std::io::Result<()> {
+fn write_draft(dir: &Path, value: &impl serde::Serialize, sync: bool) -> std::io::Result<()> {
     let mut f = File::create(dir.join(MANIFEST_DRAFT))?;
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
     f.write_all(text.as_bytes())?;

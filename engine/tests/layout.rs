@@ -6,13 +6,26 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-/// Each engine module and the modules it uses.
+/// The source files of engine module `module` at `path`: the file itself,
+/// or every file of its folder (`mod.rs` and its parts, at any depth).
+fn files_of(path: &Path, out: &mut Vec<std::path::PathBuf>) {
+    if path.is_dir() {
+        for entry in std::fs::read_dir(path).expect("module folder") {
+            files_of(&entry.expect("entry").path(), out);
+        }
+    } else if path.extension().is_some_and(|e| e == "rs") {
+        out.push(path.to_path_buf());
+    }
+}
+
+/// Each engine module and the modules it uses. A module kept in a folder is
+/// one module: its parts' imports are its imports.
 fn imports() -> BTreeMap<String, BTreeSet<String>> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut graph = BTreeMap::new();
     for entry in std::fs::read_dir(&dir).expect("engine/src") {
         let path = entry.expect("entry").path();
-        if path.extension().is_none_or(|e| e != "rs") {
+        if !path.is_dir() && path.extension().is_none_or(|e| e != "rs") {
             continue;
         }
         let module = path
@@ -20,19 +33,26 @@ fn imports() -> BTreeMap<String, BTreeSet<String>> {
             .expect("stem")
             .to_string_lossy()
             .into_owned();
-        let text = std::fs::read_to_string(&path).expect("source");
-        let code = text.split("#[cfg(test)]").next().unwrap_or("");
+        let mut files = Vec::new();
+        files_of(&path, &mut files);
         let mut uses = BTreeSet::new();
-        for (i, _) in code.match_indices("crate::") {
-            let name: String = code[i + 7..]
-                .chars()
-                .take_while(|c| c.is_alphanumeric() || *c == '_')
-                .collect();
-            if !name.is_empty() && name != module {
-                uses.insert(name);
+        for file in files {
+            let text = std::fs::read_to_string(&file).expect("source");
+            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            for (i, _) in code.match_indices("crate::") {
+                let name: String = code[i + 7..]
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                if !name.is_empty() && name != module {
+                    uses.insert(name);
+                }
             }
         }
-        graph.insert(module, uses);
+        graph
+            .entry(module)
+            .or_insert_with(BTreeSet::new)
+            .extend(uses);
     }
     graph
 }
@@ -66,8 +86,8 @@ fn no_engine_module_imports_itself_back() {
         "the engine's modules were read: {graph:?}"
     );
     assert!(
-        graph["session"].contains("prepare"),
-        "imports are found: {graph:?}"
+        graph["session"].contains("prepare") && graph["script"].contains("control"),
+        "imports are found, in files and in folders: {graph:?}"
     );
     for module in graph.keys() {
         if let Some(p) = path_back(&graph, module, module, &mut BTreeSet::new()) {

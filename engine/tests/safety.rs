@@ -899,9 +899,6 @@ impl thera_engine::script::Backend for NotYetLatched {
     fn refresh(&mut self) -> thera_engine::control::Snapshot {
         self.snap
     }
-    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
-        self
-    }
 }
 
 /// SAFE-012: a stop requested from outside (here SIGTERM) ends the script
@@ -921,10 +918,10 @@ fn safe_012_an_external_stop_halts_the_script_with_its_own_cause() {
     for src in ["let x = 0; while true { x += 1; }", "wait(1.0);"] {
         let flag = Arc::new(AtomicBool::new(false));
         let f2 = flag.clone();
-        let backend = Box::new(NotYetLatched {
+        let backend = NotYetLatched {
             snap: c.snapshot(),
             raise_at: Some((0.5, f2)),
-        });
+        };
         let external = ExternalStop {
             flag: flag.clone(),
             cause: Arc::new(|| StopCause::Signal(15)),

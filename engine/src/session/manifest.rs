@@ -1,0 +1,300 @@
+//! `manifest.json`: what a recording is — the protocol and its hash, the
+//! patient, the devices and their envelopes at the start, the seed, the
+//! versions — and, once the session closes, how it ended. Written before
+//! the first tick with the outcome `unfinished`, so a killed process leaves
+//! a manifest that says its session never finished.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::clock::{ClockKind, RealtimeReport};
+use crate::device::DeviceKind;
+use crate::envelope::Envelope;
+use crate::prepare::{protocol_description, Prepared, SessionOptions};
+use crate::report::Outcome;
+use crate::script::ProtocolParam;
+
+/// The manifest's format, recorded in it.
+const FORMAT: &str = "thera-session/1";
+
+/// What the outcome says until the session closes its recording.
+const UNFINISHED: &str = "the session never closed its recording: the process was killed (e.g. kill -9) or crashed, and no protective stop was recorded";
+
+/// The whole manifest, in the order its keys are written.
+#[derive(Debug, Serialize)]
+pub(super) struct Manifest {
+    format: &'static str,
+    thera_version: String,
+    started_utc: String,
+    host: String,
+    protocol: ProtocolEntry,
+    patient: PatientEntry,
+    seed: u64,
+    clock: &'static str,
+    telemetry_rate_hz: f64,
+    script_rate_hz: f64,
+    max_duration_s: f64,
+    sets: BTreeMap<String, f64>,
+    devices: Vec<DeviceEntry>,
+    files: Files,
+    /// `unfinished` until the session closes, then its outcome.
+    pub outcome: RecordedOutcome,
+    /// Fields the caller adds (the pre-flight of a real-time session).
+    #[serde(flatten)]
+    extra: BTreeMap<String, Value>,
+    /// The protocol parameters and the values used (once closed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub parameters: Option<Vec<ProtocolParam>>,
+    /// What was run and recorded (once closed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stats: Option<Stats>,
+    /// What the real-time setup obtained (real-time sessions, once closed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<RealtimeReport>,
+    /// When the session closed, UTC.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finished_utc: Option<String>,
+}
+
+/// The outcome as the manifest records it.
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+pub(super) enum RecordedOutcome {
+    /// The session has not closed its recording (yet).
+    Unfinished {
+        /// `unfinished`.
+        code: &'static str,
+        /// Why a manifest may say so for good.
+        detail: &'static str,
+    },
+    /// How the session ended.
+    Closed(Outcome),
+}
+
+#[derive(Debug, Serialize)]
+struct ProtocolEntry {
+    path: String,
+    name: String,
+    description: String,
+    sha256: String,
+    source: String,
+}
+
+#[derive(Debug, Serialize)]
+struct PatientEntry {
+    name: String,
+    description: String,
+    path: Option<String>,
+    profile: toml::Table,
+}
+
+#[derive(Debug, Serialize)]
+struct Files {
+    events: &'static str,
+    telemetry: &'static str,
+}
+
+/// What was run and recorded.
+#[derive(Debug, Serialize)]
+pub(super) struct Stats {
+    /// Session time at the end, s.
+    pub session_s: f64,
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Telemetry rows written.
+    pub telemetry_rows: u64,
+    /// Events written.
+    pub events: u64,
+    /// Telemetry rows the control loop could not hand over.
+    pub dropped_rows: u64,
+    /// Events the control loop could not hand over.
+    pub dropped_events: u64,
+    /// Control ticks that missed their deadline (real time).
+    pub deadline_overruns: u64,
+    /// The latest a tick started after its deadline, s (real time).
+    pub worst_lateness_s: f64,
+}
+
+/// One device as it started.
+#[derive(Debug, Serialize)]
+pub(super) struct DeviceEntry {
+    name: String,
+    kind: &'static str,
+    simulated: bool,
+    control_rate_hz: f64,
+    envelope_at_start: Vec<LimitEntry>,
+    actuators: Vec<ActuatorEntry>,
+    parameters_at_start: Vec<ParamEntry>,
+    protective_stop: StopEntry,
+}
+
+#[derive(Debug, Serialize)]
+struct LimitEntry {
+    channel: &'static str,
+    hardware: [f64; 2],
+    in_force: [f64; 2],
+}
+
+#[derive(Debug, Serialize)]
+struct ActuatorEntry {
+    name: &'static str,
+    unit: &'static str,
+    max: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct ParamEntry {
+    name: &'static str,
+    unit: &'static str,
+    value: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct StopEntry {
+    safe_state: &'static str,
+    bound_s: f64,
+    settle_s: f64,
+    rest: Vec<RestEntry>,
+}
+
+#[derive(Debug, Serialize)]
+struct RestEntry {
+    channel: &'static str,
+    max: f64,
+}
+
+impl DeviceEntry {
+    /// Device `name` of `kind` at the start: its envelope `env` in force and
+    /// the parameters the patient set (`(index, value)`; the rest at their
+    /// defaults).
+    pub(super) fn new(
+        name: &str,
+        kind: &dyn DeviceKind,
+        simulated: bool,
+        control_rate_hz: f64,
+        env: &Envelope,
+        from_patient: &[(usize, f64)],
+    ) -> DeviceEntry {
+        let spec = kind.spec();
+        DeviceEntry {
+            name: name.to_string(),
+            kind: spec.kind,
+            simulated,
+            control_rate_hz,
+            envelope_at_start: spec
+                .limits
+                .iter()
+                .enumerate()
+                .map(|(k, l)| {
+                    let (lo, hi) = env.limit(k);
+                    LimitEntry {
+                        channel: l.channel,
+                        hardware: [l.hw_min, l.hw_max],
+                        in_force: [lo, hi],
+                    }
+                })
+                .collect(),
+            actuators: spec
+                .actuators
+                .iter()
+                .map(|a| ActuatorEntry {
+                    name: a.name,
+                    unit: a.unit,
+                    max: a.max,
+                })
+                .collect(),
+            parameters_at_start: spec
+                .params
+                .iter()
+                .enumerate()
+                .map(|(k, p)| ParamEntry {
+                    name: p.name,
+                    unit: p.unit,
+                    value: from_patient
+                        .iter()
+                        .find(|(j, _)| *j == k)
+                        .map_or(p.default, |(_, v)| *v),
+                })
+                .collect(),
+            protective_stop: StopEntry {
+                safe_state: spec.stop.doc,
+                bound_s: spec.stop.bound_s,
+                settle_s: spec.stop.settle_s,
+                rest: spec
+                    .stop
+                    .rest
+                    .iter()
+                    .map(|r| RestEntry {
+                        channel: r.channel,
+                        max: r.max,
+                    })
+                    .collect(),
+            },
+        }
+    }
+}
+
+impl Manifest {
+    /// The manifest of a session about to start: `stem` names the protocol,
+    /// `started` is the UTC start, `devices` as they start.
+    pub(super) fn at_start(
+        opts: &SessionOptions,
+        prepared: &Prepared,
+        stem: &str,
+        started: &str,
+        telemetry_rate_hz: f64,
+        devices: Vec<DeviceEntry>,
+    ) -> Manifest {
+        Manifest {
+            format: FORMAT,
+            thera_version: opts.version.clone(),
+            started_utc: started.to_string(),
+            host: host_name(),
+            protocol: ProtocolEntry {
+                path: opts.protocol_path.display().to_string(),
+                name: stem.to_string(),
+                description: protocol_description(&prepared.source),
+                sha256: crate::sha256::hex(prepared.source.as_bytes()),
+                source: prepared.source.clone(),
+            },
+            patient: PatientEntry {
+                name: opts.patient.name.clone(),
+                description: opts.patient.description.clone(),
+                path: opts.patient.path.as_ref().map(|p| p.display().to_string()),
+                profile: opts.patient.table.clone(),
+            },
+            seed: opts.seed,
+            clock: match opts.clock {
+                ClockKind::Virtual => "virtual",
+                ClockKind::Realtime => "realtime",
+            },
+            telemetry_rate_hz,
+            script_rate_hz: opts.script_rate_hz,
+            max_duration_s: opts.max_duration_s,
+            sets: opts.sets.clone(),
+            devices,
+            files: Files {
+                events: "events.jsonl",
+                telemetry: "telemetry.csv",
+            },
+            outcome: RecordedOutcome::Unfinished {
+                code: "unfinished",
+                detail: UNFINISHED,
+            },
+            extra: opts.manifest_extra.clone(),
+            parameters: None,
+            stats: None,
+            realtime: None,
+            finished_utc: None,
+        }
+    }
+}
+
+/// This machine's name, as the manifest records it.
+fn host_name() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}

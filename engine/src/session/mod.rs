@@ -1,0 +1,412 @@
+//! A session from start to end: validate the protocol before any motion,
+//! build the devices, open the recording, run the script against the control
+//! loop on the chosen clock, and end — whatever the way out — in a recorded
+//! protective stop (SAFE-012) with an outcome.
+//!
+//! | part | what it holds |
+//! |------|---------------|
+//! | this module | [`run_session`]: the session put together, from the prepared protocol to its outcome |
+//! | `manifest` | `manifest.json`, as one typed description |
+//! | `recording` | the session directory, the recorder thread, and the close |
+//! | `script_run` | the script side, the same on either clock |
+//! | `virtual_time` | the virtual-time backend: the script steps the loop itself |
+//! | `realtime` | the real-time backend: a paced control thread and a script thread |
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::Arc;
+
+use crossbeam::channel::{bounded, Receiver, Sender};
+
+use crate::clock::{ClockKind, RealtimeReport};
+use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
+use crate::device::{DeviceKind, DeviceParts, Registry};
+use crate::envelope::Envelope;
+use crate::error::SessionError;
+use crate::prepare::{
+    patient_envelope, patient_params, prepare_source, read_protocol, PatientNarrowing,
+    SessionOptions,
+};
+use crate::record::{Event, EventKind, Origin};
+use crate::report::{Report, ReportInput};
+use crate::script;
+use crate::supervisor::StopCause;
+
+mod manifest;
+mod realtime;
+mod recording;
+mod script_run;
+mod virtual_time;
+
+use manifest::{DeviceEntry, Manifest};
+use realtime::{run_realtime, RealtimeScript};
+use recording::Recording;
+use virtual_time::{spawn_virtual_script, VirtualStart};
+
+/// Value of the external stop cause meaning "operator pressed stop".
+pub const EXTERNAL_OPERATOR: i32 = -1;
+/// [`SessionControls::request_stop`]'s cause for a monitor that failed or
+/// panicked (a lost thread, exit 8), not an operator's stop.
+pub const EXTERNAL_MONITOR_LOST: i32 = -2;
+/// No stop requested yet (the cause's initial value; signals are positive).
+const NO_CAUSE: i32 = 0;
+
+/// External controls of a running session (signals, the monitor).
+#[derive(Debug, Clone)]
+pub struct SessionControls {
+    /// Set to request the protective stop.
+    pub stop: Arc<AtomicBool>,
+    /// Why: a signal number, [`EXTERNAL_OPERATOR`] or [`EXTERNAL_MONITOR_LOST`].
+    pub cause: Arc<AtomicI32>,
+    operator_tx: Sender<(u64, Command)>,
+    operator_rx: Receiver<(u64, Command)>,
+}
+
+impl Default for SessionControls {
+    fn default() -> Self {
+        let (operator_tx, operator_rx) = bounded(256);
+        SessionControls {
+            stop: Arc::default(),
+            cause: Arc::default(),
+            operator_tx,
+            operator_rx,
+        }
+    }
+}
+
+/// What a live view of a real-time session receives.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    /// Latest-value hand-off of snapshots (capacity 1: the control loop
+    /// replaces what the reader has not taken, it never waits).
+    pub snapshots: (Sender<Snapshot>, Receiver<Snapshot>),
+    /// Every recorded event, as the recorder writes it (never blocks the
+    /// recorder: a full channel drops the copy, the recording keeps it).
+    pub events: Option<Sender<Event>>,
+}
+
+impl SessionControls {
+    /// Hand an operator request (parameter step, pause) to the control loop
+    /// of a real-time session; it is applied at the start of the next tick.
+    /// Returns false if the request could not be queued.
+    pub fn operator(&self, cmd: Command) -> bool {
+        self.operator_tx.try_send((0, cmd)).is_ok()
+    }
+
+    /// Request the protective stop for `cause` (first request wins). The
+    /// cause is stored before the flag is raised, so whoever sees the flag
+    /// reads the cause that raised it.
+    pub fn request_stop(&self, cause: i32) {
+        let _ = self
+            .cause
+            .compare_exchange(NO_CAUSE, cause, Ordering::SeqCst, Ordering::SeqCst);
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    pub(crate) fn stop_cause(&self) -> StopCause {
+        match self.cause.load(Ordering::SeqCst) {
+            EXTERNAL_OPERATOR => StopCause::Operator,
+            EXTERNAL_MONITOR_LOST => StopCause::MonitorLost,
+            s => StopCause::Signal(s),
+        }
+    }
+
+    /// The stop request as the script host sees it.
+    fn external_stop(&self) -> script::ExternalStop {
+        let controls = self.clone();
+        script::ExternalStop {
+            flag: self.stop.clone(),
+            cause: Arc::new(move || controls.stop_cause()),
+        }
+    }
+}
+
+/// What a finished session gives back.
+pub struct SessionResult {
+    /// The report.
+    pub report: Report,
+    /// The recording directory (None when recorded to scratch).
+    pub recording: Option<PathBuf>,
+}
+
+/// Everything the control side hands back at the end.
+struct ControlOutput {
+    summaries: Vec<DeviceEnd>,
+    stop: Option<StopCause>,
+    t_end: f64,
+    ticks: u64,
+    dropped_rows: u64,
+    dropped_events: u64,
+    overruns: u64,
+    worst_lateness_s: f64,
+    realtime: Option<RealtimeReport>,
+}
+
+/// The control side's account of a loop that has ended (the real-time
+/// figures are added by the real-time backend).
+fn control_output(c: &ControlLoop) -> ControlOutput {
+    let snap = c.snapshot();
+    ControlOutput {
+        summaries: c.slots().iter().map(Slot::end).collect(),
+        stop: c.stop_cause(),
+        t_end: snap.t,
+        ticks: snap.tick,
+        dropped_rows: c.stats().dropped_rows,
+        dropped_events: c.stats().dropped_events,
+        overruns: 0,
+        worst_lateness_s: 0.0,
+        realtime: None,
+    }
+}
+
+/// One device as the session sets it up, before its slot in the loop.
+struct DeviceSetup {
+    /// Its name in the protocol.
+    name: String,
+    kind: &'static dyn DeviceKind,
+    parts: DeviceParts,
+    /// The envelope at the start: the hardware's, narrowed by the patient.
+    envelope: Envelope,
+    /// The limits the patient profile narrowed (recorded as events).
+    narrowed: Vec<PatientNarrowing>,
+    /// Parameters the patient profile sets: (index, value).
+    params: Vec<(usize, f64)>,
+}
+
+/// Build every device of the session with its envelope (hardware ∩
+/// patient) and the parameters the patient sets, and describe each for the
+/// manifest.
+fn set_up_devices(
+    opts: &SessionOptions,
+    registry: &dyn Registry,
+    devices: &[(String, &'static dyn DeviceKind)],
+) -> Result<(Vec<DeviceSetup>, Vec<DeviceEntry>), SessionError> {
+    let mut setups = Vec::new();
+    let mut entries = Vec::new();
+    for (i, (name, kind)) in devices.iter().enumerate() {
+        let (envelope, narrowed) = patient_envelope(*kind, &opts.patient)?;
+        let params = patient_params(*kind, &opts.patient)?;
+        let parts = registry
+            .build_simulated(
+                kind.spec().kind,
+                &opts.patient,
+                opts.seed.wrapping_add(i as u64),
+            )
+            .map_err(|source| SessionError::Device {
+                device: name.clone(),
+                source,
+            })?;
+        entries.push(DeviceEntry::new(
+            name,
+            *kind,
+            parts.plant.is_simulated(),
+            opts.control_rate_hz,
+            &envelope,
+            &params,
+        ));
+        setups.push(DeviceSetup {
+            name: name.clone(),
+            kind: *kind,
+            parts,
+            envelope,
+            narrowed,
+            params,
+        });
+    }
+    Ok((setups, entries))
+}
+
+/// The loop's slots from the devices set up, with the events that record
+/// what the patient profile narrowed and set.
+fn slots_of(setups: Vec<DeviceSetup>) -> (Vec<Slot>, Vec<EventKind>) {
+    let mut slots = Vec::new();
+    let mut events = Vec::new();
+    for (i, setup) in setups.into_iter().enumerate() {
+        for n in setup.narrowed {
+            events.push(EventKind::Limit {
+                device: i,
+                limit: n.limit,
+                requested: n.requested,
+                applied: n.applied,
+                by: Origin::Patient,
+            });
+        }
+        let parts = setup.parts;
+        let mut slot = Slot::new(
+            setup.name,
+            setup.kind,
+            parts.controller,
+            parts.plant,
+            setup.envelope,
+        );
+        for (param, value) in setup.params {
+            let old = slot.set_param(param, value);
+            events.push(EventKind::Param {
+                device: i,
+                param,
+                old,
+                new: value,
+                by: Origin::Patient,
+            });
+        }
+        slots.push(slot);
+    }
+    (slots, events)
+}
+
+/// Run a session. `observer` receives snapshots (real time) for a status line or monitor.
+pub fn run_session(
+    opts: &SessionOptions,
+    registry: &dyn Registry,
+    controls: &SessionControls,
+    observer: Option<Observer>,
+) -> Result<SessionResult, SessionError> {
+    let source = read_protocol(opts)?;
+    let kinds = registry.kinds();
+    // In virtual time the script thread starts at once: it builds its engine
+    // and compiles the protocol while the protocol is checked here and the
+    // devices and the recording are set up, then receives the control loop.
+    // Should any of that fail, it receives nothing and ends.
+    let early_script = if opts.clock == ClockKind::Virtual {
+        Some(
+            spawn_virtual_script(&source, &kinds, opts.limits).map_err(|source| {
+                SessionError::Io {
+                    what: "cannot start the script thread".into(),
+                    source,
+                }
+            })?,
+        )
+    } else {
+        None
+    };
+    let prepared = prepare_source(opts, registry, source)?;
+    // Time the session goes on recording after the stop, until every
+    // device is measured at rest (the longest of their documented maxima).
+    let settle_s = prepared
+        .devices
+        .iter()
+        .map(|(_, k)| k.spec().stop.record_max_s())
+        .fold(0.0, f64::max);
+    let (setups, device_entries) = set_up_devices(opts, registry, &prepared.devices)?;
+
+    // The recording.
+    let stem = opts
+        .protocol_path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "protocol".into());
+    let started = crate::clock::wall_clock_utc();
+    let stamp: String = started
+        .chars()
+        .filter(|c| c.is_ascii_digit() || *c == 'T')
+        .collect();
+    let layout = prepared.layout();
+    let telemetry_rate_hz = if opts.full_rate_telemetry {
+        opts.control_rate_hz
+    } else {
+        opts.control_rate_hz.min(100.0)
+    };
+    let telemetry_every = (opts.control_rate_hz / telemetry_rate_hz).round().max(1.0) as u64;
+    let manifest = Manifest::at_start(
+        opts,
+        &prepared,
+        &stem,
+        &started,
+        telemetry_rate_hz,
+        device_entries,
+    );
+    let event_tap = observer.as_ref().and_then(|o| o.events.clone());
+    let (mut recording, telemetry) = Recording::open(
+        opts,
+        &stem,
+        &stamp,
+        manifest,
+        &layout,
+        telemetry_every,
+        event_tap,
+    )?;
+
+    let realtime = opts.clock == ClockKind::Realtime;
+    let (slots, initial_events) = slots_of(setups);
+    let mut control = ControlLoop::new(
+        slots,
+        opts.control_rate_hz,
+        telemetry_every,
+        telemetry,
+        !realtime,
+        opts.max_duration_s,
+    );
+    for e in initial_events {
+        control.emit(e);
+    }
+    let period = 1.0 / opts.script_rate_hz;
+    let overrides = opts.sets.clone();
+    let devices = prepared.devices.clone();
+    let stop_flag = controls.external_stop();
+    let wall = crate::clock::Stopwatch::start();
+
+    let (script_out, control_out) = if let Some((start, script)) = early_script {
+        // The script thread panics only outside its guarded parts; if it is
+        // gone, joining it says so.
+        let _ = start.send(VirtualStart {
+            control,
+            controls: controls.clone(),
+            devices,
+            period,
+            stop_flag,
+            overrides,
+            settle_s,
+        });
+        match script.join() {
+            Ok(Ok((out, control))) => (out, control_output(&control)),
+            Ok(Err(e)) => return Err(SessionError::Setup(e)),
+            Err(_) => {
+                return Err(SessionError::Setup(
+                    "the script thread panicked; the simulated session was stopped".into(),
+                ))
+            }
+        }
+    } else {
+        let ticks_per_script = (opts.control_rate_hz / opts.script_rate_hz)
+            .round()
+            .max(1.0) as u64;
+        run_realtime(
+            opts,
+            &prepared,
+            control,
+            &kinds,
+            controls,
+            observer,
+            RealtimeScript {
+                devices,
+                period,
+                overrides,
+                limits: opts.limits,
+                settle_s,
+                ticks_per_script,
+            },
+        )?
+    };
+
+    // Outcome. A recorder that could not write (a full disk, a file size
+    // limit) has stopped the session; whatever the stop, a recording that
+    // could not be completed is the outcome, with the recorder's own error.
+    let (outcome, stats) =
+        recording.close(&control_out, &script_out.end.detail(), &script_out.params);
+    let report = Report::build(ReportInput {
+        opts,
+        prepared: &prepared,
+        layout: &layout,
+        events: &stats.event_log,
+        devices: control_out.summaries,
+        parameters: script_out.params,
+        outcome,
+        duration_s: control_out.t_end,
+        wall_s: wall.elapsed_s(),
+        recording: (!recording.scratch).then(|| recording.dir.clone()),
+    });
+    Ok(SessionResult {
+        report,
+        recording: recording.keep(),
+    })
+}
