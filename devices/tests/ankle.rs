@@ -14,8 +14,9 @@ use thera_devices::ankle::kinematics::FootAxes;
 use thera_devices::ankle::{ch, mode, ANKLE, STROKE};
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::Activity;
+use thera_engine::event::Origin;
+use thera_engine::event::{LimitRequest, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::Origin;
 use thera_engine::supervisor::{Fault, StopCause};
 
 fn foot() -> AnkleBody {
@@ -36,25 +37,24 @@ fn run(c: &mut ControlLoop, secs: f64) {
 fn move_to(c: &mut ControlLoop, dp: f64, ie: f64, secs: f64) {
     c.apply(
         1,
-        Command::Primitive {
+        Command::Primitive(PrimitiveStart {
             device: 0,
             primitive: 0,
             args: [dp, ie, secs, 0.0],
             n: 3,
-        },
+        }),
     );
 }
 
 fn narrow(c: &mut ControlLoop, limit: usize, min: f64, max: f64) {
     c.apply(
         1,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit,
-            min,
-            max,
+            requested: (min, max),
             by: Origin::Script,
-        },
+        }),
     );
 }
 
@@ -162,10 +162,10 @@ fn ankle_non_finite_leg_sensor_stops() {
     let ev = common::events(&rx);
     assert!(!ev
         .iter()
-        .any(|e| matches!(e, thera_engine::record::EventKind::StopReached { .. })));
+        .any(|e| matches!(e, thera_engine::event::EventKind::StopReached { .. })));
     assert!(ev.iter().any(|e| matches!(
         e,
-        thera_engine::record::EventKind::Safety {
+        thera_engine::event::EventKind::Safety {
             fault: Fault::StopBoundExceeded { .. },
             ..
         }
@@ -298,7 +298,7 @@ fn a_stop_never_pushes_on_into_the_load_that_tripped_it() {
     let ev = common::events(&rx);
     assert!(ev
         .iter()
-        .any(|e| matches!(e, thera_engine::record::EventKind::StopReached { .. })));
+        .any(|e| matches!(e, thera_engine::event::EventKind::StopReached { .. })));
 }
 
 #[test]

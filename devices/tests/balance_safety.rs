@@ -10,8 +10,9 @@ use thera_devices::balance::controller::BalanceController;
 use thera_devices::balance::walker::{Walker, END_STOPS};
 use thera_devices::balance::{mode, BALANCE, SPEC};
 use thera_engine::control::ControlLoop;
+use thera_engine::event::EventKind;
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::{EventKind, RecordMsg};
+use thera_engine::rows::RecordMsg;
 use thera_engine::supervisor::{Fault, StopCause};
 
 mod common;

@@ -40,8 +40,9 @@ use thera_engine::capacity::MAX_ARGS;
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::{Activity, DeviceKind, Registry};
 use thera_engine::envelope::Envelope;
+use thera_engine::event::Origin;
+use thera_engine::event::{LimitRequest, ModeChange, ParamChange, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::Origin;
 use thera_engine::spec::{DeviceSpec, LimitKind};
 use thera_engine::supervisor::StopCause;
 
@@ -167,11 +168,11 @@ fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
             if kind.check_mode(m, tel).is_ok() {
                 c.apply(
                     1,
-                    Command::SetMode {
+                    Command::SetMode(ModeChange {
                         device: 0,
                         mode: m,
                         by: Origin::Script,
-                    },
+                    }),
                 );
             }
             0.0
@@ -199,12 +200,12 @@ fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
                 Ok(_) => {
                     c.apply(
                         1,
-                        Command::Primitive {
+                        Command::Primitive(PrimitiveStart {
                             device: 0,
                             primitive: p,
                             args,
                             n,
-                        },
+                        }),
                     );
                     kind.primitive_duration(p, &args[..n])
                 }
@@ -225,13 +226,12 @@ fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
             };
             c.apply(
                 1,
-                Command::Limit {
+                Command::Limit(LimitRequest {
                     device: 0,
                     limit: l,
-                    min,
-                    max,
+                    requested: (min, max),
                     by: Origin::Script,
-                },
+                }),
             );
             0.0
         }
@@ -243,12 +243,12 @@ fn apply(c: &mut ControlLoop, kind: &'static dyn DeviceKind, op: &Op) -> f64 {
             let ps = &spec.params[i];
             c.apply(
                 1,
-                Command::SetParam {
+                Command::SetParam(ParamChange {
                     device: 0,
                     param: i,
                     value: ps.min + (ps.max - ps.min) * x,
                     by: Origin::Script,
-                },
+                }),
             );
             0.0
         }

@@ -12,8 +12,9 @@ use thera_devices::knee::controller::KneeController;
 use thera_devices::knee::{ch, mode, HOLD_TORQUE, KNEE, REST_SPEED, SPEC, YIELD_SPEED};
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::Activity;
+use thera_engine::event::EventKind;
+use thera_engine::event::{LimitRequest, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
-use thera_engine::record::EventKind;
 use thera_engine::supervisor::StopCause;
 
 /// The default patient and the shipped knee profiles.
@@ -32,7 +33,7 @@ fn knee(
     posture: Activity,
 ) -> (
     ControlLoop,
-    crossbeam::channel::Receiver<thera_engine::record::RecordMsg>,
+    crossbeam::channel::Receiver<thera_engine::rows::RecordMsg>,
 ) {
     let body = KneeBody::from_profile(patient, 1).expect("knee body");
     let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(body));
@@ -55,7 +56,7 @@ fn motor(c: &ControlLoop) -> f64 {
 /// (no drop), and the knee never passes its mechanical end stops.
 fn assert_stop_holds_the_limb(
     c: &mut ControlLoop,
-    rx: &crossbeam::channel::Receiver<thera_engine::record::RecordMsg>,
+    rx: &crossbeam::channel::Receiver<thera_engine::rows::RecordMsg>,
     what: &str,
 ) {
     let mut reached = None;
@@ -163,12 +164,12 @@ fn a_stop_mid_motion_brakes_and_holds_every_knee_patient() {
             };
             c.apply(
                 1,
-                Command::Primitive {
+                Command::Primitive(PrimitiveStart {
                     device: 0,
                     primitive: 0,
                     args: [a0 + 40.0, 1.5, 0.0, 0.0],
                     n: 2,
-                },
+                }),
             );
             for _ in 0..800 {
                 c.tick();
@@ -236,13 +237,12 @@ fn a_torque_envelope_without_zero_stops_at_once_and_the_hold_stays_within_the_mo
     let (mut c, _rx) = knee(&PatientProfile::default_patient(), Activity::Seated);
     c.apply(
         1,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: thera_devices::knee::limit::TORQUE,
-            min: 41.0,
-            max: 45.0,
-            by: thera_engine::record::Origin::Script,
-        },
+            requested: (41.0, 45.0),
+            by: thera_engine::event::Origin::Script,
+        }),
     );
     for _ in 0..1000 {
         c.tick();
@@ -266,13 +266,12 @@ fn a_walker_pushing_through_the_stopped_knee_is_not_loaded_past_the_torque_envel
             set_mode(&mut c, mode::TRANSPARENT);
             c.apply(
                 1,
-                Command::Limit {
+                Command::Limit(LimitRequest {
                     device: 0,
                     limit: thera_devices::knee::limit::TORQUE,
-                    min: lo,
-                    max: hi,
-                    by: thera_engine::record::Origin::Script,
-                },
+                    requested: (lo, hi),
+                    by: thera_engine::event::Origin::Script,
+                }),
             );
             for _ in 0..(2000 + 65 * k) {
                 c.tick();

@@ -12,6 +12,7 @@ use thera_devices::moonwalker::walker::{Walker, WalkerParams};
 use thera_devices::moonwalker::{ch, mode, MOONWALKER, SPEC};
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::{Activity, DeviceError, DeviceKind};
+use thera_engine::event::{LimitRequest, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
 use thera_engine::supervisor::{Fault, StopCause};
 
@@ -34,12 +35,12 @@ fn calibrated_support(c: &mut ControlLoop) {
     set_mode(c, mode::CENTER);
     c.apply(
         1,
-        Command::Primitive {
+        Command::Primitive(PrimitiveStart {
             device: 0,
             primitive: 0,
             args: [10.0, 0.0, 0.0, 0.0],
             n: 1,
-        },
+        }),
     );
     run(c, 10.1);
     let tel = c.snapshot().devices[0].telemetry;
@@ -156,7 +157,7 @@ fn moonwalker_actuator_force_is_clamped_to_400_n() {
     );
     assert!(events(&rx)
         .iter()
-        .any(|e| matches!(e, thera_engine::record::EventKind::CommandClamp { .. })));
+        .any(|e| matches!(e, thera_engine::event::EventKind::CommandClamp { .. })));
 }
 
 /// The protocol narrows the beam's travel to ±2 cm and support then drives
@@ -173,13 +174,12 @@ fn moonwalker_beam_travel_past_the_envelope_stops_safely() {
     activity(&mut c, Activity::Standing);
     c.apply(
         1,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: 0,
-            min: -0.02,
-            max: 0.02,
-            by: thera_engine::record::Origin::Script,
-        },
+            requested: (-0.02, 0.02),
+            by: thera_engine::event::Origin::Script,
+        }),
     );
     calibrated_support(&mut c);
     activity(&mut c, Activity::Walking);

@@ -10,12 +10,15 @@
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
 use crate::capacity::{
-    MAX_ACTUATORS, MAX_ARGS, MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS, MAX_SENSORS,
+    MAX_ACTUATORS, MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS, MAX_SENSORS,
 };
 use crate::clock::Stopwatch;
 use crate::device::{Activity, Controller, DeviceKind, Notices, Plant, SummaryItem, TickIo};
 use crate::envelope::Envelope;
-use crate::record::{Event, EventKind, Origin, RecordMsg, RowBlock, RowPool, BLOCK_S};
+use crate::event::{
+    Event, EventKind, LimitRequest, ModeChange, Origin, ParamChange, PrimitiveStart,
+};
+use crate::rows::{RecordMsg, RowBlock, RowPool, BLOCK_S};
 use crate::spec::DeviceSpec;
 use crate::supervisor::{
     Approach, ClampEvent, ClampOutcome, Fault, StopCause, StopProgress, StopState, Supervisor,
@@ -25,49 +28,13 @@ use crate::supervisor::{
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
     /// Set a device parameter (already range-checked).
-    SetParam {
-        /// Device index.
-        device: usize,
-        /// Parameter index.
-        param: usize,
-        /// Value.
-        value: f64,
-        /// Who asked.
-        by: Origin,
-    },
+    SetParam(ParamChange),
     /// Switch a device's mode (already validated).
-    SetMode {
-        /// Device index.
-        device: usize,
-        /// Mode index.
-        mode: usize,
-        /// Who asked.
-        by: Origin,
-    },
+    SetMode(ModeChange),
     /// Narrow an envelope limit.
-    Limit {
-        /// Device index.
-        device: usize,
-        /// Limit index.
-        limit: usize,
-        /// Requested minimum.
-        min: f64,
-        /// Requested maximum.
-        max: f64,
-        /// Who asked.
-        by: Origin,
-    },
+    Limit(LimitRequest),
     /// Start a motion primitive (arguments validated and clamped).
-    Primitive {
-        /// Device index.
-        device: usize,
-        /// Primitive index.
-        primitive: usize,
-        /// Arguments.
-        args: [f64; MAX_ARGS],
-        /// Number of arguments.
-        n: usize,
-    },
+    Primitive(PrimitiveStart),
     /// Tell the simulated patient what they are doing.
     Activity(Activity),
     /// Record a script event, stamped with the session time it arrives.
@@ -508,73 +475,41 @@ impl ControlLoop {
             }
             _ if stopped => {
                 let (device, what) = match cmd {
-                    Command::SetParam { device, .. } => (device, "parameter change"),
-                    Command::SetMode { device, .. } => (device, "mode change"),
-                    Command::Limit { device, .. } => (device, "limit change"),
-                    Command::Primitive { device, .. } => (device, "motion primitive"),
+                    Command::SetParam(c) => (c.device, "parameter change"),
+                    Command::SetMode(c) => (c.device, "mode change"),
+                    Command::Limit(r) => (r.device, "limit change"),
+                    Command::Primitive(p) => (p.device, "motion primitive"),
                     _ => (0, "request"),
                 };
                 self.emit(EventKind::IgnoredAfterStop { device, what });
             }
-            Command::SetParam {
-                device,
-                param,
-                value,
-                by,
-            } => {
-                let s = &mut self.slots[device];
-                let old = s.params[param];
-                s.params[param] = value;
+            Command::SetParam(change) => {
+                let s = &mut self.slots[change.device];
+                let old = s.params[change.param];
+                s.params[change.param] = change.value;
                 self.settings_gen += 1;
-                self.emit(EventKind::Param {
-                    device,
-                    param,
-                    old,
-                    new: value,
-                    by,
-                });
+                self.emit(EventKind::Param { change, old });
             }
-            Command::SetMode { device, mode, by } => {
-                let s = &mut self.slots[device];
-                s.mode = mode;
+            Command::SetMode(change) => {
+                let s = &mut self.slots[change.device];
+                s.mode = change.mode;
                 let tel = s.tel;
-                s.ctl.set_mode(mode, &tel);
-                self.emit(EventKind::Mode { device, mode, by });
+                s.ctl.set_mode(change.mode, &tel);
+                self.emit(EventKind::Mode(change));
             }
-            Command::Limit {
-                device,
-                limit,
-                min,
-                max,
-                by,
-            } => {
-                let s = &mut self.slots[device];
-                if let Ok(applied) = s.sup.narrow(limit, min, max) {
+            Command::Limit(request) => {
+                let s = &mut self.slots[request.device];
+                let (min, max) = request.requested;
+                if let Ok(applied) = s.sup.narrow(request.limit, min, max) {
                     self.settings_gen += 1;
-                    self.emit(EventKind::Limit {
-                        device,
-                        limit,
-                        requested: (min, max),
-                        applied,
-                        by,
-                    });
+                    self.emit(EventKind::Limit { request, applied });
                 }
             }
-            Command::Primitive {
-                device,
-                primitive,
-                args,
-                n,
-            } => {
-                let s = &mut self.slots[device];
+            Command::Primitive(start) => {
+                let s = &mut self.slots[start.device];
                 let tel = s.tel;
-                s.ctl.start_primitive(primitive, &args[..n], &tel);
-                self.emit(EventKind::Primitive {
-                    device,
-                    primitive,
-                    args,
-                    n,
-                });
+                s.ctl.start_primitive(start.primitive, start.args(), &tel);
+                self.emit(EventKind::Primitive(start));
             }
         }
     }

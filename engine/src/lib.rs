@@ -5,22 +5,25 @@
 //!
 //! | module | what it holds |
 //! |--------|---------------|
-//! | [`spec`] | static descriptions of device kinds: modes, parameters, channels, limits |
+//! | [`spec`] | static descriptions of device kinds: modes, parameters, channels, limits; a session's devices by name |
 //! | [`capacity`] | the capacities (`MAX_*`) of the control path's fixed-size arrays |
 //! | [`device`] | the `Controller` / `Plant` / `DeviceKind` / `Registry` traits |
 //! | [`envelope`] | the envelope in force: hardware ∩ patient ∩ protocol, narrowed never widened |
 //! | [`supervisor`] | the per-tick safety supervisor (SAFE-001…013) |
 //! | [`control`] | the control loop stepping every device with the supervisor between |
 //! | [`clock`] | real-time pacing, the stopwatch, wall-clock stamps (only place that reads the wall clock) |
-//! | [`script`] | the sandboxed Rhai host and the script API |
+//! | [`script`] | the sandboxed Rhai host, generic over its backend, and the script API |
 //! | [`condition`] | `wait_until` conditions of the common shape, evaluated natively |
-//! | [`record`] | session directories: manifest, events, telemetry |
+//! | [`event`] | the event model (what a session records happening), in words and as recorded fields |
+//! | [`rows`] | telemetry rows in pooled blocks, and the messages the control path sends the recorder |
+//! | [`record`] | session directories: the manifest's atomic writes and the recorder thread |
 //! | [`error`] | what stops a session before anything moves (`SessionError`) |
 //! | [`prepare`] | a session prepared: options, the protocol read and checked, the patient's envelope |
-//! | [`session`] | a session run, from the prepared protocol to the final protective stop |
+//! | [`session`] | a session run, from the prepared protocol to the final protective stop: manifest, recording, the virtual-time and real-time backends |
 //! | [`report`] | the dry-run report and the outcome / exit codes |
 //! | [`patient`] | patient profiles |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
+//! | [`sha256`] | the SHA-256 of a protocol source, recorded in the manifest |
 
 pub mod capacity;
 pub mod clock;
@@ -29,11 +32,13 @@ pub mod control;
 pub mod device;
 pub mod envelope;
 pub mod error;
+pub mod event;
 pub mod patient;
 pub mod prepare;
 pub mod record;
 pub mod report;
 pub mod rng;
+pub mod rows;
 pub mod script;
 pub mod session;
 pub mod sha256;

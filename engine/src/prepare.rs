@@ -14,8 +14,8 @@ use crate::device::{DeviceKind, Registry};
 use crate::envelope::Envelope;
 use crate::error::{script_error, SessionError};
 use crate::patient::PatientProfile;
-use crate::record::SessionDevices;
 use crate::script::{self, ScriptLimits};
+use crate::spec::SessionDevices;
 
 /// How to run a session.
 #[derive(Debug, Clone)]

@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::control::DeviceEnd;
+use crate::event::{fmt_num, Event, EventKind};
 use crate::prepare::{protocol_description, Prepared, SessionOptions};
-use crate::record::{fmt_num, Event, EventKind, SessionDevices};
 use crate::script::ProtocolParam;
+use crate::spec::SessionDevices;
 use crate::supervisor::{Fault, StopCause};
 
 /// How close one limited channel came to its envelope.
@@ -729,7 +730,7 @@ impl Report {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::Origin;
+    use crate::event::Origin;
     use crate::spec::{ActuatorSpec, ChannelSpec, DeviceSpec, LimitKind, LimitSpec, StopSpec};
     use crate::supervisor::{Approach, Fault};
 

@@ -239,3 +239,36 @@ pub static EMPTY_SPEC: DeviceSpec = DeviceSpec {
     },
     monitor: &[],
 };
+
+/// The session's devices, by name and spec: what the recorder, the report
+/// and the monitor need to turn indexes into names, columns and text.
+#[derive(Debug, Clone)]
+pub struct SessionDevices {
+    /// Session devices: name and spec.
+    pub devices: Vec<(String, &'static DeviceSpec)>,
+}
+
+impl SessionDevices {
+    /// Total telemetry columns after `t`.
+    pub fn width(&self) -> usize {
+        self.devices.iter().map(|(_, s)| s.telemetry_len()).sum()
+    }
+
+    /// The CSV header line.
+    pub fn header(&self) -> String {
+        let mut h = String::from("t[s]");
+        for (name, spec) in &self.devices {
+            for i in 0..spec.telemetry_len() {
+                let (c, u, _) = spec.telemetry_column(i);
+                h.push_str(&format!(",{name}.{c}[{u}]"));
+            }
+        }
+        h
+    }
+
+    /// Device `i`: its name in the protocol and its spec.
+    pub fn dev(&self, i: usize) -> (&str, &'static DeviceSpec) {
+        let (n, s) = &self.devices[i];
+        (n.as_str(), s)
+    }
+}

@@ -1,7 +1,8 @@
 //! The engine's arrangement holds: no module imports another that imports
 //! it back, directly or through others (an import loop), so each module can
 //! be read, tested and moved on its own. Read from the sources: every
-//! `crate::<module>` outside the test modules is an import of that module.
+//! `crate::<module>` outside the test modules and comments is an import of
+//! that module.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -38,7 +39,15 @@ fn imports() -> BTreeMap<String, BTreeSet<String>> {
         let mut uses = BTreeSet::new();
         for file in files {
             let text = std::fs::read_to_string(&file).expect("source");
-            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            // Comments (doc links among them) are not imports.
+            let code: String = text
+                .split("#[cfg(test)]")
+                .next()
+                .unwrap_or("")
+                .lines()
+                .filter(|l| !l.trim_start().starts_with("//"))
+                .collect::<Vec<_>>()
+                .join("\n");
             for (i, _) in code.match_indices("crate::") {
                 let name: String = code[i + 7..]
                     .chars()

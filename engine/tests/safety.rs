@@ -13,7 +13,10 @@ use thera_engine::device::{
     SummaryItem, TickIo,
 };
 use thera_engine::envelope::Envelope;
-use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
+use thera_engine::event::{
+    EventKind, LimitRequest, ModeChange, Origin, ParamChange, PrimitiveStart,
+};
+use thera_engine::rows::{RecordMsg, RowPool};
 use thera_engine::spec::*;
 use thera_engine::supervisor::{Fault, StopCause};
 
@@ -454,20 +457,20 @@ fn safe_009_stop_is_latched_and_later_requests_are_ignored() {
     }
     c.apply(
         2,
-        Command::SetMode {
+        Command::SetMode(ModeChange {
             device: 0,
             mode: 1,
             by: Origin::Script,
-        },
+        }),
     );
     c.apply(
         3,
-        Command::Primitive {
+        Command::Primitive(PrimitiveStart {
             device: 0,
             primitive: 0,
             args: [1.0; 4],
             n: 1,
-        },
+        }),
     );
     c.apply(4, Command::Stop(StopCause::Completed));
     c.tick();
@@ -641,23 +644,21 @@ fn safe_011_envelope_only_narrows() {
     let (mut c, s, _rx) = rig(1, 0.0, false);
     c.apply(
         1,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: 0,
-            min: 0.0,
-            max: 50.0,
+            requested: (0.0, 50.0),
             by: Origin::Script,
-        },
+        }),
     );
     c.apply(
         2,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: 0,
-            min: -10.0,
-            max: 80.0,
+            requested: (-10.0, 80.0),
             by: Origin::Script,
-        },
+        }),
     );
     s[0].angle.lock().unwrap().0 = 55.0;
     c.tick();
@@ -679,25 +680,24 @@ fn a_refilled_snapshot_shows_every_setting_change() {
     assert_eq!(snap.devices[0].params[0], 1.0);
     c.apply(
         1,
-        Command::SetParam {
+        Command::SetParam(ParamChange {
             device: 0,
             param: 0,
             value: 2.5,
             by: Origin::Script,
-        },
+        }),
     );
     c.run_until(0.02);
     c.snapshot_into(&mut snap);
     assert_eq!(snap.devices[0].params[0], 2.5);
     c.apply(
         2,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: 0,
-            min: 10.0,
-            max: 50.0,
+            requested: (10.0, 50.0),
             by: Origin::Script,
-        },
+        }),
     );
     c.snapshot_into(&mut snap);
     assert_eq!(snap.devices[0].envelope.limit(0), (10.0, 50.0));
@@ -1156,13 +1156,12 @@ fn the_closest_approach_is_measured_every_tick_against_the_envelope_then() {
     }
     c.apply(
         1,
-        Command::Limit {
+        Command::Limit(LimitRequest {
             device: 0,
             limit: 2,
-            min: -16.0,
-            max: 16.0,
+            requested: (-16.0, 16.0),
             by: Origin::Script,
-        },
+        }),
     );
     *s[0].angle.lock().unwrap() = (45.0, 0.0, -10.0, false, false);
     c.tick();

@@ -27,10 +27,13 @@ use thera_engine::clock::Stopwatch;
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{Controller, Notices, Plant, Registry, TickIo};
 use thera_engine::envelope::Envelope;
+use thera_engine::event::{EventKind, ModeChange, Origin, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
 use thera_engine::prepare::SessionOptions;
-use thera_engine::record::{self, EventKind, Origin, RecordMsg, RowPool, SessionDevices};
+use thera_engine::record;
+use thera_engine::rows::{RecordMsg, RowPool};
 use thera_engine::session::{run_session, SessionControls};
+use thera_engine::spec::SessionDevices;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -74,7 +77,7 @@ fn knee_recorder(
     let width = SPEC.telemetry_len();
     let pool = RowPool::new(
         width,
-        RowPool::rows_within(100.0, record::VIRTUAL_BLOCK_S, width),
+        RowPool::rows_within(100.0, thera_engine::rows::VIRTUAL_BLOCK_S, width),
         8,
     );
     let recycle = pool.recycler();
@@ -182,11 +185,11 @@ fn loop_only(sim_s: f64) -> f64 {
     let w = Stopwatch::start();
     control.apply(
         1,
-        Command::SetMode {
+        Command::SetMode(ModeChange {
             device: 0,
             mode: knee::mode::POSITION,
             by: Origin::Script,
-        },
+        }),
     );
     let mut snap = control.snapshot();
     let mut target = 20.0;
@@ -199,12 +202,12 @@ fn loop_only(sim_s: f64) -> f64 {
             args[1] = 6.0;
             control.apply(
                 seq,
-                Command::Primitive {
+                Command::Primitive(PrimitiveStart {
                     device: 0,
                     primitive: 0,
                     args,
                     n: 2,
-                },
+                }),
             );
             seq += 1;
             target += 5.0;

@@ -7,7 +7,8 @@ use crossbeam::channel::{unbounded, Receiver};
 use thera_engine::control::{Command, ControlLoop, Slot};
 use thera_engine::device::{Controller, DeviceKind, Plant};
 use thera_engine::envelope::Envelope;
-use thera_engine::record::{EventKind, Origin, RecordMsg, RowPool};
+use thera_engine::event::{EventKind, ModeChange, Origin};
+use thera_engine::rows::{RecordMsg, RowPool};
 
 /// One device of `kind` in a virtual-time control loop at 1 kHz.
 pub fn rig(
@@ -43,11 +44,11 @@ pub fn events(rx: &Receiver<RecordMsg>) -> Vec<EventKind> {
 pub fn set_mode(c: &mut ControlLoop, mode: usize) {
     c.apply(
         1,
-        Command::SetMode {
+        Command::SetMode(ModeChange {
             device: 0,
             mode,
             by: Origin::Script,
-        },
+        }),
     );
 }
 

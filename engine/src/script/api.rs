@@ -17,7 +17,7 @@ use super::{
 };
 use crate::control::Command;
 use crate::device::{Activity, DeviceKind};
-use crate::record::EventKind;
+use crate::event::EventKind;
 use crate::supervisor::StopCause;
 
 /// Build the sandboxed engine with the script API bound to `host`.

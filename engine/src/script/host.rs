@@ -18,7 +18,7 @@ use crate::capacity::MAX_ARGS;
 use crate::control::{Command, Snapshot};
 use crate::device::DeviceKind;
 use crate::envelope::Envelope;
-use crate::record::{EventKind, Origin};
+use crate::event::{EventKind, LimitRequest, ModeChange, Origin, ParamChange, PrimitiveStart};
 use crate::supervisor::StopCause;
 
 /// State shared by every registered script function.
@@ -294,11 +294,11 @@ impl<B: Backend> Host<B> {
             if let Err(e) = kind.check_mode(mode, &tel) {
                 return err(format!("{name}.mode = \"{m}\" refused: {e}"));
             }
-            self.send_applied(Command::SetMode {
+            self.send_applied(Command::SetMode(ModeChange {
                 device: h.index,
                 mode,
                 by: Origin::Script,
-            });
+            }));
             return Ok(());
         }
         if let Some(i) = spec.param_index(prop) {
@@ -316,12 +316,12 @@ impl<B: Backend> Host<B> {
                     p.min, p.max, p.unit
                 ));
             }
-            self.send_applied(Command::SetParam {
+            self.send_applied(Command::SetParam(ParamChange {
                 device: h.index,
                 param: i,
                 value: v,
                 by: Origin::Script,
-            });
+            }));
             return Ok(());
         }
         if spec.channel_index(prop).is_some() || prop == "stopped" {
@@ -365,13 +365,12 @@ impl<B: Backend> Host<B> {
                 ))
             }
         }
-        self.send_applied(Command::Limit {
+        self.send_applied(Command::Limit(LimitRequest {
             device: h.index,
             limit: li,
-            min: lo,
-            max: hi,
+            requested: (lo, hi),
             by: Origin::Script,
-        });
+        }));
         Ok(())
     }
 
@@ -457,12 +456,12 @@ impl<B: Backend> Host<B> {
                 what: note.what,
             }));
         }
-        let seq = self.send(Command::Primitive {
+        let seq = self.send(Command::Primitive(PrimitiveStart {
             device: h.index,
             primitive: pi,
             args: a,
             n,
-        });
+        }));
         let expected = kind.primitive_duration(pi, &a[..n]);
         let t_end = self.snap.script_t + expected + 5.0;
         loop {

@@ -23,11 +23,11 @@ use crate::control::{Command, ControlLoop, DeviceEnd, Slot, Snapshot};
 use crate::device::{DeviceKind, DeviceParts, Registry};
 use crate::envelope::Envelope;
 use crate::error::SessionError;
+use crate::event::{Event, EventKind, LimitRequest, Origin, ParamChange};
 use crate::prepare::{
     patient_envelope, patient_params, prepare_source, read_protocol, PatientNarrowing,
     SessionOptions,
 };
-use crate::record::{Event, EventKind, Origin};
 use crate::report::{Report, ReportInput};
 use crate::script;
 use crate::supervisor::StopCause;
@@ -224,11 +224,13 @@ fn slots_of(setups: Vec<DeviceSetup>) -> (Vec<Slot>, Vec<EventKind>) {
     for (i, setup) in setups.into_iter().enumerate() {
         for n in setup.narrowed {
             events.push(EventKind::Limit {
-                device: i,
-                limit: n.limit,
-                requested: n.requested,
+                request: LimitRequest {
+                    device: i,
+                    limit: n.limit,
+                    requested: n.requested,
+                    by: Origin::Patient,
+                },
                 applied: n.applied,
-                by: Origin::Patient,
             });
         }
         let parts = setup.parts;
@@ -242,11 +244,13 @@ fn slots_of(setups: Vec<DeviceSetup>) -> (Vec<Slot>, Vec<EventKind>) {
         for (param, value) in setup.params {
             let old = slot.set_param(param, value);
             events.push(EventKind::Param {
-                device: i,
-                param,
+                change: ParamChange {
+                    device: i,
+                    param,
+                    value,
+                    by: Origin::Patient,
+                },
                 old,
-                new: value,
-                by: Origin::Patient,
             });
         }
         slots.push(slot);

@@ -14,13 +14,13 @@ use super::manifest::{Manifest, RecordedOutcome, Stats};
 use super::ControlOutput;
 use crate::clock::ClockKind;
 use crate::error::SessionError;
+use crate::event::{Event, EventKind};
 use crate::prepare::SessionOptions;
-use crate::record::{
-    self, Event, EventKind, RecordMsg, RecorderStats, RowPool, SessionDevices, BLOCK_S,
-    VIRTUAL_BLOCK_S,
-};
+use crate::record::{self, RecorderStats};
 use crate::report::Outcome;
+use crate::rows::{RecordMsg, RowPool, BLOCK_S, VIRTUAL_BLOCK_S};
 use crate::script::ProtocolParam;
+use crate::spec::SessionDevices;
 use crate::supervisor::StopCause;
 
 /// An open recording.

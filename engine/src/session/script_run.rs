@@ -10,7 +10,7 @@ use rhai::{Engine, EvalAltResult, AST};
 
 use crate::control::Command;
 use crate::device::DeviceKind;
-use crate::record::EventKind;
+use crate::event::EventKind;
 use crate::script::{self, Backend, Halt, Host, ProtocolParam, ScriptLimits};
 use crate::supervisor::StopCause;
 

@@ -7,8 +7,9 @@ use std::collections::VecDeque;
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use thera_engine::control::Snapshot;
-use thera_engine::record::{Event, EventKind, SessionDevices};
+use thera_engine::event::{Event, EventKind};
 use thera_engine::spec::DeviceSpec;
+use thera_engine::spec::SessionDevices;
 use thera_engine::supervisor::StopCause;
 
 /// Seconds of history kept per charted channel.

@@ -23,7 +23,7 @@ use anyhow::{Context, Result};
 use crossbeam::channel::Receiver;
 use ratatui::crossterm::event::{self, Event as TermEvent};
 use thera_engine::control::{Command, Snapshot};
-use thera_engine::record::{Event, Origin};
+use thera_engine::event::{Event, Origin, ParamChange};
 use thera_engine::session::{SessionControls, EXTERNAL_OPERATOR};
 
 use app::{action_for, App, Effect};
@@ -53,12 +53,12 @@ fn apply(controls: &SessionControls, effect: Effect) {
             param,
             value,
         } => {
-            controls.operator(Command::SetParam {
+            controls.operator(Command::SetParam(ParamChange {
                 device,
                 param,
                 value,
                 by: Origin::Operator,
-            });
+            }));
         }
         Effect::None | Effect::Quit => {}
     }
@@ -130,8 +130,10 @@ mod tests {
     use thera_devices::knee;
     use thera_engine::control::{ControlLoop, Slot};
     use thera_engine::envelope::Envelope;
+    use thera_engine::event::{Event, EventKind, ModeChange};
     use thera_engine::patient::PatientProfile;
-    use thera_engine::record::{Event, EventKind, RowPool, SessionDevices};
+    use thera_engine::rows::RowPool;
+    use thera_engine::spec::SessionDevices;
     use thera_engine::supervisor::StopCause;
 
     fn knee_app() -> (App, ControlLoop) {
@@ -159,11 +161,11 @@ mod tests {
         // Hold the seated leg with the spring (transparent would let it drop).
         c.apply(
             1,
-            thera_engine::control::Command::SetMode {
+            thera_engine::control::Command::SetMode(ModeChange {
                 device: 0,
                 mode: knee::mode::POSITION,
-                by: thera_engine::record::Origin::Script,
-            },
+                by: thera_engine::event::Origin::Script,
+            }),
         );
         let app = App::new(
             "knee_progressive_stretch.rhai".into(),
