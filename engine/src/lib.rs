@@ -33,6 +33,7 @@ pub mod device;
 pub mod envelope;
 pub mod error;
 pub mod event;
+pub mod outcome;
 pub mod patient;
 pub mod prepare;
 pub mod record;

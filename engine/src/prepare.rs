@@ -6,13 +6,14 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use serde_json::Value;
+use serde::Serialize;
 
 use crate::capacity::MAX_DEVICES;
 use crate::clock::ClockKind;
 use crate::device::{DeviceKind, Registry};
 use crate::envelope::Envelope;
 use crate::error::{script_error, SessionError};
+use crate::outcome::Outcome;
 use crate::patient::PatientProfile;
 use crate::script::{self, ScriptLimits};
 use crate::spec::SessionDevices;
@@ -47,8 +48,48 @@ pub struct SessionOptions {
     pub realtime_scheduling: bool,
     /// Version string written to the manifest.
     pub version: String,
-    /// Extra manifest fields (e.g. a pre-flight override).
-    pub manifest_extra: BTreeMap<String, Value>,
+    /// How the pre-flight dry-run went, for the manifest of a real-time
+    /// session (none for a dry-run).
+    pub preflight: Option<Preflight>,
+}
+
+/// How the pre-flight dry-run of a real-time session went, as its manifest
+/// records it: skipped (and by what), or run to an outcome.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Preflight {
+    /// The pre-flight was skipped.
+    pub skipped: bool,
+    /// What skipped it (the command-line flag), when it was skipped.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub by: Option<&'static str>,
+    /// Its outcome, when it ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<Outcome>,
+    /// The session time it simulated, s, when it ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
+}
+
+impl Preflight {
+    /// Skipped by `by` (a command-line flag).
+    pub fn skipped(by: &'static str) -> Preflight {
+        Preflight {
+            skipped: true,
+            by: Some(by),
+            outcome: None,
+            duration_s: None,
+        }
+    }
+
+    /// Ran to `outcome` over `duration_s` of simulated session time.
+    pub fn ran(outcome: Outcome, duration_s: f64) -> Preflight {
+        Preflight {
+            skipped: false,
+            by: None,
+            outcome: Some(outcome),
+            duration_s: Some(duration_s),
+        }
+    }
 }
 
 impl SessionOptions {
@@ -68,7 +109,7 @@ impl SessionOptions {
             limits: ScriptLimits::default(),
             realtime_scheduling: true,
             version: String::new(),
-            manifest_extra: BTreeMap::new(),
+            preflight: None,
         }
     }
 }

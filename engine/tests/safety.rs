@@ -1039,7 +1039,10 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
     )
     .expect("the session ends with an outcome, not an error");
     // The exit-code table's row 8: a session thread was lost.
-    assert_eq!(r.report.outcome.exit_code, thera_engine::report::exit::LOST);
+    assert_eq!(
+        r.report.outcome.exit_code,
+        thera_engine::outcome::exit::LOST
+    );
     assert_eq!(r.report.outcome.code, "lost_thread");
     let rec = r.recording.expect("recorded");
     let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
@@ -1079,7 +1082,10 @@ fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
     let r =
         thera_engine::session::run_session(&o, &MockRegistry(&MOCK_KIND), &controls, None).unwrap();
     assert_eq!(r.report.outcome.code, "lost_thread");
-    assert_eq!(r.report.outcome.exit_code, thera_engine::report::exit::LOST);
+    assert_eq!(
+        r.report.outcome.exit_code,
+        thera_engine::outcome::exit::LOST
+    );
     let text = std::fs::read_to_string(r.recording.unwrap().join("events.jsonl")).unwrap();
     assert!(text.contains("\"cause\":\"monitor_lost\""), "{text}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -359,6 +359,10 @@ fn interrupt(signal: i32) {
     );
     let m = manifest(&s);
     assert_eq!(m["outcome"]["code"], "signal_stop");
+    // The pre-flight that let the session start is in its manifest.
+    assert_eq!(m["preflight"]["skipped"], false, "{m}");
+    assert_eq!(m["preflight"]["outcome"]["code"], "completed", "{m}");
+    assert!(m["preflight"]["duration_s"].as_f64().unwrap() > 50.0, "{m}");
     let name = match signal {
         libc::SIGINT => "SIGINT",
         libc::SIGTERM => "SIGTERM",
@@ -968,6 +972,11 @@ fn a_full_disk_during_run_stops_the_session_at_once_and_says_why() {
     let s = only_session(&out);
     let m = manifest(&s);
     assert_eq!(m["outcome"]["code"], "recording_failed", "{m}");
+    assert_eq!(
+        m["preflight"],
+        serde_json::json!({"skipped": true, "by": "--skip-preflight"}),
+        "a skipped pre-flight is recorded as such"
+    );
     // Stopped within moments of the failure: the recording holds about a
     // second of 1 kHz rows, the session (60 s of holding) ended soon after.
     let session_s = m["stats"]["session_s"].as_f64().unwrap();

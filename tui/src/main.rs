@@ -46,9 +46,10 @@ use thera_engine::clock::{ClockKind, Stopwatch};
 use thera_engine::control::Snapshot;
 use thera_engine::device::Registry;
 use thera_engine::error::SessionError;
+use thera_engine::outcome::exit;
 use thera_engine::patient::PatientProfile;
-use thera_engine::prepare::{prepare, SessionOptions};
-use thera_engine::report::{exit, Report};
+use thera_engine::prepare::{prepare, Preflight, SessionOptions};
+use thera_engine::report::Report;
 use thera_engine::session::{run_session, Observer, SessionControls};
 
 const EXIT_CODES: &str = "Exit codes:
@@ -432,10 +433,7 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
     let mut expected_s = None;
     if skip_preflight {
         warn!("warning: pre-flight dry-run skipped (--skip-preflight); recorded in the manifest");
-        opts.manifest_extra.insert(
-            "preflight".into(),
-            serde_json::json!({"skipped": true, "by": "--skip-preflight"}),
-        );
+        opts.preflight = Some(Preflight::skipped("--skip-preflight"));
     } else {
         let mut pre = opts.clone();
         pre.out_root = None;
@@ -463,10 +461,10 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
                     "pre-flight dry-run: ok ({:.1} s simulated)",
                     r.report.duration_s
                 );
-                opts.manifest_extra.insert(
-                    "preflight".into(),
-                    serde_json::json!({"skipped": false, "outcome": r.report.outcome, "duration_s": r.report.duration_s}),
-                );
+                opts.preflight = Some(Preflight::ran(
+                    r.report.outcome.clone(),
+                    r.report.duration_s,
+                ));
             }
             Ok(r) => {
                 warn!(

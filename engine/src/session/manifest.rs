@@ -7,13 +7,12 @@
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use serde_json::Value;
 
 use crate::clock::{ClockKind, RealtimeReport};
 use crate::device::DeviceKind;
 use crate::envelope::Envelope;
-use crate::prepare::{protocol_description, Prepared, SessionOptions};
-use crate::report::Outcome;
+use crate::outcome::Outcome;
+use crate::prepare::{protocol_description, Preflight, Prepared, SessionOptions};
 use crate::script::ProtocolParam;
 
 /// The manifest's format, recorded in it.
@@ -41,9 +40,9 @@ pub(super) struct Manifest {
     files: Files,
     /// `unfinished` until the session closes, then its outcome.
     pub outcome: RecordedOutcome,
-    /// Fields the caller adds (the pre-flight of a real-time session).
-    #[serde(flatten)]
-    extra: BTreeMap<String, Value>,
+    /// How the pre-flight dry-run went (real-time sessions).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    preflight: Option<Preflight>,
     /// The protocol parameters and the values used (once closed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub parameters: Option<Vec<ProtocolParam>>,
@@ -283,7 +282,7 @@ impl Manifest {
                 code: "unfinished",
                 detail: UNFINISHED,
             },
-            extra: opts.manifest_extra.clone(),
+            preflight: opts.preflight.clone(),
             parameters: None,
             stats: None,
             realtime: None,

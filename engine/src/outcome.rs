@@ -1,0 +1,76 @@
+//! How a session ended: its outcome code, the words for it and the
+//! process exit code it maps to (documented in `thera --help`).
+
+use serde::Serialize;
+
+use crate::spec::SessionDevices;
+use crate::supervisor::StopCause;
+
+/// How a session ended, with the process exit code it maps to.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Outcome {
+    /// `completed`, `safety_stop`, `aborted`, `script_error`, `script_limit`,
+    /// `operator_stop`, `signal_stop`, `session_time_limit`, `lost_thread`,
+    /// `recording_failed`.
+    pub code: &'static str,
+    /// In words.
+    pub detail: String,
+    /// Process exit code (see `thera --help`).
+    pub exit_code: i32,
+}
+
+/// Exit codes, documented in `thera --help`.
+pub mod exit {
+    /// The session completed (every device brought to its safe state).
+    pub const COMPLETED: i32 = 0;
+    /// Usage, file or setup error: nothing ran.
+    pub const SETUP: i32 = 1;
+    /// The protocol was rejected before any motion (syntax, names, `--set`).
+    pub const REJECTED: i32 = 2;
+    /// The safety supervisor stopped the session.
+    pub const SAFETY_STOP: i32 = 3;
+    /// The protocol called `abort()`.
+    pub const ABORTED: i32 = 4;
+    /// The script failed or exceeded a sandbox limit during the session.
+    pub const SCRIPT_ERROR: i32 = 5;
+    /// Stopped by the operator or a signal.
+    pub const STOPPED: i32 = 6;
+    /// The session reached its maximum length.
+    pub const TIME_LIMIT: i32 = 7;
+    /// A session thread was lost (the monitor, the script, or the recorder,
+    /// which ends when it cannot write).
+    pub const LOST: i32 = 8;
+}
+
+impl Outcome {
+    /// The outcome for the session's (first) stop cause.
+    pub fn from_end(stop: StopCause, layout: &SessionDevices, detail: &str) -> Outcome {
+        let text = layout.cause_text(&stop);
+        let with = |d: &str| {
+            if d.is_empty() {
+                text.clone()
+            } else {
+                format!("{text}: {d}")
+            }
+        };
+        let (code, exit_code, detail) = match stop {
+            StopCause::Completed => ("completed", exit::COMPLETED, text.clone()),
+            StopCause::Fault { .. } => ("safety_stop", exit::SAFETY_STOP, text.clone()),
+            StopCause::ScriptAbort => ("aborted", exit::ABORTED, with(detail)),
+            StopCause::ScriptError => ("script_error", exit::SCRIPT_ERROR, with(detail)),
+            StopCause::ScriptLimit => ("script_limit", exit::SCRIPT_ERROR, with(detail)),
+            StopCause::SessionTimeLimit => ("session_time_limit", exit::TIME_LIMIT, text.clone()),
+            StopCause::Operator => ("operator_stop", exit::STOPPED, text.clone()),
+            StopCause::Signal(_) => ("signal_stop", exit::STOPPED, text.clone()),
+            StopCause::MonitorLost | StopCause::ScriptLost => {
+                ("lost_thread", exit::LOST, with(detail))
+            }
+            StopCause::RecorderLost => ("recording_failed", exit::LOST, with(detail)),
+        };
+        Outcome {
+            code,
+            detail,
+            exit_code,
+        }
+    }
+}
