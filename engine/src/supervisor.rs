@@ -17,6 +17,11 @@
 //! | SAFE-011 | a script or patient profile can narrow the envelope, never widen it |
 //! | SAFE-012 | every way out of a session (completion, script abort or error, limits, signals, operator, lost threads, breaches) ends in a recorded protective stop |
 //! | SAFE-013 | a protective stop on one device stops every device of the session |
+//!
+//! Kept in one file on purpose (about 610 lines before its tests): the
+//! requirement table above and the code that meets each requirement are
+//! read together in a safety review, and nothing here is used elsewhere
+//! except through the supervisor's own types.
 
 use crate::capacity::{MAX_ACTUATORS, MAX_CHANNELS, MAX_LIMITS};
 use crate::device::SenseStatus;

@@ -6,23 +6,30 @@
 //! a copied [`Snapshot`]. Nothing here allocates, locks or does I/O per tick
 //! in real time: telemetry rows are gathered in pre-allocated blocks and
 //! events travel inline, both to the recorder thread.
+//!
+//! | part | what it holds |
+//! |------|---------------|
+//! | this module | [`Command`] and the [`ControlLoop`]: the tick, the stop, the hand-over to the recorder |
+//! | `slot` | [`Slot`]: one device in the loop |
+//! | `state` | [`Snapshot`] and [`DeviceEnd`]: the loop's state as seen from outside |
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
-use crate::capacity::{
-    MAX_ACTUATORS, MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS, MAX_SENSORS,
-};
+use crate::capacity::{MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS};
 use crate::clock::Stopwatch;
-use crate::device::{Activity, Controller, DeviceKind, Notices, Plant, SummaryItem, TickIo};
+use crate::device::Activity;
 use crate::envelope::Envelope;
 use crate::event::{
     Event, EventKind, LimitRequest, ModeChange, Origin, ParamChange, PrimitiveStart,
 };
 use crate::rows::{RecordMsg, RowBlock, RowPool, BLOCK_S};
-use crate::spec::DeviceSpec;
-use crate::supervisor::{
-    Approach, ClampEvent, ClampOutcome, Fault, StopCause, StopProgress, StopState, Supervisor,
-};
+use crate::supervisor::{ClampOutcome, Fault, StopCause, StopProgress};
+
+mod slot;
+mod state;
+
+pub use slot::Slot;
+pub use state::{DeviceEnd, DeviceSnapshot, Snapshot};
 
 /// A request to the control loop.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,186 +50,6 @@ pub enum Command {
     Pause(bool),
     /// Start the protective stop of every device.
     Stop(StopCause),
-}
-
-/// One device's state as seen from outside the control loop.
-#[derive(Debug, Clone, Copy)]
-pub struct DeviceSnapshot {
-    /// Telemetry (controller channels, then actuators).
-    pub telemetry: [f64; MAX_CHANNELS],
-    /// Parameter values.
-    pub params: [f64; MAX_PARAMS],
-    /// Mode index.
-    pub mode: usize,
-    /// A primitive is running.
-    pub busy: bool,
-    /// The latched stop, if any.
-    pub stop: Option<StopState>,
-    /// The envelope in force.
-    pub envelope: Envelope,
-    /// The plant is simulated (not hardware).
-    pub simulated: bool,
-}
-
-/// The session's state as seen from outside the control loop.
-#[derive(Debug, Clone, Copy)]
-pub struct Snapshot {
-    /// Session time, s.
-    pub t: f64,
-    /// Script time, s: session time less the time spent paused. Waits,
-    /// timeouts and `now()` run on it.
-    pub script_t: f64,
-    /// The operator has paused the session.
-    pub paused: bool,
-    /// Ticks run.
-    pub tick: u64,
-    /// Sequence number of the last command applied.
-    pub applied_seq: u64,
-    /// The session's stop cause, once stopping.
-    pub stop: Option<StopCause>,
-    /// Every device has reached its safe state.
-    pub all_safe: bool,
-    /// Devices (first `n`).
-    pub devices: [DeviceSnapshot; MAX_DEVICES],
-    /// Number of devices.
-    pub n: usize,
-    /// Whose parameters and envelopes `devices` hold: the loop's identity
-    /// and the generation of its settings (see [`ControlLoop::snapshot_into`]).
-    settings_of: (u64, u64),
-}
-
-/// What the control loop hands the report about one device at the end of
-/// a session: measured, not recounted.
-#[derive(Debug, Clone)]
-pub struct DeviceEnd {
-    /// Session name.
-    pub name: String,
-    /// The device kind.
-    pub spec: &'static DeviceSpec,
-    /// The controller's summary.
-    pub summary: Vec<SummaryItem>,
-    /// Simulated plant.
-    pub simulated: bool,
-    /// The closest approach of each limited channel while running: (limit
-    /// index, approach).
-    pub approaches: Vec<(usize, Approach)>,
-    /// The latched stop.
-    pub stop: Option<StopState>,
-    /// The last telemetry row (controller channels, then actuators).
-    pub telemetry: Vec<f64>,
-}
-
-/// One device in the loop.
-pub struct Slot {
-    /// Session name of the device.
-    pub name: String,
-    /// Script-side checks.
-    pub kind: &'static dyn DeviceKind,
-    spec: &'static DeviceSpec,
-    ctl: Box<dyn Controller>,
-    plant: Box<dyn Plant>,
-    sup: Supervisor,
-    sensors: [f64; MAX_SENSORS],
-    n_sensors: usize,
-    /// Controller channels, actuators and parameters of `spec` (read every tick).
-    nc: usize,
-    na: usize,
-    np: usize,
-    tel: [f64; MAX_CHANNELS],
-    params: [f64; MAX_PARAMS],
-    mode: usize,
-    notices: Notices,
-    clamps: [Option<ClampEvent>; MAX_ACTUATORS],
-}
-
-impl Slot {
-    /// A slot for a device with the given envelope in force.
-    pub fn new(
-        name: String,
-        kind: &'static dyn DeviceKind,
-        ctl: Box<dyn Controller>,
-        plant: Box<dyn Plant>,
-        envelope: Envelope,
-    ) -> Slot {
-        let spec = kind.spec();
-        assert!(
-            spec.telemetry_len() <= MAX_CHANNELS
-                && spec.params.len() <= MAX_PARAMS
-                && spec.actuators.len() <= MAX_ACTUATORS,
-            "device kind `{}` declares more channels, parameters or actuators than the engine holds",
-            spec.kind
-        );
-        let mut params = [0.0; MAX_PARAMS];
-        for (i, p) in spec.params.iter().enumerate() {
-            params[i] = p.default;
-        }
-        let n_sensors = plant.sensor_names().len().min(MAX_SENSORS);
-        Slot {
-            name,
-            kind,
-            spec,
-            ctl,
-            plant,
-            sup: Supervisor::new(spec, envelope),
-            sensors: [0.0; MAX_SENSORS],
-            n_sensors,
-            nc: spec.channels.len(),
-            na: spec.actuators.len(),
-            np: spec.params.len(),
-            tel: [0.0; MAX_CHANNELS],
-            params,
-            mode: 0,
-            notices: Notices::default(),
-            clamps: [None; MAX_ACTUATORS],
-        }
-    }
-
-    /// Set a parameter before the session starts (a patient's value); returns the old one.
-    pub fn set_param(&mut self, param: usize, value: f64) -> f64 {
-        std::mem::replace(&mut self.params[param], value)
-    }
-
-    /// The controller, for the report.
-    pub fn controller(&self) -> &dyn Controller {
-        self.ctl.as_ref()
-    }
-
-    /// The plant is simulated.
-    pub fn simulated(&self) -> bool {
-        self.plant.is_simulated()
-    }
-
-    /// What the report is told of this device at the end of the session.
-    pub fn end(&self) -> DeviceEnd {
-        DeviceEnd {
-            name: self.name.clone(),
-            spec: self.spec,
-            summary: self.ctl.summary(),
-            simulated: self.plant.is_simulated(),
-            approaches: self.sup.approaches(),
-            stop: self.sup.stop_state().copied(),
-            telemetry: self.tel[..self.nc + self.na].to_vec(),
-        }
-    }
-
-    /// The controller, and what it reads and writes this tick. The commands
-    /// are written straight into their telemetry columns.
-    #[inline]
-    fn tick_io(&mut self, t: f64, dt: f64) -> (&mut dyn Controller, TickIo<'_>) {
-        let (telemetry, command) = self.tel.split_at_mut(self.nc);
-        let io = TickIo {
-            t,
-            dt,
-            sensors: &self.sensors[..self.n_sensors],
-            params: &self.params[..self.np],
-            mode: self.mode,
-            envelope: &self.sup.envelope,
-            telemetry,
-            command: &mut command[..self.na],
-            notices: &mut self.notices,
-        };
-        (self.ctl.as_mut(), io)
-    }
 }
 
 /// Counters kept by the loop.

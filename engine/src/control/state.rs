@@ -1,0 +1,76 @@
+//! The control loop's state as seen from outside it: the [`Snapshot`]
+//! copied out for the script and the monitor, and what the report is told
+//! of each device at the end ([`DeviceEnd`]).
+
+use crate::capacity::{MAX_CHANNELS, MAX_DEVICES, MAX_PARAMS};
+use crate::device::SummaryItem;
+use crate::envelope::Envelope;
+use crate::spec::DeviceSpec;
+use crate::supervisor::{Approach, StopCause, StopState};
+
+/// One device's state as seen from outside the control loop.
+#[derive(Debug, Clone, Copy)]
+pub struct DeviceSnapshot {
+    /// Telemetry (controller channels, then actuators).
+    pub telemetry: [f64; MAX_CHANNELS],
+    /// Parameter values.
+    pub params: [f64; MAX_PARAMS],
+    /// Mode index.
+    pub mode: usize,
+    /// A primitive is running.
+    pub busy: bool,
+    /// The latched stop, if any.
+    pub stop: Option<StopState>,
+    /// The envelope in force.
+    pub envelope: Envelope,
+    /// The plant is simulated (not hardware).
+    pub simulated: bool,
+}
+
+/// The session's state as seen from outside the control loop.
+#[derive(Debug, Clone, Copy)]
+pub struct Snapshot {
+    /// Session time, s.
+    pub t: f64,
+    /// Script time, s: session time less the time spent paused. Waits,
+    /// timeouts and `now()` run on it.
+    pub script_t: f64,
+    /// The operator has paused the session.
+    pub paused: bool,
+    /// Ticks run.
+    pub tick: u64,
+    /// Sequence number of the last command applied.
+    pub applied_seq: u64,
+    /// The session's stop cause, once stopping.
+    pub stop: Option<StopCause>,
+    /// Every device has reached its safe state.
+    pub all_safe: bool,
+    /// Devices (first `n`).
+    pub devices: [DeviceSnapshot; MAX_DEVICES],
+    /// Number of devices.
+    pub n: usize,
+    /// Whose parameters and envelopes `devices` hold: the loop's identity
+    /// and the generation of its settings (see [`ControlLoop::snapshot_into`]).
+    pub(super) settings_of: (u64, u64),
+}
+
+/// What the control loop hands the report about one device at the end of
+/// a session: measured, not recounted.
+#[derive(Debug, Clone)]
+pub struct DeviceEnd {
+    /// Session name.
+    pub name: String,
+    /// The device kind.
+    pub spec: &'static DeviceSpec,
+    /// The controller's summary.
+    pub summary: Vec<SummaryItem>,
+    /// Simulated plant.
+    pub simulated: bool,
+    /// The closest approach of each limited channel while running: (limit
+    /// index, approach).
+    pub approaches: Vec<(usize, Approach)>,
+    /// The latched stop.
+    pub stop: Option<StopState>,
+    /// The last telemetry row (controller channels, then actuators).
+    pub telemetry: Vec<f64>,
+}
