@@ -1,6 +1,7 @@
 //! thera-devices: the device kinds Thera runs, one folder per kind, each with
 //! its controller (the paper's control law), its kinematics and its simulated
-//! body, plus the [`SimRegistry`] that the command line hands to the engine.
+//! body, plus the [`SimRegistry`] that the command line hands to the engine,
+//! over [`DEVICES`], the one list of kinds (a new kind is one line there).
 //!
 //! | folder | kind | paper (shared/seeds) |
 //! |--------|------|----------------------|
@@ -59,18 +60,26 @@ pub const G: f64 = 9.81;
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, Registry};
 use thera_engine::patient::PatientProfile;
 
-/// The registry of every device kind, with simulated plants.
+/// Builds a device kind's simulated plant and controller for a patient and a seed.
+pub type BuildSimulated = fn(&PatientProfile, u64) -> Result<DeviceParts, DeviceError>;
+
+/// Every device kind, in the order `thera` lists them, with the builder of
+/// its simulated plant: a new device kind adds its folder, its `pub mod`
+/// above and one line here.
+pub const DEVICES: &[(&dyn DeviceKind, BuildSimulated)] = &[
+    (&knee::KNEE, knee::build_simulated),
+    (&balance::BALANCE, balance::build_simulated),
+    (&moonwalker::MOONWALKER, moonwalker::build_simulated),
+    (&ankle::ANKLE, ankle::build_simulated),
+];
+
+/// The registry of every device kind of [`DEVICES`], with simulated plants.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct SimRegistry;
 
 impl Registry for SimRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![
-            &knee::KNEE,
-            &balance::BALANCE,
-            &moonwalker::MOONWALKER,
-            &ankle::ANKLE,
-        ]
+        DEVICES.iter().map(|(kind, _)| *kind).collect()
     }
 
     fn build_simulated(
@@ -79,20 +88,48 @@ impl Registry for SimRegistry {
         patient: &PatientProfile,
         seed: u64,
     ) -> Result<DeviceParts, DeviceError> {
-        match kind {
-            "knee" => knee::build_simulated(patient, seed),
-            "balance" => balance::build_simulated(patient, seed),
-            "moonwalker" => moonwalker::build_simulated(patient, seed),
-            "ankle" => ankle::build_simulated(patient, seed),
-            other => Err(DeviceError::UnknownKind {
-                kind: other.to_string(),
-                known: self
-                    .kinds()
+        match DEVICES.iter().find(|(k, _)| k.spec().kind == kind) {
+            Some((_, build)) => build(patient, seed),
+            None => Err(DeviceError::UnknownKind {
+                kind: kind.to_string(),
+                known: DEVICES
                     .iter()
-                    .map(|k| k.spec().kind)
+                    .map(|(k, _)| k.spec().kind)
                     .collect::<Vec<_>>()
                     .join(", "),
             }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The registry builds every kind it lists, by its own name, and names
+    /// the kinds it has when asked for one it has not.
+    #[test]
+    fn the_registry_builds_every_kind_it_lists_and_refuses_others() {
+        let patient = PatientProfile::default_patient();
+        let kinds = SimRegistry.kinds();
+        assert_eq!(kinds.len(), DEVICES.len());
+        for (i, kind) in kinds.iter().enumerate() {
+            let name = kind.spec().kind;
+            assert!(
+                kinds[..i].iter().all(|k| k.spec().kind != name),
+                "{name} is listed once"
+            );
+            let parts = SimRegistry
+                .build_simulated(name, &patient, 1)
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(parts.plant.is_simulated(), "{name}");
+        }
+        match SimRegistry.build_simulated("wrist", &patient, 1) {
+            Err(DeviceError::UnknownKind { kind, known }) => {
+                assert_eq!(kind, "wrist");
+                assert_eq!(known, "knee, balance, moonwalker, ankle");
+            }
+            other => panic!("expected UnknownKind, got {:?}", other.err()),
         }
     }
 }

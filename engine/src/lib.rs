@@ -20,7 +20,8 @@
 //! | [`error`] | what stops a session before anything moves (`SessionError`) |
 //! | [`prepare`] | a session prepared: options, the protocol read and checked, the patient's envelope |
 //! | [`session`] | a session run, from the prepared protocol to the final protective stop: manifest, recording, the virtual-time and real-time backends |
-//! | [`report`] | the dry-run report and the outcome / exit codes |
+//! | [`outcome`] | how a session ended: outcome code, words, exit code |
+//! | [`report`] | the dry-run report: verdict, devices and their limits, safety lines, phases, log |
 //! | [`patient`] | patient profiles |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
 //! | [`sha256`] | the SHA-256 of a protocol source, recorded in the manifest |

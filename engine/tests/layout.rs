@@ -104,3 +104,35 @@ fn no_engine_module_imports_itself_back() {
         }
     }
 }
+
+/// The module table of `lib.rs` and the README's layout name every engine
+/// module there is, and no other: the map stays true to the code.
+#[test]
+fn the_module_tables_name_every_engine_module() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let modules: BTreeSet<String> = imports().into_keys().filter(|m| m != "lib").collect();
+    let lib = std::fs::read_to_string(root.join("src/lib.rs")).expect("lib.rs");
+    let tabled: BTreeSet<String> = lib
+        .lines()
+        .filter_map(|l| l.strip_prefix("//! | [`"))
+        .filter_map(|l| l.split('`').next())
+        .map(str::to_string)
+        .collect();
+    assert_eq!(tabled, modules, "the table in engine/src/lib.rs");
+    let readme = std::fs::read_to_string(root.join("../README.md")).expect("README.md");
+    let layout = readme
+        .split("## Layout")
+        .nth(1)
+        .and_then(|s| s.split("devices/ ").next())
+        .expect("the README's layout section");
+    let named: BTreeSet<String> = layout
+        .lines()
+        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
+        .flat_map(|l| l.split("   ").next().unwrap_or("").split_whitespace())
+        .map(|m| m.trim_end_matches('/').to_string())
+        .collect();
+    assert_eq!(
+        named, modules,
+        "the engine's modules in the README's layout"
+    );
+}
