@@ -297,3 +297,131 @@ fn host_name() -> String {
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "unknown".into())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The manifest of a session that has not closed: the keys readers
+    /// find, in the order written, and an outcome that says `unfinished`
+    /// with the reason a manifest can say so for good.
+    fn unfinished() -> Manifest {
+        Manifest {
+            format: FORMAT,
+            thera_version: "0".into(),
+            started_utc: "2026-12-17T07:00:00Z".into(),
+            host: "h".into(),
+            protocol: ProtocolEntry {
+                path: "p.rhai".into(),
+                name: "p".into(),
+                description: String::new(),
+                sha256: String::new(),
+                source: String::new(),
+            },
+            patient: PatientEntry {
+                name: "default".into(),
+                description: String::new(),
+                path: None,
+                profile: toml::Table::new(),
+            },
+            seed: 1,
+            clock: "virtual",
+            telemetry_rate_hz: 100.0,
+            script_rate_hz: 100.0,
+            max_duration_s: 60.0,
+            sets: BTreeMap::new(),
+            devices: Vec::new(),
+            files: Files {
+                events: "events.jsonl",
+                telemetry: "telemetry.csv",
+            },
+            outcome: RecordedOutcome::Unfinished {
+                code: "unfinished",
+                detail: UNFINISHED,
+            },
+            preflight: None,
+            parameters: None,
+            stats: None,
+            realtime: None,
+            finished_utc: None,
+        }
+    }
+
+    fn keys(v: &serde_json::Value) -> Vec<String> {
+        v.as_object().expect("an object").keys().cloned().collect()
+    }
+
+    #[test]
+    fn an_unfinished_manifest_says_so_and_holds_no_end() {
+        let v = serde_json::to_value(unfinished()).unwrap();
+        assert_eq!(
+            keys(&v),
+            [
+                "format",
+                "thera_version",
+                "started_utc",
+                "host",
+                "protocol",
+                "patient",
+                "seed",
+                "clock",
+                "telemetry_rate_hz",
+                "script_rate_hz",
+                "max_duration_s",
+                "sets",
+                "devices",
+                "files",
+                "outcome"
+            ]
+        );
+        assert_eq!(
+            v["outcome"],
+            serde_json::json!({"code": "unfinished", "detail": UNFINISHED})
+        );
+        assert_eq!(v["format"], "thera-session/1");
+    }
+
+    #[test]
+    fn a_closed_manifest_adds_its_end_after_the_outcome() {
+        let mut m = unfinished();
+        m.outcome = RecordedOutcome::Closed(Outcome {
+            code: "completed",
+            detail: "protocol completed".into(),
+            exit_code: 0,
+        });
+        m.preflight = Some(Preflight::skipped("--skip-preflight"));
+        m.parameters = Some(Vec::new());
+        m.stats = Some(Stats {
+            session_s: 1.0,
+            ticks: 1000,
+            telemetry_rows: 100,
+            events: 3,
+            dropped_rows: 0,
+            dropped_events: 0,
+            deadline_overruns: 0,
+            worst_lateness_s: 0.0,
+        });
+        m.finished_utc = Some("2026-12-17T07:00:01Z".into());
+        let v = serde_json::to_value(m).unwrap();
+        let k = keys(&v);
+        assert_eq!(
+            k[k.len() - 5..],
+            [
+                "outcome",
+                "preflight",
+                "parameters",
+                "stats",
+                "finished_utc"
+            ]
+        );
+        assert_eq!(
+            v["outcome"],
+            serde_json::json!({"code": "completed", "detail": "protocol completed", "exit_code": 0})
+        );
+        assert_eq!(
+            v["preflight"],
+            serde_json::json!({"skipped": true, "by": "--skip-preflight"})
+        );
+        assert_eq!(v["stats"]["telemetry_rows"], 100);
+    }
+}

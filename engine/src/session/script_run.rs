@@ -164,3 +164,39 @@ pub(super) fn run_script<B: Backend + 'static>(
         params: h.params.clone(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The outcome's detail says what ended the script in its own words, a
+    /// script error with its position; a stop or a completion adds nothing
+    /// to the stop's own words.
+    #[test]
+    fn the_detail_of_a_script_end() {
+        assert_eq!(ScriptEnd::Completed.detail(), "");
+        assert_eq!(
+            ScriptEnd::Halted(Halt::Stopping(StopCause::Operator)).detail(),
+            ""
+        );
+        assert_eq!(
+            ScriptEnd::Halted(Halt::Aborted("pain reported".into())).detail(),
+            "pain reported"
+        );
+        assert_eq!(
+            ScriptEnd::Halted(Halt::Limit("too many operations".into())).detail(),
+            "too many operations"
+        );
+        assert_eq!(
+            ScriptOutput::panicked().end.detail(),
+            "the script thread panicked"
+        );
+        let e = ScriptEnd::Error {
+            message: "unknown property `angel`".into(),
+            line: 4,
+            column: 9,
+            limit: false,
+        };
+        assert_eq!(e.detail(), "4:9: unknown property `angel`");
+    }
+}
