@@ -162,8 +162,10 @@ fn balance_non_finite_position_stops_safely() {
 #[test]
 fn an_intervention_that_pushes_the_walker_over_gives_way_to_the_end_stops() {
     let mut w = helpless_walker(45.0);
-    // Falling left, the XCoM far outside the base of support.
-    w.set_state(-0.1, -0.45);
+    // Falling left, the XCoM far outside the base of support (about 15 cm
+    // out), close enough to the line that the end stops do not brake the
+    // fall before the intervention reverses it.
+    w.set_state(-0.05, -0.3);
     let (mut c, rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
     uprighting(&mut c);
     let (lo, hi) = force_sensor_range();
@@ -216,4 +218,36 @@ fn a_heavy_walker_falling_in_the_stop_is_held_short_of_the_mechanical_end_stops(
         assert!(t[3] >= lo && t[3] <= hi, "{} N on the pelvis", t[3]);
     }
     assert!(furthest < -0.15, "the walker did fall: {furthest} m");
+}
+
+/// The same heavy walker falling while the session runs, in either mode:
+/// the session's virtual end stops plan their braking for the heaviest
+/// walker of the design range too, not for the model's 75 kg, so the walker
+/// is held short of the mechanical end stops (planning with the model's
+/// mass, the braking starts too late and the pelvis reaches the bumper).
+#[test]
+fn a_heavy_walker_falling_in_the_session_is_held_short_of_the_mechanical_end_stops() {
+    for m in [mode::TRANSPARENT, mode::UPRIGHTING] {
+        let mut w = helpless_walker(106.0);
+        w.set_state(-0.12, -0.28);
+        let (mut c, _rx) = rig(&BALANCE, Box::new(BalanceController::new()), Box::new(w));
+        set_mode(&mut c, m);
+        let mut furthest: f64 = 0.0;
+        for _ in 0..2000 {
+            c.tick();
+            let t = c.snapshot().devices[0].telemetry;
+            furthest = furthest.min(t[0]);
+            assert!(
+                t[0] > END_STOPS.lo,
+                "mode {m}, t = {}: the pelvis reached the mechanical end stop ({} m, {} N)",
+                c.snapshot().t,
+                t[0],
+                t[3]
+            );
+        }
+        assert!(
+            furthest < -0.15,
+            "mode {m}: the walker did fall: {furthest} m"
+        );
+    }
 }

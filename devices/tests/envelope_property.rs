@@ -22,12 +22,12 @@
 //! benchmark-style job of the README:
 //! `THERA_PROPTEST_CASES=1000 THERA_PROPTEST_SEED=11 cargo test --release -p thera-devices --test envelope_property`
 //!
-//! What the longer runs still find (open, and not hidden by tolerances):
-//! balance, seed 15: a walker heavier than the model's subject mass (94 kg
-//! against the default 75 kg), losing balance while uprighting is on,
-//! reaches the mechanical end stops with the full force envelope: the
-//! virtual end stops plan their braking with the model's mass while the
-//! session runs (in the protective stop they plan for the heaviest walker).
+//! Seeds 11 to 30 of the longer run pass for every device. Seed 15 found a
+//! walker heavier than the model's subject mass (94 kg against the default
+//! 75 kg) reaching the mechanical end stops while the session ran: the
+//! session's virtual end stops now plan for the heaviest walker of the
+//! design range, as the stop's do
+//! (`a_heavy_walker_falling_in_the_session_is_held_short_of_the_mechanical_end_stops`).
 
 mod common;
 

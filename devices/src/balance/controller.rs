@@ -30,16 +30,20 @@ pub mod sensor {
 /// position envelope less [`END_STOP_MARGIN_M`] at the deceleration the
 /// drive can give there ([`end_stop_decel`]), at most this, m/s².
 const END_STOP_DECEL: f64 = 2.5;
-/// The least deceleration the virtual end stops plan with, m/s²: where
-/// the drive cannot even hold the walker at the edge, braking starts as
-/// early as this predicts. In the protective stop, the only one they plan
-/// with: the walker is no longer assisted and may be falling, and the
-/// model's subject mass may be lower than the walker's (who then pulls
-/// harder at the edge than the model says): the braking must not start
-/// late. The drive stops the heaviest walkers of the design range
-/// (110 kg, our design figure) at this rate short of the edge, and holds
-/// them there.
+/// The least deceleration the virtual end stops plan with, m/s²: where the
+/// drive cannot even hold the walker at the edge, braking starts as early
+/// as this predicts. In the protective stop, the only one they plan with:
+/// the walker is no longer assisted and may be falling.
 const END_STOP_DECEL_MIN: f64 = 0.5;
+/// The heaviest walker of the device's design range, kg (our design
+/// figure). The virtual end stops plan their braking for a walker at least
+/// this heavy, whatever the subject mass set: the mass set is what someone
+/// typed, and a walker heavier than it pulls harder at the edge than the
+/// model says (eq. 2), so braking planned with it would start too late and
+/// leave the walker to the mechanical end stops. The drive stops a walker
+/// of this mass short of the edge at [`END_STOP_DECEL_MIN`] and holds them
+/// there.
+pub const HEAVIEST_WALKER_KG: f64 = 110.0;
 /// Distance kept from the position envelope by the virtual end stops, m.
 pub const END_STOP_MARGIN_M: f64 = 0.01;
 /// Stiffness of the virtual end stops, N/m of predicted overrun.
@@ -409,7 +413,9 @@ fn end_stop_decel(model: &Lipm, limit: f64, edge: f64) -> f64 {
 }
 
 /// `stopping`: the protective stop's end stops, which plan with
-/// [`END_STOP_DECEL_MIN`] whatever the model.
+/// [`END_STOP_DECEL_MIN`] whatever the model; the session's plan with the
+/// drive's deceleration for the model's walker made [`HEAVIEST_WALKER_KG`]
+/// heavy, if it is lighter.
 fn end_stop_force(io: &TickIo<'_>, stopping: bool) -> f64 {
     let x = io.telemetry[ch::POSITION];
     let v = io.telemetry[ch::VELOCITY];
@@ -419,11 +425,15 @@ fn end_stop_force(io: &TickIo<'_>, stopping: bool) -> f64 {
     let (f_lo, f_hi) = force_room(io.envelope);
     let m = io.envelope.actuator_max(0);
     let model = BalanceController::model(io.params);
+    let planned = Lipm {
+        human_mass: model.human_mass.max(HEAVIEST_WALKER_KG),
+        ..model
+    };
     let brake = |x: f64, v_out: f64, edge: f64, limit: f64| -> f64 {
         let decel = if stopping {
             END_STOP_DECEL_MIN
         } else {
-            end_stop_decel(&model, limit, edge)
+            end_stop_decel(&planned, limit, edge)
         };
         // Only moving outwards. Wherever the pelvis is: a walker falling
         // fast from the middle (pushed over by a too-strong intervention)

@@ -144,7 +144,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         ChannelSpec { name: "omega", unit: "1/s", decimals: 4, doc: "omega_0 of eq. (2), or omega~_0 of eq. (10) with the robot mass" },
     ],
     limits: &[
-        LimitSpec { channel: "position", kind: LimitKind::Position, hw_min: -0.20, hw_max: 0.20, doc: "supervised range of the lateral translation; its elastic mechanical end stops are 2 cm beyond, at -0.22 and 0.22 m (our design figures)" },
+        LimitSpec { channel: "position", kind: LimitKind::Position, hw_min: -0.20, hw_max: 0.20, doc: "supervised range of the lateral translation; the virtual end stops brake an outward motion 1 cm short of it in every mode, planned for the heaviest walker of the design range (110 kg) whatever the subject mass set; its elastic mechanical end stops are 2 cm beyond, at -0.22 and 0.22 m (our design figures)" },
         LimitSpec { channel: "velocity", kind: LimitKind::Speed, hw_min: -1.0, hw_max: 1.0, doc: "lateral pelvis speed (walking sway stays below 0.3 m/s; our design figure)" },
         LimitSpec { channel: "force", kind: LimitKind::Load, hw_min: -300.0, hw_max: 300.0, doc: "force sensor range between actuator and pelvis orthosis" },
     ],
