@@ -1,0 +1,24 @@
+//! thera-canopen: Thera's CANopen layer, for driving CiA 402 servo drives.
+//! Every protocol here is an I/O-free core — frames in, frames out — so each
+//! state machine is tested without a bus; the transports carry the frames.
+//!
+//! | module | what it holds |
+//! |--------|---------------|
+//! | [`frame`] | classic CAN frames, checked when made |
+//! | [`nmt`] | NMT commands, heartbeats and boot-up, SYNC, EMCY (CiA 301) |
+//! | [`sdo`] | the SDO client and server: expedited and segmented, abort codes (CiA 301) |
+//! | [`cia402`] | the drive profile's power state machine, controlword, statusword, modes (CiA 402) |
+//! | [`transport`] | the transport trait and the in-process loopback bus |
+//! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
+//! | [`candump`] | candump log lines, the frame log of every CANopen session |
+//!
+//! Nothing here reads a clock: timeouts are the transport's, and a log's
+//! time stamps are given by the caller (session time in a dry-run).
+
+pub mod candump;
+pub mod cia402;
+pub mod frame;
+pub mod nmt;
+pub mod sdo;
+pub mod slcan;
+pub mod transport;
