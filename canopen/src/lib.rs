@@ -7,7 +7,10 @@
 //! | [`frame`] | classic CAN frames, checked when made |
 //! | [`nmt`] | NMT commands, heartbeats and boot-up, SYNC, EMCY (CiA 301) |
 //! | [`sdo`] | the SDO client and server: expedited and segmented, abort codes (CiA 301) |
+//! | [`pdo`] | PDO mapping entries, the configuration sequence, packing values (CiA 301) |
+//! | [`od`] | an object dictionary: types, access, limits, the PDO write rules, its EDS (CiA 306) |
 //! | [`cia402`] | the drive profile's power state machine, controlword, statusword, modes (CiA 402) |
+//! | [`drive`] | a simulated CiA 402 drive node: its dictionary (and EDS), NMT, SDO, PDOs, power states |
 //! | [`transport`] | the transport trait and the in-process loopback bus |
 //! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
 //! | [`candump`] | candump log lines, the frame log of every CANopen session |
@@ -17,8 +20,11 @@
 
 pub mod candump;
 pub mod cia402;
+pub mod drive;
 pub mod frame;
 pub mod nmt;
+pub mod od;
+pub mod pdo;
 pub mod sdo;
 pub mod slcan;
 pub mod transport;

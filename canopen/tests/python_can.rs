@@ -1,11 +1,13 @@
-//! thera-canopen against python-can, an implementation of CAN formats that
-//! no one here wrote: its candump log reader reads what this crate writes,
-//! this crate reads what its writer writes, and its slcan interface talks to
-//! an slcan adapter written with this crate across a pseudo-terminal.
+//! thera-canopen against python-can and python-canopen, implementations of
+//! CAN and CANopen that no one here wrote: python-can's candump log reader
+//! reads what this crate writes, this crate reads what its writer writes,
+//! its slcan interface talks to an slcan adapter written with this crate
+//! across a pseudo-terminal, and python-canopen, through that adapter,
+//! drives this crate's simulated drive node with its own EDS.
 //!
-//! These tests need python3 with python-can and pyserial (`.ci/run`
-//! installs them); without them they fail and say so — they are never
-//! skipped.
+//! These tests need python3 with python-can, python-canopen and pyserial
+//! (`.ci/run` installs them); without them they fail and say so — they are
+//! never skipped.
 
 #![allow(clippy::unwrap_used)]
 
@@ -21,15 +23,15 @@ fn peer(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// python3, once it is known to have python-can and pyserial.
+/// python3, once it is known to have python-can, python-canopen and pyserial.
 fn python() -> Command {
     let probe = Command::new("python3")
-        .args(["-c", "import can, serial"])
+        .args(["-c", "import can, canopen, serial"])
         .output();
     match probe {
         Ok(o) if o.status.success() => Command::new("python3"),
         Ok(o) => panic!(
-            "python-can and pyserial are needed for this test (python3 -m pip install python-can pyserial): {}",
+            "python-can, canopen and pyserial are needed for this test (python3 -m pip install python-can canopen pyserial): {}",
             String::from_utf8_lossy(&o.stderr)
         ),
         Err(e) => panic!("python3 is needed for this test: {e}"),
@@ -281,4 +283,162 @@ fn python_can_s_slcan_host_and_this_crate_s_adapter_understand_each_other() {
         assert_eq!(m["dlc"], f.len(), "{m}");
         assert_eq!(m["data"], hex(f.data()), "{m}");
     }
+}
+
+/// The master side of a pseudo-terminal, as an slcan adapter: the lines
+/// its host writes, frames answered `z`, commands `\r`.
+struct PtyAdapter {
+    master: std::fs::File,
+    _slave: std::os::fd::OwnedFd,
+    port: String,
+    reader: thera_canopen::slcan::LineReader,
+}
+
+impl PtyAdapter {
+    fn open() -> PtyAdapter {
+        let pty = nix::pty::openpty(None, None).unwrap();
+        let mut t = nix::sys::termios::tcgetattr(&pty.slave).unwrap();
+        nix::sys::termios::cfmakeraw(&mut t);
+        nix::sys::termios::tcsetattr(&pty.slave, nix::sys::termios::SetArg::TCSANOW, &t).unwrap();
+        let port = nix::unistd::ttyname(&pty.slave)
+            .unwrap()
+            .display()
+            .to_string();
+        PtyAdapter {
+            master: std::fs::File::from(pty.master),
+            _slave: pty.slave,
+            port,
+            reader: thera_canopen::slcan::LineReader::new(),
+        }
+    }
+
+    /// The host's lines within 100 ms (none if it wrote nothing).
+    fn lines(&mut self) -> Vec<thera_canopen::slcan::HostLine> {
+        use std::io::Read;
+        use thera_canopen::slcan::{HostLine, Line};
+        let mut fds = [nix::poll::PollFd::new(
+            std::os::fd::AsFd::as_fd(&self.master),
+            nix::poll::PollFlags::POLLIN,
+        )];
+        if nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(100u16)).unwrap() == 0 {
+            return Vec::new();
+        }
+        let mut buf = [0u8; 512];
+        let n = self.master.read(&mut buf).unwrap();
+        self.reader
+            .push(&buf[..n])
+            .into_iter()
+            .map(|l| match l {
+                Line::Text(t) => HostLine::parse(&t).unwrap_or_else(|e| panic!("{e}")),
+                Line::Garbage(n) => panic!("{n} bytes of garbage from the host"),
+            })
+            .collect()
+    }
+
+    fn write(&mut self, text: &str) {
+        use std::io::Write;
+        self.master.write_all(text.as_bytes()).unwrap();
+    }
+}
+
+/// python-canopen, the master, with the drive's shipped EDS, through
+/// python-can's slcan host and this crate's adapter, drives this crate's
+/// simulated drive node: SDO reads and writes (expedited and segmented)
+/// with the drive's abort codes, PDO configuration by SDO as
+/// python-canopen does it, NMT, and the power state machine enabled
+/// through RPDO1 and read back from TPDO1 on SYNC.
+#[test]
+fn python_canopen_drives_the_simulated_drive_through_slcan() {
+    use thera_canopen::drive::DriveNode;
+    use thera_canopen::slcan::{encode_received, HostLine};
+
+    let mut adapter = PtyAdapter::open();
+    let mut drive = DriveNode::new(1);
+    drive.dictionary().set_number(
+        thera_canopen::sdo::Address {
+            index: 0x6064,
+            sub: 0,
+        },
+        123_456,
+    );
+    let mut master = python()
+        .arg(peer("canopen_peer.py"))
+        .arg(&adapter.port)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("eds/thera-drive-sim.eds"))
+        .arg("1")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut booted = false;
+    let mut polls = 0;
+    let mut closes = 0;
+    // Until the host closes the channel a second time (once on opening,
+    // once when done), or ends.
+    while closes < 2 {
+        let lines = adapter.lines();
+        if lines.is_empty() {
+            if master.try_wait().unwrap().is_some() {
+                break;
+            }
+            polls += 1;
+            assert!(polls < 600, "the python-canopen master went silent");
+            continue;
+        }
+        for line in lines {
+            match line {
+                HostLine::Frame(f) => {
+                    adapter.write("z\r");
+                    for answer in drive.on_frame(&f) {
+                        adapter.write(&encode_received(&answer, None));
+                    }
+                }
+                HostLine::Close => {
+                    closes += 1;
+                    adapter.write("\r");
+                }
+                HostLine::Open if !booted => {
+                    adapter.write("\r");
+                    // The node boots once the bus is open.
+                    let boot = drive.boot();
+                    adapter.write(&encode_received(&boot, None));
+                    booted = true;
+                }
+                _ => adapter.write("\r"),
+            }
+        }
+    }
+    let out = master.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = &json_lines(&out.stdout)[0];
+    assert_eq!(got["device_type"], 0x0002_0192, "{got}");
+    assert_eq!(got["name"], "thera drive-sim", "a segmented upload: {got}");
+    assert_eq!(
+        got["identity"][1],
+        thera_canopen::drive::PRODUCT_CODE,
+        "{got}"
+    );
+    assert_eq!(got["mode_display"], 10, "{got}");
+    assert_eq!(got["abort_read_only"], 0x0601_0002, "{got}");
+    assert_eq!(got["abort_too_high"], 0x0609_0031, "{got}");
+    assert_eq!(
+        got["tpdo1_mapping"],
+        serde_json::json!([2, 0x6041_0010, 0x6064_0020]),
+        "{got}"
+    );
+    assert_eq!(
+        got["tpdo1_cob_id"], 0x181,
+        "valid, on the pre-defined COB-ID: {got}"
+    );
+    assert_eq!(
+        got["statuswords"],
+        serde_json::json!([0x0231, 0x0233, 0x0237]),
+        "{got}"
+    );
+    assert_eq!(got["position"], 123_456, "{got}");
+    assert_eq!(got["target_torque"], -250, "{got}");
 }
