@@ -271,6 +271,8 @@ pub struct DriveNode {
     power: PowerState,
     /// The last controlword obeyed (a fault reset acts on bit 7's rising edge).
     last_controlword: u16,
+    /// Injected fault: Enable operation is not obeyed.
+    refuse_enable: bool,
 }
 
 impl DriveNode {
@@ -283,6 +285,7 @@ impl DriveNode {
             nmt: NmtState::BootUp,
             power: PowerState::SwitchOnDisabled,
             last_controlword: 0,
+            refuse_enable: false,
         };
         d.show_state();
         d
@@ -348,6 +351,12 @@ impl DriveNode {
         .frame()
     }
 
+    /// Injected fault: refuse (or again obey) Enable operation, as a drive
+    /// whose power stage will not come up.
+    pub fn refuse_enable(&mut self, refuse: bool) {
+        self.refuse_enable = refuse;
+    }
+
     fn show_state(&mut self) {
         let sw = self.power.statusword() | cia402::SW_REMOTE;
         self.od.set_number(
@@ -374,7 +383,8 @@ impl DriveNode {
         let rising_reset = cw & 0x80 != 0 && self.last_controlword & 0x80 == 0;
         self.last_controlword = cw;
         if let Some(cmd) = Cw::from_word(cw) {
-            if cmd != Cw::FaultReset || rising_reset {
+            let refused = self.refuse_enable && cmd == Cw::EnableOperation;
+            if !refused && (cmd != Cw::FaultReset || rising_reset) {
                 self.power = cia402::transition(self.power, cmd);
                 if cmd == Cw::FaultReset {
                     self.od.set_number(
@@ -464,13 +474,16 @@ impl DriveNode {
                     Nmt::Start => self.nmt = NmtState::Operational,
                     Nmt::Stop => self.nmt = NmtState::Stopped,
                     Nmt::EnterPreOperational => self.nmt = NmtState::PreOperational,
-                    Nmt::ResetNode | Nmt::ResetCommunication => {
-                        let power = self.power;
+                    // The application too: a drive just powered.
+                    Nmt::ResetNode => {
                         *self = DriveNode::new(self.node());
-                        if cmd == Nmt::ResetCommunication {
-                            self.power = power;
-                            self.show_state();
-                        }
+                        out.push(self.boot());
+                    }
+                    // The communication area only: the drive keeps its
+                    // power state, its fault and its error code.
+                    Nmt::ResetCommunication => {
+                        self.od.reset_communication();
+                        self.sdo = Server::new(self.node());
                         out.push(self.boot());
                     }
                 }

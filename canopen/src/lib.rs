@@ -11,6 +11,7 @@
 //! | [`od`] | an object dictionary: types, access, limits, the PDO write rules, its EDS (CiA 306) |
 //! | [`cia402`] | the drive profile's power state machine, controlword, statusword, modes (CiA 402) |
 //! | [`drive`] | a simulated CiA 402 drive node: its dictionary (and EDS), NMT, SDO, PDOs, power states |
+//! | [`master`] | the master's services: SDO, boot-up, PDO configuration read back, modes, enabling by the statusword |
 //! | [`transport`] | the transport trait and the in-process loopback bus |
 //! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
 //! | [`candump`] | candump log lines, the frame log of every CANopen session |
@@ -22,6 +23,7 @@ pub mod candump;
 pub mod cia402;
 pub mod drive;
 pub mod frame;
+pub mod master;
 pub mod nmt;
 pub mod od;
 pub mod pdo;

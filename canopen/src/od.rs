@@ -220,6 +220,36 @@ impl ObjectDictionary {
         self.objects.insert(index, object);
     }
 
+    /// Every value of the communication area (0x1000 … 0x1FFF) back at its
+    /// default, the rest kept: what NMT reset communication does.
+    pub fn reset_communication(&mut self) {
+        let node = self.node;
+        for (index, object) in self.objects.range(0x1000..0x2000) {
+            match object {
+                Object::Var(v) => {
+                    self.values.insert(
+                        Address {
+                            index: *index,
+                            sub: 0,
+                        },
+                        v.bytes(node),
+                    );
+                }
+                Object::Record { subs, .. } => {
+                    for (sub, v) in subs {
+                        self.values.insert(
+                            Address {
+                                index: *index,
+                                sub: *sub,
+                            },
+                            v.bytes(node),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     /// The variable at `address`.
     pub fn variable(&self, address: Address) -> Option<&Variable> {
         match self.objects.get(&address.index)? {
