@@ -14,10 +14,12 @@
 //! | [`master`] | the master's services: SDO, boot-up, PDO configuration read back, modes, enabling by the statusword |
 //! | [`transport`] | the transport trait and the in-process loopback bus |
 //! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
+//! | [`serial`] | slcan on a serial line: the host's transport and a pseudo-terminal adapter |
 //! | [`candump`] | candump log lines, the frame log of every CANopen session |
 //!
 //! Nothing here reads a clock: timeouts are the transport's, and a log's
-//! time stamps are given by the caller (session time in a dry-run).
+//! time stamps are given by the caller (session time in a dry-run). The
+//! only I/O is in [`transport`] and [`serial`].
 
 pub mod candump;
 pub mod cia402;
@@ -28,5 +30,6 @@ pub mod nmt;
 pub mod od;
 pub mod pdo;
 pub mod sdo;
+pub mod serial;
 pub mod slcan;
 pub mod transport;

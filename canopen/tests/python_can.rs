@@ -285,74 +285,22 @@ fn python_can_s_slcan_host_and_this_crate_s_adapter_understand_each_other() {
     }
 }
 
-/// The master side of a pseudo-terminal, as an slcan adapter: the lines
-/// its host writes, frames answered `z`, commands `\r`.
-struct PtyAdapter {
-    master: std::fs::File,
-    _slave: std::os::fd::OwnedFd,
-    port: String,
-    reader: thera_canopen::slcan::LineReader,
-}
-
-impl PtyAdapter {
-    fn open() -> PtyAdapter {
-        let pty = nix::pty::openpty(None, None).unwrap();
-        let mut t = nix::sys::termios::tcgetattr(&pty.slave).unwrap();
-        nix::sys::termios::cfmakeraw(&mut t);
-        nix::sys::termios::tcsetattr(&pty.slave, nix::sys::termios::SetArg::TCSANOW, &t).unwrap();
-        let port = nix::unistd::ttyname(&pty.slave)
-            .unwrap()
-            .display()
-            .to_string();
-        PtyAdapter {
-            master: std::fs::File::from(pty.master),
-            _slave: pty.slave,
-            port,
-            reader: thera_canopen::slcan::LineReader::new(),
-        }
-    }
-
-    /// The host's lines within 100 ms (none if it wrote nothing).
-    fn lines(&mut self) -> Vec<thera_canopen::slcan::HostLine> {
-        use std::io::Read;
-        use thera_canopen::slcan::{HostLine, Line};
-        let mut fds = [nix::poll::PollFd::new(
-            std::os::fd::AsFd::as_fd(&self.master),
-            nix::poll::PollFlags::POLLIN,
-        )];
-        if nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(100u16)).unwrap() == 0 {
-            return Vec::new();
-        }
-        let mut buf = [0u8; 512];
-        let n = self.master.read(&mut buf).unwrap();
-        self.reader
-            .push(&buf[..n])
-            .into_iter()
-            .map(|l| match l {
-                Line::Text(t) => HostLine::parse(&t).unwrap_or_else(|e| panic!("{e}")),
-                Line::Garbage(n) => panic!("{n} bytes of garbage from the host"),
-            })
-            .collect()
-    }
-
-    fn write(&mut self, text: &str) {
-        use std::io::Write;
-        self.master.write_all(text.as_bytes()).unwrap();
-    }
-}
-
 /// python-canopen, the master, with the drive's shipped EDS, through
-/// python-can's slcan host and this crate's adapter, drives this crate's
+/// python-can's slcan host and this crate's slcan adapter on a
+/// pseudo-terminal, drives this crate's
 /// simulated drive node: SDO reads and writes (expedited and segmented)
 /// with the drive's abort codes, PDO configuration by SDO as
 /// python-canopen does it, NMT, and the power state machine enabled
 /// through RPDO1 and read back from TPDO1 on SYNC.
 #[test]
 fn python_canopen_drives_the_simulated_drive_through_slcan() {
+    use std::time::Duration;
     use thera_canopen::drive::DriveNode;
-    use thera_canopen::slcan::{encode_received, HostLine};
+    use thera_canopen::serial::SlcanAdapter;
 
-    let mut adapter = PtyAdapter::open();
+    // The adapter is this crate's own (`thera drive-sim` serves its nodes
+    // through it).
+    let mut adapter = SlcanAdapter::pty().unwrap();
     let mut drive = DriveNode::new(1);
     drive.dictionary().set_number(
         thera_canopen::sdo::Address {
@@ -363,7 +311,7 @@ fn python_canopen_drives_the_simulated_drive_through_slcan() {
     );
     let mut master = python()
         .arg(peer("canopen_peer.py"))
-        .arg(&adapter.port)
+        .arg(adapter.path())
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("eds/thera-drive-sim.eds"))
         .arg("1")
         .stdout(std::process::Stdio::piped())
@@ -371,40 +319,23 @@ fn python_canopen_drives_the_simulated_drive_through_slcan() {
         .spawn()
         .unwrap();
     let mut booted = false;
-    let mut polls = 0;
-    let mut closes = 0;
-    // Until the host closes the channel a second time (once on opening,
-    // once when done), or ends.
-    while closes < 2 {
-        let lines = adapter.lines();
-        if lines.is_empty() {
-            if master.try_wait().unwrap().is_some() {
-                break;
-            }
-            polls += 1;
-            assert!(polls < 600, "the python-canopen master went silent");
-            continue;
+    // Until the master ends; a guard of about a minute of 10 ms serves
+    // against one that hangs (not a timing check).
+    for round in 0.. {
+        assert!(round < 6000, "the python-canopen master did not end");
+        if master.try_wait().unwrap().is_some() {
+            break;
         }
-        for line in lines {
-            match line {
-                HostLine::Frame(f) => {
-                    adapter.write("z\r");
-                    for answer in drive.on_frame(&f) {
-                        adapter.write(&encode_received(&answer, None));
-                    }
-                }
-                HostLine::Close => {
-                    closes += 1;
-                    adapter.write("\r");
-                }
-                HostLine::Open if !booted => {
-                    adapter.write("\r");
-                    // The node boots once the bus is open.
-                    let boot = drive.boot();
-                    adapter.write(&encode_received(&boot, None));
-                    booted = true;
-                }
-                _ => adapter.write("\r"),
+        let frames = adapter.serve(Duration::from_millis(10)).unwrap();
+        if adapter.is_open() && !booted {
+            // The node boots once the bus is open.
+            let boot = drive.boot();
+            adapter.deliver(&boot, 0).unwrap();
+            booted = true;
+        }
+        for f in frames {
+            for answer in drive.on_frame(&f) {
+                adapter.deliver(&answer, 0).unwrap();
             }
         }
     }
