@@ -285,3 +285,66 @@ mod tests {
         }
     }
 }
+
+/// A frame log: candump lines written as frames pass, each stamped with the
+/// time the caller gives (session time in a dry-run, so that its log is
+/// deterministic like its other files).
+#[derive(Debug)]
+pub struct LogWriter<W: std::io::Write> {
+    out: W,
+    interface: String,
+    frames: u64,
+}
+
+impl<W: std::io::Write> LogWriter<W> {
+    /// A log of the frames of `interface`, written to `out`.
+    pub fn new(out: W, interface: &str) -> LogWriter<W> {
+        LogWriter {
+            out,
+            interface: interface.to_string(),
+            frames: 0,
+        }
+    }
+
+    /// Log `frame` at `stamp`.
+    pub fn log(&mut self, stamp: Stamp, frame: &Frame) -> std::io::Result<()> {
+        self.frames += 1;
+        writeln!(self.out, "{}", format_line(stamp, &self.interface, frame))
+    }
+
+    /// Frames logged.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// The writer back (flushed).
+    pub fn into_inner(mut self) -> std::io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+#[cfg(test)]
+mod log_tests {
+    use super::*;
+
+    #[test]
+    fn a_log_is_lines_that_read_back() {
+        let mut log = LogWriter::new(Vec::new(), "loopback");
+        let frames = [
+            Frame::new(0x080, &[]).unwrap(),
+            Frame::new(0x182, &[0x37, 0x02]).unwrap(),
+        ];
+        for (k, f) in frames.iter().enumerate() {
+            log.log(Stamp(1_000 * k as u64), f).unwrap();
+        }
+        assert_eq!(log.frames(), 2);
+        let text = String::from_utf8(log.into_inner().unwrap()).unwrap();
+        assert_eq!(
+            text,
+            "(0.000000) loopback 080#\n(0.001000) loopback 182#3702\n"
+        );
+        let back: Vec<Frame> = text.lines().map(|l| parse_line(l).unwrap().frame).collect();
+        assert_eq!(back, frames);
+    }
+}

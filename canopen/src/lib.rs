@@ -12,10 +12,11 @@
 //! | [`cia402`] | the drive profile's power state machine, controlword, statusword, modes (CiA 402) |
 //! | [`drive`] | a simulated CiA 402 drive node: its dictionary (and EDS), NMT, SDO, PDOs, power states |
 //! | [`master`] | the master's services: SDO, boot-up, PDO configuration read back, modes, enabling by the statusword |
+//! | [`monitor`] | the heartbeat and EMCY consumers, in the caller's ticks |
 //! | [`transport`] | the transport trait and the in-process loopback bus |
 //! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
 //! | [`serial`] | slcan on a serial line: the host's transport and a pseudo-terminal adapter |
-//! | [`candump`] | candump log lines, the frame log of every CANopen session |
+//! | [`candump`] | candump log lines and the frame log writer |
 //!
 //! Nothing here reads a clock: timeouts are the transport's, and a log's
 //! time stamps are given by the caller (session time in a dry-run). The
@@ -26,6 +27,7 @@ pub mod cia402;
 pub mod drive;
 pub mod frame;
 pub mod master;
+pub mod monitor;
 pub mod nmt;
 pub mod od;
 pub mod pdo;
