@@ -11,6 +11,7 @@
 //! | [`od`] | an object dictionary: types, access, limits, the PDO write rules, its EDS (CiA 306) |
 //! | [`cia402`] | the drive profile's power state machine, controlword, statusword, modes (CiA 402) |
 //! | [`drive`] | a simulated CiA 402 drive node: its dictionary (and EDS), NMT, SDO, PDOs, power states |
+//! | [`drive_sim`] | a simulated drive with its heartbeat and injected faults, in the caller's ticks |
 //! | [`master`] | the master's services: SDO, boot-up, PDO configuration read back, modes, enabling by the statusword |
 //! | [`monitor`] | the heartbeat and EMCY consumers, in the caller's ticks |
 //! | [`transport`] | the transport trait and the in-process loopback bus |
@@ -25,6 +26,7 @@
 pub mod candump;
 pub mod cia402;
 pub mod drive;
+pub mod drive_sim;
 pub mod frame;
 pub mod master;
 pub mod monitor;
