@@ -54,6 +54,10 @@ pub mod obj {
     pub const ERROR_CODE: u16 = 0x603F;
     /// Producer heartbeat time, ms.
     pub const HEARTBEAT: u16 = 0x1017;
+    /// Auxiliary inputs (manufacturer specific): sub 1 … 8, raw INTEGER32
+    /// values of the sensors wired to the drive (an analog input's ADC
+    /// reading, an auxiliary encoder's count).
+    pub const AUX_INPUTS: u16 = 0x2100;
 }
 
 fn var(name: &str, t: DataType, a: Access, d: i64) -> Variable {
@@ -177,6 +181,20 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
             );
         }
     }
+    let mut aux = vec![(0, var("Highest sub-index supported", Unsigned8, Const, 8))];
+    for k in 1..=8u8 {
+        aux.push((
+            k,
+            var(&format!("Auxiliary input {k}"), Integer32, ReadOnly, 0).mappable(),
+        ));
+    }
+    od.insert(
+        obj::AUX_INPUTS,
+        Object::Record {
+            name: "Auxiliary inputs".into(),
+            subs: aux,
+        },
+    );
     od.insert(
         obj::ERROR_CODE,
         Object::Var(var("Error code", Unsigned16, ReadOnly, 0).mappable()),

@@ -23,6 +23,7 @@
 //! | [`outcome`] | how a session ended: outcome code, words, exit code |
 //! | [`report`] | the dry-run report: verdict, devices and their limits, safety lines, phases, log |
 //! | [`patient`] | patient profiles |
+//! | [`rig`] | rig files: the plant of each session device (simulated, or CANopen drives with their scaling) |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
 //! | [`sha256`] | the SHA-256 of a protocol source, recorded in the manifest |
 
@@ -39,6 +40,7 @@ pub mod patient;
 pub mod prepare;
 pub mod record;
 pub mod report;
+pub mod rig;
 pub mod rng;
 pub mod rows;
 pub mod script;

@@ -1,0 +1,616 @@
+//! Rig files (`rigs/*.toml`): which plant each session device runs on —
+//! `simulated`, or `canopen` (CiA 402 servo drives on a CAN bus) with its
+//! bus, the node id of each drive and the scaling from drive units to the
+//! device's SI units, and where each of its other sensors comes from.
+//!
+//! ```toml
+//! name = "bench knee"
+//! [buses.main]
+//! transport = "slcan:/dev/ttyACM0"   # or "loopback", "socketcan:can0"
+//! bitrate = 1000000
+//! serial_baud = 115200
+//!
+//! [devices.knee]
+//! backend = "canopen"
+//! bus = "main"
+//! heartbeat_ms = 100
+//! [devices.knee.drives.motor]
+//! node = 2
+//! counts_per_rev = 4096
+//! gear_ratio = 100.0
+//! sign = 1
+//! rated_torque_nm = 0.4
+//! [devices.knee.inputs.torque_nm]
+//! node = 2
+//! input = 1
+//! scale = 0.001
+//! ```
+//!
+//! Everything is checked when the file is read, before anything moves: an
+//! unknown key, a kind the registry does not have, a device the protocol
+//! uses but the rig does not name, a node id used twice on a bus, a bus
+//! named but not described, and a scaling that is zero, negative or not
+//! finite are each an error that names the key and says what is accepted.
+//! Which drives and inputs a kind needs is the kind's own (its CANopen map,
+//! checked when the device is built).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+
+/// A rig file that cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{path}: {message}")]
+pub struct RigError {
+    /// The rig file.
+    pub path: String,
+    /// What is wrong (the key first), and what is accepted.
+    pub message: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    name: Option<String>,
+    description: Option<String>,
+    #[serde(default)]
+    buses: BTreeMap<String, BusFile>,
+    #[serde(default)]
+    devices: BTreeMap<String, DeviceFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BusFile {
+    transport: String,
+    bitrate: Option<i64>,
+    serial_baud: Option<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DeviceFile {
+    backend: String,
+    bus: Option<String>,
+    heartbeat_ms: Option<i64>,
+    #[serde(default)]
+    drives: BTreeMap<String, DriveFile>,
+    #[serde(default)]
+    inputs: BTreeMap<String, InputFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DriveFile {
+    node: i64,
+    counts_per_rev: f64,
+    gear_ratio: f64,
+    sign: i64,
+    rated_torque_nm: f64,
+    zero_deg: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct InputFile {
+    node: i64,
+    input: i64,
+    scale: f64,
+    offset: Option<f64>,
+}
+
+/// A rig: the plant of each of its devices.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    /// The file it was read from.
+    pub path: PathBuf,
+    /// Its name (the file's stem when it gives none).
+    pub name: String,
+    /// What it is.
+    pub description: String,
+    /// Its devices, by kind.
+    pub devices: BTreeMap<String, Backend>,
+}
+
+/// The plant of one rig device.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Backend {
+    /// The simulated body.
+    Simulated,
+    /// CiA 402 drives on a CAN bus.
+    Canopen(CanopenDevice),
+}
+
+impl Backend {
+    /// The backend's name in a rig file.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::Simulated => "simulated",
+            Backend::Canopen(_) => "canopen",
+        }
+    }
+}
+
+/// A device on CANopen.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanopenDevice {
+    /// Its bus.
+    pub bus: Bus,
+    /// Each node's producer heartbeat time, ms (the master's consumer time
+    /// is two and a half of them).
+    pub heartbeat_ms: u16,
+    /// Its drives, by the names its kind's map gives them.
+    pub drives: BTreeMap<String, Drive>,
+    /// Its sensors read from inputs, by sensor name.
+    pub inputs: BTreeMap<String, Input>,
+}
+
+/// A CAN bus.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bus {
+    /// Its name in the rig.
+    pub name: String,
+    /// How it is reached.
+    pub transport: Transport,
+    /// CAN bit rate, bit/s.
+    pub bitrate: u32,
+}
+
+/// How a bus is reached.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Transport {
+    /// The in-process bus, with simulated drive nodes on it.
+    Loopback,
+    /// A SocketCAN interface.
+    SocketCan(String),
+    /// An slcan adapter on a serial port, at a serial rate.
+    Slcan {
+        /// The port.
+        path: PathBuf,
+        /// Its serial rate, bit/s.
+        serial_baud: u32,
+    },
+}
+
+/// One drive and the scaling from its units to the device's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Drive {
+    /// Node id (1 … 127).
+    pub node: u8,
+    /// Encoder counts per motor revolution.
+    pub counts_per_rev: f64,
+    /// Motor revolutions per joint revolution (or per metre travelled for a
+    /// linear axis, as its kind says).
+    pub gear_ratio: f64,
+    /// +1, or −1 where the drive counts the other way.
+    pub sign: f64,
+    /// Motor rated torque (0x6076), Nm: the unit of target and actual torque
+    /// (per mille of it).
+    pub rated_torque_nm: f64,
+    /// The joint's reading at zero counts (deg, or m), once homed.
+    pub zero: f64,
+}
+
+/// A sensor read from an input of a node: SI value = scale × raw + offset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Input {
+    /// Node id.
+    pub node: u8,
+    /// Input number (1 … 8).
+    pub input: u8,
+    /// SI units per raw unit.
+    pub scale: f64,
+    /// SI value at raw 0.
+    pub offset: f64,
+}
+
+fn positive(key: &str, v: f64) -> Result<f64, String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{key} = {v}: a positive finite number is accepted"))
+    }
+}
+
+fn node_id(key: &str, v: i64) -> Result<u8, String> {
+    u8::try_from(v)
+        .ok()
+        .filter(|n| (1..=127).contains(n))
+        .ok_or_else(|| format!("{key} = {v}: a node id is 1 to 127"))
+}
+
+const BITRATES: [u32; 8] = [
+    10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 1_000_000,
+];
+
+impl Rig {
+    /// Read the rig file at `path`.
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| RigError {
+            path: path.display().to_string(),
+            message: format!("cannot be read: {e}"),
+        })?;
+        Rig::parse(&text, path)
+    }
+
+    /// Read a rig from `text` (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Rig, RigError> {
+        let err = |message: String| RigError {
+            path: path.display().to_string(),
+            message,
+        };
+        let file: RigFile =
+            toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+        let mut buses = BTreeMap::new();
+        for (name, b) in &file.buses {
+            let key = format!("buses.{name}");
+            let transport = match b.transport.as_str() {
+                "loopback" => Transport::Loopback,
+                t if t.starts_with("socketcan:") && t.len() > 10 => Transport::SocketCan(t[10..].to_string()),
+                t if t.starts_with("slcan:") && t.len() > 6 => Transport::Slcan {
+                    path: PathBuf::from(&t[6..]),
+                    serial_baud: match b.serial_baud {
+                        Some(v) if (9600..=4_000_000).contains(&v) => v as u32,
+                        Some(v) => return Err(err(format!("{key}.serial_baud = {v}: a serial rate of 9600 to 4000000 bit/s is accepted"))),
+                        None => return Err(err(format!("{key}.serial_baud: an slcan bus needs its serial rate (for example 115200)"))),
+                    },
+                },
+                t => {
+                    return Err(err(format!(
+                        "{key}.transport = \"{t}\": accepted are \"loopback\", \"socketcan:INTERFACE\" and \"slcan:PORT\""
+                    )))
+                }
+            };
+            if b.serial_baud.is_some() && !matches!(transport, Transport::Slcan { .. }) {
+                return Err(err(format!(
+                    "{key}.serial_baud: only an slcan bus has a serial rate"
+                )));
+            }
+            let bitrate = match b.bitrate {
+                None => 1_000_000,
+                Some(v) if BITRATES.contains(&(v as u32)) && v > 0 => v as u32,
+                Some(v) => {
+                    return Err(err(format!(
+                        "{key}.bitrate = {v}: accepted are {}",
+                        BITRATES.map(|b| b.to_string()).join(", ")
+                    )))
+                }
+            };
+            buses.insert(
+                name.clone(),
+                Bus {
+                    name: name.clone(),
+                    transport,
+                    bitrate,
+                },
+            );
+        }
+        let mut devices = BTreeMap::new();
+        // (bus, node) -> who drives it.
+        let mut drive_nodes: BTreeMap<(String, u8), String> = BTreeMap::new();
+        for (kind, d) in &file.devices {
+            let key = format!("devices.{kind}");
+            let backend = match d.backend.as_str() {
+                "simulated" => {
+                    for (k, present) in [
+                        ("bus", d.bus.is_some()),
+                        ("heartbeat_ms", d.heartbeat_ms.is_some()),
+                        ("drives", !d.drives.is_empty()),
+                        ("inputs", !d.inputs.is_empty()),
+                    ] {
+                        if present {
+                            return Err(err(format!("{key}.{k}: a simulated device has no {k}")));
+                        }
+                    }
+                    Backend::Simulated
+                }
+                "canopen" => {
+                    let Some(bus_name) = &d.bus else {
+                        return Err(err(format!(
+                            "{key}.bus: a CANopen device names its bus (one of [buses])"
+                        )));
+                    };
+                    let Some(bus) = buses.get(bus_name) else {
+                        let known: Vec<&str> = buses.keys().map(String::as_str).collect();
+                        return Err(err(format!(
+                            "{key}.bus = \"{bus_name}\": no such bus; the rig describes {}",
+                            if known.is_empty() {
+                                "none".to_string()
+                            } else {
+                                known.join(", ")
+                            }
+                        )));
+                    };
+                    let heartbeat_ms = match d.heartbeat_ms.unwrap_or(100) {
+                        v @ 1..=65_535 => v as u16,
+                        v => {
+                            return Err(err(format!(
+                                "{key}.heartbeat_ms = {v}: 1 to 65535 ms is accepted"
+                            )))
+                        }
+                    };
+                    let mut drives = BTreeMap::new();
+                    for (name, f) in &d.drives {
+                        let k = format!("{key}.drives.{name}");
+                        let drive = (|| -> Result<Drive, String> {
+                            Ok(Drive {
+                                node: node_id(&format!("{k}.node"), f.node)?,
+                                counts_per_rev: positive(
+                                    &format!("{k}.counts_per_rev"),
+                                    f.counts_per_rev,
+                                )?,
+                                gear_ratio: positive(&format!("{k}.gear_ratio"), f.gear_ratio)?,
+                                sign: match f.sign {
+                                    1 => 1.0,
+                                    -1 => -1.0,
+                                    s => {
+                                        return Err(format!("{k}.sign = {s}: 1 or -1 is accepted"))
+                                    }
+                                },
+                                rated_torque_nm: positive(
+                                    &format!("{k}.rated_torque_nm"),
+                                    f.rated_torque_nm,
+                                )?,
+                                zero: match f.zero_deg {
+                                    None => 0.0,
+                                    Some(z) if z.is_finite() => z,
+                                    Some(z) => {
+                                        return Err(format!(
+                                            "{k}.zero_deg = {z}: a finite number is accepted"
+                                        ))
+                                    }
+                                },
+                            })
+                        })()
+                        .map_err(err)?;
+                        if let Some(other) =
+                            drive_nodes.insert((bus_name.clone(), drive.node), k.clone())
+                        {
+                            return Err(err(format!(
+                                "{k}.node = {}: node {} on bus {bus_name} is already {other}",
+                                drive.node, drive.node
+                            )));
+                        }
+                        drives.insert(name.clone(), drive);
+                    }
+                    let mut inputs = BTreeMap::new();
+                    for (name, f) in &d.inputs {
+                        let k = format!("{key}.inputs.{name}");
+                        let input = (|| -> Result<Input, String> {
+                            let scale = f.scale;
+                            if !(scale.is_finite() && scale != 0.0) {
+                                return Err(format!(
+                                    "{k}.scale = {scale}: a finite number other than 0 is accepted"
+                                ));
+                            }
+                            Ok(Input {
+                                node: node_id(&format!("{k}.node"), f.node)?,
+                                input: u8::try_from(f.input)
+                                    .ok()
+                                    .filter(|i| (1..=8).contains(i))
+                                    .ok_or_else(|| {
+                                    format!("{k}.input = {}: inputs 1 to 8 are accepted", f.input)
+                                })?,
+                                scale,
+                                offset: match f.offset {
+                                    None => 0.0,
+                                    Some(o) if o.is_finite() => o,
+                                    Some(o) => {
+                                        return Err(format!(
+                                            "{k}.offset = {o}: a finite number is accepted"
+                                        ))
+                                    }
+                                },
+                            })
+                        })()
+                        .map_err(err)?;
+                        inputs.insert(name.clone(), input);
+                    }
+                    Backend::Canopen(CanopenDevice {
+                        bus: bus.clone(),
+                        heartbeat_ms,
+                        drives,
+                        inputs,
+                    })
+                }
+                b => {
+                    return Err(err(format!(
+                        "{key}.backend = \"{b}\": \"simulated\" or \"canopen\" is accepted"
+                    )))
+                }
+            };
+            devices.insert(kind.clone(), backend);
+        }
+        // An input on a node no drive of this rig has is an I/O node: it
+        // must not be another device's drive either.
+        for (kind, b) in &devices {
+            if let Backend::Canopen(c) = b {
+                for (name, i) in &c.inputs {
+                    if let Some(owner) = drive_nodes.get(&(c.bus.name.clone(), i.node)) {
+                        if !owner.starts_with(&format!("devices.{kind}.")) {
+                            return Err(err(format!(
+                                "devices.{kind}.inputs.{name}.node = {}: node {} on bus {} is {owner}",
+                                i.node, i.node, c.bus.name
+                            )));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Rig {
+            path: path.to_path_buf(),
+            name: file.name.unwrap_or_else(|| {
+                path.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            }),
+            description: file.description.unwrap_or_default(),
+            devices,
+        })
+    }
+
+    /// Check the rig against the registry's kinds and the protocol's
+    /// devices: every device of the rig is a known kind, and every device
+    /// the protocol uses is in the rig.
+    pub fn check(&self, known: &[&str], used: &[&str]) -> Result<(), RigError> {
+        let err = |message: String| RigError {
+            path: self.path.display().to_string(),
+            message,
+        };
+        for kind in self.devices.keys() {
+            if !known.contains(&kind.as_str()) {
+                return Err(err(format!(
+                    "devices.{kind}: no device kind `{kind}`; kinds: {}",
+                    known.join(", ")
+                )));
+            }
+        }
+        for u in used {
+            if !self.devices.contains_key(*u) {
+                return Err(err(format!(
+                    "devices.{u}: the protocol uses the {u}, which the rig does not name (add [devices.{u}] with its backend)"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "bench"
+[buses.main]
+transport = "slcan:/dev/ttyACM0"
+serial_baud = 115200
+[devices.knee]
+backend = "canopen"
+bus = "main"
+[devices.knee.drives.motor]
+node = 2
+counts_per_rev = 4096
+gear_ratio = 100.0
+sign = -1
+rated_torque_nm = 0.4
+[devices.knee.inputs.torque_nm]
+node = 2
+input = 1
+scale = 0.001
+[devices.balance]
+backend = "simulated"
+"#;
+
+    fn parse(text: &str) -> Result<Rig, RigError> {
+        Rig::parse(text, Path::new("rigs/t.toml"))
+    }
+
+    #[test]
+    fn a_good_rig_reads_with_its_defaults() {
+        let r = parse(GOOD).unwrap();
+        assert_eq!(r.name, "bench");
+        let Backend::Canopen(k) = &r.devices["knee"] else {
+            panic!("canopen")
+        };
+        assert_eq!(k.bus.bitrate, 1_000_000);
+        assert_eq!(k.heartbeat_ms, 100);
+        assert_eq!(
+            k.bus.transport,
+            Transport::Slcan {
+                path: "/dev/ttyACM0".into(),
+                serial_baud: 115_200
+            }
+        );
+        assert_eq!(k.drives["motor"].sign, -1.0);
+        assert_eq!(k.inputs["torque_nm"].scale, 0.001);
+        assert_eq!(r.devices["balance"], Backend::Simulated);
+        r.check(&["knee", "balance"], &["knee"]).unwrap();
+        let e = r.check(&["knee", "balance"], &["ankle"]).unwrap_err();
+        assert!(
+            e.message
+                .contains("devices.ankle: the protocol uses the ankle"),
+            "{e}"
+        );
+        let e = r.check(&["knee"], &["knee"]).unwrap_err();
+        assert!(e.message.contains("no device kind `balance`"), "{e}");
+    }
+
+    #[test]
+    fn every_kind_of_bad_rig_is_refused_with_its_key() {
+        for (change, says) in [
+            (
+                ("gear_ratio = 100.0", "gear_ratio = 0"),
+                "devices.knee.drives.motor.gear_ratio = 0: a positive finite number",
+            ),
+            (
+                ("gear_ratio = 100.0", "gear_ratio = -3.0"),
+                "gear_ratio = -3: a positive",
+            ),
+            (
+                ("gear_ratio = 100.0", "gear_ratio = nan"),
+                "gear_ratio = NaN: a positive",
+            ),
+            (
+                ("rated_torque_nm = 0.4", "rated_torque_nm = inf"),
+                "rated_torque_nm = inf",
+            ),
+            (("sign = -1", "sign = 2"), "sign = 2: 1 or -1"),
+            (
+                ("node = 2\ncounts", "node = 200\ncounts"),
+                "node = 200: a node id is 1 to 127",
+            ),
+            (
+                ("scale = 0.001", "scale = 0"),
+                "scale = 0: a finite number other than 0",
+            ),
+            (("input = 1", "input = 9"), "input = 9: inputs 1 to 8"),
+            (
+                ("backend = \"canopen\"", "backend = \"ethercat\""),
+                "backend = \"ethercat\": \"simulated\" or \"canopen\"",
+            ),
+            (
+                ("bus = \"main\"", "bus = \"side\""),
+                "bus = \"side\": no such bus; the rig describes main",
+            ),
+            (
+                ("serial_baud = 115200", "serial_baud = 12"),
+                "serial_baud = 12",
+            ),
+            (
+                ("transport = \"slcan:/dev/ttyACM0\"", "transport = \"usb\""),
+                "transport = \"usb\": accepted are",
+            ),
+            (
+                ("gear_ratio = 100.0", "gear_ratio = 100.0\ngearing = 3"),
+                "unknown field `gearing`",
+            ),
+            (
+                (
+                    "[devices.balance]\nbackend = \"simulated\"",
+                    "[devices.balance]\nbackend = \"simulated\"\nbus = \"main\"",
+                ),
+                "devices.balance.bus: a simulated device has no bus",
+            ),
+        ] {
+            let text = GOOD.replacen(change.0, change.1, 1);
+            assert_ne!(text, GOOD, "{change:?}");
+            let e = parse(&text).expect_err(change.1);
+            assert!(e.to_string().contains(says), "{change:?}: {e}");
+            assert!(e.to_string().starts_with("rigs/t.toml: "), "{e}");
+        }
+        // A node id used twice on a bus.
+        let twice = format!("{GOOD}\n[devices.ankle]\nbackend = \"canopen\"\nbus = \"main\"\n[devices.ankle.drives.leg1]\nnode = 2\ncounts_per_rev = 4096\ngear_ratio = 1.0\nsign = 1\nrated_torque_nm = 1.0\n");
+        let e = parse(&twice).unwrap_err();
+        assert!(
+            e.message
+                .contains("devices.knee.drives.motor.node = 2: node 2 on bus main is already devices.ankle.drives.leg1"),
+            "{e}"
+        );
+        // A malformed file says where.
+        let e = parse("[devices.knee\n").unwrap_err();
+        assert!(e.message.contains("line 1"), "{e}");
+    }
+}
