@@ -173,39 +173,48 @@ impl Emergency {
     /// The error code in words (CiA 301 Table 21 classes, and the codes of
     /// CiA 402 drives met most).
     pub fn meaning(&self) -> String {
-        let specific = match self.code {
-            0x0000 => Some("error reset or no error"),
-            0x2310 => Some("continuous over-current"),
-            0x3210 => Some("DC-link over-voltage"),
-            0x3220 => Some("DC-link under-voltage"),
-            0x4310 => Some("drive over-temperature"),
-            0x5530 => Some("data storage (EEPROM) fault"),
-            0x7305 => Some("incremental encoder fault"),
-            0x8110 => Some("CAN overrun (objects lost)"),
-            0x8120 => Some("CAN in error passive mode"),
-            0x8130 => Some("life guard or heartbeat error"),
-            0x8140 => Some("recovered from bus off"),
-            0x8611 => Some("following error"),
-            _ => None,
-        };
-        let class = match self.code >> 12 {
-            0x0 => "error reset or no error",
-            0x1 => "generic error",
-            0x2 => "current",
-            0x3 => "voltage",
-            0x4 => "temperature",
-            0x5 => "device hardware",
-            0x6 => "device software",
-            0x7 => "additional modules",
-            0x8 => "monitoring",
-            0x9 => "external error",
-            0xF if self.code >= 0xFF00 => "device specific",
-            _ => "additional functions",
-        };
-        match specific {
+        match known_code(self.code) {
             Some(s) => format!("{:#06x} {s}", self.code),
-            None => format!("{:#06x} ({class})", self.code),
+            None => format!("{:#06x} ({})", self.code, code_class(self.code)),
         }
+    }
+}
+
+/// The words for an emergency error code CiA 301 or CiA 402 drives use
+/// most, if it is one of them.
+pub fn known_code(code: u16) -> Option<&'static str> {
+    match code {
+        0x0000 => Some("error reset or no error"),
+        0x2310 => Some("continuous over-current"),
+        0x3210 => Some("DC-link over-voltage"),
+        0x3220 => Some("DC-link under-voltage"),
+        0x4310 => Some("drive over-temperature"),
+        0x5530 => Some("data storage (EEPROM) fault"),
+        0x7305 => Some("incremental encoder fault"),
+        0x8110 => Some("CAN overrun (objects lost)"),
+        0x8120 => Some("CAN in error passive mode"),
+        0x8130 => Some("life guard or heartbeat error"),
+        0x8140 => Some("recovered from bus off"),
+        0x8611 => Some("following error"),
+        _ => None,
+    }
+}
+
+/// The class of an emergency error code (CiA 301 Table 21).
+pub fn code_class(code: u16) -> &'static str {
+    match code >> 12 {
+        0x0 => "error reset or no error",
+        0x1 => "generic error",
+        0x2 => "current",
+        0x3 => "voltage",
+        0x4 => "temperature",
+        0x5 => "device hardware",
+        0x6 => "device software",
+        0x7 => "additional modules",
+        0x8 => "monitoring",
+        0x9 => "external error",
+        0xF if code >= 0xFF00 => "device specific",
+        _ => "additional functions",
     }
 }
 

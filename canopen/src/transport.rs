@@ -32,6 +32,15 @@ pub trait Transport: Send {
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, TransportError>;
 }
 
+impl<T: Transport + ?Sized> Transport for Box<T> {
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, TransportError> {
+        (**self).recv(timeout)
+    }
+}
+
 /// One node's connection to an in-process loopback bus.
 #[derive(Debug)]
 pub struct Loopback {

@@ -7,6 +7,7 @@
 //! |--------|------|----------------------|
 //! | `knee/` | `knee` | 002 — Cai, Bidaud, Hayward et al., self-adjusting isostatic knee exoskeleton |
 //! | `moonwalker/` | `moonwalker` | 000 — Krut, Benoit, Dombre, Pierrot, MoonWalker bodyweight support |
+//! | `canopen/` | — | the CANopen backend: a kind's map, the plant over a bus, the simulated drive nodes of the loopback bus |
 //! | `end_stop.rs` | — | elastic mechanical end stops of the simulated bodies |
 //! | `plan.rs` | — | helpers of `plan_primitive`: targets kept in the envelope, motions slowed to a limit |
 //! | `ankle/` | `ankle` | 004 — Syrseloudis & Emiris, tripod with a yaw axis for the ankle |
@@ -31,6 +32,7 @@ macro_rules! spec_indexes {
 
 pub mod ankle;
 pub mod balance;
+pub mod canopen;
 pub mod end_stop;
 pub mod knee;
 pub mod moonwalker;
@@ -64,14 +66,25 @@ use thera_engine::patient::PatientProfile;
 pub type BuildSimulated = fn(&PatientProfile, u64) -> Result<DeviceParts, DeviceError>;
 
 /// Every device kind, in the order `thera` lists them, with the builder of
-/// its simulated plant: a new device kind adds its folder, its `pub mod`
-/// above and one line here.
-pub const DEVICES: &[(&dyn DeviceKind, BuildSimulated)] = &[
-    (&knee::KNEE, knee::build_simulated),
-    (&balance::BALANCE, balance::build_simulated),
-    (&moonwalker::MOONWALKER, moonwalker::build_simulated),
-    (&ankle::ANKLE, ankle::build_simulated),
+/// its simulated plant and its CANopen map where it has one: a new device
+/// kind adds its folder, its `pub mod` above and one line here.
+pub const DEVICES: &[(&dyn DeviceKind, BuildSimulated, Option<&canopen::Map>)] = &[
+    (&knee::KNEE, knee::build_simulated, Some(&knee::CANOPEN)),
+    (&balance::BALANCE, balance::build_simulated, None),
+    (&moonwalker::MOONWALKER, moonwalker::build_simulated, None),
+    (&ankle::ANKLE, ankle::build_simulated, None),
 ];
+
+fn unknown(kind: &str) -> DeviceError {
+    DeviceError::UnknownKind {
+        kind: kind.to_string(),
+        known: DEVICES
+            .iter()
+            .map(|(k, _, _)| k.spec().kind)
+            .collect::<Vec<_>>()
+            .join(", "),
+    }
+}
 
 /// The registry of every device kind of [`DEVICES`], with simulated plants.
 #[derive(Debug, Default, Clone, Copy)]
@@ -79,7 +92,7 @@ pub struct SimRegistry;
 
 impl Registry for SimRegistry {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        DEVICES.iter().map(|(kind, _)| *kind).collect()
+        DEVICES.iter().map(|(kind, _, _)| *kind).collect()
     }
 
     fn build_simulated(
@@ -88,17 +101,39 @@ impl Registry for SimRegistry {
         patient: &PatientProfile,
         seed: u64,
     ) -> Result<DeviceParts, DeviceError> {
-        match DEVICES.iter().find(|(k, _)| k.spec().kind == kind) {
-            Some((_, build)) => build(patient, seed),
-            None => Err(DeviceError::UnknownKind {
-                kind: kind.to_string(),
-                known: DEVICES
-                    .iter()
-                    .map(|(k, _)| k.spec().kind)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            }),
+        match DEVICES.iter().find(|(k, _, _)| k.spec().kind == kind) {
+            Some((_, build, _)) => build(patient, seed),
+            None => Err(unknown(kind)),
         }
+    }
+
+    fn build_canopen(
+        &self,
+        kind: &str,
+        device: &thera_engine::rig::CanopenDevice,
+        patient: &PatientProfile,
+        seed: u64,
+        control_rate_hz: f64,
+    ) -> Result<DeviceParts, DeviceError> {
+        let Some((_, build, map)) = DEVICES.iter().find(|(k, _, _)| k.spec().kind == kind) else {
+            return Err(unknown(kind));
+        };
+        let Some(map) = map else {
+            return Err(DeviceError::Refused(format!(
+                "the {kind} has no CANopen map yet: give it backend = \"simulated\" in the rig"
+            )));
+        };
+        // The simulated body behind the simulated drive nodes (on a real
+        // bus it is not used).
+        let parts = build(patient, seed)?;
+        canopen::build(
+            parts.kind,
+            parts.controller,
+            map,
+            device,
+            parts.plant,
+            control_rate_hz,
+        )
     }
 }
 

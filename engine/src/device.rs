@@ -267,6 +267,24 @@ pub trait Registry: Sync {
         patient: &crate::patient::PatientProfile,
         seed: u64,
     ) -> Result<DeviceParts, DeviceError>;
+    /// Build a device of `kind` whose plant is CiA 402 drives on a CAN bus,
+    /// as the rig describes it, running at `control_rate_hz` (one SYNC per
+    /// control tick); on the loopback bus its drives are simulated nodes
+    /// with the simulated body of `patient` (seeded with `seed`) behind
+    /// them. A kind without a CANopen map refuses.
+    fn build_canopen(
+        &self,
+        kind: &str,
+        device: &crate::rig::CanopenDevice,
+        patient: &crate::patient::PatientProfile,
+        seed: u64,
+        control_rate_hz: f64,
+    ) -> Result<DeviceParts, DeviceError> {
+        let _ = (device, patient, seed, control_rate_hz);
+        Err(DeviceError::Refused(format!(
+            "the {kind} has no CANopen backend: run it simulated"
+        )))
+    }
     /// Look a kind up by name.
     fn kind(&self, name: &str) -> Option<&'static dyn DeviceKind> {
         self.kinds().into_iter().find(|k| k.spec().kind == name)

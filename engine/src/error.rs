@@ -37,6 +37,9 @@ pub enum SessionError {
     /// kept as the error's source).
     #[error(transparent)]
     Patient(#[from] crate::patient::PatientError),
+    /// The rig file cannot be used (its cause kept as the error's source).
+    #[error(transparent)]
+    Rig(#[from] crate::rig::RigError),
     /// A device could not be built for the session.
     #[error("{source}")]
     Device {

@@ -51,6 +51,8 @@ pub struct SessionOptions {
     /// How the pre-flight dry-run went, for the manifest of a real-time
     /// session (none for a dry-run).
     pub preflight: Option<Preflight>,
+    /// The rig: each device's plant (every device simulated without one).
+    pub rig: Option<crate::rig::Rig>,
 }
 
 /// How the pre-flight dry-run of a real-time session went, as its manifest
@@ -110,6 +112,7 @@ impl SessionOptions {
             realtime_scheduling: true,
             version: String::new(),
             preflight: None,
+            rig: None,
         }
     }
 }
@@ -255,6 +258,10 @@ pub(crate) fn prepare_source(
         .collect();
     let used: Vec<&str> = devices.iter().map(|(_, k)| k.spec().kind).collect();
     opts.patient.check_kinds(&known, &used)?;
+    if let Some(rig) = &opts.rig {
+        let names: Vec<&str> = known.iter().map(|(k, _)| *k).collect();
+        rig.check(&names, &used)?;
+    }
     let declared: Vec<String> = scan.params.iter().map(|(n, _)| n.clone()).collect();
     for (name, value) in &opts.sets {
         for lit in scan.param_literals.iter().filter(|l| &l.name == name) {

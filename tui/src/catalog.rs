@@ -81,13 +81,25 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
             .join(", ");
         s += &format!(
             "    safe state reached when measured: {rest}, held {} s, within {} s of the stop;\n    \
-             the recording goes on until then, at most {} s\n\n",
+             the recording goes on until then, at most {} s\n",
             d.stop.settle_s,
             d.stop.bound_s,
             d.stop.record_max_s()
         );
+        s += &format!(
+            "  CANopen (rig backend \"canopen\"): {}\n\n",
+            canopen_doc(d.kind).unwrap_or("no CANopen map yet: simulated only")
+        );
     }
     s
+}
+
+/// What a kind's CANopen map reads and drives, if it has one.
+fn canopen_doc(kind: &str) -> Option<&'static str> {
+    thera_devices::DEVICES
+        .iter()
+        .find(|(k, _, _)| k.spec().kind == kind)
+        .and_then(|(_, _, map)| map.map(|m| m.doc))
 }
 
 /// The device catalogue as JSON.
@@ -108,6 +120,7 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
                     "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s, "settle_s": d.stop.settle_s,
                         "rest": d.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>(),
                         "record_max_s": d.stop.record_max_s()},
+                    "canopen": canopen_doc(d.kind),
                 })
             })
             .collect(),

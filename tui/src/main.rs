@@ -50,6 +50,7 @@ use thera_engine::outcome::exit;
 use thera_engine::patient::PatientProfile;
 use thera_engine::prepare::{prepare, Preflight, SessionOptions};
 use thera_engine::report::Report;
+use thera_engine::rig::Rig;
 use thera_engine::session::{run_session, Observer, SessionControls};
 
 const EXIT_CODES: &str = "Exit codes:
@@ -115,6 +116,10 @@ enum Cmd {
         /// Protocol parameter override, name=value (repeatable).
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
+        /// Rig file (TOML): checked against each protocol, which is then
+        /// dry-run through it.
+        #[arg(long)]
+        rig: Option<PathBuf>,
     },
     /// The device kinds: modes, parameters, telemetry, units, limits.
     Devices {
@@ -148,6 +153,10 @@ struct Common {
     /// Maximum session length, s (a positive number).
     #[arg(long, default_value_t = 14_400.0, allow_negative_numbers = true, value_parser = parse_duration)]
     max_duration: f64,
+    /// Rig file (TOML): each device's plant, simulated or CANopen drives
+    /// (every device simulated without one).
+    #[arg(long)]
+    rig: Option<PathBuf>,
 }
 
 /// `--seed`: a whole number, said so when it is not.
@@ -206,6 +215,9 @@ fn options(c: &Common) -> Result<SessionOptions> {
     o.full_rate_telemetry = c.full_rate;
     o.max_duration_s = c.max_duration;
     o.version = env!("CARGO_PKG_VERSION").to_string();
+    if let Some(r) = &c.rig {
+        o.rig = Some(Rig::load(r)?);
+    }
     Ok(o)
 }
 
@@ -314,11 +326,20 @@ fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
-fn check(protocols: &[PathBuf], patient: &Option<PathBuf>, sets: &[String]) -> Result<ExitCode> {
+fn check(
+    protocols: &[PathBuf],
+    patient: &Option<PathBuf>,
+    sets: &[String],
+    rig: &Option<PathBuf>,
+) -> Result<ExitCode> {
     let sets = parse_sets(sets)?;
     let patient = match patient {
         Some(p) => PatientProfile::load(p)?,
         None => PatientProfile::default_patient(),
+    };
+    let rig = match rig {
+        Some(r) => Some(Rig::load(r)?),
+        None => None,
     };
     // Each protocol is prepared first, so that a `--set` no protocol
     // declares is refused before any of them is dry-run.
@@ -327,6 +348,7 @@ fn check(protocols: &[PathBuf], patient: &Option<PathBuf>, sets: &[String]) -> R
     for p in protocols {
         let mut o = SessionOptions::new(p);
         o.patient = patient.clone();
+        o.rig = rig.clone();
         match prepare(&o, &SimRegistry) {
             Ok(prep) => prepared.push((o, prep.declared_params)),
             Err(e) => worst = worst.max(print_session_error(&e)),
@@ -601,7 +623,8 @@ fn main() -> ExitCode {
             protocols,
             patient,
             sets,
-        } => check(protocols, patient, sets),
+            rig,
+        } => check(protocols, patient, sets, rig),
         Cmd::Devices { json } => {
             let kinds = SimRegistry.kinds();
             if *json {

@@ -332,6 +332,23 @@ impl DeviceKind for KneeKind {
     }
 }
 
+/// The knee on CANopen: one drive (`motor`, cyclic synchronous torque)
+/// whose position gives the knee angle; the interaction torque sensor and
+/// the three passive-joint encoders are read by that drive's auxiliary
+/// inputs and travel in its TPDOs.
+pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
+    drives: &["motor"],
+    sensors: &[
+        ("angle_deg", crate::canopen::Source::Angle { drive: "motor" }),
+        ("torque_nm", crate::canopen::Source::Input),
+        ("q2_deg", crate::canopen::Source::Input),
+        ("q4_m", crate::canopen::Source::Input),
+        ("q5_deg", crate::canopen::Source::Input),
+    ],
+    actuators: &[("motor_torque", crate::canopen::Target::Torque { drive: "motor" })],
+    doc: "one CiA 402 drive in cyclic synchronous torque: target torque 0x6071 from motor_torque (1 per mille of rated torque times the gear ratio: 0.04 Nm at the joint with the shipped rig), knee angle from position actual 0x6064 (0.0009 deg a count with 4096 counts and 100:1); the interaction torque from the strain-gauge amplifier on the drive's auxiliary input 1 rather than the drive's torque estimate 0x6077, which holds the motor's torque and not the leg's, and the passive joints' encoders on inputs 2-4; each SYNC applies the last command and samples what it did, as the simulated backend does, so the CANopen path adds only the drive's quantisation",
+};
+
 /// A knee orthosis on a simulated leg for `patient`.
 pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {
     let body = body::KneeBody::from_profile(patient, seed)?;

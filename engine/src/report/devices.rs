@@ -65,6 +65,8 @@ pub struct DeviceReport {
     pub kind: String,
     /// Simulated plant.
     pub simulated: bool,
+    /// The rig's backend: `simulated` or `canopen`.
+    pub backend: String,
     /// Summary lines.
     pub summary: Vec<SummaryLine>,
     /// How close each limited channel came to its envelope while running.
@@ -128,6 +130,7 @@ impl DeviceReport {
             name: d.name,
             kind: spec.kind.to_string(),
             simulated: d.simulated,
+            backend: "simulated".to_string(),
             summary: d
                 .summary
                 .into_iter()

@@ -162,7 +162,16 @@ impl Report {
             breach,
             overrun,
         } = EventsRead::from(layout, events);
-        let devices: Vec<DeviceReport> = devices.into_iter().map(DeviceReport::from_end).collect();
+        let devices: Vec<DeviceReport> = devices
+            .into_iter()
+            .map(DeviceReport::from_end)
+            .map(|mut d| {
+                if let Some(b) = opts.rig.as_ref().and_then(|r| r.devices.get(&d.kind)) {
+                    d.backend = b.name().to_string();
+                }
+                d
+            })
+            .collect();
         let verdict = Verdict::of(&devices, breach, overrun);
         Report {
             verdict,
@@ -259,7 +268,12 @@ impl Report {
                     "\ndevice {} ({}, {})",
                     d.name,
                     d.kind,
-                    if d.simulated { "simulated" } else { "hardware" }
+                    match (d.backend.as_str(), d.simulated) {
+                        ("canopen", true) => "CANopen, simulated drive nodes",
+                        ("canopen", false) => "CANopen drives",
+                        (_, true) => "simulated",
+                        (_, false) => "hardware",
+                    }
                 ),
             );
             for i in &d.summary {

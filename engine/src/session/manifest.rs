@@ -37,6 +37,10 @@ pub(super) struct Manifest {
     max_duration_s: f64,
     sets: BTreeMap<String, f64>,
     devices: Vec<DeviceEntry>,
+    /// The rig, when one was given: its file and every device it names,
+    /// used or not (the unused are never enabled).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rig: Option<RigEntry>,
     files: Files,
     /// `unfinished` until the session closes, then its outcome.
     pub outcome: RecordedOutcome,
@@ -90,6 +94,20 @@ struct PatientEntry {
 }
 
 #[derive(Debug, Serialize)]
+struct RigEntry {
+    path: String,
+    name: String,
+    devices: Vec<RigDeviceEntry>,
+}
+
+#[derive(Debug, Serialize)]
+struct RigDeviceEntry {
+    kind: String,
+    backend: &'static str,
+    used: bool,
+}
+
+#[derive(Debug, Serialize)]
 struct Files {
     events: &'static str,
     telemetry: &'static str,
@@ -121,6 +139,9 @@ pub(super) struct Stats {
 pub(super) struct DeviceEntry {
     name: String,
     kind: &'static str,
+    /// The rig's backend: `simulated` or `canopen`.
+    backend: &'static str,
+    /// The plant is simulated (on CANopen: simulated drive nodes).
     simulated: bool,
     control_rate_hz: f64,
     envelope_at_start: Vec<LimitEntry>,
@@ -171,6 +192,7 @@ impl DeviceEntry {
     pub(super) fn new(
         name: &str,
         kind: &dyn DeviceKind,
+        backend: &'static str,
         simulated: bool,
         control_rate_hz: f64,
         env: &Envelope,
@@ -180,6 +202,7 @@ impl DeviceEntry {
         DeviceEntry {
             name: name.to_string(),
             kind: spec.kind,
+            backend,
             simulated,
             control_rate_hz,
             envelope_at_start: spec
@@ -273,6 +296,19 @@ impl Manifest {
             script_rate_hz: opts.script_rate_hz,
             max_duration_s: opts.max_duration_s,
             sets: opts.sets.clone(),
+            rig: opts.rig.as_ref().map(|r| RigEntry {
+                path: r.path.display().to_string(),
+                name: r.name.clone(),
+                devices: r
+                    .devices
+                    .iter()
+                    .map(|(kind, b)| RigDeviceEntry {
+                        kind: kind.clone(),
+                        backend: b.name(),
+                        used: devices.iter().any(|d| d.kind == kind),
+                    })
+                    .collect(),
+            }),
             devices,
             files: Files {
                 events: "events.jsonl",
@@ -331,6 +367,7 @@ mod tests {
             max_duration_s: 60.0,
             sets: BTreeMap::new(),
             devices: Vec::new(),
+            rig: None,
             files: Files {
                 events: "events.jsonl",
                 telemetry: "telemetry.csv",

@@ -29,6 +29,7 @@ use crate::prepare::{
     SessionOptions,
 };
 use crate::report::{Report, ReportInput};
+use crate::rig::Backend;
 use crate::script;
 use crate::supervisor::StopCause;
 
@@ -186,19 +187,25 @@ fn set_up_devices(
     for (i, (name, kind)) in devices.iter().enumerate() {
         let (envelope, narrowed) = patient_envelope(*kind, &opts.patient)?;
         let params = patient_params(*kind, &opts.patient)?;
-        let parts = registry
-            .build_simulated(
-                kind.spec().kind,
-                &opts.patient,
-                opts.seed.wrapping_add(i as u64),
-            )
-            .map_err(|source| SessionError::Device {
-                device: name.clone(),
-                source,
-            })?;
+        let kind_name = kind.spec().kind;
+        let seed = opts.seed.wrapping_add(i as u64);
+        let backend = opts.rig.as_ref().and_then(|r| r.devices.get(kind_name));
+        let parts = match backend {
+            Some(Backend::Canopen(c)) => {
+                registry.build_canopen(kind_name, c, &opts.patient, seed, opts.control_rate_hz)
+            }
+            Some(Backend::Simulated) | None => {
+                registry.build_simulated(kind_name, &opts.patient, seed)
+            }
+        }
+        .map_err(|source| SessionError::Device {
+            device: name.clone(),
+            source,
+        })?;
         entries.push(DeviceEntry::new(
             name,
             *kind,
+            backend.map_or("simulated", Backend::name),
             parts.plant.is_simulated(),
             opts.control_rate_hz,
             &envelope,
