@@ -35,7 +35,10 @@ pub enum Fault {
         /// The error code it reports.
         code: u16,
     },
-    /// The position and velocity stop changing at `at_s`.
+    /// The encoder stops counting at `at_s`: position and velocity hold.
+    /// The drive sees it as real drives do, from its commutation: once the
+    /// motor has turned a sixth of a revolution (a Hall sector) without a
+    /// count, it faults with 0x7305 (incremental encoder fault).
     FreezeEncoder {
         /// When, s.
         at_s: f64,
@@ -150,6 +153,10 @@ pub struct DriveSim {
     heartbeat_ticks: u64,
     heartbeat_on: bool,
     frozen: bool,
+    /// The position when the encoder froze, and the counts a Hall sector
+    /// spans (the plausibility window).
+    frozen_at: Option<(i32, i32)>,
+    sector_counts: i32,
     drop: f64,
     uniform: Uniform,
 }
@@ -184,6 +191,8 @@ impl DriveSim {
                 .max(u64::from(heartbeat_ms > 0)),
             heartbeat_on: heartbeat_ms > 0,
             frozen: false,
+            frozen_at: None,
+            sector_counts: 4096 / 6,
             drop,
             uniform: Uniform(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1),
         }
@@ -222,33 +231,34 @@ impl DriveSim {
         self.keep(out)
     }
 
+    /// The encoder's counts per motor revolution (for the commutation
+    /// check of a frozen encoder; 4096 unless set).
+    pub fn set_counts_per_rev(&mut self, counts: i32) {
+        self.sector_counts = (counts / 6).max(1);
+    }
+
     /// Set the actual values the simulated device measured (position and
-    /// velocity held while the encoder is frozen).
-    pub fn set_actual(&mut self, position: i32, velocity: i32, torque: i16) {
+    /// velocity held while the encoder is frozen). Returns the EMCY of the
+    /// encoder fault once the motor has turned a Hall sector past a frozen
+    /// encoder.
+    pub fn set_actual(&mut self, position: i32, velocity: i32, torque: i16) -> Option<Frame> {
+        let at = |index| Address { index, sub: 0 };
         let od = self.node.dictionary();
+        od.set_number(at(obj::TORQUE_ACTUAL), i64::from(torque));
         if !self.frozen {
-            od.set_number(
-                Address {
-                    index: obj::POSITION_ACTUAL,
-                    sub: 0,
-                },
-                i64::from(position),
-            );
-            od.set_number(
-                Address {
-                    index: obj::VELOCITY_ACTUAL,
-                    sub: 0,
-                },
-                i64::from(velocity),
-            );
+            od.set_number(at(obj::POSITION_ACTUAL), i64::from(position));
+            od.set_number(at(obj::VELOCITY_ACTUAL), i64::from(velocity));
+            return None;
         }
-        od.set_number(
-            Address {
-                index: obj::TORQUE_ACTUAL,
-                sub: 0,
-            },
-            i64::from(torque),
-        );
+        // (position when frozen, reported yet)
+        let (held, reported) = *self.frozen_at.get_or_insert((position, 0));
+        if reported == 0
+            && (i64::from(position) - i64::from(held)).abs() >= i64::from(self.sector_counts)
+        {
+            self.frozen_at = Some((held, 1));
+            return Some(self.node.fault(0x7305));
+        }
+        None
     }
 
     /// One tick on: the faults due fire, and the heartbeat goes out when

@@ -19,7 +19,7 @@ mod sim_bus;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
 use thera_engine::rig::{CanopenDevice, Transport};
 
-pub use plant::CanopenPlant;
+pub use plant::{CanopenPlant, PlantBus, PlantBusSend};
 pub use scaling::Scaling;
 pub use sim_bus::SimulatedBus;
 
@@ -82,7 +82,7 @@ pub fn build(
     let plant: Box<dyn Plant> = match &device.bus.transport {
         Transport::Loopback => {
             let names = body.sensor_names();
-            let bus = SimulatedBus::new(map, &scaling, body, dt, device.heartbeat_ms)?;
+            let bus = SimulatedBus::new(map, &scaling, body, dt, device.heartbeat_ms, &[])?;
             Box::new(CanopenPlant::start(map, scaling, Box::new(bus), dt, device.heartbeat_ms, names)?)
         }
         other => {

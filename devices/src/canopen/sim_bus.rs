@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use thera_canopen::cia402::State as PowerState;
 use thera_canopen::drive::obj;
-use thera_canopen::drive_sim::DriveSim;
+use thera_canopen::drive_sim::{DriveSim, Fault};
 use thera_canopen::frame::Frame;
 use thera_canopen::nmt;
 use thera_canopen::sdo::Address;
@@ -21,7 +21,8 @@ use super::plant::{layout, NodeLayout, PlantBus};
 use super::scaling::{self, Scaling};
 use super::{Map, SimulatedPlant, Source, Target};
 
-/// Simulated drive nodes and the body behind them, on one in-process bus.
+/// Simulated drive nodes and the body behind them, on one in-process bus
+/// (with the faults injected into each node, by node id).
 pub struct SimulatedBus {
     map: &'static Map,
     scaling: Scaling,
@@ -47,11 +48,21 @@ impl SimulatedBus {
         mut body: SimulatedPlant,
         dt: f64,
         heartbeat_ms: u16,
+        faults: &[(u8, Fault)],
     ) -> Result<SimulatedBus, DeviceError> {
         let layouts = layout(scaling)?;
         let sims = layouts
             .iter()
-            .map(|l| DriveSim::new(l.node, dt, heartbeat_ms, &[], u64::from(l.node)))
+            .map(|l| {
+                let mine: Vec<Fault> = faults
+                    .iter()
+                    .filter(|(n, _)| *n == l.node)
+                    .map(|(_, f)| *f)
+                    .collect();
+                let mut sim = DriveSim::new(l.node, dt, heartbeat_ms, &mine, u64::from(l.node));
+                sim.set_counts_per_rev(scaling.drives[l.drive].1.counts_per_rev.round() as i32);
+                sim
+            })
             .collect();
         let mut sensors = vec![0.0; map.sensors.len()];
         // The state the session starts from.
@@ -82,7 +93,9 @@ impl SimulatedBus {
                 }
             }
             if let Some(c) = counts {
-                sim.set_actual(c, 0, 0);
+                if let Some(emcy) = sim.set_actual(c, 0, 0) {
+                    self.queue.push_back(emcy);
+                }
             }
             for (s, input) in &l.inputs {
                 let raw = scaling::input_raw(&self.scaling.inputs[s], self.sensors[*s]);

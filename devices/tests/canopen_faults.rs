@@ -1,0 +1,271 @@
+//! The knee through the CANopen path with a fault injected into its
+//! simulated drive: each becomes a protective stop of the right cause,
+//! decided from what the bus delivered, within its detection time, and
+//! the stop is then measured like any other (reached within its bound, or
+//! a recorded overrun when a faulted drive cannot hold the limb). A drive
+//! that will not enable refuses the session before it starts.
+
+mod common;
+
+use common::{events, rig, set_mode};
+use thera_canopen::drive_sim::Fault as Injected;
+use thera_devices::canopen::{CanopenPlant, Scaling, SimulatedBus};
+use thera_devices::knee::{self, body::KneeBody, controller::KneeController, mode, KNEE};
+use thera_engine::control::{Command, ControlLoop};
+use thera_engine::device::{DeviceError, Plant};
+use thera_engine::event::{EventKind, PrimitiveStart};
+use thera_engine::patient::PatientProfile;
+use thera_engine::rig::{Backend, Rig};
+use thera_engine::rows::RecordMsg;
+use thera_engine::supervisor::{Fault, StopCause};
+
+/// The knee of `rigs/sim-canopen.toml` on the loopback bus, with `faults`
+/// injected into its drive (node 2).
+fn knee_on_canopen(
+    faults: &[Injected],
+) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
+    let rig_file = Rig::load(&path).expect("the shipped rig");
+    let Backend::Canopen(dev) = &rig_file.devices["knee"] else {
+        panic!("the knee is on CANopen in the shipped rig")
+    };
+    let scaling = Scaling::new(&knee::CANOPEN, dev)?;
+    let body = KneeBody::from_profile(&PatientProfile::default_patient(), 1).expect("body");
+    let names = body.sensor_names();
+    let faults: Vec<(u8, Injected)> = faults.iter().map(|f| (2, *f)).collect();
+    let bus = SimulatedBus::new(
+        &knee::CANOPEN,
+        &scaling,
+        Box::new(body),
+        0.001,
+        dev.heartbeat_ms,
+        &faults,
+    )?;
+    let plant = CanopenPlant::start(
+        &knee::CANOPEN,
+        scaling,
+        Box::new(bus),
+        0.001,
+        dev.heartbeat_ms,
+        names,
+    )?;
+    Ok(rig(&KNEE, Box::new(KneeController::new()), Box::new(plant)))
+}
+
+/// Run to `t_end` s with the knee moving; the stop's cause, when it began,
+/// and every event.
+fn run(
+    c: &mut ControlLoop,
+    rx: &crossbeam::channel::Receiver<RecordMsg>,
+    t_end: f64,
+) -> (Option<StopCause>, Option<f64>, Vec<EventKind>) {
+    set_mode(c, mode::POSITION);
+    c.tick();
+    let a0 = c.snapshot().devices[0].telemetry[0];
+    c.apply(
+        1,
+        Command::Primitive(PrimitiveStart {
+            device: 0,
+            primitive: 0,
+            args: [a0 + 40.0, 2.0, 0.0, 0.0],
+            n: 2,
+        }),
+    );
+    let mut began = None;
+    while c.t() < t_end {
+        c.tick();
+        if began.is_none() && c.stop_cause().is_some() {
+            began = Some(c.t());
+        }
+    }
+    (c.stop_cause(), began, events(rx))
+}
+
+fn plant_fault(cause: Option<StopCause>) -> Option<u16> {
+    match cause {
+        Some(StopCause::Fault {
+            fault: Fault::Plant { code, .. },
+            ..
+        }) => Some(code),
+        _ => None,
+    }
+}
+
+/// The stop was measured: reached within its bound, or its overrun recorded.
+fn stop_measured(ev: &[EventKind]) -> bool {
+    ev.iter()
+        .any(|e| matches!(e, EventKind::StopReached { after_s, bound_s, .. } if after_s <= bound_s))
+        || ev.iter().any(|e| {
+            matches!(
+                e,
+                EventKind::Safety {
+                    fault: Fault::StopBoundExceeded { .. },
+                    ..
+                }
+            )
+        })
+}
+
+#[test]
+fn without_a_fault_the_knee_moves_through_the_bus() {
+    let (mut c, rx) = knee_on_canopen(&[]).unwrap();
+    let (cause, _, _) = run(&mut c, &rx, 3.0);
+    assert_eq!(cause, None);
+    let a = c.snapshot().devices[0].telemetry[0];
+    assert!(a > 30.0, "the knee moved to its target: {a} deg");
+}
+
+#[test]
+fn a_lost_heartbeat_an_emergency_and_the_fault_bit_each_stop_the_session() {
+    for (fault, code, by_s) in [
+        // 2.5 heartbeat periods of silence.
+        (Injected::HeartbeatStop { at_s: 0.5 }, 0x8130, 0.5 + 0.26),
+        (
+            Injected::Emergency {
+                at_s: 0.5,
+                code: 0x2310,
+            },
+            0x2310,
+            0.502,
+        ),
+        (
+            Injected::FaultBit {
+                at_s: 0.5,
+                code: 0x4310,
+            },
+            0x4310,
+            0.502,
+        ),
+    ] {
+        let (mut c, rx) = knee_on_canopen(&[fault]).unwrap();
+        let (cause, began, ev) = run(&mut c, &rx, 3.0);
+        assert_eq!(plant_fault(cause), Some(code), "{fault:?}: {cause:?}");
+        let began = began.unwrap();
+        assert!(
+            began >= 0.5 && began <= by_s,
+            "{fault:?}: the stop began at {began} s"
+        );
+        assert!(
+            ev.iter().any(|e| matches!(e, EventKind::StopBegin { .. })),
+            "{fault:?}: recorded"
+        );
+        assert!(stop_measured(&ev), "{fault:?}: the stop was measured");
+    }
+}
+
+#[test]
+fn a_frozen_encoder_is_caught_by_the_drive_and_stops_the_session() {
+    let (mut c, rx) = knee_on_canopen(&[Injected::FreezeEncoder { at_s: 0.5 }]).unwrap();
+    let (cause, began, ev) = run(&mut c, &rx, 3.0);
+    assert_eq!(plant_fault(cause), Some(0x7305), "{cause:?}");
+    // A sixth of a motor revolution at 100:1 is 0.6 deg of knee: a few
+    // ticks of the motion.
+    let began = began.unwrap();
+    assert!(began > 0.5 && began < 0.6, "the stop began at {began} s");
+    assert!(stop_measured(&ev));
+}
+
+/// The loopback bus going dead after `after` SYNCs: nothing comes back.
+struct Dies {
+    bus: SimulatedBus,
+    syncs: u64,
+    after: u64,
+}
+
+impl thera_canopen::transport::Transport for Dies {
+    fn send(
+        &mut self,
+        f: &thera_canopen::frame::Frame,
+    ) -> Result<(), thera_canopen::transport::TransportError> {
+        if f.id() == 0x080 {
+            self.syncs += 1;
+        }
+        self.bus.send(f)
+    }
+    fn recv(
+        &mut self,
+        t: std::time::Duration,
+    ) -> Result<Option<thera_canopen::frame::Frame>, thera_canopen::transport::TransportError> {
+        let f = self.bus.recv(t)?;
+        Ok(if self.syncs > self.after { None } else { f })
+    }
+}
+
+impl thera_devices::canopen::PlantBus for Dies {
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn a_bus_that_goes_silent_is_a_stale_sensor_within_ten_ticks() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
+    let rig_file = Rig::load(&path).unwrap();
+    let Backend::Canopen(dev) = &rig_file.devices["knee"] else {
+        panic!()
+    };
+    let scaling = Scaling::new(&knee::CANOPEN, dev).unwrap();
+    let body = KneeBody::from_profile(&PatientProfile::default_patient(), 1).unwrap();
+    let names = body.sensor_names();
+    let bus = SimulatedBus::new(
+        &knee::CANOPEN,
+        &scaling,
+        Box::new(body),
+        0.001,
+        dev.heartbeat_ms,
+        &[],
+    )
+    .unwrap();
+    // Silent from the 500th cycle on (bring-up sends none).
+    let dies = Dies {
+        bus,
+        syncs: 0,
+        after: 500,
+    };
+    let plant = CanopenPlant::start(
+        &knee::CANOPEN,
+        scaling,
+        Box::new(dies),
+        0.001,
+        dev.heartbeat_ms,
+        names,
+    )
+    .unwrap();
+    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(plant));
+    let (cause, began, _) = run(&mut c, &rx, 1.0);
+    assert!(
+        matches!(
+            cause,
+            Some(StopCause::Fault {
+                fault: Fault::StaleSensor { .. },
+                ..
+            })
+        ),
+        "{cause:?}"
+    );
+    let began = began.unwrap();
+    assert!(
+        began > 0.5 && began <= 0.5 + 0.012,
+        "the stop began at {began} s"
+    );
+}
+
+#[test]
+fn a_bus_that_loses_every_frame_refuses_the_session_at_bring_up() {
+    let Err(e) = knee_on_canopen(&[Injected::DropFrames { fraction: 1.0 }]) else {
+        panic!("the session started on a dead bus")
+    };
+    assert!(e.to_string().contains("boot-up message"), "{e}");
+}
+
+#[test]
+fn a_drive_that_will_not_enable_refuses_the_session() {
+    let Err(e) = knee_on_canopen(&[Injected::RefuseEnable]) else {
+        panic!("the session started with a drive that is not enabled")
+    };
+    let text = e.to_string();
+    assert!(
+        text.contains("commanded towards Operation enabled but the drive stayed in Switched on"),
+        "{text}"
+    );
+}
