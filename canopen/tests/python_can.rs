@@ -38,6 +38,22 @@ fn python() -> Command {
     }
 }
 
+/// Run the candump peer (`read` or `write`) on `path`; it must succeed.
+fn candump_peer(what: &str, path: &Path) -> std::process::Output {
+    let out = python()
+        .arg(peer("candump_peer.py"))
+        .arg(what)
+        .arg(path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("thera-canopen-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -86,17 +102,7 @@ fn python_can_reads_the_candump_log_this_crate_writes() {
         .map(|(s, f)| format_line(*s, "can0", f) + "\n")
         .collect();
     std::fs::write(&path, text).unwrap();
-    let out = python()
-        .arg(peer("candump_peer.py"))
-        .arg("read")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = candump_peer("read", &path);
     let read = json_lines(&out.stdout);
     assert_eq!(read.len(), frames.len());
     for ((stamp, f), m) in frames.iter().zip(&read) {
@@ -121,17 +127,7 @@ fn python_can_reads_the_candump_log_this_crate_writes() {
 fn this_crate_reads_the_candump_log_python_can_writes() {
     let dir = scratch("candump-write");
     let path = dir.join("frames.log");
-    let out = python()
-        .arg(peer("candump_peer.py"))
-        .arg("write")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = candump_peer("write", &path);
     let written = json_lines(&out.stdout);
     let text = std::fs::read_to_string(&path).unwrap();
     let lines: Vec<&str> = text.lines().collect();

@@ -19,11 +19,12 @@ use thera_engine::rig::{Backend, Rig};
 use thera_engine::rows::RecordMsg;
 use thera_engine::supervisor::{Fault, StopCause};
 
-/// The knee of `rigs/sim-canopen.toml` on the loopback bus, with `faults`
-/// injected into its drive (node 2).
-fn knee_on_canopen(
+/// The knee's drive on the loopback bus of `rigs/sim-canopen.toml`, with
+/// `faults` injected into it (node 2): its scaling, the bus, the body's
+/// sensor names and the heartbeat time.
+fn knee_bus(
     faults: &[Injected],
-) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
+) -> Result<(Scaling, SimulatedBus, &'static [&'static str], u16), DeviceError> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
     let rig_file = Rig::load(&path).expect("the shipped rig");
     let Backend::Canopen(dev) = &rig_file.devices["knee"] else {
@@ -41,12 +42,20 @@ fn knee_on_canopen(
         dev.heartbeat_ms,
         &faults,
     )?;
+    Ok((scaling, bus, names, dev.heartbeat_ms))
+}
+
+/// The knee on CANopen in a control loop, `faults` injected.
+fn knee_on_canopen(
+    faults: &[Injected],
+) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
+    let (scaling, bus, names, heartbeat_ms) = knee_bus(faults)?;
     let plant = CanopenPlant::start(
         &knee::CANOPEN,
         scaling,
         Box::new(bus),
         0.001,
-        dev.heartbeat_ms,
+        heartbeat_ms,
         names,
     )?;
     Ok(rig(&KNEE, Box::new(KneeController::new()), Box::new(plant)))
@@ -199,23 +208,7 @@ impl thera_devices::canopen::PlantBus for Dies {
 
 #[test]
 fn a_bus_that_goes_silent_is_a_stale_sensor_within_ten_ticks() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
-    let rig_file = Rig::load(&path).unwrap();
-    let Backend::Canopen(dev) = &rig_file.devices["knee"] else {
-        panic!()
-    };
-    let scaling = Scaling::new(&knee::CANOPEN, dev).unwrap();
-    let body = KneeBody::from_profile(&PatientProfile::default_patient(), 1).unwrap();
-    let names = body.sensor_names();
-    let bus = SimulatedBus::new(
-        &knee::CANOPEN,
-        &scaling,
-        Box::new(body),
-        0.001,
-        dev.heartbeat_ms,
-        &[],
-    )
-    .unwrap();
+    let (scaling, bus, names, heartbeat_ms) = knee_bus(&[]).unwrap();
     // Silent from the 500th cycle on (bring-up sends none).
     let dies = Dies {
         bus,
@@ -227,7 +220,7 @@ fn a_bus_that_goes_silent_is_a_stale_sensor_within_ten_ticks() {
         scaling,
         Box::new(dies),
         0.001,
-        dev.heartbeat_ms,
+        heartbeat_ms,
         names,
     )
     .unwrap();
