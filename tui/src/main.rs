@@ -80,7 +80,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run a session in real time on simulated devices, under the live monitor.
+    /// Run a session in real time, under the live monitor: on simulated devices, or on the plants a rig file (--rig) gives them.
     #[command(after_help = EXIT_CODES)]
     Run {
         #[command(flatten)]
@@ -95,7 +95,7 @@ enum Cmd {
         #[arg(long)]
         no_rt: bool,
     },
-    /// Run in virtual time against simulated devices and patient; print the report.
+    /// Run in virtual time against simulated devices and patient (through the CANopen path where a loopback rig says so); print the report.
     #[command(name = "dry-run", after_help = EXIT_CODES)]
     DryRun {
         #[command(flatten)]
