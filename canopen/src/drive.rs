@@ -345,20 +345,9 @@ impl DriveNode {
     /// simulated device's): the drive goes to Fault and sends its EMCY.
     pub fn fault(&mut self, code: u16) -> Frame {
         self.power = PowerState::Fault;
-        self.od.set_number(
-            Address {
-                index: obj::ERROR_CODE,
-                sub: 0,
-            },
-            i64::from(code),
-        );
-        self.od.set_number(
-            Address {
-                index: 0x1001,
-                sub: 0,
-            },
-            0x01,
-        );
+        self.od
+            .set_number(Address::new(obj::ERROR_CODE, 0), i64::from(code));
+        self.od.set_number(Address::new(0x1001, 0), 0x01);
         self.show_state();
         nmt::Emergency {
             node: self.node(),
@@ -377,23 +366,15 @@ impl DriveNode {
 
     fn show_state(&mut self) {
         let sw = self.power.statusword() | cia402::SW_REMOTE;
-        self.od.set_number(
-            Address {
-                index: obj::STATUSWORD,
-                sub: 0,
-            },
-            i64::from(sw),
-        );
+        self.od
+            .set_number(Address::new(obj::STATUSWORD, 0), i64::from(sw));
     }
 
     /// Obey the controlword in the dictionary, if it changed.
     fn obey_controlword(&mut self) {
         let cw = self
             .od
-            .get_number(Address {
-                index: obj::CONTROLWORD,
-                sub: 0,
-            })
+            .get_number(Address::new(obj::CONTROLWORD, 0))
             .unwrap_or(0) as u16;
         if cw == self.last_controlword {
             return;
@@ -405,20 +386,8 @@ impl DriveNode {
             if !refused && (cmd != Cw::FaultReset || rising_reset) {
                 self.power = cia402::transition(self.power, cmd);
                 if cmd == Cw::FaultReset {
-                    self.od.set_number(
-                        Address {
-                            index: obj::ERROR_CODE,
-                            sub: 0,
-                        },
-                        0,
-                    );
-                    self.od.set_number(
-                        Address {
-                            index: 0x1001,
-                            sub: 0,
-                        },
-                        0,
-                    );
+                    self.od.set_number(Address::new(obj::ERROR_CODE, 0), 0);
+                    self.od.set_number(Address::new(0x1001, 0), 0);
                 }
             }
         }
@@ -428,30 +397,15 @@ impl DriveNode {
     /// Follow the mode of operation written (the display shows it; a mode
     /// the drive does not support leaves the display where it was).
     fn follow_mode(&mut self) {
-        let m = self
-            .od
-            .get_number(Address {
-                index: obj::MODES,
-                sub: 0,
-            })
-            .unwrap_or(0);
+        let m = self.od.get_number(Address::new(obj::MODES, 0)).unwrap_or(0);
         let supported = self
             .od
-            .get_number(Address {
-                index: obj::SUPPORTED_MODES,
-                sub: 0,
-            })
+            .get_number(Address::new(obj::SUPPORTED_MODES, 0))
             .unwrap_or(0) as u32;
         if cia402::Mode::from_code(m as i8)
             .is_some_and(|mode| supported & mode.supported_bit() != 0)
         {
-            self.od.set_number(
-                Address {
-                    index: obj::MODES_DISPLAY,
-                    sub: 0,
-                },
-                m,
-            );
+            self.od.set_number(Address::new(obj::MODES_DISPLAY, 0), m);
         }
     }
 
@@ -545,7 +499,7 @@ impl DriveNode {
                             .iter()
                             .map(|e| self.od.get_number(e.address).unwrap_or(0) as u64)
                             .collect();
-                        if let Ok(f) = Frame::new(cob, &pdo::pack(&entries, &values)) {
+                        if let Ok(f) = Frame::new(cob, pdo::pack(&entries, &values).as_slice()) {
                             out.push(f);
                         }
                     }
@@ -572,10 +526,6 @@ mod tests {
     use super::*;
     use crate::sdo::{Client, Step};
 
-    fn at(index: u16, sub: u8) -> Address {
-        Address { index, sub }
-    }
-
     /// Write by SDO through the node.
     fn sdo_write(node: &mut DriveNode, a: Address, v: &[u8]) {
         let mut c = Client::new(node.node());
@@ -595,37 +545,28 @@ mod tests {
         let mut d = DriveNode::new(3);
         assert_eq!(d.boot(), NmtState::BootUp.heartbeat(3));
         assert_eq!(d.nmt_state(), NmtState::PreOperational);
-        assert_eq!(d.dictionary().get_number(at(0x1000, 0)), Some(0x0002_0192));
+        assert_eq!(
+            d.dictionary().get_number(Address::new(0x1000, 0)),
+            Some(0x0002_0192)
+        );
         // TPDO1: statusword and position on every SYNC; RPDO1: controlword and target torque.
         let tx = [
-            pdo::Entry {
-                address: at(0x6041, 0),
-                bits: 16,
-            },
-            pdo::Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
+            pdo::Entry::new(0x6041, 0, 16),
+            pdo::Entry::new(0x6064, 0, 32),
         ];
         for (a, v) in pdo::configuration(Direction::Transmit, 0, 0x183, pdo::ON_SYNC, &tx) {
             sdo_write(&mut d, a, &v);
         }
         let rx = [
-            pdo::Entry {
-                address: at(0x6040, 0),
-                bits: 16,
-            },
-            pdo::Entry {
-                address: at(0x6071, 0),
-                bits: 16,
-            },
+            pdo::Entry::new(0x6040, 0, 16),
+            pdo::Entry::new(0x6071, 0, 16),
         ];
         for (a, v) in pdo::configuration(Direction::Receive, 0, 0x203, pdo::ON_SYNC, &rx) {
             sdo_write(&mut d, a, &v);
         }
-        sdo_write(&mut d, at(0x6060, 0), &[10]);
+        sdo_write(&mut d, Address::new(0x6060, 0), &[10]);
         assert_eq!(
-            d.dictionary().get_number(at(0x6061, 0)),
+            d.dictionary().get_number(Address::new(0x6061, 0)),
             Some(10),
             "the mode is shown once taken"
         );
@@ -635,7 +576,7 @@ mod tests {
         );
         d.on_frame(&Nmt::Start.frame(0));
         assert_eq!(d.nmt_state(), NmtState::Operational);
-        d.dictionary().set_number(at(0x6064, 0), -2);
+        d.dictionary().set_number(Address::new(0x6064, 0), -2);
         let tpdo = d.on_frame(&nmt::sync());
         assert_eq!(tpdo.len(), 1);
         assert_eq!(
@@ -655,7 +596,10 @@ mod tests {
             let sw = d.on_frame(&nmt::sync())[0].data()[0] as u16;
             assert_eq!(PowerState::from_statusword(sw), Some(state));
         }
-        assert_eq!(d.dictionary().get_number(at(0x6071, 0)), Some(-300));
+        assert_eq!(
+            d.dictionary().get_number(Address::new(0x6071, 0)),
+            Some(-300)
+        );
         // A fault: EMCY, Fault shown; enable refused until a reset's rising edge.
         let emcy = d.fault(0x2310);
         assert_eq!(nmt::Emergency::parse(&emcy).map(|e| e.code), Some(0x2310));
@@ -664,6 +608,6 @@ mod tests {
         assert_eq!(d.power_state(), PowerState::Fault);
         d.on_frame(&Frame::new(0x203, &[0x80, 0, 0, 0]).unwrap());
         assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
-        assert_eq!(d.dictionary().get_number(at(0x603F, 0)), Some(0));
+        assert_eq!(d.dictionary().get_number(Address::new(0x603F, 0)), Some(0));
     }
 }

@@ -167,13 +167,8 @@ impl DriveSim {
     /// are lost.
     pub fn new(node: u8, tick_s: f64, heartbeat_ms: u16, faults: &[Fault], seed: u64) -> DriveSim {
         let mut n = DriveNode::new(node);
-        n.dictionary().set_number(
-            Address {
-                index: obj::HEARTBEAT,
-                sub: 0,
-            },
-            i64::from(heartbeat_ms),
-        );
+        n.dictionary()
+            .set_number(Address::new(obj::HEARTBEAT, 0), i64::from(heartbeat_ms));
         let drop = faults
             .iter()
             .filter_map(|f| match f {
@@ -399,19 +394,10 @@ mod tests {
         d.set_actual(20, 2, 5);
         let od = d.node().dictionary();
         assert_eq!(
-            od.get_number(Address {
-                index: obj::POSITION_ACTUAL,
-                sub: 0
-            }),
+            od.get_number(Address::new(obj::POSITION_ACTUAL, 0)),
             Some(10)
         );
-        assert_eq!(
-            od.get_number(Address {
-                index: obj::TORQUE_ACTUAL,
-                sub: 0
-            }),
-            Some(5)
-        );
+        assert_eq!(od.get_number(Address::new(obj::TORQUE_ACTUAL, 0)), Some(5));
         let run = |seed| {
             let mut d = DriveSim::new(4, 0.001, 1, &[Fault::DropFrames { fraction: 0.3 }], seed);
             d.boot();

@@ -302,22 +302,13 @@ impl<T: Transport> Master<T> {
         let code = mode.code();
         self.write(
             node,
-            Address {
-                index: cia402::MODES_OF_OPERATION,
-                sub: 0,
-            },
+            Address::new(cia402::MODES_OF_OPERATION, 0),
             &[code as u8],
         )?;
         let mut shown = 0;
         for _ in 0..self.timing.transition_polls.max(1) {
             shown = self
-                .read(
-                    node,
-                    Address {
-                        index: cia402::MODES_OF_OPERATION_DISPLAY,
-                        sub: 0,
-                    },
-                )?
+                .read(node, Address::new(cia402::MODES_OF_OPERATION_DISPLAY, 0))?
                 .first()
                 .copied()
                 .unwrap_or(0) as i8;
@@ -334,13 +325,7 @@ impl<T: Transport> Master<T> {
 
     /// The drive's statusword and state.
     pub fn power_state(&mut self, node: u8) -> Result<(u16, Option<PowerState>), MasterError> {
-        let v = self.read(
-            node,
-            Address {
-                index: cia402::STATUSWORD,
-                sub: 0,
-            },
-        )?;
+        let v = self.read(node, Address::new(cia402::STATUSWORD, 0))?;
         let sw = u16::from_le_bytes([
             v.first().copied().unwrap_or(0),
             v.get(1).copied().unwrap_or(0),
@@ -370,15 +355,7 @@ impl<T: Transport> Master<T> {
             let target = match step {
                 Enable::Done => return Ok(()),
                 Enable::Faulted => {
-                    let code = self
-                        .read(
-                            node,
-                            Address {
-                                index: 0x603F,
-                                sub: 0,
-                            },
-                        )
-                        .unwrap_or_default();
+                    let code = self.read(node, Address::new(0x603F, 0)).unwrap_or_default();
                     return Err(MasterError::Fault {
                         node,
                         error_code: u16::from_le_bytes([
@@ -393,10 +370,7 @@ impl<T: Transport> Master<T> {
                     if stuck == 0 {
                         self.write(
                             node,
-                            Address {
-                                index: cia402::CONTROLWORD,
-                                sub: 0,
-                            },
+                            Address::new(cia402::CONTROLWORD, 0),
                             &cmd.word().to_le_bytes(),
                         )?;
                     }
@@ -461,29 +435,22 @@ mod tests {
         (master, t)
     }
 
-    fn at(index: u16, sub: u8) -> Address {
-        Address { index, sub }
-    }
-
     #[test]
     fn a_drive_is_booted_configured_and_enabled_by_its_statusword() {
         let (bus, t) = serve(vec![DriveNode::new(2), DriveNode::new(3)]);
         let mut m = Master::new(bus, Timing::default());
         m.boot(&[2, 3]).unwrap();
         assert_eq!(
-            m.read(2, at(0x1000, 0)).unwrap(),
+            m.read(2, Address::new(0x1000, 0)).unwrap(),
             0x0002_0192u32.to_le_bytes()
         );
-        assert_eq!(m.read(3, at(0x1008, 0)).unwrap(), b"thera drive-sim");
+        assert_eq!(
+            m.read(3, Address::new(0x1008, 0)).unwrap(),
+            b"thera drive-sim"
+        );
         let tx = [
-            pdo::Entry {
-                address: at(0x6041, 0),
-                bits: 16,
-            },
-            pdo::Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
+            pdo::Entry::new(0x6041, 0, 16),
+            pdo::Entry::new(0x6064, 0, 32),
         ];
         m.configure_pdo(2, Direction::Transmit, 0, 0x182, pdo::ON_SYNC, &tx)
             .unwrap();
@@ -510,7 +477,7 @@ mod tests {
             PowerState::from_statusword(u16::from_le_bytes([tpdo.data()[0], tpdo.data()[1]])),
             Some(PowerState::OperationEnabled)
         );
-        let e = m.read(2, at(0x2000, 0)).unwrap_err();
+        let e = m.read(2, Address::new(0x2000, 0)).unwrap_err();
         assert_eq!(e.to_string(), "node 2: 0x2000:00: the node aborted: SDO abort 0x06020000: object does not exist in the object dictionary");
         drop(m);
         t.join().unwrap();
@@ -532,7 +499,7 @@ mod tests {
         let mut m = Master::new(bus, timing);
         let e = m.boot(&[4, 5, 9]).unwrap_err();
         assert!(e.to_string().contains("nodes [9] silent"), "{e}");
-        let e = m.read(9, at(0x1000, 0)).unwrap_err();
+        let e = m.read(9, Address::new(0x1000, 0)).unwrap_err();
         assert_eq!(
             e.to_string(),
             "node 9: SDO read of 0x1000:00: no answer within 50 ms"

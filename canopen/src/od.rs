@@ -227,23 +227,12 @@ impl ObjectDictionary {
         for (index, object) in self.objects.range(0x1000..0x2000) {
             match object {
                 Object::Var(v) => {
-                    self.values.insert(
-                        Address {
-                            index: *index,
-                            sub: 0,
-                        },
-                        v.bytes(node),
-                    );
+                    self.values.insert(Address::new(*index, 0), v.bytes(node));
                 }
                 Object::Record { subs, .. } => {
                     for (sub, v) in subs {
-                        self.values.insert(
-                            Address {
-                                index: *index,
-                                sub: *sub,
-                            },
-                            v.bytes(node),
-                        );
+                        self.values
+                            .insert(Address::new(*index, *sub), v.bytes(node));
                     }
                 }
             }
@@ -307,12 +296,7 @@ impl ObjectDictionary {
             if valid {
                 return Err(AbortCode::DEVICE_STATE);
             }
-            let count = self
-                .get_number(Address {
-                    index: address.index,
-                    sub: 0,
-                })
-                .unwrap_or(0);
+            let count = self.get_number(Address::new(address.index, 0)).unwrap_or(0);
             if address.sub > 0 {
                 return if count == 0 {
                     Ok(())
@@ -323,10 +307,7 @@ impl ObjectDictionary {
             let mut entries = Vec::new();
             for k in 1..=value.clamp(0, 64) as u8 {
                 let raw = self
-                    .get_number(Address {
-                        index: address.index,
-                        sub: k,
-                    })
+                    .get_number(Address::new(address.index, k))
                     .ok_or(AbortCode::INVALID)?;
                 let e = pdo::Entry::decode(raw as u32);
                 let target = self.variable(e.address).ok_or(AbortCode::NO_OBJECT)?;
@@ -535,10 +516,6 @@ mod tests {
     use super::*;
     use crate::pdo::Entry;
 
-    fn at(index: u16, sub: u8) -> Address {
-        Address { index, sub }
-    }
-
     fn dictionary() -> ObjectDictionary {
         use Access::*;
         use DataType::*;
@@ -651,28 +628,37 @@ mod tests {
     #[test]
     fn reads_and_writes_keep_to_access_types_and_limits() {
         let mut od = dictionary();
-        assert_eq!(od.read(at(0x1000, 0)), Ok(vec![0x92, 0x01, 0x02, 0x00]));
-        assert_eq!(od.read(at(0x2000, 0)), Err(AbortCode::NO_OBJECT));
-        assert_eq!(od.read(at(0x1800, 7)), Err(AbortCode::NO_SUB));
         assert_eq!(
-            od.write(at(0x1000, 0), &[0, 0, 0, 0]),
+            od.read(Address::new(0x1000, 0)),
+            Ok(vec![0x92, 0x01, 0x02, 0x00])
+        );
+        assert_eq!(od.read(Address::new(0x2000, 0)), Err(AbortCode::NO_OBJECT));
+        assert_eq!(od.read(Address::new(0x1800, 7)), Err(AbortCode::NO_SUB));
+        assert_eq!(
+            od.write(Address::new(0x1000, 0), &[0, 0, 0, 0]),
             Err(AbortCode::READ_ONLY)
         );
-        assert_eq!(od.write(at(0x6060, 0), &[10]), Ok(()));
-        assert_eq!(od.write(at(0x6060, 0), &[11]), Err(AbortCode::TOO_HIGH));
+        assert_eq!(od.write(Address::new(0x6060, 0), &[10]), Ok(()));
         assert_eq!(
-            od.write(at(0x6060, 0), &[0xFE]),
+            od.write(Address::new(0x6060, 0), &[11]),
+            Err(AbortCode::TOO_HIGH)
+        );
+        assert_eq!(
+            od.write(Address::new(0x6060, 0), &[0xFE]),
             Err(AbortCode::TOO_LOW),
             "-2 is below -1"
         );
-        assert_eq!(od.write(at(0x6060, 0), &[1, 0]), Err(AbortCode::LENGTH));
         assert_eq!(
-            od.get_number(at(0x1800, 1)),
+            od.write(Address::new(0x6060, 0), &[1, 0]),
+            Err(AbortCode::LENGTH)
+        );
+        assert_eq!(
+            od.get_number(Address::new(0x1800, 1)),
             Some(0x185),
             "$NODEID+0x180 for node 5"
         );
-        assert!(od.set_number(at(0x6064, 0), -1000));
-        assert_eq!(od.get_number(at(0x6064, 0)), Some(-1000));
+        assert!(od.set_number(Address::new(0x6064, 0), -1000));
+        assert_eq!(od.get_number(Address::new(0x6064, 0)), Some(-1000));
     }
 
     #[test]
@@ -682,49 +668,46 @@ mod tests {
             |od: &mut ObjectDictionary, a, v: u32, n: usize| od.write(a, &v.to_le_bytes()[..n]);
         // Valid: the mapping is locked.
         assert_eq!(
-            put(&mut od, at(0x1A00, 0), 0, 1),
+            put(&mut od, Address::new(0x1A00, 0), 0, 1),
             Err(AbortCode::DEVICE_STATE)
         );
         assert_eq!(
-            put(&mut od, at(0x1800, 1), 0x186, 4),
+            put(&mut od, Address::new(0x1800, 1), 0x186, 4),
             Err(AbortCode::INVALID),
             "a valid PDO's COB-ID does not move"
         );
         // The standard's order goes through.
-        let entries = [
-            Entry {
-                address: at(0x6041, 0),
-                bits: 16,
-            },
-            Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
-        ];
+        let entries = [Entry::new(0x6041, 0, 16), Entry::new(0x6064, 0, 32)];
         for (a, v) in pdo::configuration(Direction::Transmit, 0, 0x185, 1, &entries) {
             assert_eq!(od.write(a, &v), Ok(()), "{a}");
         }
-        assert_eq!(od.get_number(at(0x1A00, 0)), Some(2));
+        assert_eq!(od.get_number(Address::new(0x1A00, 0)), Some(2));
         // Unmappable, unknown, too long.
-        put(&mut od, at(0x1800, 1), 0x8000_0185, 4).unwrap();
-        put(&mut od, at(0x1A00, 0), 0, 1).unwrap();
-        put(&mut od, at(0x1A00, 1), 0x6060_0008, 4).unwrap();
+        put(&mut od, Address::new(0x1800, 1), 0x8000_0185, 4).unwrap();
+        put(&mut od, Address::new(0x1A00, 0), 0, 1).unwrap();
+        put(&mut od, Address::new(0x1A00, 1), 0x6060_0008, 4).unwrap();
         assert_eq!(
-            put(&mut od, at(0x1A00, 0), 1, 1),
+            put(&mut od, Address::new(0x1A00, 0), 1, 1),
             Err(AbortCode::NOT_MAPPABLE)
         );
-        put(&mut od, at(0x1A00, 1), 0x2222_0010, 4).unwrap();
-        assert_eq!(put(&mut od, at(0x1A00, 0), 1, 1), Err(AbortCode::NO_OBJECT));
+        put(&mut od, Address::new(0x1A00, 1), 0x2222_0010, 4).unwrap();
+        assert_eq!(
+            put(&mut od, Address::new(0x1A00, 0), 1, 1),
+            Err(AbortCode::NO_OBJECT)
+        );
         for k in 1..=3u8 {
-            put(&mut od, at(0x1A00, k), 0x6064_0020, 4).unwrap();
+            put(&mut od, Address::new(0x1A00, k), 0x6064_0020, 4).unwrap();
         }
         assert_eq!(
-            put(&mut od, at(0x1A00, 0), 3, 1),
+            put(&mut od, Address::new(0x1A00, 0), 3, 1),
             Err(AbortCode::PDO_TOO_LONG)
         );
-        assert_eq!(put(&mut od, at(0x1A00, 1), 0x6064_0010, 4), Ok(()));
         assert_eq!(
-            put(&mut od, at(0x1A00, 0), 1, 1),
+            put(&mut od, Address::new(0x1A00, 1), 0x6064_0010, 4),
+            Ok(())
+        );
+        assert_eq!(
+            put(&mut od, Address::new(0x1A00, 0), 1, 1),
             Err(AbortCode::NOT_MAPPABLE),
             "16 bits of a 32-bit object"
         );

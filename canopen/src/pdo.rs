@@ -73,6 +73,14 @@ pub struct Entry {
 }
 
 impl Entry {
+    /// `bits` of entry `sub` of object `index`.
+    pub const fn new(index: u16, sub: u8, bits: u8) -> Entry {
+        Entry {
+            address: Address::new(index, sub),
+            bits,
+        }
+    }
+
     /// The mapping entry as written to the mapping parameter.
     pub fn encode(self) -> u32 {
         (u32::from(self.address.index) << 16)
@@ -105,41 +113,80 @@ pub fn configuration(
 ) -> Vec<(Address, Vec<u8>)> {
     let comm = direction.communication(n);
     let map = direction.mapping(n);
-    let at = |index, sub| Address { index, sub };
     let mut w = vec![
-        (at(comm, 1), (cob_id | COB_INVALID).to_le_bytes().to_vec()),
-        (at(map, 0), vec![0]),
+        (
+            Address::new(comm, 1),
+            (cob_id | COB_INVALID).to_le_bytes().to_vec(),
+        ),
+        (Address::new(map, 0), vec![0]),
     ];
     for (k, e) in entries.iter().enumerate() {
-        w.push((at(map, k as u8 + 1), e.encode().to_le_bytes().to_vec()));
+        w.push((
+            Address::new(map, k as u8 + 1),
+            e.encode().to_le_bytes().to_vec(),
+        ));
     }
-    w.push((at(map, 0), vec![entries.len() as u8]));
-    w.push((at(comm, 2), vec![transmission]));
-    w.push((at(comm, 1), (cob_id & !COB_INVALID).to_le_bytes().to_vec()));
+    w.push((Address::new(map, 0), vec![entries.len() as u8]));
+    w.push((Address::new(comm, 2), vec![transmission]));
+    w.push((
+        Address::new(comm, 1),
+        (cob_id & !COB_INVALID).to_le_bytes().to_vec(),
+    ));
     w
 }
 
-/// The bytes of a PDO from the values of its entries (each little-endian,
-/// laid end to end; every entry a whole number of bytes).
-pub fn pack(entries: &[Entry], values: &[u64]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(8);
-    for (e, v) in entries.iter().zip(values) {
-        let n = usize::from(e.bits / 8);
-        out.extend_from_slice(&v.to_le_bytes()[..n]);
-    }
-    out
+/// The most entries a PDO carries (each at least a byte, in eight bytes).
+pub const MAX_ENTRIES: usize = 8;
+
+/// A PDO's bytes: at most eight, in place (nothing is allocated: this runs
+/// every control tick).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Payload {
+    bytes: [u8; 8],
+    len: usize,
 }
 
-/// The values of a PDO's entries from its bytes, if it carries them all.
-pub fn unpack(entries: &[Entry], data: &[u8]) -> Option<Vec<u64>> {
+impl Payload {
+    /// The bytes.
+    pub fn as_slice(&self) -> &[u8] {
+        &self.bytes[..self.len]
+    }
+}
+
+/// The bytes of a PDO from the values of its entries (each little-endian,
+/// laid end to end; every entry a whole number of bytes; what would pass
+/// eight bytes is left out).
+pub fn pack(entries: &[Entry], values: &[u64]) -> Payload {
+    let mut p = Payload {
+        bytes: [0; 8],
+        len: 0,
+    };
+    for (e, v) in entries.iter().zip(values) {
+        let n = usize::from(e.bits / 8);
+        if p.len + n > 8 {
+            break;
+        }
+        p.bytes[p.len..p.len + n].copy_from_slice(&v.to_le_bytes()[..n]);
+        p.len += n;
+    }
+    p
+}
+
+/// The values of a PDO's entries from its bytes, in the entries' order (the
+/// rest zero), if it carries them all and they are at most
+/// [`MAX_ENTRIES`].
+pub fn unpack(entries: &[Entry], data: &[u8]) -> Option<[u64; MAX_ENTRIES]> {
+    if entries.len() > MAX_ENTRIES {
+        return None;
+    }
     let mut at = 0;
-    let mut out = Vec::with_capacity(entries.len());
-    for e in entries {
+    let mut out = [0u64; MAX_ENTRIES];
+    for (e, o) in entries.iter().zip(out.iter_mut()) {
         let n = usize::from(e.bits / 8);
         let bytes = data.get(at..at + n)?;
         let mut b = [0u8; 8];
         b[..n].copy_from_slice(bytes);
-        out.push(u64::from_le_bytes(b));
+        *o = u64::from_le_bytes(b);
         at += n;
     }
     Some(out)
@@ -154,21 +201,11 @@ pub fn bits(entries: &[Entry]) -> u32 {
 mod tests {
     use super::*;
 
-    fn at(index: u16, sub: u8) -> Address {
-        Address { index, sub }
-    }
-
     #[test]
     fn mapping_entries_are_the_documented_words() {
-        let sw = Entry {
-            address: at(0x6041, 0),
-            bits: 16,
-        };
+        let sw = Entry::new(0x6041, 0, 16);
         assert_eq!(sw.encode(), 0x6041_0010);
-        let pos = Entry {
-            address: at(0x6064, 0),
-            bits: 32,
-        };
+        let pos = Entry::new(0x6064, 0, 32);
         assert_eq!(pos.encode(), 0x6064_0020);
         assert_eq!(Entry::decode(0x6064_0020), pos);
         assert_eq!(Direction::Transmit.default_cob_id(0, 5), 0x185);
@@ -182,16 +219,7 @@ mod tests {
 
     #[test]
     fn configuration_follows_the_order_of_cia_301() {
-        let entries = [
-            Entry {
-                address: at(0x6041, 0),
-                bits: 16,
-            },
-            Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
-        ];
+        let entries = [Entry::new(0x6041, 0, 16), Entry::new(0x6064, 0, 32)];
         let w = configuration(Direction::Transmit, 0, 0x185, ON_SYNC, &entries);
         let steps: Vec<(u16, u8, Vec<u8>)> =
             w.into_iter().map(|(a, v)| (a.index, a.sub, v)).collect();
@@ -212,25 +240,16 @@ mod tests {
     #[test]
     fn values_pack_and_unpack() {
         let entries = [
-            Entry {
-                address: at(0x6041, 0),
-                bits: 16,
-            },
-            Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
-            Entry {
-                address: at(0x6061, 0),
-                bits: 8,
-            },
+            Entry::new(0x6041, 0, 16),
+            Entry::new(0x6064, 0, 32),
+            Entry::new(0x6061, 0, 8),
         ];
         let data = pack(&entries, &[0x0237, (-5i32) as u32 as u64, 10]);
-        assert_eq!(data, [0x37, 0x02, 0xFB, 0xFF, 0xFF, 0xFF, 0x0A]);
-        let v = unpack(&entries, &data).unwrap();
-        assert_eq!(v, [0x0237, 0xFFFF_FFFB, 10]);
+        assert_eq!(data.as_slice(), [0x37, 0x02, 0xFB, 0xFF, 0xFF, 0xFF, 0x0A]);
+        let v = unpack(&entries, data.as_slice()).unwrap();
+        assert_eq!(v[..3], [0x0237, 0xFFFF_FFFB, 10]);
         assert_eq!(
-            unpack(&entries, &data[..6]),
+            unpack(&entries, &data.as_slice()[..6]),
             None,
             "a short PDO carries not every entry"
         );

@@ -106,6 +106,13 @@ pub struct Address {
     pub sub: u8,
 }
 
+impl Address {
+    /// Entry `sub` of object `index`.
+    pub const fn new(index: u16, sub: u8) -> Address {
+        Address { index, sub }
+    }
+}
+
 impl std::fmt::Display for Address {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{:#06x}:{:02x}", self.index, self.sub)
@@ -214,7 +221,7 @@ impl Client {
     pub fn new(node: u8) -> Client {
         Client {
             node,
-            address: Address { index: 0, sub: 0 },
+            address: Address::new(0, 0),
             transfer: Transfer::Idle,
         }
     }
@@ -493,7 +500,7 @@ impl Server {
         }
         let d = frame.data();
         if d.len() != 8 {
-            return self.abort(Address { index: 0, sub: 0 }, AbortCode::COMMAND);
+            return self.abort(Address::new(0, 0), AbortCode::COMMAND);
         }
         let cmd = d[0];
         let ccs = cmd >> 5;
@@ -636,19 +643,18 @@ mod tests {
         }
     }
 
-    fn at(index: u16, sub: u8) -> Address {
-        Address { index, sub }
-    }
-
     fn od() -> Od {
         let mut m = BTreeMap::new();
         m.insert(
-            at(0x1000, 0),
+            Address::new(0x1000, 0),
             (0x0002_0192u32.to_le_bytes().to_vec(), false),
         );
-        m.insert(at(0x1008, 0), (b"thera drive-sim".to_vec(), false));
-        m.insert(at(0x6040, 0), (vec![0, 0], true));
-        m.insert(at(0x1010, 1), (Vec::new(), true));
+        m.insert(
+            Address::new(0x1008, 0),
+            (b"thera drive-sim".to_vec(), false),
+        );
+        m.insert(Address::new(0x6040, 0), (vec![0, 0], true));
+        m.insert(Address::new(0x1010, 1), (Vec::new(), true));
         Od(m)
     }
 
@@ -670,7 +676,7 @@ mod tests {
     #[test]
     fn an_expedited_upload_is_the_frames_of_the_standard() {
         let mut c = Client::new(1);
-        let req = c.upload(at(0x1000, 0));
+        let req = c.upload(Address::new(0x1000, 0));
         assert_eq!(req.id(), 0x601);
         assert_eq!(req.data(), &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]);
         let mut s = Server::new(1);
@@ -689,33 +695,33 @@ mod tests {
     #[test]
     fn expedited_downloads_carry_their_size() {
         let mut c = Client::new(5);
-        let req = c.download(at(0x6040, 0), &0x000Fu16.to_le_bytes());
+        let req = c.download(Address::new(0x6040, 0), &0x000Fu16.to_le_bytes());
         assert_eq!(req.id(), 0x605);
         assert_eq!(req.data(), &[0x2B, 0x40, 0x60, 0x00, 0x0F, 0x00, 0, 0]);
-        let req = c.download(at(0x6060, 0), &[10]);
+        let req = c.download(Address::new(0x6060, 0), &[10]);
         assert_eq!(req.data()[0], 0x2F);
-        let req = c.download(at(0x1017, 0), &[0xE8, 0x03, 0, 0]);
+        let req = c.download(Address::new(0x1017, 0), &[0xE8, 0x03, 0, 0]);
         assert_eq!(req.data()[0], 0x23);
         let mut o = od();
-        let req = c.download(at(0x6040, 0), &0x000Fu16.to_le_bytes());
+        let req = c.download(Address::new(0x6040, 0), &0x000Fu16.to_le_bytes());
         assert_eq!(run(&mut c, req, &mut o), Ok(Vec::new()));
-        assert_eq!(o.0[&at(0x6040, 0)].0, vec![0x0F, 0x00]);
+        assert_eq!(o.0[&Address::new(0x6040, 0)].0, vec![0x0F, 0x00]);
     }
 
     #[test]
     fn segmented_transfers_both_ways() {
         let mut o = od();
         let mut c = Client::new(3);
-        let req = c.upload(at(0x1008, 0));
+        let req = c.upload(Address::new(0x1008, 0));
         assert_eq!(run(&mut c, req, &mut o), Ok(b"thera drive-sim".to_vec()));
         // Lengths about the segment boundaries.
         for n in [0, 5, 7, 8, 14, 15, 100] {
             let value: Vec<u8> = (0..n as u8).collect();
-            let req = c.download(at(0x1010, 1), &value);
+            let req = c.download(Address::new(0x1010, 1), &value);
             assert_eq!(req.data()[0], 0x21);
             assert_eq!(run(&mut c, req, &mut o), Ok(Vec::new()), "{n} bytes");
-            assert_eq!(o.0[&at(0x1010, 1)].0, value);
-            let req = c.upload(at(0x1010, 1));
+            assert_eq!(o.0[&Address::new(0x1010, 1)].0, value);
+            let req = c.upload(Address::new(0x1010, 1));
             assert_eq!(run(&mut c, req, &mut o), Ok(value), "{n} bytes back");
         }
     }
@@ -724,13 +730,13 @@ mod tests {
     fn aborts_are_decoded_and_answered() {
         let mut o = od();
         let mut c = Client::new(2);
-        let req = c.upload(at(0x2000, 0));
+        let req = c.upload(Address::new(0x2000, 0));
         let e = run(&mut c, req, &mut o).unwrap_err();
         assert_eq!(
             e.to_string(),
             "0x2000:00: the node aborted: SDO abort 0x06020000: object does not exist in the object dictionary"
         );
-        let req = c.download(at(0x1000, 0), &[1, 2, 3, 4]);
+        let req = c.download(Address::new(0x1000, 0), &[1, 2, 3, 4]);
         assert!(matches!(
             run(&mut c, req, &mut o),
             Err(SdoError::Aborted {
@@ -740,7 +746,7 @@ mod tests {
         ));
         // A segment with the wrong toggle bit: the client aborts.
         let mut c = Client::new(2);
-        c.upload(at(0x1008, 0));
+        c.upload(Address::new(0x1008, 0));
         let start = Frame::new(0x582, &[0x41, 0x08, 0x10, 0, 15, 0, 0, 0]).unwrap();
         assert!(matches!(c.on_response(&start), Ok(Step::Send(_))));
         let bad = Frame::new(0x582, &[0x10, 1, 2, 3, 4, 5, 6, 7]).unwrap();

@@ -314,14 +314,7 @@ mod tests {
         );
         m.boot(&[7]).unwrap();
         assert_eq!(
-            m.read(
-                7,
-                Address {
-                    index: 0x1008,
-                    sub: 0
-                }
-            )
-            .unwrap(),
+            m.read(7, Address::new(0x1008, 0)).unwrap(),
             b"thera drive-sim"
         );
         m.enable(7).unwrap();

@@ -298,13 +298,9 @@ fn python_canopen_drives_the_simulated_drive_through_slcan() {
     // through it).
     let mut adapter = SlcanAdapter::pty().unwrap();
     let mut drive = DriveNode::new(1);
-    drive.dictionary().set_number(
-        thera_canopen::sdo::Address {
-            index: 0x6064,
-            sub: 0,
-        },
-        123_456,
-    );
+    drive
+        .dictionary()
+        .set_number(thera_canopen::sdo::Address::new(0x6064, 0), 123_456);
     let mut master = python()
         .arg(peer("canopen_peer.py"))
         .arg(adapter.path())

@@ -57,10 +57,6 @@ pub(super) struct NodeLayout {
     pub inputs: Vec<(usize, u8)>,
 }
 
-fn at(index: u16, sub: u8) -> Address {
-    Address { index, sub }
-}
-
 /// The PDO layout of every drive of `scaling`.
 pub(super) fn layout(scaling: &Scaling) -> Result<Vec<NodeLayout>, DeviceError> {
     let mut out = Vec::new();
@@ -80,22 +76,13 @@ pub(super) fn layout(scaling: &Scaling) -> Result<Vec<NodeLayout>, DeviceError> 
             )));
         }
         let mut tpdos = vec![vec![
-            Entry {
-                address: at(cia402::STATUSWORD, 0),
-                bits: 16,
-            },
-            Entry {
-                address: at(0x6064, 0),
-                bits: 32,
-            },
+            Entry::new(cia402::STATUSWORD, 0, 16),
+            Entry::new(0x6064, 0, 32),
         ]];
         for pair in inputs.chunks(2) {
             tpdos.push(
                 pair.iter()
-                    .map(|(_, i)| Entry {
-                        address: at(0x2100, *i),
-                        bits: 32,
-                    })
+                    .map(|(_, i)| Entry::new(0x2100, *i, 32))
                     .collect(),
             );
         }
@@ -103,14 +90,8 @@ pub(super) fn layout(scaling: &Scaling) -> Result<Vec<NodeLayout>, DeviceError> 
             node: d.node,
             drive: k,
             rpdo: vec![
-                Entry {
-                    address: at(cia402::CONTROLWORD, 0),
-                    bits: 16,
-                },
-                Entry {
-                    address: at(0x6071, 0),
-                    bits: 16,
-                },
+                Entry::new(cia402::CONTROLWORD, 0, 16),
+                Entry::new(0x6071, 0, 16),
             ],
             tpdos,
             inputs,
@@ -144,6 +125,11 @@ pub struct CanopenPlant {
     monitor: BusMonitor,
     fault: Option<PlantFault>,
     simulated: bool,
+    /// Where each node's TPDOs start in `got`.
+    tpdo_offsets: Vec<usize>,
+    /// Which of this cycle's TPDOs have arrived (kept, not reallocated, from
+    /// tick to tick).
+    got: Vec<bool>,
 }
 
 /// A plant bus that can move to the control thread.
@@ -194,7 +180,7 @@ impl CanopenPlant {
                 .configure_pdo(l.node, Direction::Receive, 0, cob, pdo::ON_SYNC, &l.rpdo)
                 .map_err(refused)?;
             master
-                .write(l.node, at(0x1017, 0), &heartbeat_ms.to_le_bytes())
+                .write(l.node, Address::new(0x1017, 0), &heartbeat_ms.to_le_bytes())
                 .map_err(refused)?;
             master
                 .set_mode(l.node, cia402::Mode::CyclicTorque)
@@ -205,7 +191,9 @@ impl CanopenPlant {
         let mut sensors = vec![0.0; map.sensors.len()];
         for l in &layouts {
             let d = scaling.drives[l.drive].1;
-            let raw = master.read(l.node, at(0x6064, 0)).map_err(refused)?;
+            let raw = master
+                .read(l.node, Address::new(0x6064, 0))
+                .map_err(refused)?;
             let counts = i32::from_le_bytes(four(&raw));
             for (s, (_, source)) in map.sensors.iter().enumerate() {
                 if *source
@@ -217,7 +205,9 @@ impl CanopenPlant {
                 }
             }
             for (s, input) in &l.inputs {
-                let raw = master.read(l.node, at(0x2100, *input)).map_err(refused)?;
+                let raw = master
+                    .read(l.node, Address::new(0x2100, *input))
+                    .map_err(refused)?;
                 sensors[*s] =
                     scaling::input_value(&scaling.inputs[s], i32::from_le_bytes(four(&raw)));
             }
@@ -230,8 +220,19 @@ impl CanopenPlant {
         for l in &layouts {
             monitor.watch(l.node, timeout_ticks, 0);
         }
+        let tpdo_offsets: Vec<usize> = layouts
+            .iter()
+            .scan(0, |acc, l| {
+                let o = *acc;
+                *acc += l.tpdos.len();
+                Some(o)
+            })
+            .collect();
+        let got = vec![false; layouts.iter().map(|l| l.tpdos.len()).sum()];
         Ok(CanopenPlant {
             map,
+            tpdo_offsets,
+            got,
             scaling,
             layouts,
             master,
@@ -291,16 +292,26 @@ impl CanopenPlant {
                 }
             }
         } else {
-            let pair: Vec<usize> = l.inputs[2 * (n - 1)..(2 * n).min(l.inputs.len())]
-                .iter()
-                .map(|(s, _)| *s)
-                .collect();
-            for (s, v) in pair.into_iter().zip(&values) {
-                self.sensors[s] = scaling::input_value(&self.scaling.inputs[&s], *v as u32 as i32);
+            let inputs = &l.inputs[2 * (n - 1)..(2 * n).min(l.inputs.len())];
+            for ((s, _), v) in inputs.iter().zip(values) {
+                self.sensors[*s] = scaling::input_value(&self.scaling.inputs[s], v as u32 as i32);
             }
         }
         Some((k, n))
     }
+}
+
+/// A node's RPDO1: `controlword`, and `torque` per mille of rated torque.
+fn rpdo(l: &NodeLayout, controlword: cia402::Command, torque: i16) -> Option<Frame> {
+    let data = pdo::pack(
+        &l.rpdo,
+        &[u64::from(controlword.word()), torque as u16 as u64],
+    );
+    Frame::new(
+        Direction::Receive.default_cob_id(0, l.node),
+        data.as_slice(),
+    )
+    .ok()
 }
 
 fn four(b: &[u8]) -> [u8; 4] {
@@ -335,15 +346,7 @@ impl Plant for CanopenPlant {
                 .zip(command)
                 .find(|((_, t), _)| *t == Target::Torque { drive: name })
                 .map_or(0, |(_, c)| scaling::per_mille(&d, *c));
-            let data = pdo::pack(
-                &l.rpdo,
-                &[
-                    u64::from(cia402::Command::EnableOperation.word()),
-                    torque as u16 as u64,
-                ],
-            );
-            let cob = Direction::Receive.default_cob_id(0, l.node);
-            if let Ok(f) = Frame::new(cob, &data) {
+            if let Some(f) = rpdo(l, cia402::Command::EnableOperation, torque) {
                 if self.master.bus().send(&f).is_err() {
                     self.fault(0x8140, "the CAN bus is gone");
                     return;
@@ -355,23 +358,13 @@ impl Plant for CanopenPlant {
             return;
         }
         // This cycle's TPDOs, each once.
-        let expected: usize = self.layouts.iter().map(|l| l.tpdos.len()).sum();
-        let mut got = vec![false; expected];
-        let offsets: Vec<usize> = self
-            .layouts
-            .iter()
-            .scan(0, |acc, l| {
-                let o = *acc;
-                *acc += l.tpdos.len();
-                Some(o)
-            })
-            .collect();
+        self.got.fill(false);
         let mut waits = 0;
-        while got.iter().any(|g| !g) && waits < 2 {
+        while self.got.iter().any(|g| !g) && waits < 2 {
             match self.master.bus().recv(Duration::from_micros(500)) {
                 Ok(Some(f)) => {
                     if let Some((k, n)) = self.take(&f) {
-                        got[offsets[k] + n] = true;
+                        self.got[self.tpdo_offsets[k] + n] = true;
                     }
                 }
                 Ok(None) => waits += 1,
@@ -385,7 +378,7 @@ impl Plant for CanopenPlant {
         for f in self.master.take_pending() {
             self.take(&f);
         }
-        if got.iter().all(|g| *g) {
+        if self.got.iter().all(|g| *g) {
             self.seq += 1;
         }
         if let Some(Alarm::HeartbeatLost { .. }) = self.monitor.check(self.tick) {
@@ -407,8 +400,7 @@ impl Drop for CanopenPlant {
     /// their nodes stopped.
     fn drop(&mut self) {
         for l in &self.layouts {
-            let data = pdo::pack(&l.rpdo, &[u64::from(cia402::Command::Shutdown.word()), 0]);
-            if let Ok(f) = Frame::new(Direction::Receive.default_cob_id(0, l.node), &data) {
+            if let Some(f) = rpdo(l, cia402::Command::Shutdown, 0) {
                 let _ = self.master.bus().send(&f);
             }
         }

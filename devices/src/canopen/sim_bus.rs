@@ -35,10 +35,6 @@ pub struct SimulatedBus {
     queue: VecDeque<Frame>,
 }
 
-fn at(index: u16, sub: u8) -> Address {
-    Address { index, sub }
-}
-
 impl SimulatedBus {
     /// The nodes of `scaling`'s drives with `body` behind them, one SYNC
     /// every `dt` s, each node's heartbeat every `heartbeat_ms`.
@@ -101,7 +97,7 @@ impl SimulatedBus {
                 let raw = scaling::input_raw(&self.scaling.inputs[s], self.sensors[*s]);
                 sim.node()
                     .dictionary()
-                    .set_number(at(obj::AUX_INPUTS, *input), i64::from(raw));
+                    .set_number(Address::new(obj::AUX_INPUTS, *input), i64::from(raw));
             }
         }
     }
@@ -116,7 +112,7 @@ impl SimulatedBus {
             let per_mille = sim
                 .node()
                 .dictionary()
-                .get_number(at(obj::TARGET_TORQUE, 0))
+                .get_number(Address::new(obj::TARGET_TORQUE, 0))
                 .unwrap_or(0);
             for (a, (_, target)) in self.map.actuators.iter().enumerate() {
                 if *target == (Target::Torque { drive: name }) && enabled {

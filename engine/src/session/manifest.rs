@@ -21,6 +21,12 @@ const FORMAT: &str = "thera-session/1";
 /// What the outcome says until the session closes its recording.
 const UNFINISHED: &str = "the session never closed its recording: the process was killed (e.g. kill -9) or crashed, and no protective stop was recorded";
 
+/// The recording's data files, as the manifest names them.
+const FILES: Files = Files {
+    events: "events.jsonl",
+    telemetry: "telemetry.csv",
+};
+
 /// The whole manifest, in the order its keys are written.
 #[derive(Debug, Serialize)]
 pub(super) struct Manifest {
@@ -74,6 +80,14 @@ pub(super) enum RecordedOutcome {
     },
     /// How the session ended.
     Closed(Outcome),
+}
+
+impl RecordedOutcome {
+    /// What the manifest says until the session closes its recording.
+    pub(super) const UNFINISHED: RecordedOutcome = RecordedOutcome::Unfinished {
+        code: "unfinished",
+        detail: UNFINISHED,
+    };
 }
 
 #[derive(Debug, Serialize)]
@@ -310,14 +324,8 @@ impl Manifest {
                     .collect(),
             }),
             devices,
-            files: Files {
-                events: "events.jsonl",
-                telemetry: "telemetry.csv",
-            },
-            outcome: RecordedOutcome::Unfinished {
-                code: "unfinished",
-                detail: UNFINISHED,
-            },
+            files: FILES,
+            outcome: RecordedOutcome::UNFINISHED,
             preflight: opts.preflight.clone(),
             parameters: None,
             stats: None,
@@ -368,14 +376,8 @@ mod tests {
             sets: BTreeMap::new(),
             devices: Vec::new(),
             rig: None,
-            files: Files {
-                events: "events.jsonl",
-                telemetry: "telemetry.csv",
-            },
-            outcome: RecordedOutcome::Unfinished {
-                code: "unfinished",
-                detail: UNFINISHED,
-            },
+            files: FILES,
+            outcome: RecordedOutcome::UNFINISHED,
             preflight: None,
             parameters: None,
             stats: None,
