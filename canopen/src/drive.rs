@@ -23,6 +23,13 @@ pub const VENDOR_ID: u32 = 0;
 pub const PRODUCT_CODE: u32 = 0x5448_0001;
 /// PDOs each way.
 pub const PDOS: u16 = 4;
+/// CiA 401's device type: a generic I/O module with analogue inputs
+/// (profile 401, bit 18 of the additional information).
+pub const IO_DEVICE_TYPE: u32 = 0x0004_0191;
+/// Product code of the simulated I/O node.
+pub const IO_PRODUCT_CODE: u32 = 0x5448_0002;
+/// Analogue inputs of the simulated I/O node.
+pub const IO_INPUTS: u8 = 8;
 
 /// The objects of the simulated drive that carry its process data.
 pub mod obj {
@@ -58,14 +65,18 @@ pub mod obj {
     /// values of the sensors wired to the drive (an analog input's ADC
     /// reading, an auxiliary encoder's count).
     pub const AUX_INPUTS: u16 = 0x2100;
+    /// CiA 401: read analogue input 16-bit, sub 1 … [`IO_INPUTS`](super::IO_INPUTS).
+    pub const ANALOGUE_INPUTS: u16 = 0x6401;
 }
 
 fn var(name: &str, t: DataType, a: Access, d: i64) -> Variable {
     Variable::new(name, t, a, Default::Number(d))
 }
 
-/// The dictionary of a simulated drive with node id `node`.
-pub fn dictionary(node: u8) -> ObjectDictionary {
+/// The objects of CiA 301 every simulated node has: device type, error
+/// register, name, the COB-IDs of SYNC and EMCY, producer heartbeat time,
+/// identity, and four PDOs each way (each TPDO with its event timer).
+fn communication(node: u8, device_type: u32, product_code: u32, name: &str) -> ObjectDictionary {
     use Access::*;
     use DataType::*;
     let mut od = ObjectDictionary::new(node);
@@ -75,7 +86,7 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
             "Device type",
             Unsigned32,
             ReadOnly,
-            i64::from(DEVICE_TYPE),
+            i64::from(device_type),
         )),
     );
     od.insert(
@@ -88,7 +99,7 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
             "Manufacturer device name",
             VisibleString,
             Const,
-            Default::Text("thera drive-sim".into()),
+            Default::Text(name.into()),
         )),
     );
     od.insert(
@@ -124,7 +135,7 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
                         "Product code",
                         Unsigned32,
                         ReadOnly,
-                        i64::from(PRODUCT_CODE),
+                        i64::from(product_code),
                     ),
                 ),
                 (3, var("Revision number", Unsigned32, ReadOnly, 1)),
@@ -143,23 +154,40 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
         for n in 0..PDOS {
             // The pre-defined connection set, every PDO invalid until configured.
             let cob_default = Default::NodeId(i64::from(d.default_cob_id(n, 0) | COB_INVALID));
+            let mut subs = vec![
+                (0, var("Highest sub-index supported", Unsigned8, Const, 2)),
+                (1, Variable::new(cob, Unsigned32, ReadWrite, cob_default)),
+                (
+                    2,
+                    var(
+                        "Transmission type",
+                        Unsigned8,
+                        ReadWrite,
+                        i64::from(pdo::ON_SYNC),
+                    ),
+                ),
+            ];
+            if d == Direction::Transmit {
+                // Sub 3 (inhibit time) and 4 (reserved) are absent.
+                subs[0] = (
+                    0,
+                    var(
+                        "Highest sub-index supported",
+                        Unsigned8,
+                        Const,
+                        i64::from(pdo::EVENT_TIMER_SUB),
+                    ),
+                );
+                subs.push((
+                    pdo::EVENT_TIMER_SUB,
+                    var("Event timer", Unsigned16, ReadWrite, 0),
+                ));
+            }
             od.insert(
                 d.communication(n),
                 Object::Record {
                     name: format!("{kind}{} communication parameter", n + 1),
-                    subs: vec![
-                        (0, var("Highest sub-index supported", Unsigned8, Const, 2)),
-                        (1, Variable::new(cob, Unsigned32, ReadWrite, cob_default)),
-                        (
-                            2,
-                            var(
-                                "Transmission type",
-                                Unsigned8,
-                                ReadWrite,
-                                i64::from(pdo::ON_SYNC),
-                            ),
-                        ),
-                    ],
+                    subs,
                 },
             );
             let mut subs = vec![(
@@ -181,6 +209,46 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
             );
         }
     }
+    od
+}
+
+/// The dictionary of a simulated CiA 401 I/O node with node id `node`: its
+/// [`IO_INPUTS`] analogue inputs, 16 bits each (0x6401), besides the
+/// communication objects.
+pub fn io_dictionary(node: u8) -> ObjectDictionary {
+    use Access::*;
+    use DataType::*;
+    let mut od = communication(node, IO_DEVICE_TYPE, IO_PRODUCT_CODE, "thera io-sim");
+    let mut subs = vec![(
+        0,
+        var(
+            "Number of analogue inputs",
+            Unsigned8,
+            Const,
+            i64::from(IO_INPUTS),
+        ),
+    )];
+    for k in 1..=IO_INPUTS {
+        subs.push((
+            k,
+            var(&format!("Analogue input {k}"), Integer16, ReadOnly, 0).mappable(),
+        ));
+    }
+    od.insert(
+        obj::ANALOGUE_INPUTS,
+        Object::Array {
+            name: "Read analogue input 16-bit".into(),
+            subs,
+        },
+    );
+    od
+}
+
+/// The dictionary of a simulated drive with node id `node`.
+pub fn dictionary(node: u8) -> ObjectDictionary {
+    use Access::*;
+    use DataType::*;
+    let mut od = communication(node, DEVICE_TYPE, PRODUCT_CODE, "thera drive-sim");
     let mut aux = vec![(0, var("Highest sub-index supported", Unsigned8, Const, 8))];
     for k in 1..=8u8 {
         aux.push((
@@ -280,33 +348,104 @@ pub fn device_info() -> DeviceInfo {
     }
 }
 
-/// A simulated drive node.
+/// What the EDS says of the simulated I/O node besides its objects.
+pub fn io_device_info() -> DeviceInfo {
+    DeviceInfo {
+        file_name: "thera-io-sim.eds".into(),
+        description: "Thera's simulated CiA 401 analogue input module (thera drive-sim)".into(),
+        vendor_name: "Thera".into(),
+        vendor_number: VENDOR_ID,
+        product_name: "thera io-sim".into(),
+        product_number: IO_PRODUCT_CODE,
+        revision_number: 1,
+        bitrates_kbit: vec![125, 250, 500, 1000],
+    }
+}
+
+/// Which profile a simulated node follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Profile {
+    /// A CiA 402 servo drive.
+    Drive,
+    /// A CiA 401 I/O module (analogue inputs; no power state machine).
+    Io,
+}
+
+/// An event-driven TPDO's bookkeeping: what it last sent, and the time
+/// since, µs.
+#[derive(Debug, Clone, Copy, Default)]
+struct EventTpdo {
+    last: Option<pdo::Payload>,
+    since_us: u64,
+}
+
+/// A simulated node: a CiA 402 drive, or (built with [`DriveNode::io`]) a
+/// CiA 401 I/O node, which has the same communication and no drive.
 #[derive(Debug, Clone)]
 pub struct DriveNode {
     od: ObjectDictionary,
     sdo: Server,
     nmt: NmtState,
     power: PowerState,
+    profile: Profile,
     /// The last controlword obeyed (a fault reset acts on bit 7's rising edge).
     last_controlword: u16,
     /// Injected fault: Enable operation is not obeyed.
     refuse_enable: bool,
+    /// The event-driven TPDOs, by number.
+    events: [EventTpdo; PDOS as usize],
+    /// The PDOs as the dictionary configures them, read again after every
+    /// SDO transfer and reset (not on every frame).
+    rx: [Option<Pdo>; PDOS as usize],
+    tx: [Option<Pdo>; PDOS as usize],
+}
+
+/// A valid PDO as configured: its COB-ID, transmission type, event timer
+/// (ms) and mapping.
+#[derive(Debug, Clone, PartialEq)]
+struct Pdo {
+    cob: u32,
+    transmission: u8,
+    timer_ms: u64,
+    entries: Vec<pdo::Entry>,
 }
 
 impl DriveNode {
-    /// Node `node`, just powered: its boot-up message is the first frame
-    /// [`DriveNode::boot`] returns.
+    /// Drive node `node`, just powered: its boot-up message is the first
+    /// frame [`DriveNode::boot`] returns.
     pub fn new(node: u8) -> DriveNode {
+        DriveNode::with(node, Profile::Drive)
+    }
+
+    /// I/O node `node`, just powered.
+    pub fn io(node: u8) -> DriveNode {
+        DriveNode::with(node, Profile::Io)
+    }
+
+    fn with(node: u8, profile: Profile) -> DriveNode {
         let mut d = DriveNode {
-            od: dictionary(node),
+            od: match profile {
+                Profile::Drive => dictionary(node),
+                Profile::Io => io_dictionary(node),
+            },
             sdo: Server::new(node),
             nmt: NmtState::BootUp,
             power: PowerState::SwitchOnDisabled,
+            profile,
             last_controlword: 0,
             refuse_enable: false,
+            events: [EventTpdo::default(); PDOS as usize],
+            rx: [None, None, None, None],
+            tx: [None, None, None, None],
         };
         d.show_state();
+        d.read_pdos();
         d
+    }
+
+    /// Its profile.
+    pub fn profile(&self) -> Profile {
+        self.profile
     }
 
     /// The node id.
@@ -314,7 +453,9 @@ impl DriveNode {
         self.od.node()
     }
 
-    /// Its dictionary (the simulation reads targets and writes actual values here).
+    /// Its dictionary (the simulation reads targets and writes actual values
+    /// here; PDOs are configured by SDO, after which the node reads their
+    /// configuration again).
     pub fn dictionary(&mut self) -> &mut ObjectDictionary {
         &mut self.od
     }
@@ -365,6 +506,9 @@ impl DriveNode {
     }
 
     fn show_state(&mut self) {
+        if self.profile != Profile::Drive {
+            return;
+        }
         let sw = self.power.statusword() | cia402::SW_REMOTE;
         self.od
             .set_number(Address::new(obj::STATUSWORD, 0), i64::from(sw));
@@ -409,32 +553,36 @@ impl DriveNode {
         }
     }
 
-    fn pdo_entries(&self, d: Direction, n: u16) -> Option<(u32, u8, Vec<pdo::Entry>)> {
-        let cob = self.od.get_number(Address {
-            index: d.communication(n),
-            sub: 1,
-        })? as u32;
+    fn read_pdo(&self, d: Direction, n: u16) -> Option<Pdo> {
+        let comm = d.communication(n);
+        let cob = self.od.get_number(Address::new(comm, 1))? as u32;
         if cob & COB_INVALID != 0 {
             return None;
         }
-        let tt = self.od.get_number(Address {
-            index: d.communication(n),
-            sub: 2,
-        })? as u8;
-        let count = self.od.get_number(Address {
-            index: d.mapping(n),
-            sub: 0,
-        })?;
+        let transmission = self.od.get_number(Address::new(comm, 2))? as u8;
+        let timer_ms = self
+            .od
+            .get_number(Address::new(comm, pdo::EVENT_TIMER_SUB))
+            .unwrap_or(0) as u64;
+        let count = self.od.get_number(Address::new(d.mapping(n), 0))?;
         let entries = (1..=count as u8)
-            .filter_map(|k| {
-                self.od.get_number(Address {
-                    index: d.mapping(n),
-                    sub: k,
-                })
-            })
+            .filter_map(|k| self.od.get_number(Address::new(d.mapping(n), k)))
             .map(|raw| pdo::Entry::decode(raw as u32))
             .collect();
-        Some((cob & 0x7FF, tt, entries))
+        Some(Pdo {
+            cob: cob & 0x7FF,
+            transmission,
+            timer_ms,
+            entries,
+        })
+    }
+
+    /// Read every PDO's configuration from the dictionary again.
+    fn read_pdos(&mut self) {
+        for n in 0..PDOS {
+            self.rx[usize::from(n)] = self.read_pdo(Direction::Receive, n);
+            self.tx[usize::from(n)] = self.read_pdo(Direction::Transmit, n);
+        }
     }
 
     /// Take one frame from the bus; the frames the node answers with.
@@ -448,7 +596,7 @@ impl DriveNode {
                     Nmt::EnterPreOperational => self.nmt = NmtState::PreOperational,
                     // The application too: a drive just powered.
                     Nmt::ResetNode => {
-                        *self = DriveNode::new(self.node());
+                        *self = DriveNode::with(self.node(), self.profile);
                         out.push(self.boot());
                     }
                     // The communication area only: the drive keeps its
@@ -456,18 +604,24 @@ impl DriveNode {
                     Nmt::ResetCommunication => {
                         self.od.reset_communication();
                         self.sdo = Server::new(self.node());
+                        self.events = [EventTpdo::default(); PDOS as usize];
+                        self.read_pdos();
                         out.push(self.boot());
                     }
                 }
             }
+            // Going operational sends each event-driven TPDO once.
+            self.changed(&mut out);
             return out;
         }
         // SDO in pre-operational and operational.
         if matches!(self.nmt, NmtState::PreOperational | NmtState::Operational) {
             if let Some(answer) = self.sdo.on_request(frame, &mut self.od) {
                 out.push(answer);
+                self.read_pdos();
                 self.obey_controlword();
                 self.follow_mode();
+                self.changed(&mut out);
                 return out;
             }
         }
@@ -475,39 +629,85 @@ impl DriveNode {
             return out;
         }
         // RPDOs: written to the dictionary (applied at once).
-        for n in 0..PDOS {
-            if let Some((cob, _, entries)) = self.pdo_entries(Direction::Receive, n) {
-                if frame.id() == cob && !frame.is_remote() {
-                    if let Some(values) = pdo::unpack(&entries, frame.data()) {
-                        for (e, v) in entries.iter().zip(values) {
-                            let size = usize::from(e.bits / 8);
-                            let signed = sign_extend(v, size);
-                            self.od.set_number(e.address, signed);
+        let hit = self
+            .rx
+            .iter()
+            .position(|p| p.as_ref().is_some_and(|p| p.cob == frame.id()));
+        if let (Some(n), false) = (hit, frame.is_remote()) {
+            if let Some(p) = self.rx[n].take() {
+                if let Some(values) = pdo::unpack(&p.entries, frame.data()) {
+                    for (e, v) in p.entries.iter().zip(values) {
+                        if e.is_dummy() {
+                            // Another node's bytes.
+                            continue;
                         }
-                        self.obey_controlword();
-                        self.follow_mode();
+                        let size = usize::from(e.bits / 8);
+                        self.od.set_number(e.address, sign_extend(v, size));
                     }
                 }
+                self.rx[n] = Some(p);
+                self.obey_controlword();
+                self.follow_mode();
             }
         }
         // SYNC: every synchronous TPDO with the values now.
         if frame.id() == nmt::SYNC_ID && !frame.is_remote() {
-            for n in 0..PDOS {
-                if let Some((cob, tt, entries)) = self.pdo_entries(Direction::Transmit, n) {
-                    if (1..=240).contains(&tt) {
-                        let values: Vec<u64> = entries
-                            .iter()
-                            .map(|e| self.od.get_number(e.address).unwrap_or(0) as u64)
-                            .collect();
-                        if let Ok(f) = Frame::new(cob, pdo::pack(&entries, &values).as_slice()) {
-                            out.push(f);
-                        }
+            for p in self.tx.iter().flatten() {
+                if (1..=240).contains(&p.transmission) {
+                    if let Ok(f) = Frame::new(p.cob, payload(&self.od, &p.entries).as_slice()) {
+                        out.push(f);
                     }
                 }
             }
         }
+        self.changed(&mut out);
         out
     }
+
+    /// The event-driven TPDOs due after `elapsed_us` more µs: those whose
+    /// values changed since they were last sent, and those whose event
+    /// timer ran out (a lost event is so sent again). Nothing outside
+    /// operational.
+    pub fn elapse(&mut self, elapsed_us: u64) -> Vec<Frame> {
+        for e in &mut self.events {
+            e.since_us = e.since_us.saturating_add(elapsed_us);
+        }
+        let mut out = Vec::new();
+        self.changed(&mut out);
+        out
+    }
+
+    /// Append the event-driven TPDOs due now to `out`.
+    fn changed(&mut self, out: &mut Vec<Frame>) {
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        for (p, e) in self.tx.iter().zip(self.events.iter_mut()) {
+            let Some(p) = p else { continue };
+            if p.transmission < 254 {
+                continue;
+            }
+            let payload = payload(&self.od, &p.entries);
+            let due =
+                e.last != Some(payload) || (p.timer_ms > 0 && e.since_us >= 1000 * p.timer_ms);
+            if due {
+                if let Ok(f) = Frame::new(p.cob, payload.as_slice()) {
+                    out.push(f);
+                }
+                e.last = Some(payload);
+                e.since_us = 0;
+            }
+        }
+    }
+}
+
+/// The values of `entries` in `od` now, as a PDO carries them.
+fn payload(od: &ObjectDictionary, entries: &[pdo::Entry]) -> pdo::Payload {
+    let mut values = [0u64; pdo::MAX_ENTRIES];
+    for (v, e) in values.iter_mut().zip(entries) {
+        *v = od.get_number(e.address).unwrap_or(0) as u64;
+    }
+    pdo::pack(entries, &values[..entries.len().min(pdo::MAX_ENTRIES)])
 }
 
 /// `v`'s low `size` bytes as a signed number where the top bit is set
@@ -540,6 +740,20 @@ mod tests {
         }
     }
 
+    /// Configure PDO `n` of `node` by SDO, in the order CiA 301 prescribes.
+    fn configure(
+        node: &mut DriveNode,
+        d: Direction,
+        n: u16,
+        cob: u32,
+        t: pdo::Transmission,
+        entries: &[pdo::Entry],
+    ) {
+        for (a, v) in pdo::configuration(d, n, cob, t, entries) {
+            sdo_write(node, a, &v);
+        }
+    }
+
     #[test]
     fn the_drive_boots_is_configured_and_enabled_by_the_book() {
         let mut d = DriveNode::new(3);
@@ -554,16 +768,26 @@ mod tests {
             pdo::Entry::new(0x6041, 0, 16),
             pdo::Entry::new(0x6064, 0, 32),
         ];
-        for (a, v) in pdo::configuration(Direction::Transmit, 0, 0x183, pdo::ON_SYNC, &tx) {
-            sdo_write(&mut d, a, &v);
-        }
+        configure(
+            &mut d,
+            Direction::Transmit,
+            0,
+            0x183,
+            pdo::Transmission::OnSync,
+            &tx,
+        );
         let rx = [
             pdo::Entry::new(0x6040, 0, 16),
             pdo::Entry::new(0x6071, 0, 16),
         ];
-        for (a, v) in pdo::configuration(Direction::Receive, 0, 0x203, pdo::ON_SYNC, &rx) {
-            sdo_write(&mut d, a, &v);
-        }
+        configure(
+            &mut d,
+            Direction::Receive,
+            0,
+            0x203,
+            pdo::Transmission::OnSync,
+            &rx,
+        );
         sdo_write(&mut d, Address::new(0x6060, 0), &[10]);
         assert_eq!(
             d.dictionary().get_number(Address::new(0x6061, 0)),
@@ -609,5 +833,100 @@ mod tests {
         d.on_frame(&Frame::new(0x203, &[0x80, 0, 0, 0]).unwrap());
         assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
         assert_eq!(d.dictionary().get_number(Address::new(0x603F, 0)), Some(0));
+    }
+
+    #[test]
+    fn an_event_driven_tpdo_goes_on_change_and_again_when_its_timer_runs_out() {
+        let mut d = DriveNode::new(4);
+        d.boot();
+        let sw = [pdo::Entry::new(0x6041, 0, 16)];
+        let on_change = pdo::Transmission::OnChange { timer_ms: 10 };
+        configure(&mut d, Direction::Transmit, 3, 0x484, on_change, &sw);
+        assert!(d.elapse(1000).is_empty(), "nothing before operational");
+        let start = d.on_frame(&Nmt::Start.frame(4));
+        assert_eq!(start.len(), 1, "sent once on going operational");
+        assert_eq!((start[0].id(), start[0].data()), (0x484, &[0x40, 0x02][..]));
+        assert!(d.elapse(9_000).is_empty(), "unchanged, timer not run out");
+        assert_eq!(d.elapse(1_000).len(), 1, "the event timer: 10 ms");
+        assert!(d.on_frame(&nmt::sync()).is_empty(), "not on SYNC");
+        d.fault(0x2310);
+        let ev = d.elapse(0);
+        assert_eq!(ev.len(), 1, "sent on change");
+        let word = u16::from_le_bytes([ev[0].data()[0], ev[0].data()[1]]);
+        assert_eq!(PowerState::from_statusword(word), Some(PowerState::Fault));
+        assert!(d.elapse(0).is_empty());
+    }
+
+    #[test]
+    fn an_io_node_sends_its_analogue_inputs_on_sync_and_has_no_drive() {
+        let mut d = DriveNode::io(5);
+        assert_eq!(d.profile(), Profile::Io);
+        d.boot();
+        assert_eq!(
+            d.dictionary().get_number(Address::new(0x1000, 0)),
+            Some(i64::from(IO_DEVICE_TYPE))
+        );
+        assert_eq!(d.dictionary().get_number(Address::new(0x6041, 0)), None);
+        let tx = [
+            pdo::Entry::new(0x6401, 1, 16),
+            pdo::Entry::new(0x6401, 6, 16),
+        ];
+        configure(
+            &mut d,
+            Direction::Transmit,
+            0,
+            0x185,
+            pdo::Transmission::OnSync,
+            &tx,
+        );
+        d.on_frame(&Nmt::Start.frame(0));
+        d.dictionary().set_number(Address::new(0x6401, 1), -2);
+        d.dictionary().set_number(Address::new(0x6401, 6), 300);
+        let tpdo = d.on_frame(&nmt::sync());
+        assert_eq!(tpdo.len(), 1);
+        assert_eq!(tpdo[0].data(), &[0xFE, 0xFF, 0x2C, 0x01][..]);
+    }
+
+    #[test]
+    fn two_drives_take_their_own_halves_of_one_rpdo_by_dummy_mapping() {
+        let target = pdo::Entry::new(0x607A, 0, 32);
+        let skip = pdo::Entry::dummy(32).unwrap();
+        let mut a = DriveNode::new(4);
+        let mut b = DriveNode::new(5);
+        for (d, map) in [(&mut a, [target, skip]), (&mut b, [skip, target])] {
+            d.boot();
+            configure(
+                d,
+                Direction::Receive,
+                0,
+                0x204,
+                pdo::Transmission::OnSync,
+                &map,
+            );
+            d.on_frame(&Nmt::Start.frame(0));
+        }
+        let mut data = 1000i32.to_le_bytes().to_vec();
+        data.extend_from_slice(&(-7i32).to_le_bytes());
+        let f = Frame::new(0x204, &data).unwrap();
+        a.on_frame(&f);
+        b.on_frame(&f);
+        assert_eq!(
+            a.dictionary().get_number(Address::new(0x607A, 0)),
+            Some(1000)
+        );
+        assert_eq!(b.dictionary().get_number(Address::new(0x607A, 0)), Some(-7));
+        // A dummy in a TPDO, or of a size its type has not, is refused.
+        let mut c = DriveNode::new(6);
+        c.boot();
+        let bad = pdo::Entry::new(0x0007, 0, 16);
+        for (dir, entry) in [(Direction::Transmit, skip), (Direction::Receive, bad)] {
+            let writes = pdo::configuration(dir, 1, 0x300, pdo::Transmission::OnSync, &[entry]);
+            let refused = writes.iter().any(|(at, v)| {
+                let mut client = Client::new(6);
+                let answers = c.on_frame(&client.download(*at, v));
+                client.on_response(&answers[0]).is_err()
+            });
+            assert!(refused, "{dir:?} {entry:?}");
+        }
     }
 }

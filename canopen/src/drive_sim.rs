@@ -166,7 +166,22 @@ impl DriveSim {
     /// `heartbeat_ms` (0: none), with `faults`; `seed` chooses which frames
     /// are lost.
     pub fn new(node: u8, tick_s: f64, heartbeat_ms: u16, faults: &[Fault], seed: u64) -> DriveSim {
-        let mut n = DriveNode::new(node);
+        DriveSim::of(DriveNode::new(node), tick_s, heartbeat_ms, faults, seed)
+    }
+
+    /// The same for a simulated CiA 401 I/O node (the faults that concern
+    /// a drive's power stage or encoder do not apply to it).
+    pub fn io(node: u8, tick_s: f64, heartbeat_ms: u16, faults: &[Fault], seed: u64) -> DriveSim {
+        DriveSim::of(DriveNode::io(node), tick_s, heartbeat_ms, faults, seed)
+    }
+
+    fn of(
+        mut n: DriveNode,
+        tick_s: f64,
+        heartbeat_ms: u16,
+        faults: &[Fault],
+        seed: u64,
+    ) -> DriveSim {
         n.dictionary()
             .set_number(Address::new(obj::HEARTBEAT, 0), i64::from(heartbeat_ms));
         let drop = faults
@@ -291,6 +306,7 @@ impl DriveSim {
                 Fault::RefuseEnable | Fault::DropFrames { .. } => {}
             }
         }
+        out.extend(self.node.elapse((self.tick_s * 1e6).round() as u64));
         let booted = self.node.nmt_state() != NmtState::BootUp;
         if booted
             && self.heartbeat_on

@@ -18,10 +18,11 @@
 //! | [`slcan`] | the Lawicel ASCII protocol of USB–CAN serial adapters |
 //! | [`serial`] | slcan on a serial line: the host's transport and a pseudo-terminal adapter |
 //! | [`candump`] | candump log lines and the frame log writer |
+//! | `socketcan` | Linux's CAN sockets as a transport (the `socketcan` feature) |
 //!
 //! Nothing here reads a clock: timeouts are the transport's, and a log's
 //! time stamps are given by the caller (session time in a dry-run). The
-//! only I/O is in [`transport`] and [`serial`].
+//! only I/O is in [`transport`], [`serial`] and `socketcan`.
 
 pub mod candump;
 pub mod cia402;
@@ -36,4 +37,6 @@ pub mod pdo;
 pub mod sdo;
 pub mod serial;
 pub mod slcan;
+#[cfg(all(feature = "socketcan", target_os = "linux"))]
+pub mod socketcan;
 pub mod transport;

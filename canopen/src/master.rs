@@ -270,7 +270,7 @@ impl<T: Transport> Master<T> {
         direction: Direction,
         n: u16,
         cob_id: u32,
-        transmission: u8,
+        transmission: pdo::Transmission,
         entries: &[pdo::Entry],
     ) -> Result<(), MasterError> {
         let writes = pdo::configuration(direction, n, cob_id, transmission, entries);
@@ -400,6 +400,58 @@ impl<T: Transport> Master<T> {
         }
     }
 
+    /// Reset a drive's fault — an operator's action, never taken by the
+    /// master on its own: the error code read (0x603F), bit 7 of the
+    /// controlword cleared and then set (its rising edge is the reset),
+    /// and the statusword read until the drive has left Fault. Returns the
+    /// error code it had (none when it was not in Fault) and the state it
+    /// is in; a drive that stays in Fault is an error with its statusword.
+    pub fn fault_reset(&mut self, node: u8) -> Result<(Option<u16>, PowerState), MasterError> {
+        let (sw, state) = self.power_state(node)?;
+        if state != Some(PowerState::Fault) {
+            return Ok((
+                None,
+                state.ok_or(MasterError::Transition {
+                    node,
+                    target: "a state of the profile",
+                    reached: "no state of the profile",
+                    statusword: sw,
+                    waited_ms: 0,
+                })?,
+            ));
+        }
+        let code = self.read(node, Address::new(0x603F, 0))?;
+        let code = u16::from_le_bytes([
+            code.first().copied().unwrap_or(0),
+            code.get(1).copied().unwrap_or(0),
+        ]);
+        let cw = Address::new(cia402::CONTROLWORD, 0);
+        self.write(node, cw, &0u16.to_le_bytes())?;
+        self.write(node, cw, &cia402::Command::FaultReset.word().to_le_bytes())?;
+        let mut last = sw;
+        for polls in 0..=self.timing.transition_polls {
+            let (sw, state) = self.power_state(node)?;
+            last = sw;
+            match state {
+                Some(PowerState::Fault) => {}
+                Some(s) => return Ok((Some(code), s)),
+                None => {}
+            }
+            if polls < self.timing.transition_polls {
+                if let Some(f) = self.recv()? {
+                    self.pending.push(f);
+                }
+            }
+        }
+        Err(MasterError::Transition {
+            node,
+            target: "out of Fault (fault reset)",
+            reached: "Fault",
+            statusword: last,
+            waited_ms: self.ms(self.timing.transition_polls),
+        })
+    }
+
     /// Send SYNC.
     pub fn sync(&mut self) -> Result<(), MasterError> {
         self.bus.send(&nmt::sync())?;
@@ -452,8 +504,15 @@ mod tests {
             pdo::Entry::new(0x6041, 0, 16),
             pdo::Entry::new(0x6064, 0, 32),
         ];
-        m.configure_pdo(2, Direction::Transmit, 0, 0x182, pdo::ON_SYNC, &tx)
-            .unwrap();
+        m.configure_pdo(
+            2,
+            Direction::Transmit,
+            0,
+            0x182,
+            pdo::Transmission::OnSync,
+            &tx,
+        )
+        .unwrap();
         m.set_mode(2, cia402::Mode::CyclicTorque).unwrap();
         m.enable(2).unwrap();
         assert_eq!(
@@ -513,5 +572,33 @@ mod tests {
         );
         drop(m);
         t.join().unwrap();
+    }
+
+    #[test]
+    fn a_fault_is_reset_only_when_asked_and_read_back() {
+        let mut d = DriveNode::new(2);
+        d.boot();
+        let _ = d.fault(0x2310);
+        let (bus, server) = serve(vec![d]);
+        let mut m = Master::new(bus, Timing::default());
+        let e = m.enable(2).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("a fault reset is an operator's action"),
+            "{e}"
+        );
+        assert_eq!(
+            m.fault_reset(2).unwrap(),
+            (Some(0x2310), PowerState::SwitchOnDisabled)
+        );
+        assert_eq!(
+            m.fault_reset(2).unwrap(),
+            (None, PowerState::SwitchOnDisabled),
+            "nothing to reset"
+        );
+        m.enable(2).unwrap();
+        drop(m);
+        let drives = server.join().unwrap();
+        assert_eq!(drives[0].power_state(), PowerState::OperationEnabled);
     }
 }

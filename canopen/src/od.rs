@@ -99,6 +99,18 @@ pub enum Default {
     Text(String),
 }
 
+/// The data types a dictionary accepts as dummy entries of an RPDO's
+/// mapping, with their sizes in bits: INTEGER8 … UNSIGNED32 (BOOLEAN, a
+/// single bit, is not: a PDO maps whole bytes here).
+pub const DUMMY_TYPES: [(u16, u8); 6] = [
+    (0x0002, 8),
+    (0x0003, 16),
+    (0x0004, 32),
+    (0x0005, 8),
+    (0x0006, 16),
+    (0x0007, 32),
+];
+
 /// One variable of the dictionary.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Variable {
@@ -165,6 +177,14 @@ pub enum Object {
         /// Its variables, by sub-index.
         subs: Vec<(u8, Variable)>,
     },
+    /// An array (ObjectType 0x8): sub 0 the number of entries, then
+    /// entries of one type (CiA 401's analogue inputs, 0x6401).
+    Array {
+        /// Its name.
+        name: String,
+        /// Its variables, by sub-index.
+        subs: Vec<(u8, Variable)>,
+    },
 }
 
 /// The value of `bytes` as a number of type `t`.
@@ -210,7 +230,7 @@ impl ObjectDictionary {
                 self.values
                     .insert(Address { index, sub: 0 }, v.bytes(self.node));
             }
-            Object::Record { subs, .. } => {
+            Object::Record { subs, .. } | Object::Array { subs, .. } => {
                 for (sub, v) in subs {
                     self.values
                         .insert(Address { index, sub: *sub }, v.bytes(self.node));
@@ -229,7 +249,7 @@ impl ObjectDictionary {
                 Object::Var(v) => {
                     self.values.insert(Address::new(*index, 0), v.bytes(node));
                 }
-                Object::Record { subs, .. } => {
+                Object::Record { subs, .. } | Object::Array { subs, .. } => {
                     for (sub, v) in subs {
                         self.values
                             .insert(Address::new(*index, *sub), v.bytes(node));
@@ -244,7 +264,7 @@ impl ObjectDictionary {
         match self.objects.get(&address.index)? {
             Object::Var(v) if address.sub == 0 => Some(v),
             Object::Var(_) => None,
-            Object::Record { subs, .. } => {
+            Object::Record { subs, .. } | Object::Array { subs, .. } => {
                 subs.iter().find(|(s, _)| *s == address.sub).map(|(_, v)| v)
             }
         }
@@ -310,6 +330,18 @@ impl ObjectDictionary {
                     .get_number(Address::new(address.index, k))
                     .ok_or(AbortCode::INVALID)?;
                 let e = pdo::Entry::decode(raw as u32);
+                if e.is_dummy() {
+                    // Dummies skip bytes of a received PDO; their size is
+                    // their type's (DUMMY_TYPES).
+                    let fits = DUMMY_TYPES
+                        .iter()
+                        .any(|(i, bits)| *i == e.address.index && *bits == e.bits);
+                    if direction != Direction::Receive || e.address.sub != 0 || !fits {
+                        return Err(AbortCode::NOT_MAPPABLE);
+                    }
+                    entries.push(e);
+                    continue;
+                }
                 let target = self.variable(e.address).ok_or(AbortCode::NO_OBJECT)?;
                 let size = target.data_type.size().ok_or(AbortCode::NOT_MAPPABLE)?;
                 if !target.mappable || usize::from(e.bits) != 8 * size {
@@ -371,8 +403,9 @@ impl ObjectDictionary {
             count(Direction::Transmit)
         );
         let _ = writeln!(s, "[DummyUsage]");
-        for k in 1..=7 {
-            let _ = writeln!(s, "Dummy{k:04}=0");
+        for k in 1..=7u16 {
+            let used = DUMMY_TYPES.iter().any(|(i, _)| *i == k);
+            let _ = writeln!(s, "Dummy{k:04}={}", u8::from(used));
         }
         let _ = writeln!(s, "\n[Comments]\nLines=0\n");
         let mandatory: Vec<u16> = [0x1000, 0x1001, 0x1018]
@@ -417,10 +450,15 @@ impl ObjectDictionary {
                 let _ = writeln!(s, "[{index:04X}]");
                 eds_variable(s, v);
             }
-            Object::Record { name, subs } => {
+            Object::Record { name, subs } | Object::Array { name, subs } => {
+                let object_type = if matches!(object, Object::Array { .. }) {
+                    8
+                } else {
+                    9
+                };
                 let _ = writeln!(
                     s,
-                    "[{index:04X}]\nParameterName={name}\nObjectType=0x9\nSubNumber={:#x}\n",
+                    "[{index:04X}]\nParameterName={name}\nObjectType={object_type:#x}\nSubNumber={:#x}\n",
                     subs.len()
                 );
                 for (sub, v) in subs {
@@ -678,7 +716,13 @@ mod tests {
         );
         // The standard's order goes through.
         let entries = [Entry::new(0x6041, 0, 16), Entry::new(0x6064, 0, 32)];
-        for (a, v) in pdo::configuration(Direction::Transmit, 0, 0x185, 1, &entries) {
+        for (a, v) in pdo::configuration(
+            Direction::Transmit,
+            0,
+            0x185,
+            pdo::Transmission::OnSync,
+            &entries,
+        ) {
             assert_eq!(od.write(a, &v), Ok(()), "{a}");
         }
         assert_eq!(od.get_number(Address::new(0x1A00, 0)), Some(2));

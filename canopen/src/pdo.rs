@@ -12,8 +12,36 @@ use crate::sdo::Address;
 pub const COB_INVALID: u32 = 1 << 31;
 /// Transmission type: on every SYNC.
 pub const ON_SYNC: u8 = 1;
-/// Transmission type: event-driven, manufacturer specific.
+/// Transmission type: event-driven, as the device profile defines its
+/// events (CiA 402: a change of the mapped values, the statusword's among
+/// them).
 pub const EVENT_DRIVEN: u8 = 0xFF;
+/// Sub-index of a TPDO's event timer (ms; 0: none) in its communication
+/// parameter.
+pub const EVENT_TIMER_SUB: u8 = 5;
+
+/// When a PDO travels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transmission {
+    /// On every SYNC (transmission type 1).
+    OnSync,
+    /// When its values change, and at least every `timer_ms` (transmission
+    /// type 255 with the event timer, sub 5; a TPDO only).
+    OnChange {
+        /// The event timer, ms (0: on change only).
+        timer_ms: u16,
+    },
+}
+
+impl Transmission {
+    /// The transmission type (sub 2).
+    pub fn code(self) -> u8 {
+        match self {
+            Transmission::OnSync => ON_SYNC,
+            Transmission::OnChange { .. } => EVENT_DRIVEN,
+        }
+    }
+}
 
 /// Which way a PDO goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -73,6 +101,26 @@ pub struct Entry {
 }
 
 impl Entry {
+    /// A dummy entry of `bits` (8, 16 or 32): the bytes of an RPDO a node
+    /// skips, because they are another node's in a PDO several nodes
+    /// receive (CiA 301 §7.4.7.1: the index of the data type, UNSIGNED8
+    /// 0x0005, UNSIGNED16 0x0006, UNSIGNED32 0x0007, sub 0).
+    pub const fn dummy(bits: u8) -> Option<Entry> {
+        let index = match bits {
+            8 => 0x0005,
+            16 => 0x0006,
+            32 => 0x0007,
+            _ => return None,
+        };
+        Some(Entry::new(index, 0, bits))
+    }
+
+    /// The entry is a dummy (it maps a data type, 0x0001 … 0x0007, not an
+    /// object).
+    pub const fn is_dummy(self) -> bool {
+        self.address.index >= 0x0001 && self.address.index <= 0x0007
+    }
+
     /// `bits` of entry `sub` of object `index`.
     pub const fn new(index: u16, sub: u8, bits: u8) -> Entry {
         Entry {
@@ -102,13 +150,14 @@ impl Entry {
 
 /// Configure PDO `n` of a node: the SDO writes, in the order CiA 301
 /// prescribes — invalidate (COB-ID bit 31), clear the mapping (sub 0 := 0),
-/// write the entries, set their number, set the transmission type, then
-/// validate with the COB-ID. Each is (object, value, little-endian bytes).
+/// write the entries, set their number, set the transmission type (and an
+/// event-driven TPDO's event timer), then validate with the COB-ID. Each is
+/// (object, value, little-endian bytes).
 pub fn configuration(
     direction: Direction,
     n: u16,
     cob_id: u32,
-    transmission: u8,
+    transmission: Transmission,
     entries: &[Entry],
 ) -> Vec<(Address, Vec<u8>)> {
     let comm = direction.communication(n);
@@ -127,7 +176,13 @@ pub fn configuration(
         ));
     }
     w.push((Address::new(map, 0), vec![entries.len() as u8]));
-    w.push((Address::new(comm, 2), vec![transmission]));
+    w.push((Address::new(comm, 2), vec![transmission.code()]));
+    if let (Direction::Transmit, Transmission::OnChange { timer_ms }) = (direction, transmission) {
+        w.push((
+            Address::new(comm, EVENT_TIMER_SUB),
+            timer_ms.to_le_bytes().to_vec(),
+        ));
+    }
     w.push((
         Address::new(comm, 1),
         (cob_id & !COB_INVALID).to_le_bytes().to_vec(),
@@ -220,7 +275,13 @@ mod tests {
     #[test]
     fn configuration_follows_the_order_of_cia_301() {
         let entries = [Entry::new(0x6041, 0, 16), Entry::new(0x6064, 0, 32)];
-        let w = configuration(Direction::Transmit, 0, 0x185, ON_SYNC, &entries);
+        let w = configuration(
+            Direction::Transmit,
+            0,
+            0x185,
+            Transmission::OnSync,
+            &entries,
+        );
         let steps: Vec<(u16, u8, Vec<u8>)> =
             w.into_iter().map(|(a, v)| (a.index, a.sub, v)).collect();
         assert_eq!(

@@ -147,6 +147,15 @@ impl SlcanHost {
     }
 }
 
+impl Drop for SlcanHost {
+    /// Close the channel, as a host does when it lets an adapter go (an
+    /// adapter left open keeps passing frames to no one; `thera drive-sim`
+    /// takes the close as the end of the session).
+    fn drop(&mut self) {
+        let _ = self.port.write_all(b"C\r");
+    }
+}
+
 impl Transport for SlcanHost {
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
         self.port.write_all(encode_frame(frame).as_bytes())?;
