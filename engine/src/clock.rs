@@ -144,17 +144,26 @@ pub struct RealtimeReport {
 /// Ask the OS for real-time scheduling of the calling thread: SCHED_FIFO,
 /// locked memory, pinned to the last core. Each failure is reported, not fatal.
 pub fn setup_realtime_thread() -> RealtimeReport {
-    let mut r = RealtimeReport::default();
     let ncpu = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
+    setup_realtime_thread_on(ncpu.saturating_sub(1), 50)
+}
+
+/// The same at SCHED_FIFO `priority`, pinned to `core` (`thera drive-sim`
+/// takes the first core and a priority below the control loop's, so that
+/// a simulated drive answers as a drive's own processor would).
+pub fn setup_realtime_thread_on(core: usize, priority: i32) -> RealtimeReport {
+    let mut r = RealtimeReport::default();
     // SAFETY-justified FFI: these three libc calls take plain values or a
     // pointer to a stack value that outlives the call; no memory is shared.
     #[allow(unsafe_code)]
     unsafe {
-        let param = libc::sched_param { sched_priority: 50 };
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
         r.sched_fifo = if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 {
-            "SCHED_FIFO priority 50".into()
+            format!("SCHED_FIFO priority {priority}")
         } else {
             format!("refused: {}", std::io::Error::last_os_error())
         };
@@ -164,7 +173,6 @@ pub fn setup_realtime_thread() -> RealtimeReport {
             format!("refused: {}", std::io::Error::last_os_error())
         };
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        let core = ncpu.saturating_sub(1);
         libc::CPU_SET(core, &mut set);
         r.affinity =
             if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {

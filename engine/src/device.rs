@@ -94,6 +94,32 @@ pub trait Plant: Send {
     fn set_activity(&mut self, activity: Activity);
     /// True for simulated bodies.
     fn is_simulated(&self) -> bool;
+    /// Start the plant's log of its bus traffic at `path` (a CANopen
+    /// plant's candump frame log, beside the telemetry), the frames of its
+    /// bring-up first. It writes on a thread of its own: the control thread
+    /// only hands it each frame, and `wait` (virtual time) makes it wait
+    /// for the writer rather than lose a line. A plant without a bus logs
+    /// nothing.
+    fn start_frame_log(&mut self, path: &std::path::Path, wait: bool) -> std::io::Result<()> {
+        let _ = (path, wait);
+        Ok(())
+    }
+    /// At the session's end, once every device is at rest: leave the
+    /// actuators in their end state (on hardware, the drives' safe state in
+    /// drive terms) and say, from what the plant measured, whether they
+    /// reached it. A simulated body has nothing to leave (`None`).
+    fn finish(&mut self) -> Option<PlantEnd> {
+        None
+    }
+}
+
+/// How a plant's actuators were left at the session's end.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlantEnd {
+    /// The end state was reached, as measured.
+    pub reached: bool,
+    /// What was asked and what was measured, node by node.
+    pub what: String,
 }
 
 /// A notice a controller raises from inside a tick (e.g. near a singularity).
@@ -281,6 +307,20 @@ pub trait Registry: Sync {
         control_rate_hz: f64,
     ) -> Result<DeviceParts, DeviceError> {
         let _ = (device, patient, seed, control_rate_hz);
+        Err(DeviceError::Refused(format!(
+            "the {kind} has no CANopen backend: run it simulated"
+        )))
+    }
+    /// Check a rig's CANopen description of a `kind` without opening its
+    /// bus: every drive and input the kind's map needs, their scaling and
+    /// their PDOs (what a dry-run does for a device on a real bus, which
+    /// it then runs simulated).
+    fn check_canopen(
+        &self,
+        kind: &str,
+        device: &crate::rig::CanopenDevice,
+    ) -> Result<(), DeviceError> {
+        let _ = device;
         Err(DeviceError::Refused(format!(
             "the {kind} has no CANopen backend: run it simulated"
         )))

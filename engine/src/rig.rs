@@ -90,6 +90,7 @@ struct DriveFile {
     sign: i64,
     rated_torque_nm: f64,
     zero_deg: Option<f64>,
+    zero_m: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -189,8 +190,11 @@ pub struct Drive {
     /// Motor rated torque (0x6076), Nm: the unit of target and actual torque
     /// (per mille of it).
     pub rated_torque_nm: f64,
-    /// The joint's reading at zero counts (deg, or m), once homed.
+    /// The axis's reading at zero counts (deg, or m), once homed.
     pub zero: f64,
+    /// The key that gave it (`zero_deg` or `zero_m`), checked against the
+    /// axis the kind's map says the drive moves.
+    pub zero_key: Option<&'static str>,
 }
 
 /// A sensor read from an input of a node: SI value = scale × raw + offset.
@@ -221,6 +225,28 @@ fn node_id(key: &str, v: i64) -> Result<u8, String> {
         .ok_or_else(|| format!("{key} = {v}: a node id is 1 to 127"))
 }
 
+/// A bus's transport as a rig (or `--bus`) writes it: `loopback`,
+/// `socketcan:INTERFACE` or `slcan:PORT` (with its serial rate).
+fn parse_transport(key: &str, t: &str, serial_baud: Option<i64>) -> Result<Transport, String> {
+    Ok(match t {
+        "loopback" => Transport::Loopback,
+        t if t.starts_with("socketcan:") && t.len() > 10 => Transport::SocketCan(t[10..].to_string()),
+        t if t.starts_with("slcan:") && t.len() > 6 => Transport::Slcan {
+            path: PathBuf::from(&t[6..]),
+            serial_baud: match serial_baud {
+                Some(v) if (9600..=4_000_000).contains(&v) => v as u32,
+                Some(v) => return Err(format!("{key}.serial_baud = {v}: a serial rate of 9600 to 4000000 bit/s is accepted")),
+                None => return Err(format!("{key}.serial_baud: an slcan bus needs its serial rate (for example 115200)")),
+            },
+        },
+        t => {
+            return Err(format!(
+                "{key}.transport = \"{t}\": accepted are \"loopback\", \"socketcan:INTERFACE\" and \"slcan:PORT\""
+            ))
+        }
+    })
+}
+
 const BITRATES: [u32; 8] = [
     10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 1_000_000,
 ];
@@ -246,23 +272,7 @@ impl Rig {
         let mut buses = BTreeMap::new();
         for (name, b) in &file.buses {
             let key = format!("buses.{name}");
-            let transport = match b.transport.as_str() {
-                "loopback" => Transport::Loopback,
-                t if t.starts_with("socketcan:") && t.len() > 10 => Transport::SocketCan(t[10..].to_string()),
-                t if t.starts_with("slcan:") && t.len() > 6 => Transport::Slcan {
-                    path: PathBuf::from(&t[6..]),
-                    serial_baud: match b.serial_baud {
-                        Some(v) if (9600..=4_000_000).contains(&v) => v as u32,
-                        Some(v) => return Err(err(format!("{key}.serial_baud = {v}: a serial rate of 9600 to 4000000 bit/s is accepted"))),
-                        None => return Err(err(format!("{key}.serial_baud: an slcan bus needs its serial rate (for example 115200)"))),
-                    },
-                },
-                t => {
-                    return Err(err(format!(
-                        "{key}.transport = \"{t}\": accepted are \"loopback\", \"socketcan:INTERFACE\" and \"slcan:PORT\""
-                    )))
-                }
-            };
+            let transport = parse_transport(&key, &b.transport, b.serial_baud).map_err(err)?;
             if b.serial_baud.is_some() && !matches!(transport, Transport::Slcan { .. }) {
                 return Err(err(format!(
                     "{key}.serial_baud: only an slcan bus has a serial rate"
@@ -353,14 +363,25 @@ impl Rig {
                                     &format!("{k}.rated_torque_nm"),
                                     f.rated_torque_nm,
                                 )?,
-                                zero: match f.zero_deg {
-                                    None => 0.0,
-                                    Some(z) if z.is_finite() => z,
-                                    Some(z) => {
+                                zero: match (f.zero_deg, f.zero_m) {
+                                    (None, None) => 0.0,
+                                    (Some(_), Some(_)) => {
                                         return Err(format!(
-                                            "{k}.zero_deg = {z}: a finite number is accepted"
+                                            "{k}: zero_deg and zero_m both given; a rotary axis takes zero_deg, a linear one zero_m"
                                         ))
                                     }
+                                    (Some(z), None) | (None, Some(z)) if z.is_finite() => z,
+                                    (Some(z), None) | (None, Some(z)) => {
+                                        return Err(format!(
+                                            "{k}.{} = {z}: a finite number is accepted",
+                                            if f.zero_deg.is_some() { "zero_deg" } else { "zero_m" }
+                                        ))
+                                    }
+                                },
+                                zero_key: match (f.zero_deg, f.zero_m) {
+                                    (Some(_), _) => Some("zero_deg"),
+                                    (_, Some(_)) => Some("zero_m"),
+                                    _ => None,
                                 },
                             })
                         })()
@@ -451,6 +472,53 @@ impl Rig {
         })
     }
 
+    /// Put every CANopen device of the rig on the bus `spec` (`--bus` for
+    /// bring-up and tests): `loopback`, `socketcan:INTERFACE`, or
+    /// `slcan:PORT` with an optional `@SERIAL_RATE` (115200 when not
+    /// given; a pseudo-terminal ignores it). Each device keeps its bus's
+    /// name and bit rate.
+    pub fn override_bus(&mut self, spec: &str) -> Result<(), RigError> {
+        let err = |message: String| RigError {
+            path: self.path.display().to_string(),
+            message,
+        };
+        let (t, baud) = match spec.strip_prefix("slcan:").and_then(|r| r.rsplit_once('@')) {
+            Some((port, rate)) => (
+                format!("slcan:{port}"),
+                Some(rate.parse::<i64>().map_err(|_| {
+                    err(format!(
+                        "--bus {spec}: `{rate}` is not a serial rate in bit/s"
+                    ))
+                })?),
+            ),
+            None => (
+                spec.to_string(),
+                spec.starts_with("slcan:").then_some(115_200),
+            ),
+        };
+        let transport = parse_transport("--bus", &t, baud).map_err(|m| {
+            err(m.replacen("--bus.transport = ", "--bus ", 1).replacen(
+                "--bus.serial_baud",
+                "--bus",
+                1,
+            ))
+        })?;
+        let mut any = false;
+        for b in self.devices.values_mut() {
+            if let Backend::Canopen(c) = b {
+                c.bus.transport = transport.clone();
+                any = true;
+            }
+        }
+        if any {
+            Ok(())
+        } else {
+            Err(err(format!(
+                "--bus {spec}: the rig has no CANopen device whose bus it could replace"
+            )))
+        }
+    }
+
     /// Check the rig against the registry's kinds and the protocol's
     /// devices: every device of the rig is a known kind, and every device
     /// the protocol uses is in the rig.
@@ -506,6 +574,56 @@ backend = "simulated"
 
     fn parse(text: &str) -> Result<Rig, RigError> {
         Rig::parse(text, Path::new("rigs/t.toml"))
+    }
+
+    #[test]
+    fn bus_puts_every_canopen_device_on_one_bus() {
+        let mut r = parse(GOOD).unwrap();
+        r.override_bus("slcan:/dev/pts/7").unwrap();
+        let Backend::Canopen(k) = &r.devices["knee"] else {
+            panic!("canopen")
+        };
+        assert_eq!(
+            k.bus.transport,
+            Transport::Slcan {
+                path: PathBuf::from("/dev/pts/7"),
+                serial_baud: 115_200
+            }
+        );
+        assert_eq!(
+            r.devices["balance"],
+            Backend::Simulated,
+            "a simulated device stays"
+        );
+        r.override_bus("slcan:/dev/ttyACM0@921600").unwrap();
+        let Backend::Canopen(k) = &r.devices["knee"] else {
+            panic!("canopen")
+        };
+        assert!(matches!(
+            k.bus.transport,
+            Transport::Slcan {
+                serial_baud: 921_600,
+                ..
+            }
+        ));
+        r.override_bus("loopback").unwrap();
+        for (spec, says) in [
+            ("can0", "--bus \"can0\": accepted are"),
+            ("slcan:/dev/x@fast", "`fast` is not a serial rate"),
+            (
+                "slcan:/dev/x@12",
+                "--bus = 12: a serial rate of 9600 to 4000000",
+            ),
+        ] {
+            let e = r.override_bus(spec).unwrap_err();
+            assert!(e.message.contains(says), "{spec}: {e}");
+        }
+        let mut sim = parse("[devices.knee]\nbackend = \"simulated\"\n").unwrap();
+        assert!(sim
+            .override_bus("loopback")
+            .unwrap_err()
+            .message
+            .contains("no CANopen device"));
     }
 
     #[test]

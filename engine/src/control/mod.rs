@@ -215,6 +215,20 @@ impl ControlLoop {
         }
     }
 
+    /// At the session's end, with every device at rest: each plant leaves
+    /// its actuators in their end state, and what it measured is recorded.
+    pub fn finish_plants(&mut self) {
+        for i in 0..self.slots.len() {
+            if let Some(end) = self.slots[i].plant.finish() {
+                self.emit(EventKind::PlantEnd {
+                    device: i,
+                    reached: end.reached,
+                    what: end.what,
+                });
+            }
+        }
+    }
+
     /// Record an event now. Before an urgent event (safety, stop, end) the
     /// rows held so far go to the recorder, which flushes after the event.
     pub fn emit(&mut self, kind: EventKind) {

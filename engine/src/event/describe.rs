@@ -295,6 +295,28 @@ impl SessionDevices {
                     ("column", json!(column)),
                 ],
             ),
+            EventKind::PlantEnd {
+                device,
+                reached,
+                what,
+            } => {
+                let d = self.dev(*device).0;
+                D::new(
+                    format!(
+                        "{d}: {} {what}",
+                        if *reached {
+                            "drives left in their end state:"
+                        } else {
+                            "END STATE NOT REACHED:"
+                        }
+                    ),
+                    [
+                        ("device", json!(d)),
+                        ("reached", json!(reached)),
+                        ("message", json!(what)),
+                    ],
+                )
+            }
             EventKind::SessionEnd { outcome, detail } => D::new(
                 format!("session end: {outcome} — {detail}"),
                 [("outcome", json!(outcome)), ("detail", json!(detail))],

@@ -258,6 +258,16 @@ pub enum EventKind {
         /// Column (1-based), 0 if unknown.
         column: usize,
     },
+    /// A plant's actuators were left in their end state (a device on a
+    /// bus: its drives' safe state, read back).
+    PlantEnd {
+        /// Device index.
+        device: usize,
+        /// The end state was reached, as measured.
+        reached: bool,
+        /// What was asked and measured.
+        what: String,
+    },
     /// The session ended.
     SessionEnd {
         /// Outcome code.
@@ -305,6 +315,7 @@ impl EventKind {
             EventKind::Pause { paused: false, .. } => "resume",
             EventKind::Abort { .. } => "abort",
             EventKind::ScriptError { .. } => "script_error",
+            EventKind::PlantEnd { .. } => "plant_end",
             EventKind::SessionEnd { .. } => "session_end",
         }
     }

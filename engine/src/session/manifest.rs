@@ -162,6 +162,9 @@ pub(super) struct DeviceEntry {
     actuators: Vec<ActuatorEntry>,
     parameters_at_start: Vec<ParamEntry>,
     protective_stop: StopEntry,
+    /// Its bus's candump frame log in the recording (a device on CANopen).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frame_log: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
@@ -203,6 +206,12 @@ impl DeviceEntry {
     /// Device `name` of `kind` at the start: its envelope `env` in force and
     /// the parameters the patient set (`(index, value)`; the rest at their
     /// defaults).
+    /// The same, its bus's frame log in the recording named.
+    pub(super) fn with_frame_log(mut self, file: Option<String>) -> DeviceEntry {
+        self.frame_log = file;
+        self
+    }
+
     pub(super) fn new(
         name: &str,
         kind: &dyn DeviceKind,
@@ -214,6 +223,7 @@ impl DeviceEntry {
     ) -> DeviceEntry {
         let spec = kind.spec();
         DeviceEntry {
+            frame_log: None,
             name: name.to_string(),
             kind: spec.kind,
             backend,

@@ -29,7 +29,7 @@ use crate::prepare::{
     SessionOptions,
 };
 use crate::report::{Report, ReportInput};
-use crate::rig::Backend;
+use crate::rig::{Backend, Transport};
 use crate::script;
 use crate::supervisor::StopCause;
 
@@ -172,6 +172,9 @@ struct DeviceSetup {
     narrowed: Vec<PatientNarrowing>,
     /// Parameters the patient profile sets: (index, value).
     params: Vec<(usize, f64)>,
+    /// The file of its bus's frame log in the recording (a device on a
+    /// bus: CANopen, the loopback bus included).
+    frame_log: Option<String>,
 }
 
 /// Build every device of the session with its envelope (hardware ∩
@@ -190,7 +193,15 @@ fn set_up_devices(
         let kind_name = kind.spec().kind;
         let seed = opts.seed.wrapping_add(i as u64);
         let backend = opts.rig.as_ref().and_then(|r| r.devices.get(kind_name));
+        // In virtual time a device on a real bus is checked, not opened:
+        // its mapping is validated and it runs simulated.
+        let virtual_bus = |c: &crate::rig::CanopenDevice| {
+            opts.clock == ClockKind::Virtual && c.bus.transport != Transport::Loopback
+        };
         let parts = match backend {
+            Some(Backend::Canopen(c)) if virtual_bus(c) => registry
+                .check_canopen(kind_name, c)
+                .and_then(|()| registry.build_simulated(kind_name, &opts.patient, seed)),
             Some(Backend::Canopen(c)) => {
                 registry.build_canopen(kind_name, c, &opts.patient, seed, opts.control_rate_hz)
             }
@@ -202,15 +213,26 @@ fn set_up_devices(
             device: name.clone(),
             source,
         })?;
-        entries.push(DeviceEntry::new(
-            name,
-            *kind,
-            backend.map_or("simulated", Backend::name),
-            parts.plant.is_simulated(),
-            opts.control_rate_hz,
-            &envelope,
-            &params,
-        ));
+        let frame_log = match backend {
+            Some(Backend::Canopen(c)) if !virtual_bus(c) => Some(format!("{name}.candump.log")),
+            _ => None,
+        };
+        entries.push(
+            DeviceEntry::new(
+                name,
+                *kind,
+                match backend {
+                    Some(Backend::Canopen(c)) if virtual_bus(c) => "simulated",
+                    Some(b) => b.name(),
+                    None => "simulated",
+                },
+                parts.plant.is_simulated(),
+                opts.control_rate_hz,
+                &envelope,
+                &params,
+            )
+            .with_frame_log(frame_log.clone()),
+        );
         setups.push(DeviceSetup {
             name: name.clone(),
             kind: *kind,
@@ -218,6 +240,7 @@ fn set_up_devices(
             envelope,
             narrowed,
             params,
+            frame_log,
         });
     }
     Ok((setups, entries))
@@ -338,6 +361,20 @@ pub fn run_session(
     )?;
 
     let realtime = opts.clock == ClockKind::Realtime;
+    // Each bus's frame log beside the telemetry, its bring-up first.
+    let mut setups = setups;
+    for s in &mut setups {
+        if let Some(file) = &s.frame_log {
+            let path = recording.dir.join(file);
+            s.parts
+                .plant
+                .start_frame_log(&path, !realtime)
+                .map_err(|source| SessionError::Io {
+                    what: format!("cannot write {}", path.display()),
+                    source,
+                })?;
+        }
+    }
     let (slots, initial_events) = slots_of(setups);
     let mut control = ControlLoop::new(
         slots,
@@ -369,7 +406,10 @@ pub fn run_session(
             settle_s,
         });
         match script.join() {
-            Ok(Ok((out, control))) => (out, control_output(&control)),
+            Ok(Ok((out, mut control))) => {
+                control.finish_plants();
+                (out, control_output(&control))
+            }
             Ok(Err(e)) => return Err(SessionError::Setup(e)),
             Err(_) => {
                 return Err(SessionError::Setup(

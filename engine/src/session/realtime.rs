@@ -144,6 +144,7 @@ pub(super) fn run_realtime(
                     }
                     clock.wait_next();
                 }
+                control.finish_plants();
                 let mut out = control_output(&control);
                 out.overruns = clock.overruns();
                 out.worst_lateness_s = clock.worst_lateness_s();
