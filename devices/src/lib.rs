@@ -70,9 +70,17 @@ pub type BuildSimulated = fn(&PatientProfile, u64) -> Result<DeviceParts, Device
 /// kind adds its folder, its `pub mod` above and one line here.
 pub const DEVICES: &[(&dyn DeviceKind, BuildSimulated, Option<&canopen::Map>)] = &[
     (&knee::KNEE, knee::build_simulated, Some(&knee::CANOPEN)),
-    (&balance::BALANCE, balance::build_simulated, None),
-    (&moonwalker::MOONWALKER, moonwalker::build_simulated, None),
-    (&ankle::ANKLE, ankle::build_simulated, None),
+    (
+        &balance::BALANCE,
+        balance::build_simulated,
+        Some(&balance::CANOPEN),
+    ),
+    (
+        &moonwalker::MOONWALKER,
+        moonwalker::build_simulated,
+        Some(&moonwalker::CANOPEN),
+    ),
+    (&ankle::ANKLE, ankle::build_simulated, Some(&ankle::CANOPEN)),
 ];
 
 fn unknown(kind: &str) -> DeviceError {
@@ -115,13 +123,9 @@ impl Registry for SimRegistry {
         seed: u64,
         control_rate_hz: f64,
     ) -> Result<DeviceParts, DeviceError> {
-        let Some((_, build, map)) = DEVICES.iter().find(|(k, _, _)| k.spec().kind == kind) else {
+        let map = map_of(kind)?;
+        let Some((_, build, _)) = DEVICES.iter().find(|(k, _, _)| k.spec().kind == kind) else {
             return Err(unknown(kind));
-        };
-        let Some(map) = map else {
-            return Err(DeviceError::Refused(format!(
-                "the {kind} has no CANopen map yet: give it backend = \"simulated\" in the rig"
-            )));
         };
         // The simulated body behind the simulated drive nodes (on a real
         // bus it is not used).
@@ -134,6 +138,24 @@ impl Registry for SimRegistry {
             parts.plant,
             control_rate_hz,
         )
+    }
+
+    fn check_canopen(
+        &self,
+        kind: &str,
+        device: &thera_engine::rig::CanopenDevice,
+    ) -> Result<(), DeviceError> {
+        canopen::check(map_of(kind)?, device)
+    }
+}
+
+fn map_of(kind: &str) -> Result<&'static canopen::Map, DeviceError> {
+    match DEVICES.iter().find(|(k, _, _)| k.spec().kind == kind) {
+        Some((_, _, Some(map))) => Ok(map),
+        Some((_, _, None)) => Err(DeviceError::Refused(format!(
+            "the {kind} has no CANopen map yet: give it backend = \"simulated\" in the rig"
+        ))),
+        None => Err(unknown(kind)),
     }
 }
 

@@ -9,7 +9,9 @@ mod common;
 
 use common::{events, rig, set_mode};
 use thera_canopen::drive_sim::Fault as Injected;
-use thera_devices::canopen::{CanopenPlant, Scaling, SimulatedBus};
+use thera_canopen::frame::Frame;
+use thera_canopen::transport::{Transport, TransportError};
+use thera_devices::canopen::{CanopenPlant, PlantBusSend, Scaling, SimulatedBus};
 use thera_devices::knee::{self, body::KneeBody, controller::KneeController, mode, KNEE};
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::{DeviceError, Plant};
@@ -49,14 +51,24 @@ fn knee_bus(
 fn knee_on_canopen(
     faults: &[Injected],
 ) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
+    knee_through(faults, |bus| Box::new(bus))
+}
+
+/// The same with the loopback bus wrapped by `wrap` (a bus that loses
+/// frames on the way).
+fn knee_through(
+    faults: &[Injected],
+    wrap: impl FnOnce(SimulatedBus) -> Box<dyn PlantBusSend>,
+) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
     let (scaling, bus, names, heartbeat_ms) = knee_bus(faults)?;
     let plant = CanopenPlant::start(
         &knee::CANOPEN,
         scaling,
-        Box::new(bus),
+        wrap(bus),
         0.001,
         heartbeat_ms,
         names,
+        "knee",
     )?;
     Ok(rig(&KNEE, Box::new(KneeController::new()), Box::new(plant)))
 }
@@ -122,6 +134,21 @@ fn without_a_fault_the_knee_moves_through_the_bus() {
     assert_eq!(cause, None);
     let a = c.snapshot().devices[0].telemetry[0];
     assert!(a > 30.0, "the knee moved to its target: {a} deg");
+    // At the end the drive is shut down, as its statusword says.
+    c.finish_plants();
+    let end = plant_end(&events(&rx));
+    assert_eq!(
+        end,
+        Some((true, "node 2 Ready to switch on; nodes stopped".into()))
+    );
+}
+
+/// The end state the session's end recorded: (reached, what).
+fn plant_end(ev: &[EventKind]) -> Option<(bool, String)> {
+    ev.iter().find_map(|e| match e {
+        EventKind::PlantEnd { reached, what, .. } => Some((*reached, what.clone())),
+        _ => None,
+    })
 }
 
 #[test]
@@ -159,6 +186,14 @@ fn a_lost_heartbeat_an_emergency_and_the_fault_bit_each_stop_the_session() {
             "{fault:?}: recorded"
         );
         assert!(stop_measured(&ev), "{fault:?}: the stop was measured");
+        // A drive in Fault does not take the end state, and the session's
+        // end says so from its statusword rather than assuming it.
+        if let Injected::FaultBit { .. } = fault {
+            c.finish_plants();
+            let (reached, what) = plant_end(&events(&rx)).unwrap();
+            assert!(!reached, "{what}");
+            assert!(what.contains("node 2 Fault"), "{what}");
+        }
     }
 }
 
@@ -174,57 +209,57 @@ fn a_frozen_encoder_is_caught_by_the_drive_and_stops_the_session() {
     assert!(stop_measured(&ev));
 }
 
-/// The loopback bus going dead after `after` SYNCs: nothing comes back.
-struct Dies {
+/// The loopback bus with the frames it brings back filtered: `keep` sees
+/// how many SYNCs have been sent and each frame, and says whether it
+/// arrives (a bus that goes dead, loses frames, loses its emergencies).
+struct Filtered<K: FnMut(u64, &Frame) -> bool + Send> {
     bus: SimulatedBus,
     syncs: u64,
-    after: u64,
+    keep: K,
 }
 
-impl thera_canopen::transport::Transport for Dies {
-    fn send(
-        &mut self,
-        f: &thera_canopen::frame::Frame,
-    ) -> Result<(), thera_canopen::transport::TransportError> {
+impl<K: FnMut(u64, &Frame) -> bool + Send> Transport for Filtered<K> {
+    fn send(&mut self, f: &Frame) -> Result<(), TransportError> {
         if f.id() == 0x080 {
             self.syncs += 1;
         }
         self.bus.send(f)
     }
-    fn recv(
-        &mut self,
-        t: std::time::Duration,
-    ) -> Result<Option<thera_canopen::frame::Frame>, thera_canopen::transport::TransportError> {
-        let f = self.bus.recv(t)?;
-        Ok(if self.syncs > self.after { None } else { f })
+    fn recv(&mut self, t: std::time::Duration) -> Result<Option<Frame>, TransportError> {
+        loop {
+            match self.bus.recv(t)? {
+                Some(f) if !(self.keep)(self.syncs, &f) => continue,
+                other => return Ok(other),
+            }
+        }
     }
 }
 
-impl thera_devices::canopen::PlantBus for Dies {
+impl<K: FnMut(u64, &Frame) -> bool + Send> thera_devices::canopen::PlantBus for Filtered<K> {
     fn is_simulated(&self) -> bool {
         true
     }
 }
 
+/// The knee on the loopback bus filtered by `keep`, `faults` injected.
+fn knee_filtered(
+    faults: &[Injected],
+    keep: impl FnMut(u64, &Frame) -> bool + Send + 'static,
+) -> (ControlLoop, crossbeam::channel::Receiver<RecordMsg>) {
+    knee_through(faults, |bus| {
+        Box::new(Filtered {
+            bus,
+            syncs: 0,
+            keep,
+        })
+    })
+    .expect("the knee comes up on the loopback bus")
+}
+
 #[test]
 fn a_bus_that_goes_silent_is_a_stale_sensor_within_ten_ticks() {
-    let (scaling, bus, names, heartbeat_ms) = knee_bus(&[]).unwrap();
     // Silent from the 500th cycle on (bring-up sends none).
-    let dies = Dies {
-        bus,
-        syncs: 0,
-        after: 500,
-    };
-    let plant = CanopenPlant::start(
-        &knee::CANOPEN,
-        scaling,
-        Box::new(dies),
-        0.001,
-        heartbeat_ms,
-        names,
-    )
-    .unwrap();
-    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(plant));
+    let (mut c, rx) = knee_filtered(&[], |syncs, _| syncs <= 500);
     let (cause, began, _) = run(&mut c, &rx, 1.0);
     assert!(
         matches!(
@@ -261,4 +296,80 @@ fn a_drive_that_will_not_enable_refuses_the_session() {
         text.contains("commanded towards Operation enabled but the drive stayed in Switched on"),
         "{text}"
     );
+}
+
+#[test]
+fn a_drive_fault_whose_emergency_is_lost_is_seen_in_the_statusword() {
+    let fault = Injected::FaultBit {
+        at_s: 0.5,
+        code: 0x4310,
+    };
+    let (mut c, rx) = knee_filtered(&[fault], |_, f| !(0x081..=0x0FF).contains(&f.id()));
+    let (cause, began, ev) = run(&mut c, &rx, 3.0);
+    // Without its EMCY the fault comes from the event-driven statusword
+    // TPDO, sent as it changed: the stop begins within a tick or two.
+    assert_eq!(plant_fault(cause), Some(0x1000), "{cause:?}");
+    let began = began.unwrap();
+    assert!(
+        (0.5..=0.503).contains(&began),
+        "the stop began at {began} s"
+    );
+    assert!(stop_measured(&ev));
+}
+
+/// Frames lost at bring-up: an SDO transfer or a boot-up that gets no
+/// answer refuses the session before anything moves.
+#[test]
+fn a_bus_that_loses_frames_at_bring_up_refuses_the_session() {
+    for share in [0.02, 0.3] {
+        let Err(e) = knee_on_canopen(&[Injected::DropFrames { fraction: share }]) else {
+            panic!("{share}: the session started")
+        };
+        assert!(
+            e.to_string().contains("CANopen bring-up refused"),
+            "{share}: {e}"
+        );
+    }
+}
+
+/// Frames lost during the session: a TPDO lost now and then leaves the
+/// sample one tick older and the session goes on (2 %); a bus that loses
+/// a third of them cannot carry the loop, and ten ticks without a full
+/// sample are a stale sensor: a protective stop, measured (30 %). Neither
+/// commands the knee out of its envelope.
+#[test]
+fn a_bus_that_loses_frames_in_the_session_goes_on_or_stops_as_stale() {
+    for (share, stops) in [(0.02, false), (0.3, true)] {
+        // Which frames are lost: a fixed sequence, the same on every run.
+        let mut state = 7u64;
+        let (mut c, rx) = knee_filtered(&[], move |syncs, _| {
+            if syncs < 500 {
+                return true;
+            }
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) >= share
+        });
+        let (cause, _, ev) = run(&mut c, &rx, 3.0);
+        if stops {
+            assert!(
+                matches!(
+                    cause,
+                    Some(StopCause::Fault {
+                        fault: Fault::StaleSensor { .. },
+                        ..
+                    })
+                ),
+                "{share}: {cause:?}"
+            );
+            assert!(stop_measured(&ev), "{share}");
+        } else {
+            assert_eq!(cause, None, "{share}");
+            let a = c.snapshot().devices[0].telemetry[0];
+            assert!(a > 30.0, "{share}: the knee moved to its target: {a} deg");
+        }
+        let a = c.snapshot().devices[0].telemetry[0];
+        assert!((0.0..=120.0).contains(&a), "{share}: the knee at {a} deg");
+    }
 }

@@ -19,6 +19,7 @@ pub mod body;
 pub mod controller;
 pub mod kinematics;
 
+use crate::canopen::{Axis, SafeEnd, Source, Target};
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::envelope::Envelope;
 use thera_engine::patient::{PatientError, PatientProfile};
@@ -273,6 +274,32 @@ impl DeviceKind for AnkleKind {
         args[2]
     }
 }
+
+/// The ankle platform on CANopen (the doc is what `thera devices` shows).
+pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
+    drives: &[
+        ("leg1", Axis::Linear),
+        ("leg2", Axis::Linear),
+        ("leg3", Axis::Linear),
+        ("yaw", Axis::Rotary),
+    ],
+    sensors: &[
+        ("leg1_m", Source::Position { drive: "leg1" }),
+        ("leg2_m", Source::Position { drive: "leg2" }),
+        ("leg3_m", Source::Position { drive: "leg3" }),
+        ("yaw_deg", Source::Position { drive: "yaw" }),
+        ("torque_dp_nm", Source::Input),
+        ("torque_ie_nm", Source::Input),
+    ],
+    actuators: &[
+        ("leg1_cmd", Target::Position { drive: "leg1" }),
+        ("leg2_cmd", Target::Position { drive: "leg2" }),
+        ("leg3_cmd", Target::Position { drive: "leg3" }),
+        ("yaw_cmd", Target::Position { drive: "yaw" }),
+    ],
+    end: SafeEnd::Held,
+    doc: "four CiA 402 drives in cyclic synchronous position: the three legs (ball screws; gear ratio in motor revolutions per metre, zero_m the leg's length at zero counts: with the shipped 2 mm lead and 4096 counts, 0.5 um a count) and the yaw axis (4096 counts through 50:1, 0.0018 deg a count). RPDO1 of each: target position 0x607A from its set-point, the drive's own position loop following it. TPDO1 of each: position actual 0x6064 as the leg length or yaw; the six-axis force sensor's two ankle torques on auxiliary input 1 of leg 1 (dorsi/plantar) and leg 2 (inversion/eversion), each beside its drive's position in TPDO1 (1 mNm a count), so that the four drives need nine frames a cycle. The CANopen path adds the drives' quantisation",
+};
 
 /// An ankle platform on a simulated foot for `patient`.
 pub fn build_simulated(patient: &PatientProfile, seed: u64) -> Result<DeviceParts, DeviceError> {

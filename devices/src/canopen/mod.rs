@@ -9,13 +9,16 @@
 //! |------|---------------|
 //! | `mod.rs` | a kind's map, and building a device on CANopen from a rig |
 //! | `scaling.rs` | drive units ↔ the device's SI units, from the rig's numbers |
+//! | `frame_log.rs` | the candump log of a device's bus traffic, written off the control thread |
 //! | `plant.rs` | the [`Plant`](thera_engine::device::Plant) over a bus: bring-up, cycle, stale data |
 //! | `sim_bus.rs` | the loopback bus: simulated drive nodes with the simulated body behind them |
 
+mod frame_log;
 mod plant;
 mod scaling;
 mod sim_bus;
 
+use thera_canopen::serial::SlcanHost;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
 use thera_engine::rig::{CanopenDevice, Transport};
 
@@ -23,16 +26,40 @@ pub use plant::{CanopenPlant, PlantBus, PlantBusSend};
 pub use scaling::Scaling;
 pub use sim_bus::SimulatedBus;
 
+/// What a drive's axis moves: a joint (its position in deg, its effort a
+/// torque in Nm) or a carriage (in m, a force in N).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    /// A rotary joint: deg and Nm; the rig's gear ratio is motor
+    /// revolutions per joint revolution.
+    Rotary,
+    /// A linear axis (screw, belt, rack and pinion): m and N; the rig's
+    /// gear ratio is motor revolutions per metre travelled.
+    Linear,
+}
+
+impl Axis {
+    /// The unit of its position.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Axis::Rotary => "deg",
+            Axis::Linear => "m",
+        }
+    }
+}
+
 /// Where one of a kind's sensors comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Source {
-    /// A drive's position actual value (0x6064), as a joint angle in deg.
-    Angle {
+    /// A drive's position actual value (0x6064), in its axis's unit.
+    Position {
         /// The drive's name in the map.
         drive: &'static str,
     },
-    /// An input the rig names after the sensor (a drive's auxiliary input,
-    /// 0x2100, on the node the rig gives).
+    /// An input the rig names after the sensor: a drive's auxiliary input
+    /// (0x2100, 32 bits) when the rig's node is one of the device's
+    /// drives, else an analogue input (0x6401, 16 bits) of a CiA 401 I/O
+    /// node.
     Input,
 }
 
@@ -40,23 +67,76 @@ pub enum Source {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Target {
     /// A drive's target torque (0x6071) in cyclic synchronous torque mode,
-    /// from a joint torque in Nm.
-    Torque {
+    /// from the axis's effort (a joint torque in Nm, a force in N).
+    Effort {
+        /// The drive's name in the map.
+        drive: &'static str,
+    },
+    /// A drive's target position (0x607A) in cyclic synchronous position
+    /// mode, from a position in its axis's unit.
+    Position {
         /// The drive's name in the map.
         drive: &'static str,
     },
 }
 
+impl Target {
+    /// The drive it goes to.
+    pub fn drive(self) -> &'static str {
+        match self {
+            Target::Effort { drive } | Target::Position { drive } => drive,
+        }
+    }
+}
+
+/// The state a kind's drives are left in at the session's end, once the
+/// supervisor's protective stop has brought the device to rest: the
+/// device's safe state in drive terms (CiA 402), read back from each
+/// drive's statusword.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SafeEnd {
+    /// Targets to zero effort, then Shutdown (controlword 0x0006, to Ready
+    /// to switch on): the power stage off, the axis free — for a device
+    /// whose safe state is to neither push nor hold.
+    Released,
+    /// The last command held (a positioning drive's target where its axis
+    /// was last measured), then Quick stop
+    /// (0x0002, to Quick stop active): each drive stops on its own ramp and
+    /// holds — for a device whose safe state is held.
+    Held,
+}
+
+impl SafeEnd {
+    /// What it is, for `thera devices`.
+    pub fn doc(self) -> &'static str {
+        match self {
+            SafeEnd::Released => "zero effort, then Shutdown (controlword 0x0006): Ready to switch on, power stage off, axes free",
+            SafeEnd::Held => "the last command held (a positioning drive's target at its measured position), then Quick stop (controlword 0x0002): Quick stop active, each drive holding on its own ramp",
+        }
+    }
+
+    /// The power state it leaves a drive in.
+    pub fn state(self) -> thera_canopen::cia402::State {
+        match self {
+            SafeEnd::Released => thera_canopen::cia402::State::ReadyToSwitchOn,
+            SafeEnd::Held => thera_canopen::cia402::State::QuickStopActive,
+        }
+    }
+}
+
 /// A device kind on CANopen.
 #[derive(Debug, Clone, Copy)]
 pub struct Map {
-    /// The drives, by name (each a CiA 402 node).
-    pub drives: &'static [&'static str],
+    /// The drives, by name (each a CiA 402 node), and what each moves.
+    pub drives: &'static [(&'static str, Axis)],
     /// Each sensor of the kind's plant, in its order, and where it comes from.
     pub sensors: &'static [(&'static str, Source)],
-    /// Each actuator, in its order, and where it goes.
+    /// Each actuator, in its order, and where it goes (one per drive).
     pub actuators: &'static [(&'static str, Target)],
-    /// What the mapping costs in fidelity, for `thera devices`.
+    /// The drives' state at the session's end.
+    pub end: SafeEnd,
+    /// The objects, PDOs and units of the mapping, and what they cost in
+    /// fidelity, for `thera devices`.
     pub doc: &'static str,
 }
 
@@ -64,11 +144,46 @@ pub struct Map {
 /// loopback bus.
 pub type SimulatedPlant = Box<dyn Plant>;
 
+/// Check a rig's description of a device on CANopen against the kind's
+/// `map` without opening its bus: its drives, inputs, scaling and PDOs.
+pub fn check(map: &'static Map, device: &CanopenDevice) -> Result<(), DeviceError> {
+    let scaling = Scaling::new(map, device)?;
+    plant::layout(map, &scaling).map(|_| ())
+}
+
+/// Open a real bus of a rig (`slcan:` or `socketcan:`); the loopback bus
+/// has no nodes outside a session's own simulation and is refused.
+pub fn open_bus(device: &CanopenDevice) -> Result<Box<dyn PlantBusSend>, DeviceError> {
+    match &device.bus.transport {
+        Transport::Loopback => Err(DeviceError::Refused(format!(
+            "bus {}: the loopback bus has no nodes outside a session (its drives are the session's simulation)",
+            device.bus.name
+        ))),
+        Transport::Slcan { path, serial_baud } => {
+            SlcanHost::open(path, Some(*serial_baud), device.bus.bitrate)
+                .map(|h| Box::new(h) as Box<dyn PlantBusSend>)
+                .map_err(|e| {
+                    DeviceError::Refused(format!(
+                        "bus {} (slcan on {}): {e}",
+                        device.bus.name,
+                        path.display()
+                    ))
+                })
+        }
+        Transport::SocketCan(interface) => socketcan_bus(interface).map_err(|e| {
+            DeviceError::Refused(format!(
+                "bus {} (SocketCAN {interface}): {e}",
+                device.bus.name
+            ))
+        }),
+    }
+}
+
 /// Build a device on CANopen: the rig's scaling checked against the
 /// kind's map, the bus opened (the loopback bus with `body` behind its
 /// simulated nodes), the nodes booted, their PDOs configured and read
-/// back, cyclic synchronous torque confirmed, and each drive enabled by
-/// its statusword. Every refusal names what was wrong.
+/// back, each drive's cyclic mode confirmed, and each drive enabled by its
+/// statusword. Every refusal names what was wrong.
 pub fn build(
     kind: &'static dyn DeviceKind,
     controller: Box<dyn Controller>,
@@ -79,22 +194,62 @@ pub fn build(
 ) -> Result<DeviceParts, DeviceError> {
     let scaling = Scaling::new(map, device)?;
     let dt = 1.0 / control_rate_hz;
-    let plant: Box<dyn Plant> = match &device.bus.transport {
-        Transport::Loopback => {
-            let names = body.sensor_names();
-            let bus = SimulatedBus::new(map, &scaling, body, dt, device.heartbeat_ms, &[])?;
-            Box::new(CanopenPlant::start(map, scaling, Box::new(bus), dt, device.heartbeat_ms, names)?)
-        }
-        other => {
-            return Err(DeviceError::Refused(format!(
-                "bus {} ({other:?}): only the loopback bus is built so far; real buses come with `thera run --rig`",
-                device.bus.name
-            )))
-        }
+    let names = body.sensor_names();
+    let bus: Box<dyn PlantBusSend> = match &device.bus.transport {
+        Transport::Loopback => Box::new(SimulatedBus::new(
+            map,
+            &scaling,
+            body,
+            dt,
+            device.heartbeat_ms,
+            &[],
+        )?),
+        _ => open_bus(device)?,
     };
+    let plant = CanopenPlant::start(
+        map,
+        scaling,
+        bus,
+        dt,
+        device.heartbeat_ms,
+        names,
+        &device.bus.name,
+    )?;
     Ok(DeviceParts {
         kind,
         controller,
-        plant,
+        plant: Box::new(plant),
     })
+}
+
+/// An slcan adapter is hardware as far as the master can tell.
+impl PlantBus for SlcanHost {
+    fn is_simulated(&self) -> bool {
+        false
+    }
+}
+
+/// A SocketCAN interface (with the `socketcan` feature).
+#[cfg(all(feature = "socketcan", target_os = "linux"))]
+fn socketcan_bus(interface: &str) -> Result<Box<dyn PlantBusSend>, String> {
+    thera_canopen::socketcan::SocketCan::open(interface)
+        .map(|b| Box::new(b) as Box<dyn PlantBusSend>)
+        .map_err(|e| e.to_string())
+}
+
+/// Without the `socketcan` feature, no SocketCAN bus is opened.
+#[cfg(not(all(feature = "socketcan", target_os = "linux")))]
+fn socketcan_bus(_interface: &str) -> Result<Box<dyn PlantBusSend>, String> {
+    Err(
+        "this thera was built without SocketCAN (build with `--features socketcan`, Linux only)"
+            .into(),
+    )
+}
+
+/// A SocketCAN interface is hardware as far as the master can tell.
+#[cfg(all(feature = "socketcan", target_os = "linux"))]
+impl PlantBus for thera_canopen::socketcan::SocketCan {
+    fn is_simulated(&self) -> bool {
+        false
+    }
 }

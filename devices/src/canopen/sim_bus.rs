@@ -21,8 +21,8 @@ use super::plant::{layout, NodeLayout, PlantBus};
 use super::scaling::{self, Scaling};
 use super::{Map, SimulatedPlant, Source, Target};
 
-/// Simulated drive nodes and the body behind them, on one in-process bus
-/// (with the faults injected into each node, by node id).
+/// Simulated drive and I/O nodes and the body behind them, on one
+/// in-process bus (with the faults injected into each node, by node id).
 pub struct SimulatedBus {
     map: &'static Map,
     scaling: Scaling,
@@ -36,8 +36,8 @@ pub struct SimulatedBus {
 }
 
 impl SimulatedBus {
-    /// The nodes of `scaling`'s drives with `body` behind them, one SYNC
-    /// every `dt` s, each node's heartbeat every `heartbeat_ms`.
+    /// The nodes of `scaling`'s drives and inputs with `body` behind them,
+    /// one SYNC every `dt` s, each node's heartbeat every `heartbeat_ms`.
     pub fn new(
         map: &'static Map,
         scaling: &Scaling,
@@ -46,7 +46,7 @@ impl SimulatedBus {
         heartbeat_ms: u16,
         faults: &[(u8, Fault)],
     ) -> Result<SimulatedBus, DeviceError> {
-        let layouts = layout(scaling)?;
+        let layouts = layout(map, scaling)?;
         let sims = layouts
             .iter()
             .map(|l| {
@@ -55,9 +55,15 @@ impl SimulatedBus {
                     .filter(|(n, _)| *n == l.node)
                     .map(|(_, f)| *f)
                     .collect();
-                let mut sim = DriveSim::new(l.node, dt, heartbeat_ms, &mine, u64::from(l.node));
-                sim.set_counts_per_rev(scaling.drives[l.drive].1.counts_per_rev.round() as i32);
-                sim
+                let seed = u64::from(l.node);
+                match l.drive {
+                    Some(k) => {
+                        let mut sim = DriveSim::new(l.node, dt, heartbeat_ms, &mine, seed);
+                        sim.set_counts_per_rev(scaling.drives[k].2.counts_per_rev.round() as i32);
+                        sim
+                    }
+                    None => DriveSim::io(l.node, dt, heartbeat_ms, &mine, seed),
+                }
             })
             .collect();
         let mut sensors = vec![0.0; map.sensors.len()];
@@ -81,44 +87,67 @@ impl SimulatedBus {
     /// The body's measured state into the nodes' dictionaries.
     fn publish(&mut self) {
         for (l, sim) in self.layouts.iter().zip(self.sims.iter_mut()) {
-            let (name, d) = self.scaling.drives[l.drive];
-            let mut counts = None;
-            for (s, (_, source)) in self.map.sensors.iter().enumerate() {
-                if *source == (Source::Angle { drive: name }) {
-                    counts = Some(scaling::counts(&d, self.sensors[s]));
+            if let Some(k) = l.drive {
+                let (name, axis, d) = self.scaling.drives[k];
+                let counts = self
+                    .map
+                    .sensors
+                    .iter()
+                    .position(|(_, s)| *s == (Source::Position { drive: name }))
+                    .map(|s| scaling::counts(&d, axis, self.sensors[s]));
+                if let Some(c) = counts {
+                    if let Some(emcy) = sim.set_actual(c, 0, 0) {
+                        self.queue.push_back(emcy);
+                    }
                 }
             }
-            if let Some(c) = counts {
-                if let Some(emcy) = sim.set_actual(c, 0, 0) {
-                    self.queue.push_back(emcy);
-                }
-            }
+            let index = if l.is_io() {
+                obj::ANALOGUE_INPUTS
+            } else {
+                obj::AUX_INPUTS
+            };
             for (s, input) in &l.inputs {
-                let raw = scaling::input_raw(&self.scaling.inputs[s], self.sensors[*s]);
+                let raw = scaling::input_raw(&self.scaling.inputs[s], self.sensors[*s], l.is_io());
                 sim.node()
                     .dictionary()
-                    .set_number(Address::new(obj::AUX_INPUTS, *input), i64::from(raw));
+                    .set_number(Address::new(index, *input), i64::from(raw));
             }
         }
     }
 
-    /// One control period: each enabled drive's target torque applied to
-    /// the body, its state measured and published, the nodes' heartbeats.
+    /// One control period: each enabled drive's target applied to the
+    /// body (a disabled drive gives no torque, and a disabled positioning
+    /// axis stays where it is), its state measured and published, the
+    /// nodes' heartbeats and events.
     fn cycle(&mut self) {
-        self.command.iter_mut().for_each(|c| *c = 0.0);
         for (l, sim) in self.layouts.iter().zip(self.sims.iter_mut()) {
-            let (name, d) = self.scaling.drives[l.drive];
+            let (Some(k), Some((target, a))) = (l.drive, l.target) else {
+                continue;
+            };
+            let (name, axis, d) = self.scaling.drives[k];
             let enabled = sim.node().power_state() == PowerState::OperationEnabled;
-            let per_mille = sim
-                .node()
-                .dictionary()
-                .get_number(Address::new(obj::TARGET_TORQUE, 0))
-                .unwrap_or(0);
-            for (a, (_, target)) in self.map.actuators.iter().enumerate() {
-                if *target == (Target::Torque { drive: name }) && enabled {
-                    self.command[a] = scaling::torque_nm(&d, per_mille as i16);
+            let od = sim.node().dictionary();
+            self.command[a] = match target {
+                Target::Effort { .. } if enabled => {
+                    let pm = od
+                        .get_number(Address::new(obj::TARGET_TORQUE, 0))
+                        .unwrap_or(0);
+                    scaling::effort(&d, axis, pm as i16)
                 }
-            }
+                Target::Effort { .. } => 0.0,
+                Target::Position { .. } if enabled => {
+                    let c = od
+                        .get_number(Address::new(obj::TARGET_POSITION, 0))
+                        .unwrap_or(0);
+                    scaling::position(&d, axis, c as i32)
+                }
+                Target::Position { .. } => self
+                    .map
+                    .sensors
+                    .iter()
+                    .position(|(_, s)| *s == (Source::Position { drive: name }))
+                    .map_or(0.0, |s| self.sensors[s]),
+            };
         }
         self.body.actuate(&self.command, self.dt);
         let status = self.body.sense(&mut self.sensors);
@@ -126,9 +155,11 @@ impl SimulatedBus {
         if status.fault.is_some() {
             // The body's own fault: the drives fault with a device
             // hardware error, and say so by EMCY.
-            for sim in &mut self.sims {
-                let f = sim.node().fault(0x5000);
-                self.queue.push_back(f);
+            for (l, sim) in self.layouts.iter().zip(self.sims.iter_mut()) {
+                if !l.is_io() {
+                    let f = sim.node().fault(0x5000);
+                    self.queue.push_back(f);
+                }
             }
         }
         for sim in &mut self.sims {

@@ -20,6 +20,7 @@ pub mod carry;
 pub mod chain;
 pub mod controller;
 
+use crate::canopen::{Axis, SafeEnd, Source, Target};
 use thera_engine::device::{DeviceError, DeviceKind, DeviceParts, PlanNote};
 use thera_engine::envelope::Envelope;
 use thera_engine::patient::PatientProfile;
@@ -337,16 +338,17 @@ impl DeviceKind for KneeKind {
 /// the three passive-joint encoders are read by that drive's auxiliary
 /// inputs and travel in its TPDOs.
 pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
-    drives: &["motor"],
+    drives: &[("motor", Axis::Rotary)],
     sensors: &[
-        ("angle_deg", crate::canopen::Source::Angle { drive: "motor" }),
-        ("torque_nm", crate::canopen::Source::Input),
-        ("q2_deg", crate::canopen::Source::Input),
-        ("q4_m", crate::canopen::Source::Input),
-        ("q5_deg", crate::canopen::Source::Input),
+        ("angle_deg", Source::Position { drive: "motor" }),
+        ("torque_nm", Source::Input),
+        ("q2_deg", Source::Input),
+        ("q4_m", Source::Input),
+        ("q5_deg", Source::Input),
     ],
-    actuators: &[("motor_torque", crate::canopen::Target::Torque { drive: "motor" })],
-    doc: "one CiA 402 drive in cyclic synchronous torque: target torque 0x6071 from motor_torque (1 per mille of rated torque times the gear ratio: 0.04 Nm at the joint with the shipped rig), knee angle from position actual 0x6064 (0.0009 deg a count with 4096 counts and 100:1); the interaction torque from the strain-gauge amplifier on the drive's auxiliary input 1 rather than the drive's torque estimate 0x6077, which holds the motor's torque and not the leg's, and the passive joints' encoders on inputs 2-4; each SYNC applies the last command and samples what it did, as the simulated backend does, so the CANopen path adds only the drive's quantisation",
+    actuators: &[("motor_torque", Target::Effort { drive: "motor" })],
+    end: SafeEnd::Released,
+    doc: "one CiA 402 drive in cyclic synchronous torque. RPDO1: target torque 0x6071 from motor_torque (1 per mille of rated torque times the gear ratio: 0.04 Nm at the joint with the shipped rig). TPDO1: position actual 0x6064 as the knee angle (0.0009 deg a count with 4096 counts and 100:1) and auxiliary input 1, the interaction torque from the strain-gauge amplifier, chosen over the drive's torque estimate 0x6077, which holds the motor's torque and not the leg's (it misses the friction and inertia of the harmonic drive and the limb's own torque); TPDO2-3: inputs 2-4, the passive joints' encoders (q2, q4, q5). Each SYNC applies the last command and samples what it did, as the simulated backend does, so the CANopen path adds only the drive's quantisation",
 };
 
 /// A knee orthosis on a simulated leg for `patient`.
