@@ -91,6 +91,46 @@ pub fn events(session: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// The fields of an event that two runs of one protocol must share when
+/// their measured values may differ (one on the simulated backend, one
+/// through CANopen; one in virtual time, one in real time): its type, what
+/// it concerns and how it went.
+pub fn event_fields(e: &serde_json::Value) -> Vec<String> {
+    [
+        "type",
+        "device",
+        "phase",
+        "status",
+        "param",
+        "mode",
+        "primitive",
+        "channel",
+        "cause",
+        "fault",
+        "code",
+        "by",
+        "on_target",
+    ]
+    .iter()
+    .map(|k| e.get(*k).map(|v| v.to_string()).unwrap_or_default())
+    .collect()
+}
+
+/// A short knee stretch with motion (about 16 s: two steps to 25 deg),
+/// for runs through a bus that take real time: the protocol, then its
+/// `--set` options.
+pub const SHORT_STRETCH: [&str; 9] = [
+    "protocols/knee_progressive_stretch.rhai",
+    "--set",
+    "max_flexion_deg=25",
+    "--set",
+    "hold_s=5",
+    "--set",
+    "final_hold_s=2",
+    "--set",
+    "ramp_s=2",
+];
+
 /// The manifest, parsed.
 pub fn manifest(session: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(session.join("manifest.json")).expect("manifest"))

@@ -10,7 +10,7 @@
 //!    bits for n data bytes, and at most ⌊(34 + 8·n − 1)/4⌋ stuff bits
 //!    more), and the share of a 1 Mbit/s bus;
 //! 3. the time from SYNC to the last TPDO's return through the simulated
-//!    drive node (in process: the drive simulator's own cost).
+//!    drive nodes (in process: the drive simulator's own cost).
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -18,10 +18,9 @@ use std::time::Duration;
 
 use thera_canopen::frame::Frame;
 use thera_canopen::transport::{Transport, TransportError};
-use thera_devices::canopen::{CanopenPlant, PlantBus, Scaling, SimulatedBus};
-use thera_devices::knee::body::KneeBody;
-use thera_devices::knee::{self, KNEE};
-use thera_devices::SimRegistry;
+use thera_devices::canopen::{CanopenPlant, PlantBus, Scaling, SimulatedBus, Source, Target};
+use thera_devices::knee::KNEE;
+use thera_devices::{SimRegistry, DEVICES};
 use thera_engine::clock::Stopwatch;
 use thera_engine::device::{DeviceKind, Plant};
 use thera_engine::patient::PatientProfile;
@@ -141,48 +140,62 @@ fn main() {
         median(ratio),
         (mc - ms) / ticks * 1e6
     );
-    // 2 and 3: ten seconds of the knee under a steady command, every frame
-    // after the bring-up counted.
+    // 2 and 3: ten seconds of each device under a steady command (a small
+    // effort; a positioning axis held where it is), every frame after the
+    // bring-up counted.
     let r = rig();
     for (kind, b) in &r.devices {
         let Backend::Canopen(dev) = b else {
-            println!("{kind}: simulated in the shipped rig (no CANopen map yet): no bus load");
+            println!("{kind}: simulated in the shipped rig: no bus load");
             continue;
         };
-        assert_eq!(kind, "knee", "only the knee has a CANopen map so far");
-        let rate = KNEE.spec().control_rate_hz;
+        let Some((device, build, Some(map))) = DEVICES
+            .iter()
+            .find(|(k, _, _)| k.spec().kind == kind.as_str())
+        else {
+            panic!("{kind}: no CANopen map")
+        };
+        let rate = device.spec().control_rate_hz;
         let dt = 1.0 / rate;
-        let scaling = Scaling::new(&knee::CANOPEN, dev).expect("scaling");
-        let body = KneeBody::from_profile(&PatientProfile::default_patient(), 1).expect("body");
+        let scaling = Scaling::new(map, dev).expect("scaling");
+        let mut body = build(&PatientProfile::default_patient(), 1)
+            .expect("body")
+            .plant;
         let names = body.sensor_names();
+        let mut sensors = vec![0.0; names.len()];
+        body.sense(&mut sensors);
+        let command: Vec<f64> = map
+            .actuators
+            .iter()
+            .map(|(_, t)| match t {
+                Target::Effort { .. } => 0.5,
+                Target::Position { drive } => map
+                    .sensors
+                    .iter()
+                    .position(|(_, s)| *s == Source::Position { drive })
+                    .map_or(0.0, |s| sensors[s]),
+            })
+            .collect();
         let counts = Arc::new(Mutex::new(Counts::default()));
         let bus = Counting {
-            bus: SimulatedBus::new(
-                &knee::CANOPEN,
-                &scaling,
-                Box::new(body),
-                dt,
-                dev.heartbeat_ms,
-                &[],
-            )
-            .expect("bus"),
+            bus: SimulatedBus::new(map, &scaling, body, dt, dev.heartbeat_ms, &[]).expect("bus"),
             counts: counts.clone(),
         };
         let mut plant = CanopenPlant::start(
-            &knee::CANOPEN,
+            map,
             scaling,
             Box::new(bus),
             dt,
             dev.heartbeat_ms,
             names,
+            kind,
         )
         .expect("bring-up");
         *counts.lock().expect("counts") = Counts::default();
         let seconds = 10.0;
-        let mut sensors = vec![0.0; names.len()];
         for _ in 0..(seconds * rate) as usize {
             plant.sense(&mut sensors);
-            plant.actuate(&[2.0], dt);
+            plant.actuate(&command, dt);
         }
         drop(plant);
         let c = counts.lock().expect("counts");

@@ -86,20 +86,29 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
             d.stop.bound_s,
             d.stop.record_max_s()
         );
-        s += &format!(
-            "  CANopen (rig backend \"canopen\"): {}\n\n",
-            canopen_doc(d.kind).unwrap_or("no CANopen map yet: simulated only")
-        );
+        match canopen_map(d.kind) {
+            Some(m) => {
+                s += &format!(
+                    "  CANopen (rig backend \"canopen\"): {}\n    \
+                     on CANopen the protective stop is the supervisor's, its commands in the drives' RPDOs; \
+                     at the session's end, at rest, the drives are left in the safe state in drive terms: {} \
+                     (read back from each statusword and recorded)\n\n",
+                    m.doc,
+                    m.end.doc()
+                );
+            }
+            None => s += "  CANopen: no CANopen map yet: simulated only\n\n",
+        }
     }
     s
 }
 
-/// What a kind's CANopen map reads and drives, if it has one.
-fn canopen_doc(kind: &str) -> Option<&'static str> {
+/// A kind's CANopen map, if it has one.
+fn canopen_map(kind: &str) -> Option<&'static thera_devices::canopen::Map> {
     thera_devices::DEVICES
         .iter()
         .find(|(k, _, _)| k.spec().kind == kind)
-        .and_then(|(_, _, map)| map.map(|m| m.doc))
+        .and_then(|(_, _, map)| *map)
 }
 
 /// The device catalogue as JSON.
@@ -120,7 +129,7 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
                     "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s, "settle_s": d.stop.settle_s,
                         "rest": d.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>(),
                         "record_max_s": d.stop.record_max_s()},
-                    "canopen": canopen_doc(d.kind),
+                    "canopen": canopen_map(d.kind).map(|m| json!({"doc": m.doc, "end_state": m.end.doc()})),
                 })
             })
             .collect(),

@@ -6,6 +6,8 @@
 //! stop.
 
 mod catalog;
+mod drive_sim;
+mod fault_reset;
 mod monitor;
 
 use std::collections::BTreeMap;
@@ -94,6 +96,10 @@ enum Cmd {
         /// Do not ask the OS for SCHED_FIFO, mlockall and core pinning.
         #[arg(long)]
         no_rt: bool,
+        /// Put every CANopen device of the rig on this bus (bring-up and
+        /// tests): loopback, socketcan:IFACE, slcan:PORT[@SERIAL_RATE].
+        #[arg(long, value_name = "BUS", requires = "rig")]
+        bus: Option<String>,
     },
     /// Run in virtual time against simulated devices and patient (through the CANopen path where a loopback rig says so); print the report.
     #[command(name = "dry-run", after_help = EXIT_CODES)]
@@ -120,6 +126,47 @@ enum Cmd {
         /// dry-run through it.
         #[arg(long)]
         rig: Option<PathBuf>,
+    },
+    /// Serve one device of a rig as simulated CANopen nodes (CiA 402 drives, CiA 401 I/O) on a real transport, with the simulated patient behind them and faults injected, for a `thera run --rig` in another process.
+    #[command(name = "drive-sim")]
+    DriveSim {
+        /// Rig file (TOML) describing the device's nodes.
+        #[arg(long)]
+        rig: PathBuf,
+        /// The device kind of the rig to serve (knee, balance, ankle, moonwalker).
+        #[arg(long)]
+        device: String,
+        /// The bus to serve: slcan:pty opens a pseudo-terminal and prints the path a host opens.
+        #[arg(long, value_name = "BUS", default_value = "slcan:pty")]
+        bus: String,
+        /// Patient profile (TOML) behind the drives; the default patient otherwise.
+        #[arg(long)]
+        patient: Option<PathBuf>,
+        /// Seed of the simulated patient: a session's --seed plus the device's place among its devices (0 for the first).
+        #[arg(long, default_value_t = 1, value_parser = parse_seed)]
+        seed: u64,
+        /// A fault to inject, NODE:FAULT (repeatable): heartbeat-stop@T, emcy@T:CODE, fault@T[:CODE], freeze-encoder@T, refuse-enable, drop=SHARE (T in s of SYNCs served).
+        #[arg(long = "fault", value_name = "NODE:FAULT", value_parser = drive_sim::parse_fault)]
+        faults: Vec<(u8, thera_canopen::drive_sim::Fault)>,
+        /// Do not ask the OS for SCHED_FIFO, mlockall and core pinning.
+        #[arg(long)]
+        no_rt: bool,
+        /// Serve host after host (a session, `thera fault-reset`, the next session) until Ctrl-C or SIGTERM, instead of ending when the first host closes the channel.
+        #[arg(long)]
+        until_signal: bool,
+    },
+    /// Reset the faults of a rig device's drives on their real bus (the operator's explicit action after a drive fault; a session never resets one).
+    #[command(name = "fault-reset")]
+    FaultReset {
+        /// Rig file (TOML).
+        #[arg(long)]
+        rig: PathBuf,
+        /// The device kind of the rig whose drives to reset.
+        #[arg(long)]
+        device: String,
+        /// Reach the drives on this bus instead of the rig's: socketcan:IFACE, slcan:PORT[@SERIAL_RATE].
+        #[arg(long, value_name = "BUS")]
+        bus: Option<String>,
     },
     /// The device kinds: modes, parameters, telemetry, units, limits.
     Devices {
@@ -432,7 +479,13 @@ fn status_line(s: &Snapshot, registry: &SimRegistry, names: &[(String, String)])
     line
 }
 
-fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Result<ExitCode> {
+fn run(
+    common: &Common,
+    headless: bool,
+    skip_preflight: bool,
+    no_rt: bool,
+    bus: Option<&str>,
+) -> Result<ExitCode> {
     use std::io::IsTerminal;
     let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
     if !headless && !tty {
@@ -442,6 +495,9 @@ fn run(common: &Common, headless: bool, skip_preflight: bool, no_rt: bool) -> Re
         return Ok(ExitCode::from(exit::SETUP as u8));
     }
     let mut opts = options(common)?;
+    if let (Some(spec), Some(rig)) = (bus, opts.rig.as_mut()) {
+        rig.override_bus(spec)?;
+    }
     let prepared = match prepare(&opts, &SimRegistry) {
         Ok(p) => p,
         Err(e) => return Ok(ExitCode::from(print_session_error(&e))),
@@ -617,7 +673,27 @@ fn main() -> ExitCode {
             headless,
             skip_preflight,
             no_rt,
-        } => run(common, *headless, *skip_preflight, *no_rt),
+            bus,
+        } => run(common, *headless, *skip_preflight, *no_rt, bus.as_deref()),
+        Cmd::DriveSim {
+            rig,
+            device,
+            bus,
+            patient,
+            seed,
+            faults,
+            no_rt,
+            until_signal,
+        } => drive_sim::run(&drive_sim::Request {
+            rig,
+            device,
+            bus,
+            patient: patient.as_deref(),
+            seed: *seed,
+            faults,
+            no_rt: *no_rt,
+            until_signal: *until_signal,
+        }),
         Cmd::DryRun { common, json } => dry_run(common, *json),
         Cmd::Check {
             protocols,
@@ -625,6 +701,7 @@ fn main() -> ExitCode {
             sets,
             rig,
         } => check(protocols, patient, sets, rig),
+        Cmd::FaultReset { rig, device, bus } => fault_reset::run(rig, device, bus.as_deref()),
         Cmd::Devices { json } => {
             let kinds = SimRegistry.kinds();
             if *json {
