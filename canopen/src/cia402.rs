@@ -201,6 +201,59 @@ pub fn transition(state: State, cmd: Command) -> State {
     }
 }
 
+/// Object index of the abort connection option code.
+pub const ABORT_CONNECTION: u16 = 0x6007;
+
+/// The abort connection option code (0x6007, INTEGER16): what a drive does
+/// on its own when its connection to the master is lost — a heartbeat
+/// event of its heartbeat consumer (0x1016), among others. Negative codes
+/// are manufacturer-specific and not used here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum AbortOption {
+    /// 0: no action.
+    NoAction,
+    /// 1: fault signal (to Fault).
+    Fault,
+    /// 2: the Disable voltage command (to Switch on disabled: power stage
+    /// off).
+    DisableVoltage,
+    /// 3: the Quick stop command (Operation enabled to Quick stop active).
+    QuickStop,
+}
+
+impl AbortOption {
+    /// The value written to 0x6007.
+    pub fn code(self) -> i16 {
+        match self {
+            AbortOption::NoAction => 0,
+            AbortOption::Fault => 1,
+            AbortOption::DisableVoltage => 2,
+            AbortOption::QuickStop => 3,
+        }
+    }
+
+    /// The option of a 0x6007 value (none for a manufacturer's own).
+    pub fn from_code(code: i16) -> Option<AbortOption> {
+        Some(match code {
+            0 => AbortOption::NoAction,
+            1 => AbortOption::Fault,
+            2 => AbortOption::DisableVoltage,
+            3 => AbortOption::QuickStop,
+            _ => return None,
+        })
+    }
+
+    /// Its name in the profile.
+    pub fn name(self) -> &'static str {
+        match self {
+            AbortOption::NoAction => "no action",
+            AbortOption::Fault => "fault signal",
+            AbortOption::DisableVoltage => "Disable voltage",
+            AbortOption::QuickStop => "Quick stop",
+        }
+    }
+}
+
 /// Modes of operation (0x6060 / 0x6061).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Mode {

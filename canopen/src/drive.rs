@@ -61,6 +61,11 @@ pub mod obj {
     pub const ERROR_CODE: u16 = 0x603F;
     /// Producer heartbeat time, ms.
     pub const HEARTBEAT: u16 = 0x1017;
+    /// Consumer heartbeat time: sub 1 the node watched and the time, ms.
+    pub const CONSUMER_HEARTBEAT: u16 = crate::nmt::CONSUMER_HEARTBEAT;
+    /// Abort connection option code: what the drive does when the
+    /// heartbeat it consumes is lost.
+    pub const ABORT_CONNECTION: u16 = crate::cia402::ABORT_CONNECTION;
     /// Auxiliary inputs (manufacturer specific): sub 1 … 8, raw INTEGER32
     /// values of the sensors wired to the drive (an analog input's ADC
     /// reading, an auxiliary encoder's count).
@@ -74,8 +79,9 @@ fn var(name: &str, t: DataType, a: Access, d: i64) -> Variable {
 }
 
 /// The objects of CiA 301 every simulated node has: device type, error
-/// register, name, the COB-IDs of SYNC and EMCY, producer heartbeat time,
-/// identity, and four PDOs each way (each TPDO with its event timer).
+/// register, name, the COB-IDs of SYNC and EMCY, consumer and producer
+/// heartbeat times, identity, and four PDOs each way (each TPDO with its
+/// event timer).
 fn communication(node: u8, device_type: u32, product_code: u32, name: &str) -> ObjectDictionary {
     use Access::*;
     use DataType::*;
@@ -114,6 +120,19 @@ fn communication(node: u8, device_type: u32, product_code: u32, name: &str) -> O
             ReadWrite,
             Default::NodeId(0x80),
         )),
+    );
+    od.insert(
+        obj::CONSUMER_HEARTBEAT,
+        Object::Array {
+            name: "Consumer heartbeat time".into(),
+            subs: vec![
+                (0, var("Highest sub-index supported", Unsigned8, Const, 1)),
+                (
+                    1,
+                    var("Consumer heartbeat time 1", Unsigned32, ReadWrite, 0),
+                ),
+            ],
+        },
     );
     od.insert(
         obj::HEARTBEAT,
@@ -267,6 +286,19 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
         obj::ERROR_CODE,
         Object::Var(var("Error code", Unsigned16, ReadOnly, 0).mappable()),
     );
+    // The profile's default: a lost connection is a fault.
+    od.insert(
+        obj::ABORT_CONNECTION,
+        Object::Var(
+            var(
+                "Abort connection option code",
+                Integer16,
+                ReadWrite,
+                i64::from(cia402::AbortOption::Fault.code()),
+            )
+            .limited(0, 3),
+        ),
+    );
     od.insert(
         obj::CONTROLWORD,
         Object::Var(var("Controlword", Unsigned16, ReadWrite, 0).mappable()),
@@ -371,6 +403,25 @@ pub enum Profile {
     Io,
 }
 
+/// The heartbeat consumer (0x1016 sub 1): the entry as configured, and the
+/// time since the watched node's last heartbeat — none until the first,
+/// since monitoring starts with it (CiA 301) — and whether it was lost.
+#[derive(Debug, Clone, Copy, Default)]
+struct Consumer {
+    entry: u32,
+    since_us: Option<u64>,
+    lost: bool,
+}
+
+impl Consumer {
+    /// The node watched and the time, µs (none when the entry is off).
+    fn watched(&self) -> Option<(u8, u64)> {
+        let node = (self.entry >> 16) as u8;
+        let ms = u64::from(self.entry & 0xFFFF);
+        (node != 0 && ms != 0).then_some((node, 1000 * ms))
+    }
+}
+
 /// An event-driven TPDO's bookkeeping: what it last sent, and the time
 /// since, µs.
 #[derive(Debug, Clone, Copy, Default)]
@@ -398,6 +449,8 @@ pub struct DriveNode {
     /// SDO transfer and reset (not on every frame).
     rx: [Option<Pdo>; PDOS as usize],
     tx: [Option<Pdo>; PDOS as usize],
+    /// The heartbeat it consumes (the master's).
+    consumer: Consumer,
 }
 
 /// A valid PDO as configured: its COB-ID, transmission type, event timer
@@ -437,6 +490,7 @@ impl DriveNode {
             events: [EventTpdo::default(); PDOS as usize],
             rx: [None, None, None, None],
             tx: [None, None, None, None],
+            consumer: Consumer::default(),
         };
         d.show_state();
         d.read_pdos();
@@ -577,17 +631,96 @@ impl DriveNode {
         })
     }
 
-    /// Read every PDO's configuration from the dictionary again.
+    /// Read every PDO's configuration, and the heartbeat consumer's, from
+    /// the dictionary again (a consumer entry changed starts afresh).
     fn read_pdos(&mut self) {
         for n in 0..PDOS {
             self.rx[usize::from(n)] = self.read_pdo(Direction::Receive, n);
             self.tx[usize::from(n)] = self.read_pdo(Direction::Transmit, n);
         }
+        let entry = self
+            .od
+            .get_number(Address::new(obj::CONSUMER_HEARTBEAT, 1))
+            .unwrap_or(0) as u32;
+        if entry != self.consumer.entry {
+            self.consumer = Consumer {
+                entry,
+                ..Consumer::default()
+            };
+        }
+    }
+
+    /// The node whose heartbeat it watches (0x1016 sub 1), if any.
+    pub fn watching(&self) -> Option<u8> {
+        self.consumer.watched().map(|(n, _)| n)
+    }
+
+    /// The heartbeat it consumes was lost: the node whose it was, if so.
+    pub fn heartbeat_lost(&self) -> Option<u8> {
+        self.consumer
+            .watched()
+            .filter(|_| self.consumer.lost)
+            .map(|(n, _)| n)
+    }
+
+    /// The heartbeat event (CiA 301): the watched node's heartbeat missed
+    /// for longer than its consumer time. The error register's
+    /// communication bit, an EMCY 0x8130 naming the node in its first
+    /// manufacturer byte, and for a drive what 0x6007 says (CiA 402): a
+    /// fault, Disable voltage, Quick stop, or nothing.
+    fn heartbeat_event(&mut self, watched: u8, out: &mut Vec<Frame>) {
+        self.consumer.lost = true;
+        let register = 0x11;
+        self.od.set_number(Address::new(0x1001, 0), register);
+        out.push(
+            nmt::Emergency {
+                node: self.node(),
+                code: 0x8130,
+                register: register as u8,
+                data: [watched, 0, 0, 0, 0],
+            }
+            .frame(),
+        );
+        if self.profile != Profile::Drive {
+            return;
+        }
+        let option = self
+            .od
+            .get_number(Address::new(obj::ABORT_CONNECTION, 0))
+            .and_then(|c| cia402::AbortOption::from_code(c as i16));
+        match option {
+            Some(cia402::AbortOption::Fault) => {
+                self.power = PowerState::Fault;
+                self.od.set_number(Address::new(obj::ERROR_CODE, 0), 0x8130);
+            }
+            Some(cia402::AbortOption::DisableVoltage) => {
+                self.power = cia402::transition(self.power, Cw::DisableVoltage);
+            }
+            Some(cia402::AbortOption::QuickStop) => {
+                self.power = cia402::transition(self.power, Cw::QuickStop);
+            }
+            Some(cia402::AbortOption::NoAction) | None => {}
+        }
+        self.show_state();
     }
 
     /// Take one frame from the bus; the frames the node answers with.
     pub fn on_frame(&mut self, frame: &Frame) -> Vec<Frame> {
         let mut out = Vec::new();
+        if let (Some((watched, _)), Some((from, _))) =
+            (self.consumer.watched(), NmtState::parse_heartbeat(frame))
+        {
+            if from == watched && self.nmt != NmtState::BootUp {
+                // Monitoring starts, or goes on: a heartbeat that comes
+                // back after a loss clears the communication error.
+                if self.consumer.lost {
+                    self.consumer.lost = false;
+                    self.od.set_number(Address::new(0x1001, 0), 0);
+                }
+                self.consumer.since_us = Some(0);
+                return out;
+            }
+        }
         if let Some((cmd, node)) = Nmt::parse(frame) {
             if node == 0 || node == self.node() {
                 match cmd {
@@ -664,15 +797,25 @@ impl DriveNode {
         out
     }
 
-    /// The event-driven TPDOs due after `elapsed_us` more µs: those whose
-    /// values changed since they were last sent, and those whose event
-    /// timer ran out (a lost event is so sent again). Nothing outside
-    /// operational.
+    /// `elapsed_us` more µs: the heartbeat consumer's time runs (its
+    /// heartbeat event when the watched node has been silent too long),
+    /// then the event-driven TPDOs due — those whose values changed since
+    /// they were last sent, and those whose event timer ran out (a lost
+    /// event is so sent again; none outside operational).
     pub fn elapse(&mut self, elapsed_us: u64) -> Vec<Frame> {
         for e in &mut self.events {
             e.since_us = e.since_us.saturating_add(elapsed_us);
         }
         let mut out = Vec::new();
+        if let (Some((watched, time_us)), Some(since)) =
+            (self.consumer.watched(), self.consumer.since_us)
+        {
+            let since = since.saturating_add(elapsed_us);
+            self.consumer.since_us = Some(since);
+            if since > time_us && !self.consumer.lost {
+                self.heartbeat_event(watched, &mut out);
+            }
+        }
         self.changed(&mut out);
         out
     }
@@ -833,6 +976,93 @@ mod tests {
         d.on_frame(&Frame::new(0x203, &[0x80, 0, 0, 0]).unwrap());
         assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
         assert_eq!(d.dictionary().get_number(Address::new(0x603F, 0)), Some(0));
+    }
+
+    /// A drive enabled by SDO, operational.
+    fn enabled(node: u8) -> DriveNode {
+        let mut d = DriveNode::new(node);
+        d.boot();
+        d.on_frame(&Nmt::Start.frame(node));
+        for cw in [0x06u16, 0x07, 0x0F] {
+            sdo_write(&mut d, Address::new(obj::CONTROLWORD, 0), &cw.to_le_bytes());
+        }
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        d
+    }
+
+    #[test]
+    fn a_drive_that_watches_the_master_stops_on_its_own_when_its_heartbeat_is_lost() {
+        let master = NmtState::Operational.heartbeat(127);
+        for (option, after) in [
+            (
+                cia402::AbortOption::DisableVoltage,
+                PowerState::SwitchOnDisabled,
+            ),
+            (cia402::AbortOption::QuickStop, PowerState::QuickStopActive),
+            (cia402::AbortOption::Fault, PowerState::Fault),
+            (cia402::AbortOption::NoAction, PowerState::OperationEnabled),
+        ] {
+            let mut d = enabled(5);
+            // Not watched: the master's silence changes nothing.
+            assert!(d.elapse(1_000_000).is_empty());
+            sdo_write(
+                &mut d,
+                Address::new(obj::CONSUMER_HEARTBEAT, 1),
+                &(127u32 << 16 | 250).to_le_bytes(),
+            );
+            sdo_write(
+                &mut d,
+                Address::new(obj::ABORT_CONNECTION, 0),
+                &option.code().to_le_bytes(),
+            );
+            // Monitoring starts with the first heartbeat, not before.
+            assert!(d.elapse(1_000_000).is_empty(), "{option:?}");
+            assert!(d.on_frame(&master).is_empty());
+            // Heartbeats in time keep it going.
+            for _ in 0..10 {
+                assert!(d.elapse(100_000).is_empty(), "{option:?}");
+                d.on_frame(&master);
+            }
+            assert_eq!(d.power_state(), PowerState::OperationEnabled);
+            assert!(d.elapse(250_000).is_empty(), "250 ms is not yet too late");
+            assert_eq!(d.heartbeat_lost(), None);
+            let out = d.elapse(1_000);
+            let e = nmt::Emergency::parse(&out[0]).expect("an EMCY first");
+            assert_eq!((e.code, e.register, e.data[0]), (0x8130, 0x11, 127));
+            assert_eq!(d.power_state(), after, "{option:?}");
+            assert_eq!(d.heartbeat_lost(), Some(127));
+            // Once: the event is not raised again while the silence lasts.
+            assert!(d.elapse(1_000_000).is_empty(), "{option:?}");
+            // The master back: the error clears, the drive stays where the
+            // option left it (enabling again is the master's to do).
+            d.on_frame(&master);
+            assert_eq!(d.heartbeat_lost(), None);
+            assert_eq!(d.power_state(), after, "{option:?}");
+            assert_eq!(d.dictionary().get_number(Address::new(0x1001, 0)), Some(0));
+        }
+        // An option the simulated drive does not have is refused.
+        let mut d = enabled(5);
+        let mut c = Client::new(5);
+        let f = c.download(
+            Address::new(obj::ABORT_CONNECTION, 0),
+            &(-1i16).to_le_bytes(),
+        );
+        let answer = d.on_frame(&f);
+        assert!(c.on_response(&answer[0]).is_err(), "-1 accepted");
+        // Reset communication turns the consumer off with the rest of the
+        // communication objects.
+        sdo_write(
+            &mut d,
+            Address::new(obj::CONSUMER_HEARTBEAT, 1),
+            &(127u32 << 16 | 250).to_le_bytes(),
+        );
+        d.on_frame(&master);
+        d.on_frame(&Nmt::ResetCommunication.frame(5));
+        assert!(d
+            .elapse(1_000_000)
+            .iter()
+            .all(|f| nmt::Emergency::parse(f).is_none()));
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
     }
 
     #[test]

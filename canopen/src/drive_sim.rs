@@ -271,6 +271,15 @@ impl DriveSim {
         None
     }
 
+    /// `elapsed_us` of the wall clock with no SYNC (a master that has gone
+    /// quiet): the node's timers run — its heartbeat consumer, its event
+    /// timers — and the frames they give are sent; the body behind it
+    /// waits for the next SYNC.
+    pub fn idle(&mut self, elapsed_us: u64) -> Vec<Frame> {
+        let out = self.node.elapse(elapsed_us);
+        self.keep(out)
+    }
+
     /// One tick on: the faults due fire, and the heartbeat goes out when
     /// it is due; the frames to send.
     pub fn tick(&mut self) -> Vec<Frame> {

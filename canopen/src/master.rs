@@ -284,16 +284,76 @@ impl<T: Transport> Master<T> {
             finals.push((a, v));
         }
         for (a, v) in finals {
-            let read = self.read(node, a)?;
-            if read != v {
-                return Err(MasterError::Verify {
-                    node,
-                    address: a,
-                    written: v,
-                    read,
-                });
-            }
+            self.verify(node, a, v)?;
         }
+        Ok(())
+    }
+
+    /// Read `address` of `node` back and compare it with `written`.
+    fn verify(&mut self, node: u8, address: Address, written: Vec<u8>) -> Result<(), MasterError> {
+        let read = self.read(node, address)?;
+        if read != written {
+            return Err(MasterError::Verify {
+                node,
+                address,
+                written,
+                read,
+            });
+        }
+        Ok(())
+    }
+
+    /// Write `value` to `address` of `node` and read it back.
+    pub fn write_verified(
+        &mut self,
+        node: u8,
+        address: Address,
+        value: &[u8],
+    ) -> Result<(), MasterError> {
+        self.write(node, address, value)?;
+        self.verify(node, address, value.to_vec())
+    }
+
+    /// Make `node` watch the master: its heartbeat consumer (0x1016 sub 1)
+    /// on the heartbeat of node id `master` with `consumer_ms`, and, for a
+    /// drive, what it does when that heartbeat is lost (0x6007); each read
+    /// back. A drive so set stops on its own when the master dies.
+    pub fn watch_master(
+        &mut self,
+        node: u8,
+        master: u8,
+        consumer_ms: u16,
+        option: Option<cia402::AbortOption>,
+    ) -> Result<(), MasterError> {
+        // What to do first, then the watch that does it.
+        if let Some(o) = option {
+            self.write_verified(
+                node,
+                Address::new(cia402::ABORT_CONNECTION, 0),
+                &o.code().to_le_bytes(),
+            )?;
+        }
+        let entry = u32::from(master) << 16 | u32::from(consumer_ms);
+        self.write_verified(
+            node,
+            Address::new(nmt::CONSUMER_HEARTBEAT, 1),
+            &entry.to_le_bytes(),
+        )
+    }
+
+    /// Stop `node` watching the master's heartbeat (0x1016 sub 1 = 0), as
+    /// a session's orderly end does before its heartbeat stops.
+    pub fn unwatch_master(&mut self, node: u8) -> Result<(), MasterError> {
+        self.write(
+            node,
+            Address::new(nmt::CONSUMER_HEARTBEAT, 1),
+            &0u32.to_le_bytes(),
+        )
+    }
+
+    /// Send the master's own heartbeat as node `master` (operational).
+    pub fn heartbeat(&mut self, master: u8) -> Result<(), MasterError> {
+        self.bus.send(&NmtState::Operational.heartbeat(master))?;
         Ok(())
     }
 

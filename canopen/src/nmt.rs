@@ -13,6 +13,10 @@ pub const SYNC_ID: u32 = 0x080;
 pub const EMCY_BASE: u32 = 0x080;
 /// COB-ID base of heartbeats.
 pub const HEARTBEAT_BASE: u32 = 0x700;
+/// Object index of the consumer heartbeat time (CiA 301): sub n is
+/// `node << 16 | ms`, the node watched and the time its heartbeat may be
+/// missing (0 in either: entry off).
+pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
 
 /// An NMT command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

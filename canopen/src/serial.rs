@@ -11,8 +11,9 @@ use std::os::fd::{AsFd, OwnedFd};
 use std::path::Path;
 use std::time::Duration;
 
+use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
-use nix::sys::termios::{self, BaudRate, SetArg};
+use nix::sys::termios::{self, BaudRate, FlushArg, SetArg};
 
 use crate::frame::Frame;
 use crate::slcan::{
@@ -78,6 +79,8 @@ fn read_lines(
         Ok(n) => n,
         // A pseudo-terminal whose other end closed reads EIO.
         Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => return Err(TransportError::Closed),
+        // Nothing after all (a port set not to block).
+        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(Vec::new()),
         Err(e) => return Err(e.into()),
     };
     Ok(reader.push(&buf[..n]))
@@ -106,6 +109,9 @@ impl SlcanHost {
             .write(true)
             .open(path)?;
         make_raw(&port, baud)?;
+        // What the adapter passed to a host before this one (one that died
+        // with the channel open) is no part of this session.
+        termios::tcflush(&port, FlushArg::TCIFLUSH).map_err(io)?;
         let mut host = SlcanHost {
             port,
             reader: LineReader::new(),
@@ -114,6 +120,7 @@ impl SlcanHost {
         // Closed first (an adapter left open refuses the bit rate), then
         // the rate, then open; each acknowledged.
         host.command("C\r", false)?;
+        host.frames.clear();
         host.command(&s, true)?;
         host.command("O\r", true)?;
         Ok(host)
@@ -198,6 +205,7 @@ pub struct SlcanAdapter {
     reader: LineReader,
     open: bool,
     timestamps: bool,
+    dropped: u64,
 }
 
 impl SlcanAdapter {
@@ -205,6 +213,9 @@ impl SlcanAdapter {
     pub fn pty() -> std::io::Result<SlcanAdapter> {
         let pty = nix::pty::openpty(None, None).map_err(io)?;
         make_raw(&pty.slave, None)?;
+        // Writes to a host that does not read (one that died with the
+        // channel open) must not block the nodes: see `offer`.
+        fcntl(&pty.master, FcntlArg::F_SETFL(OFlag::O_NONBLOCK)).map_err(io)?;
         let path = nix::unistd::ttyname(&pty.slave)
             .map_err(io)?
             .display()
@@ -216,7 +227,39 @@ impl SlcanAdapter {
             reader: LineReader::new(),
             open: false,
             timestamps: false,
+            dropped: 0,
         })
+    }
+
+    /// Frames dropped because the host did not read them in time.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// Write `line` to the host. A line that finds no room at all is
+    /// dropped and counted, as an adapter's receive buffer overflows when
+    /// its host stops reading; one begun is finished within 100 ms, else
+    /// cut (the next host flushes what it finds on opening).
+    fn offer(&mut self, line: &[u8]) -> Result<(), TransportError> {
+        let mut done = 0;
+        let mut waits = 0;
+        while done < line.len() {
+            match self.port.write(&line[done..]) {
+                Ok(n) => done += n,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    if done == 0 || waits == 10 {
+                        self.dropped += 1;
+                        return Ok(());
+                    }
+                    waits += 1;
+                    let mut fds = [PollFd::new(self.port.as_fd(), PollFlags::POLLOUT)];
+                    poll(&mut fds, PollTimeout::from(10u16)).map_err(io)?;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+        Ok(())
     }
 
     /// The path of the end a host opens.
@@ -267,7 +310,7 @@ impl SlcanAdapter {
                     Ok(HostLine::Bitrate(_) | HostLine::Empty | HostLine::Other(_)) => "\r",
                 },
             };
-            self.port.write_all(reply.as_bytes())?;
+            self.offer(reply.as_bytes())?;
         }
         Ok(frames)
     }
@@ -278,7 +321,7 @@ impl SlcanAdapter {
     pub fn deliver(&mut self, frame: &Frame, stamp_ms: u16) -> Result<(), TransportError> {
         if self.open {
             let ts = self.timestamps.then_some(stamp_ms);
-            self.port.write_all(encode_received(frame, ts).as_bytes())?;
+            self.offer(encode_received(frame, ts).as_bytes())?;
         }
         Ok(())
     }
@@ -335,5 +378,47 @@ mod tests {
             e.to_string().contains("slcan sets"),
             "S7 is never asked for: {e}"
         );
+    }
+
+    /// A host that died with the channel open: the adapter's frames for it
+    /// are dropped, not blocked on, and the next host to open the port
+    /// finds none of them.
+    #[test]
+    fn a_host_that_stops_reading_blocks_no_one_and_the_next_finds_a_clean_port() {
+        let mut adapter = SlcanAdapter::pty().unwrap();
+        let path = adapter.path().to_string();
+        {
+            // The first host opens the channel, then reads no more.
+            let mut first = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&path)
+                .unwrap();
+            make_raw(&first, None).unwrap();
+            first.write_all(b"O\r").unwrap();
+            while !adapter.is_open() {
+                adapter.serve(Duration::from_millis(10)).unwrap();
+            }
+            let f = Frame::new(0x702, &[0x05]).unwrap();
+            // Far more than a pseudo-terminal holds.
+            for _ in 0..100_000 {
+                adapter.deliver(&f, 0).unwrap();
+            }
+            assert!(adapter.dropped() > 0, "the frames no one read");
+        }
+        // The next host: its bring-up sees none of the old frames.
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let server = std::thread::spawn(move || {
+            while !stop2.load(std::sync::atomic::Ordering::SeqCst) {
+                if adapter.serve(Duration::from_millis(10)).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut host = SlcanHost::open(Path::new(&path), None, 1_000_000).unwrap();
+        assert_eq!(host.recv(Duration::from_millis(50)).unwrap(), None);
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        server.join().unwrap();
     }
 }
