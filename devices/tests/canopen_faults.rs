@@ -8,25 +8,40 @@
 mod common;
 
 use common::{events, rig, set_mode};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use thera_canopen::cia402::{AbortOption, State as PowerState};
+use thera_canopen::drive::Profile;
 use thera_canopen::drive_sim::Fault as Injected;
 use thera_canopen::frame::Frame;
+use thera_canopen::sdo::Address;
 use thera_canopen::transport::{Transport, TransportError};
-use thera_devices::canopen::{CanopenPlant, PlantBusSend, Scaling, SimulatedBus};
+use thera_devices::canopen::{CanopenPlant, Map, PlantBusSend, Scaling, SimulatedBus};
 use thera_devices::knee::{self, body::KneeBody, controller::KneeController, mode, KNEE};
+use thera_devices::DEVICES;
 use thera_engine::control::{Command, ControlLoop};
 use thera_engine::device::{DeviceError, Plant};
 use thera_engine::event::{EventKind, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
-use thera_engine::rig::{Backend, Rig};
+use thera_engine::rig::{Backend, CanopenDevice, Rig};
 use thera_engine::rows::RecordMsg;
 use thera_engine::supervisor::{Fault, StopCause};
 
 /// The knee's drive on the loopback bus of `rigs/sim-canopen.toml`, with
 /// `faults` injected into it (node 2): its scaling, the bus, the body's
-/// sensor names and the heartbeat time.
+/// sensor names and the rig's description of the device.
 fn knee_bus(
     faults: &[Injected],
-) -> Result<(Scaling, SimulatedBus, &'static [&'static str], u16), DeviceError> {
+) -> Result<
+    (
+        Scaling,
+        SimulatedBus,
+        &'static [&'static str],
+        CanopenDevice,
+    ),
+    DeviceError,
+> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
     let rig_file = Rig::load(&path).expect("the shipped rig");
     let Backend::Canopen(dev) = &rig_file.devices["knee"] else {
@@ -44,7 +59,7 @@ fn knee_bus(
         dev.heartbeat_ms,
         &faults,
     )?;
-    Ok((scaling, bus, names, dev.heartbeat_ms))
+    Ok((scaling, bus, names, dev.clone()))
 }
 
 /// The knee on CANopen in a control loop, `faults` injected.
@@ -60,16 +75,8 @@ fn knee_through(
     faults: &[Injected],
     wrap: impl FnOnce(SimulatedBus) -> Box<dyn PlantBusSend>,
 ) -> Result<(ControlLoop, crossbeam::channel::Receiver<RecordMsg>), DeviceError> {
-    let (scaling, bus, names, heartbeat_ms) = knee_bus(faults)?;
-    let plant = CanopenPlant::start(
-        &knee::CANOPEN,
-        scaling,
-        wrap(bus),
-        0.001,
-        heartbeat_ms,
-        names,
-        "knee",
-    )?;
+    let (scaling, bus, names, dev) = knee_bus(faults)?;
+    let plant = CanopenPlant::start(&knee::CANOPEN, scaling, wrap(bus), 0.001, &dev, names)?;
     Ok(rig(&KNEE, Box::new(KneeController::new()), Box::new(plant)))
 }
 
@@ -372,4 +379,164 @@ fn a_bus_that_loses_frames_in_the_session_goes_on_or_stops_as_stale() {
         let a = c.snapshot().devices[0].telemetry[0];
         assert!((0.0..=120.0).contains(&a), "{share}: the knee at {a} deg");
     }
+}
+
+/// The loopback bus, shared with the test: it can cut the master off (every
+/// frame the master sends from then on is lost, and it hears nothing — a
+/// Thera killed, hung, or unplugged) and then look at the nodes.
+#[derive(Clone)]
+struct Shared {
+    bus: Arc<Mutex<SimulatedBus>>,
+    dead: Arc<AtomicBool>,
+}
+
+impl Shared {
+    fn new(bus: SimulatedBus) -> Shared {
+        Shared {
+            bus: Arc::new(Mutex::new(bus)),
+            dead: Arc::new(AtomicBool::new(false)),
+        }
+    }
+
+    /// Each drive's power state, as its statusword shows it.
+    fn drive_states(&self) -> Vec<(u8, PowerState)> {
+        let mut bus = self.bus.lock().expect("the shared bus");
+        bus.nodes()
+            .filter(|n| n.profile() == Profile::Drive)
+            .map(|n| {
+                let sw = n
+                    .dictionary()
+                    .get_number(Address::new(0x6041, 0))
+                    .expect("a drive has a statusword") as u16;
+                (
+                    n.node(),
+                    PowerState::from_statusword(sw).expect("a state of the profile"),
+                )
+            })
+            .collect()
+    }
+}
+
+impl Transport for Shared {
+    fn send(&mut self, f: &Frame) -> Result<(), TransportError> {
+        if self.dead.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        self.bus.lock().expect("the shared bus").send(f)
+    }
+    fn recv(&mut self, t: std::time::Duration) -> Result<Option<Frame>, TransportError> {
+        if self.dead.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
+        self.bus.lock().expect("the shared bus").recv(t)
+    }
+}
+
+impl thera_devices::canopen::PlantBus for Shared {
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+/// A control loop with its recording's receiving end.
+type Loop = (ControlLoop, crossbeam::channel::Receiver<RecordMsg>);
+
+/// Kind `kind` of the shipped rig on a shared loopback bus, `faults`
+/// injected: the bus, the plant's bring-up, and the kind's map.
+fn on_shared(
+    kind: &str,
+    faults: &[(u8, Injected)],
+) -> (Shared, Result<Loop, DeviceError>, &'static Map) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
+    let rig_file = Rig::load(&path).expect("the shipped rig");
+    let Backend::Canopen(dev) = &rig_file.devices[kind] else {
+        panic!("the {kind} is on CANopen in the shipped rig")
+    };
+    let (k, build, map) = DEVICES
+        .iter()
+        .find(|(k, _, _)| k.spec().kind == kind)
+        .expect("a shipped kind");
+    let map = map.expect("a CANopen map");
+    let scaling = Scaling::new(map, dev).expect("the shipped rig builds the device");
+    let parts =
+        build(&PatientProfile::default_patient(), 1).expect("the shipped rig builds the device");
+    let names = parts.plant.sensor_names();
+    let dt = 1.0 / k.spec().control_rate_hz;
+    let bus = SimulatedBus::new(map, &scaling, parts.plant, dt, dev.heartbeat_ms, faults)
+        .expect("the shipped rig builds the device");
+    let shared = Shared::new(bus);
+    let started = CanopenPlant::start(map, scaling, Box::new(shared.clone()), dt, dev, names)
+        .map(|plant| rig(*k, parts.controller, Box::new(plant)));
+    (shared, started, map)
+}
+
+/// Thera dies mid-session (its frames stop, its orderly end never reaches
+/// the bus): each drive, watching the master's heartbeat as bring-up set it
+/// to, takes the device's safe state on its own 2.5 heartbeat times after
+/// the last one — the power stage off for a released device, a quick stop
+/// for a held one — as its statusword shows, and says so by EMCY 0x8130.
+/// Without the watch the drives would stay enabled, pushing or holding.
+#[test]
+fn a_master_that_dies_leaves_every_drive_taking_its_safe_state_on_its_own() {
+    for kind in ["knee", "balance", "ankle", "moonwalker"] {
+        let (shared, started, map) = on_shared(kind, &[]);
+        let (mut c, _rx) = started.unwrap_or_else(|e| panic!("{kind}: {e}"));
+        // 0.5 s of session: heartbeats at ticks 0, 100, … 400.
+        for _ in 0..500 {
+            c.tick();
+        }
+        let enabled = shared.drive_states();
+        assert!(
+            enabled
+                .iter()
+                .all(|(_, s)| *s == PowerState::OperationEnabled),
+            "{kind}: {enabled:?}"
+        );
+        shared.dead.store(true, Ordering::SeqCst);
+        drop(c);
+        let mut bus = shared.bus.lock().unwrap();
+        // 100 ms of silence so far; 240 ms after 140 more: not yet.
+        bus.idle(std::time::Duration::from_millis(140));
+        drop(bus);
+        assert_eq!(shared.drive_states(), enabled, "{kind}: too soon");
+        let mut bus = shared.bus.lock().unwrap();
+        bus.idle(std::time::Duration::from_millis(20));
+        let mut emcy = Vec::new();
+        while let Some(f) = bus.recv(std::time::Duration::ZERO).unwrap() {
+            if let Some(e) = thera_canopen::nmt::Emergency::parse(&f) {
+                emcy.push((e.node, e.code));
+            }
+        }
+        drop(bus);
+        let after = shared.drive_states();
+        let wanted = match map.end.abort_option() {
+            AbortOption::DisableVoltage => PowerState::SwitchOnDisabled,
+            AbortOption::QuickStop => PowerState::QuickStopActive,
+            o => panic!("{kind}: {o:?}"),
+        };
+        for (node, state) in &after {
+            assert_eq!(*state, wanted, "{kind}: node {node}: {after:?}");
+            assert!(emcy.contains(&(*node, 0x8130)), "{kind}: {emcy:?}");
+        }
+    }
+}
+
+/// A drive that will not enable refuses the session; the drives enabled
+/// before it do not stay enabled with no session to watch them: they are
+/// left in the device's end state (the ankle's: Quick stop).
+#[test]
+fn a_bring_up_that_fails_halfway_leaves_no_drive_enabled() {
+    let (shared, started, map) = on_shared("ankle", &[(5, Injected::RefuseEnable)]);
+    let Err(e) = started else {
+        panic!("the ankle started with a drive that will not enable")
+    };
+    assert!(e.to_string().contains("node 5"), "{e}");
+    let states = shared.drive_states();
+    assert!(
+        states
+            .iter()
+            .all(|(_, s)| *s != PowerState::OperationEnabled),
+        "{states:?}"
+    );
+    assert_eq!(states[0], (4, map.end.state()), "{states:?}");
 }

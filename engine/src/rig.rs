@@ -9,6 +9,7 @@
 //! transport = "slcan:/dev/ttyACM0"   # or "loopback", "socketcan:can0"
 //! bitrate = 1000000
 //! serial_baud = 115200
+//! master_node = 127                  # the master's heartbeat id (the default)
 //!
 //! [devices.knee]
 //! backend = "canopen"
@@ -28,7 +29,8 @@
 //!
 //! Everything is checked when the file is read, before anything moves: an
 //! unknown key, a kind the registry does not have, a device the protocol
-//! uses but the rig does not name, a node id used twice on a bus, a bus
+//! uses but the rig does not name, a node id used twice on a bus (or the
+//! master's), a bus
 //! named but not described, and a scaling that is zero, negative or not
 //! finite are each an error that names the key and says what is accepted.
 //! Which drives and inputs a kind needs is the kind's own (its CANopen map,
@@ -67,6 +69,7 @@ struct BusFile {
     transport: String,
     bitrate: Option<i64>,
     serial_baud: Option<i64>,
+    master_node: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -157,7 +160,13 @@ pub struct Bus {
     pub transport: Transport,
     /// CAN bit rate, bit/s.
     pub bitrate: u32,
+    /// The node id the master's heartbeat goes out with (127 unless the
+    /// rig says), which the drives watch: no node of the bus may have it.
+    pub master_node: u8,
 }
+
+/// The master's node id on a bus whose rig names none.
+pub const MASTER_NODE: u8 = 127;
 
 /// How a bus is reached.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -288,12 +297,17 @@ impl Rig {
                     )))
                 }
             };
+            let master_node = match b.master_node {
+                None => MASTER_NODE,
+                Some(v) => node_id(&format!("{key}.master_node"), v).map_err(err)?,
+            };
             buses.insert(
                 name.clone(),
                 Bus {
                     name: name.clone(),
                     transport,
                     bitrate,
+                    master_node,
                 },
             );
         }
@@ -386,6 +400,12 @@ impl Rig {
                             })
                         })()
                         .map_err(err)?;
+                        if drive.node == bus.master_node {
+                            return Err(err(format!(
+                                "{k}.node = {}: node {} is the master's on bus {bus_name} (buses.{bus_name}.master_node); give the drive another id, or the master another",
+                                drive.node, drive.node
+                            )));
+                        }
                         if let Some(other) =
                             drive_nodes.insert((bus_name.clone(), drive.node), k.clone())
                         {
@@ -427,6 +447,12 @@ impl Rig {
                             })
                         })()
                         .map_err(err)?;
+                        if input.node == bus.master_node {
+                            return Err(err(format!(
+                                "{k}.node = {}: node {} is the master's on bus {bus_name} (buses.{bus_name}.master_node); give the node another id, or the master another",
+                                input.node, input.node
+                            )));
+                        }
                         inputs.insert(name.clone(), input);
                     }
                     Backend::Canopen(CanopenDevice {
@@ -635,6 +661,7 @@ backend = "simulated"
         };
         assert_eq!(k.bus.bitrate, 1_000_000);
         assert_eq!(k.heartbeat_ms, 100);
+        assert_eq!(k.bus.master_node, MASTER_NODE);
         assert_eq!(
             k.bus.transport,
             Transport::Slcan {
@@ -679,6 +706,14 @@ backend = "simulated"
             (
                 ("node = 2\ncounts", "node = 200\ncounts"),
                 "node = 200: a node id is 1 to 127",
+            ),
+            (
+                ("serial_baud = 115200", "serial_baud = 115200\nmaster_node = 0"),
+                "buses.main.master_node = 0: a node id is 1 to 127",
+            ),
+            (
+                ("serial_baud = 115200", "serial_baud = 115200\nmaster_node = 2"),
+                "devices.knee.drives.motor.node = 2: node 2 is the master's on bus main (buses.main.master_node)",
             ),
             (
                 ("scale = 0.001", "scale = 0"),

@@ -181,16 +181,8 @@ fn main() {
             bus: SimulatedBus::new(map, &scaling, body, dt, dev.heartbeat_ms, &[]).expect("bus"),
             counts: counts.clone(),
         };
-        let mut plant = CanopenPlant::start(
-            map,
-            scaling,
-            Box::new(bus),
-            dt,
-            dev.heartbeat_ms,
-            names,
-            kind,
-        )
-        .expect("bring-up");
+        let mut plant =
+            CanopenPlant::start(map, scaling, Box::new(bus), dt, dev, names).expect("bring-up");
         *counts.lock().expect("counts") = Counts::default();
         let seconds = 10.0;
         for _ in 0..(seconds * rate) as usize {

@@ -92,9 +92,11 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
                     "  CANopen (rig backend \"canopen\"): {}\n    \
                      on CANopen the protective stop is the supervisor's, its commands in the drives' RPDOs; \
                      at the session's end, at rest, the drives are left in the safe state in drive terms: {} \
-                     (read back from each statusword and recorded)\n\n",
+                     (read back from each statusword and recorded);\n    \
+                     without the master (Thera killed, its host hung, the cable pulled): {} (set and read back at bring-up)\n\n",
                     m.doc,
-                    m.end.doc()
+                    m.end.doc(),
+                    m.end.without_master_doc()
                 );
             }
             None => s += "  CANopen: no CANopen map yet: simulated only\n\n",
@@ -129,7 +131,7 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
                     "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s, "settle_s": d.stop.settle_s,
                         "rest": d.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>(),
                         "record_max_s": d.stop.record_max_s()},
-                    "canopen": canopen_map(d.kind).map(|m| json!({"doc": m.doc, "end_state": m.end.doc()})),
+                    "canopen": canopen_map(d.kind).map(|m| json!({"doc": m.doc, "end_state": m.end.doc(), "without_master": m.end.without_master_doc(), "abort_connection_option": m.end.abort_option().code()})),
                 })
             })
             .collect(),

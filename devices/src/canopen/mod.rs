@@ -18,6 +18,7 @@ mod plant;
 mod scaling;
 mod sim_bus;
 
+use thera_canopen::cia402::AbortOption;
 use thera_canopen::serial::SlcanHost;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
 use thera_engine::rig::{CanopenDevice, Transport};
@@ -115,6 +116,14 @@ impl SafeEnd {
         }
     }
 
+    /// The controlword command that leaves a drive in it.
+    pub fn command(self) -> thera_canopen::cia402::Command {
+        match self {
+            SafeEnd::Released => thera_canopen::cia402::Command::Shutdown,
+            SafeEnd::Held => thera_canopen::cia402::Command::QuickStop,
+        }
+    }
+
     /// The power state it leaves a drive in.
     pub fn state(self) -> thera_canopen::cia402::State {
         match self {
@@ -122,7 +131,37 @@ impl SafeEnd {
             SafeEnd::Held => thera_canopen::cia402::State::QuickStopActive,
         }
     }
+
+    /// What each drive is set to do on its own (0x6007) when the master's
+    /// heartbeat is lost — Thera killed, its host hung, the cable pulled:
+    /// the same safe state without the master, the power stage off for a
+    /// released device, a quick stop for a held one.
+    pub fn abort_option(self) -> AbortOption {
+        match self {
+            SafeEnd::Released => AbortOption::DisableVoltage,
+            SafeEnd::Held => AbortOption::QuickStop,
+        }
+    }
+
+    /// What a drive does when the master is lost, for `thera devices`.
+    pub fn without_master_doc(self) -> String {
+        format!(
+            "each drive watches the master's heartbeat (0x1016: the bus's master_node, every heartbeat_ms) and, \
+             {CONSUMER_FACTOR} heartbeat times without it, does on its own what 0x6007 = {} says: {} — {}",
+            self.abort_option().code(),
+            self.abort_option().name(),
+            match self {
+                SafeEnd::Released => "Switch on disabled, power stage off, axes free",
+                SafeEnd::Held => "Quick stop active, each drive holding on its own ramp",
+            }
+        )
+    }
 }
+
+/// The heartbeat consumer times, in producer times: the master gives up on
+/// a drive, and a drive on the master, after two and a half heartbeat
+/// periods without one.
+pub const CONSUMER_FACTOR: f64 = 2.5;
 
 /// A device kind on CANopen.
 #[derive(Debug, Clone, Copy)]
@@ -206,15 +245,7 @@ pub fn build(
         )?),
         _ => open_bus(device)?,
     };
-    let plant = CanopenPlant::start(
-        map,
-        scaling,
-        bus,
-        dt,
-        device.heartbeat_ms,
-        names,
-        &device.bus.name,
-    )?;
+    let plant = CanopenPlant::start(map, scaling, bus, dt, device, names)?;
     Ok(DeviceParts {
         kind,
         controller,

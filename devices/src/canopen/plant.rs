@@ -22,6 +22,15 @@
 //! The controlword is written by SDO, read back from the statusword, at
 //! each transition (enable at bring-up, shut down at the end), so the
 //! cyclic frames carry only what changes every tick.
+//!
+//! The drives watch the master as it watches them: each tick whose
+//! heartbeat time is due sends the master's heartbeat (node id
+//! `master_node`, NMT operational) before SYNC, and at bring-up each drive
+//! is set to consume it (0x1016) and to take the device's safe state on
+//! its own when it is lost (0x6007), both read back — so that a Thera that
+//! dies, hangs or loses its cable leaves no drive pushing. The session's
+//! orderly end turns the drives' watch off once their end state is read
+//! back, before the heartbeat stops.
 
 use std::time::Duration;
 
@@ -38,7 +47,8 @@ use thera_engine::device::{Activity, DeviceError, Plant, PlantEnd, PlantFault, S
 
 use super::frame_log::LoggedBus;
 use super::scaling::{self, Scaling};
-use super::{Map, SafeEnd, Source, Target};
+use super::{Map, SafeEnd, Source, Target, CONSUMER_FACTOR};
+use thera_engine::rig::CanopenDevice;
 
 /// The statusword TPDO's event timer, ms: a lost change is sent again
 /// within it.
@@ -293,6 +303,16 @@ pub struct CanopenPlant {
     /// Which of this cycle's TPDOs have arrived (kept, not reallocated, from
     /// tick to tick).
     got: Vec<bool>,
+    /// The master's heartbeat: its node id, and its period in ticks.
+    master_node: u8,
+    heartbeat_ticks: u64,
+}
+
+/// The consumer time for a producer time of `heartbeat_ms`, ms.
+fn consumer_ms(heartbeat_ms: u16) -> u16 {
+    (CONSUMER_FACTOR * f64::from(heartbeat_ms))
+        .ceil()
+        .min(f64::from(u16::MAX)) as u16
 }
 
 /// A plant bus that can move to the control thread.
@@ -308,16 +328,20 @@ fn four(b: &[u8]) -> [u8; 4] {
 }
 
 impl CanopenPlant {
-    /// Bring the device's nodes up on `bus` and read their state once.
+    /// Bring the nodes of `device` (its heartbeat times and its bus's
+    /// master id; the frame log names its bus) up on `bus` and read their
+    /// state once.
     pub fn start(
         map: &'static Map,
         scaling: Scaling,
         bus: Box<dyn PlantBusSend>,
         dt: f64,
-        heartbeat_ms: u16,
+        device: &CanopenDevice,
         names: &'static [&'static str],
-        interface: &str,
     ) -> Result<CanopenPlant, DeviceError> {
+        let heartbeat_ms = device.heartbeat_ms;
+        let master_node = device.bus.master_node;
+        let interface = device.bus.name.as_str();
         if names.len() != map.sensors.len()
             || names.iter().zip(map.sensors).any(|(a, (b, _))| a != b)
         {
@@ -338,6 +362,8 @@ impl CanopenPlant {
         let nodes: Vec<u8> = layouts.iter().map(|l| l.node).collect();
         master.boot(&nodes).map_err(refused)?;
         let mut sensors = vec![0.0; map.sensors.len()];
+        // The drives, in the order they are enabled.
+        let mut drives = Vec::new();
         for (li, l) in layouts.iter().enumerate() {
             for (n, (entries, _)) in l.tpdos.iter().enumerate() {
                 let n = n as u16;
@@ -379,6 +405,15 @@ impl CanopenPlant {
             let (Some(k), Some((target, _))) = (l.drive, l.target) else {
                 continue;
             };
+            // Without the master, the device's safe state all the same.
+            master
+                .watch_master(
+                    l.node,
+                    master_node,
+                    consumer_ms(heartbeat_ms),
+                    Some(map.end.abort_option()),
+                )
+                .map_err(refused)?;
             let (name, axis, d) = scaling.drives[k];
             let status = [Entry::new(cia402::STATUSWORD, 0, 16)];
             let cob = Direction::Transmit.default_cob_id(STATUS_TPDO, l.node);
@@ -442,13 +477,27 @@ impl CanopenPlant {
                 }
             };
             master.set_mode(l.node, mode).map_err(refused)?;
-            master.enable(l.node).map_err(refused)?;
+            drives.push(l.node);
+        }
+        // Each drive enabled once every node is configured, one transition
+        // at a time read back from its statusword. A drive that will not
+        // come up refuses the session, and the drives enabled before it
+        // are left in the device's end state: no session runs to do it.
+        for (k, node) in drives.iter().enumerate() {
+            if let Err(e) = master.enable(*node) {
+                leave(&mut master, &drives[..=k], map.end);
+                return Err(refused(e));
+            }
         }
         for l in &layouts {
-            master.nmt(Nmt::Start, l.node).map_err(refused)?;
+            if let Err(e) = master.nmt(Nmt::Start, l.node) {
+                leave(&mut master, &drives, map.end);
+                return Err(refused(e));
+            }
         }
         let mut monitor = BusMonitor::new();
-        let timeout_ticks = ((2.5 * f64::from(heartbeat_ms) / 1000.0) / dt).ceil() as u64;
+        let timeout_ticks =
+            ((CONSUMER_FACTOR * f64::from(heartbeat_ms) / 1000.0) / dt).ceil() as u64;
         for l in &layouts {
             monitor.watch(l.node, timeout_ticks, 0);
         }
@@ -479,6 +528,8 @@ impl CanopenPlant {
             monitor,
             fault: None,
             simulated,
+            master_node,
+            heartbeat_ticks: ((f64::from(heartbeat_ms) / 1000.0 / dt).round() as u64).max(1),
         })
     }
 
@@ -552,6 +603,18 @@ impl CanopenPlant {
     }
 }
 
+/// Leave `drives` in `end`'s state by their controlwords, as well as each
+/// takes it (a bring-up that failed after enabling some).
+fn leave(master: &mut Master<LoggedBus>, drives: &[u8], end: SafeEnd) {
+    for node in drives {
+        let _ = master.write(
+            *node,
+            Address::new(cia402::CONTROLWORD, 0),
+            &end.command().word().to_le_bytes(),
+        );
+    }
+}
+
 /// A drive's target for `command` (the actuators' values), in drive
 /// units, as its RPDO carries it.
 fn target_raw(l: &NodeLayout, scaling: &Scaling, command: &[f64]) -> u64 {
@@ -606,6 +669,13 @@ impl Plant for CanopenPlant {
         // This cycle's frames are stamped with the tick's session time.
         let now_us = (self.tick as f64 * self.dt_us).round() as u64;
         self.master.bus().set_now(now_us);
+        // The master's heartbeat, from the first cycle on (the drives start
+        // watching with it).
+        if self.tick % self.heartbeat_ticks == 0 && self.master.heartbeat(self.master_node).is_err()
+        {
+            self.fault(0x8140, "the CAN bus is gone");
+            return;
+        }
         self.tick += 1;
         for (kept, c) in self.last_command.iter_mut().zip(command) {
             *kept = *c;
@@ -699,10 +769,7 @@ impl CanopenPlant {
             }
         }
         let _ = self.master.sync();
-        let (command, wanted) = match self.map.end {
-            SafeEnd::Released => (cia402::Command::Shutdown, self.map.end.state()),
-            SafeEnd::Held => (cia402::Command::QuickStop, self.map.end.state()),
-        };
+        let (command, wanted) = (self.map.end.command(), self.map.end.state());
         let mut reached = true;
         let mut said = Vec::new();
         for l in self.layouts.iter().filter(|l| !l.is_io()) {
@@ -730,6 +797,11 @@ impl CanopenPlant {
                     said.push(format!("node {} not read back: {e}", l.node));
                 }
             }
+        }
+        // The end state is the drives' own now: their watch on the master's
+        // heartbeat, which stops with the session, is turned off.
+        for l in self.layouts.iter().filter(|l| !l.is_io()) {
+            let _ = self.master.unwatch_master(l.node);
         }
         for l in &self.layouts {
             let _ = self.master.nmt(Nmt::Stop, l.node);

@@ -9,7 +9,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use thera_canopen::cia402::State as PowerState;
-use thera_canopen::drive::obj;
+use thera_canopen::drive::{obj, DriveNode};
 use thera_canopen::drive_sim::{DriveSim, Fault};
 use thera_canopen::frame::Frame;
 use thera_canopen::nmt;
@@ -166,6 +166,27 @@ impl SimulatedBus {
             let frames = sim.tick();
             self.queue.extend(frames);
         }
+    }
+}
+
+impl SimulatedBus {
+    /// `elapsed` of the wall clock with no SYNC (`thera drive-sim` between
+    /// a master's frames, or after it is gone): each node's timers run —
+    /// a drive watching the master's heartbeat takes its abort connection
+    /// option once that has been silent too long — and the frames they give
+    /// are queued; the body waits for the next SYNC.
+    pub fn idle(&mut self, elapsed: Duration) {
+        let us = u64::try_from(elapsed.as_micros()).unwrap_or(u64::MAX);
+        for sim in &mut self.sims {
+            let frames = sim.idle(us);
+            self.queue.extend(frames);
+        }
+    }
+
+    /// The simulated nodes, drives first, as the device's layout orders
+    /// them.
+    pub fn nodes(&mut self) -> impl Iterator<Item = &mut DriveNode> {
+        self.sims.iter_mut().map(DriveSim::node)
     }
 }
 
