@@ -309,3 +309,105 @@ fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
     let status = sim.0.wait().unwrap();
     assert_eq!(status.code(), Some(0), "drive-sim ended cleanly on SIGTERM");
 }
+
+/// Thera killed mid-session (SIGKILL: no orderly end, no last frame): the
+/// simulated drive, watching the master's heartbeat as bring-up set it to,
+/// notices the silence and takes the knee's safe state on its own — Disable
+/// voltage, the power stage off (0x6007 = 2) — and a new host, opening the
+/// port the dead one left open, reads the drive back in Switch on disabled
+/// by SDO. (A run the host's stalls ended before the kill, by a stale
+/// sensor's protective stop, is tried again.)
+#[test]
+fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
+    use std::io::BufRead;
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut sim, pty) = drive_sim(&["--until-signal"]);
+    let (tx, lines) = std::sync::mpsc::channel::<String>();
+    let stderr = sim.0.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    // Lines drive-sim writes within `wait`, until one has `what`.
+    let until = |what: &str, wait: Duration| -> Option<String> {
+        let t0 = Instant::now();
+        while let Some(left) = wait.checked_sub(t0.elapsed()) {
+            match lines.recv_timeout(left) {
+                Ok(l) if l.contains(what) => return Some(l),
+                Ok(_) => {}
+                Err(_) => return None,
+            }
+        }
+        None
+    };
+    let bus = format!("slcan:{pty}");
+    let mut lost = None;
+    for k in 0..5 {
+        let out = scratch(&format!("slcan-killed-{k}"));
+        let mut args = vec!["run", "--headless", "--rig", RIG, "--bus", bus.as_str()];
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(SHORT_STRETCH);
+        let mut run = Reaped(
+            thera()
+                .args(&args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        until("-> Operation enabled", Duration::from_secs(30))
+            .expect("the session enabled the drive");
+        std::thread::sleep(Duration::from_secs(2));
+        if run.0.try_wait().unwrap().is_some() {
+            eprintln!("attempt {k}: the run ended before it was killed; again");
+            continue;
+        }
+        run.0.kill().unwrap();
+        run.0.wait().unwrap();
+        let line = until("heartbeat", Duration::from_secs(5));
+        if line.is_none() {
+            eprintln!("attempt {k}: the run ended in an orderly way as it was killed; again");
+            continue;
+        }
+        lost = line;
+        break;
+    }
+    let lost = lost.expect("no session was killed mid-way in five attempts");
+    assert!(
+        lost.contains(
+            "node 2: the master's heartbeat (node 127) lost: EMCY 0x8130, abort connection option 2 (Disable voltage); Operation enabled -> Switch on disabled"
+        ),
+        "{lost}"
+    );
+    // The next host finds the port clean and the drive where it put itself.
+    let o = thera()
+        .args([
+            "fault-reset",
+            "--rig",
+            RIG,
+            "--device",
+            "knee",
+            "--bus",
+            &bus,
+        ])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{said}");
+    assert!(
+        said.contains("node 2: not in Fault (Switch on disabled)"),
+        "{said}"
+    );
+    #[allow(unsafe_code)]
+    // SAFETY: kill(2) with a child's pid and a signal number.
+    unsafe {
+        libc::kill(sim.0.id() as i32, libc::SIGTERM);
+    }
+    assert_eq!(sim.0.wait().unwrap().code(), Some(0));
+}

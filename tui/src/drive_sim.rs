@@ -8,9 +8,13 @@
 //!
 //! The nodes keep the master's time: each SYNC moves the body one control
 //! period, as the loopback bus does in a dry-run, so a run against them
-//! sees the same plant whatever the wall clock does. What the simulated
-//! patient does (walking, standing) stays the profile's: on a real bus the
-//! session's activity calls reach no body.
+//! sees the same plant whatever the wall clock does. When no frame comes
+//! for 20 ms, the nodes' timers run on the wall clock instead (the body
+//! waits): a drive watching the master's heartbeat so notices a master
+//! that died, takes its abort connection option as hardware would, and
+//! drive-sim says so on stderr. What the simulated patient does (walking,
+//! standing) stays the profile's: on a real bus the session's activity
+//! calls reach no body.
 
 use std::io::Write as _;
 use std::path::Path;
@@ -20,12 +24,16 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
+use thera_canopen::cia402::{AbortOption, State as PowerState};
+use thera_canopen::drive::{obj, Profile};
 use thera_canopen::drive_sim::Fault;
 use thera_canopen::nmt;
+use thera_canopen::sdo::Address;
 use thera_canopen::serial::SlcanAdapter;
 use thera_canopen::transport::Transport;
 use thera_devices::canopen::{Map, Scaling, SimulatedBus};
 use thera_devices::{BuildSimulated, DEVICES};
+use thera_engine::clock::Stopwatch;
 use thera_engine::device::DeviceKind;
 use thera_engine::patient::PatientProfile;
 use thera_engine::rig::{Backend, CanopenDevice, Rig};
@@ -185,6 +193,10 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
         );
     }
     let (mut syncs, mut was_open) = (0u64, false);
+    // The wall time since the last frame, and how much of it the nodes
+    // have been given.
+    let (mut quiet, mut idled_s) = (Stopwatch::start(), 0.0);
+    let mut seen = node_states(&mut bus);
     while !stop.load(Ordering::SeqCst) {
         let frames = match adapter.serve(Duration::from_millis(20)) {
             Ok(f) => f,
@@ -192,20 +204,28 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
             Err(_) if stop.load(Ordering::SeqCst) => break,
             Err(e) => return Err(e).context("the pseudo-terminal failed"),
         };
-        for f in frames {
+        if frames.is_empty() {
+            let q = quiet.elapsed_s();
+            bus.idle(Duration::from_secs_f64((q - idled_s).max(0.0)));
+            idled_s = q;
+        } else {
+            (quiet, idled_s) = (Stopwatch::start(), 0.0);
+        }
+        for f in &frames {
             if f.id() == nmt::SYNC_ID {
                 syncs += 1;
             }
-            bus.send(&f).map_err(|e| anyhow::anyhow!("{e}"))?;
-            while let Some(answer) = bus
-                .recv(Duration::ZERO)
-                .map_err(|e| anyhow::anyhow!("{e}"))?
-            {
-                adapter
-                    .deliver(&answer, (syncs % 60_000) as u16)
-                    .context("the pseudo-terminal failed")?;
+            bus.send(f).map_err(|e| anyhow::anyhow!("{e}"))?;
+            deliver(&mut bus, &mut adapter, syncs)?;
+        }
+        deliver(&mut bus, &mut adapter, syncs)?;
+        let now = node_states(&mut bus);
+        for (before, after) in seen.iter().zip(&now) {
+            if after.differs(before) {
+                let _ = writeln!(std::io::stderr(), "drive-sim: {}", after.change(before));
             }
         }
+        seen = now;
         was_open |= adapter.is_open();
         if was_open && !adapter.is_open() && !r.until_signal {
             break;
@@ -213,10 +233,11 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
     }
     let _ = writeln!(
         std::io::stderr(),
-        "drive-sim: {} SYNCs served ({:.3} s of the {}); {}",
+        "drive-sim: {} SYNCs served ({:.3} s of the {}); {} frames the host did not read in time dropped; {}",
         syncs,
         syncs as f64 * dt,
         r.device,
+        adapter.dropped(),
         if stop.load(Ordering::SeqCst) {
             "stopped by a signal"
         } else {
@@ -224,4 +245,89 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
         }
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Pass every frame the nodes queued to the host.
+fn deliver(bus: &mut SimulatedBus, adapter: &mut SlcanAdapter, syncs: u64) -> Result<()> {
+    while let Some(answer) = bus
+        .recv(Duration::ZERO)
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+    {
+        adapter
+            .deliver(&answer, (syncs % 60_000) as u16)
+            .context("the pseudo-terminal failed")?;
+    }
+    Ok(())
+}
+
+/// What drive-sim reports of a node: its power state, the heartbeat it
+/// watches and the one it lost (and what it does then).
+#[derive(Debug, Clone, PartialEq)]
+struct NodeState {
+    node: u8,
+    power: Option<PowerState>,
+    watching: Option<u8>,
+    lost: Option<u8>,
+    option: Option<AbortOption>,
+}
+
+fn node_states(bus: &mut SimulatedBus) -> Vec<NodeState> {
+    bus.nodes()
+        .map(|n| {
+            let option = n
+                .dictionary()
+                .get_number(Address::new(obj::ABORT_CONNECTION, 0))
+                .and_then(|c| AbortOption::from_code(c as i16));
+            NodeState {
+                node: n.node(),
+                power: (n.profile() == Profile::Drive).then(|| n.power_state()),
+                watching: n.watching(),
+                lost: n.heartbeat_lost(),
+                option,
+            }
+        })
+        .collect()
+}
+
+impl NodeState {
+    /// What is worth a line: the power state, the watch and its loss.
+    fn differs(&self, before: &NodeState) -> bool {
+        (self.power, self.watching, self.lost) != (before.power, before.watching, before.lost)
+    }
+
+    /// The change from `before`, in a line.
+    fn change(&self, before: &NodeState) -> String {
+        let mut s = format!("node {}:", self.node);
+        match (before.watching, self.watching) {
+            (None, Some(m)) => {
+                s += &format!(" watching the master's heartbeat (node {m})");
+                if let Some(o) = self.option.filter(|_| self.power.is_some()) {
+                    s += &format!(
+                        ", to take abort connection option {} ({}) without it",
+                        o.code(),
+                        o.name()
+                    );
+                }
+                s += ";";
+            }
+            (Some(_), None) => s += " no longer watching the master's heartbeat;",
+            _ => {}
+        }
+        if let (Some(m), None) = (self.lost, before.lost) {
+            s += &format!(" the master's heartbeat (node {m}) lost: EMCY 0x8130");
+            if let Some(o) = self.option.filter(|_| self.power.is_some()) {
+                s += &format!(", abort connection option {} ({})", o.code(), o.name());
+            }
+            s += ";";
+        }
+        if let (None, Some(m), Some(_)) = (self.lost, before.lost, self.watching) {
+            s += &format!(" the master's heartbeat (node {m}) back;");
+        }
+        match (before.power, self.power) {
+            (Some(a), Some(b)) if a != b => s += &format!(" {} -> {}", a.name(), b.name()),
+            (_, Some(b)) => s += &format!(" {}", b.name()),
+            _ => {}
+        }
+        s
+    }
 }
