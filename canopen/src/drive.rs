@@ -451,6 +451,8 @@ pub struct DriveNode {
     tx: [Option<Pdo>; PDOS as usize],
     /// The heartbeat it consumes (the master's).
     consumer: Consumer,
+    /// Time since its own heartbeat went out, µs.
+    produced_us: u64,
 }
 
 /// A valid PDO as configured: its COB-ID, transmission type, event timer
@@ -491,6 +493,7 @@ impl DriveNode {
             rx: [None, None, None, None],
             tx: [None, None, None, None],
             consumer: Consumer::default(),
+            produced_us: 0,
         };
         d.show_state();
         d.read_pdos();
@@ -738,6 +741,7 @@ impl DriveNode {
                         self.od.reset_communication();
                         self.sdo = Server::new(self.node());
                         self.events = [EventTpdo::default(); PDOS as usize];
+                        self.produced_us = 0;
                         self.read_pdos();
                         out.push(self.boot());
                     }
@@ -797,16 +801,28 @@ impl DriveNode {
         out
     }
 
-    /// `elapsed_us` more µs: the heartbeat consumer's time runs (its
-    /// heartbeat event when the watched node has been silent too long),
-    /// then the event-driven TPDOs due — those whose values changed since
-    /// they were last sent, and those whose event timer ran out (a lost
-    /// event is so sent again; none outside operational).
+    /// `elapsed_us` more µs: its own heartbeat when its producer time
+    /// (0x1017) is up, the heartbeat consumer's time (its heartbeat event
+    /// when the watched node has been silent too long), then the
+    /// event-driven TPDOs due — those whose values changed since they were
+    /// last sent, and those whose event timer ran out (a lost event is so
+    /// sent again; none outside operational).
     pub fn elapse(&mut self, elapsed_us: u64) -> Vec<Frame> {
         for e in &mut self.events {
             e.since_us = e.since_us.saturating_add(elapsed_us);
         }
         let mut out = Vec::new();
+        let producer_ms = self
+            .od
+            .get_number(Address::new(obj::HEARTBEAT, 0))
+            .unwrap_or(0) as u64;
+        if producer_ms > 0 && self.nmt != NmtState::BootUp {
+            self.produced_us = self.produced_us.saturating_add(elapsed_us);
+            if self.produced_us >= 1000 * producer_ms {
+                out.push(self.heartbeat());
+                self.produced_us = 0;
+            }
+        }
         if let (Some((watched, time_us)), Some(since)) =
             (self.consumer.watched(), self.consumer.since_us)
         {

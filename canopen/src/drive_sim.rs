@@ -150,7 +150,6 @@ pub struct DriveSim {
     faults: Vec<(Fault, bool)>,
     tick: u64,
     tick_s: f64,
-    heartbeat_ticks: u64,
     heartbeat_on: bool,
     frozen: bool,
     /// The position when the encoder froze, and the counts a Hall sector
@@ -162,9 +161,10 @@ pub struct DriveSim {
 }
 
 impl DriveSim {
-    /// Node `node` ticking every `tick_s` seconds, its heartbeat every
-    /// `heartbeat_ms` (0: none), with `faults`; `seed` chooses which frames
-    /// are lost.
+    /// Node `node` ticking every `tick_s` seconds, its producer heartbeat
+    /// time `heartbeat_ms` at power-on (0: none; a master sets its own,
+    /// which the node then keeps), with `faults`; `seed` chooses which
+    /// frames are lost.
     pub fn new(node: u8, tick_s: f64, heartbeat_ms: u16, faults: &[Fault], seed: u64) -> DriveSim {
         DriveSim::of(DriveNode::new(node), tick_s, heartbeat_ms, faults, seed)
     }
@@ -197,9 +197,7 @@ impl DriveSim {
             faults: faults.iter().map(|f| (*f, false)).collect(),
             tick: 0,
             tick_s,
-            heartbeat_ticks: ((f64::from(heartbeat_ms) / 1000.0 / tick_s).round() as u64)
-                .max(u64::from(heartbeat_ms > 0)),
-            heartbeat_on: heartbeat_ms > 0,
+            heartbeat_on: true,
             frozen: false,
             frozen_at: None,
             sector_counts: 4096 / 6,
@@ -228,8 +226,20 @@ impl DriveSim {
         self.keep(vec![f])
     }
 
+    /// The frames that reach the bus: none of its heartbeats once they
+    /// stopped (an injected fault; its boot-up message still goes), and
+    /// not those the bus loses.
     fn keep(&mut self, frames: Vec<Frame>) -> Vec<Frame> {
-        frames.into_iter().filter(|_| !self.lost()).collect()
+        let own = crate::nmt::HEARTBEAT_BASE + u32::from(self.node.node());
+        let on = self.heartbeat_on;
+        frames
+            .into_iter()
+            .filter(|f| {
+                on || f.id() != own
+                    || NmtState::parse_heartbeat(f).is_some_and(|(_, s)| s == NmtState::BootUp)
+            })
+            .filter(|_| !self.lost())
+            .collect()
     }
 
     /// Take a frame from the bus (perhaps lost on the way); the answers.
@@ -280,8 +290,8 @@ impl DriveSim {
         self.keep(out)
     }
 
-    /// One tick on: the faults due fire, and the heartbeat goes out when
-    /// it is due; the frames to send.
+    /// One tick on: the faults due fire, and the node's timers run (its
+    /// heartbeat goes out when due); the frames to send.
     pub fn tick(&mut self) -> Vec<Frame> {
         self.tick += 1;
         let t = self.tick as f64 * self.tick_s;
@@ -316,14 +326,6 @@ impl DriveSim {
             }
         }
         out.extend(self.node.elapse((self.tick_s * 1e6).round() as u64));
-        let booted = self.node.nmt_state() != NmtState::BootUp;
-        if booted
-            && self.heartbeat_on
-            && self.heartbeat_ticks > 0
-            && self.tick % self.heartbeat_ticks == 0
-        {
-            out.push(self.node.heartbeat());
-        }
         self.keep(out)
     }
 }

@@ -540,3 +540,24 @@ fn a_bring_up_that_fails_halfway_leaves_no_drive_enabled() {
     );
     assert_eq!(states[0], (4, map.end.state()), "{states:?}");
 }
+
+/// A drive's own heartbeat time (its section's `heartbeat_ms`) is the one
+/// set and watched: at 40 ms, a heartbeat that stops is a protective stop
+/// within 2.5 × 40 ms of the last one (at the device's 100 ms it could
+/// take 250).
+#[test]
+fn a_drive_s_own_heartbeat_time_is_set_and_watched() {
+    let (_, bus, names, mut dev) = knee_bus(&[Injected::HeartbeatStop { at_s: 0.5 }]).unwrap();
+    dev.drives.get_mut("motor").unwrap().heartbeat_ms = 40;
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let plant =
+        CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names).unwrap();
+    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(plant));
+    let (cause, began, _) = run(&mut c, &rx, 1.0);
+    assert_eq!(plant_fault(cause), Some(0x8130), "{cause:?}");
+    let began = began.unwrap();
+    assert!(
+        began > 0.5 && began <= 0.5 + 0.1 + 0.002,
+        "the stop began at {began} s"
+    );
+}

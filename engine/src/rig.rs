@@ -14,9 +14,10 @@
 //! [devices.knee]
 //! backend = "canopen"
 //! bus = "main"
-//! heartbeat_ms = 100
+//! heartbeat_ms = 100                 # the master's and every node's
 //! [devices.knee.drives.motor]
 //! node = 2
+//! heartbeat_ms = 50                  # this drive's own (optional)
 //! counts_per_rev = 4096
 //! gear_ratio = 100.0
 //! sign = 1
@@ -94,6 +95,7 @@ struct DriveFile {
     rated_torque_nm: f64,
     zero_deg: Option<f64>,
     zero_m: Option<f64>,
+    heartbeat_ms: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -142,8 +144,9 @@ impl Backend {
 pub struct CanopenDevice {
     /// Its bus.
     pub bus: Bus,
-    /// Each node's producer heartbeat time, ms (the master's consumer time
-    /// is two and a half of them).
+    /// The producer heartbeat time, ms, of the master and of each node a
+    /// drive's section does not give its own (each consumer's time is two
+    /// and a half of the producer's).
     pub heartbeat_ms: u16,
     /// Its drives, by the names its kind's map gives them.
     pub drives: BTreeMap<String, Drive>,
@@ -204,6 +207,9 @@ pub struct Drive {
     /// The key that gave it (`zero_deg` or `zero_m`), checked against the
     /// axis the kind's map says the drive moves.
     pub zero_key: Option<&'static str>,
+    /// Its producer heartbeat time, ms (the device's unless the drive's
+    /// section gives its own).
+    pub heartbeat_ms: u16,
 }
 
 /// A sensor read from an input of a node: SI value = scale × raw + offset.
@@ -347,14 +353,14 @@ impl Rig {
                             }
                         )));
                     };
-                    let heartbeat_ms = match d.heartbeat_ms.unwrap_or(100) {
-                        v @ 1..=65_535 => v as u16,
-                        v => {
-                            return Err(err(format!(
-                                "{key}.heartbeat_ms = {v}: 1 to 65535 ms is accepted"
-                            )))
-                        }
+                    let heartbeat = |key: &str, v: i64| match v {
+                        1..=65_535 => Ok(v as u16),
+                        v => Err(format!(
+                            "{key}.heartbeat_ms = {v}: 1 to 65535 ms is accepted"
+                        )),
                     };
+                    let heartbeat_ms =
+                        heartbeat(&key, d.heartbeat_ms.unwrap_or(100)).map_err(err)?;
                     let mut drives = BTreeMap::new();
                     for (name, f) in &d.drives {
                         let k = format!("{key}.drives.{name}");
@@ -396,6 +402,10 @@ impl Rig {
                                     (Some(_), _) => Some("zero_deg"),
                                     (_, Some(_)) => Some("zero_m"),
                                     _ => None,
+                                },
+                                heartbeat_ms: match f.heartbeat_ms {
+                                    None => heartbeat_ms,
+                                    Some(v) => heartbeat(&k, v)?,
                                 },
                             })
                         })()
@@ -662,6 +672,12 @@ backend = "simulated"
         assert_eq!(k.bus.bitrate, 1_000_000);
         assert_eq!(k.heartbeat_ms, 100);
         assert_eq!(k.bus.master_node, MASTER_NODE);
+        assert_eq!(k.drives["motor"].heartbeat_ms, 100, "the device's");
+        let own = parse(&GOOD.replacen("sign = -1", "sign = -1\nheartbeat_ms = 40", 1)).unwrap();
+        let Backend::Canopen(k2) = &own.devices["knee"] else {
+            panic!("canopen")
+        };
+        assert_eq!(k2.drives["motor"].heartbeat_ms, 40);
         assert_eq!(
             k.bus.transport,
             Transport::Slcan {
@@ -714,6 +730,10 @@ backend = "simulated"
             (
                 ("serial_baud = 115200", "serial_baud = 115200\nmaster_node = 2"),
                 "devices.knee.drives.motor.node = 2: node 2 is the master's on bus main (buses.main.master_node)",
+            ),
+            (
+                ("sign = -1", "sign = -1\nheartbeat_ms = 0"),
+                "devices.knee.drives.motor.heartbeat_ms = 0: 1 to 65535 ms",
             ),
             (
                 ("scale = 0.001", "scale = 0"),

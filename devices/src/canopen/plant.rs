@@ -341,6 +341,11 @@ impl CanopenPlant {
     ) -> Result<CanopenPlant, DeviceError> {
         let heartbeat_ms = device.heartbeat_ms;
         let master_node = device.bus.master_node;
+        // Each node's own producer time: its drive's, else the device's.
+        let node_heartbeat_ms = |l: &NodeLayout| {
+            l.drive
+                .map_or(heartbeat_ms, |k| scaling.drives[k].2.heartbeat_ms)
+        };
         let interface = device.bus.name.as_str();
         if names.len() != map.sensors.len()
             || names.iter().zip(map.sensors).any(|(a, (b, _))| a != b)
@@ -380,7 +385,11 @@ impl CanopenPlant {
                     .map_err(refused)?;
             }
             master
-                .write(l.node, Address::new(0x1017, 0), &heartbeat_ms.to_le_bytes())
+                .write(
+                    l.node,
+                    Address::new(obj::HEARTBEAT, 0),
+                    &node_heartbeat_ms(l).to_le_bytes(),
+                )
                 .map_err(refused)?;
             // The state before the first cycle, read by SDO.
             for (s, input) in &l.inputs {
@@ -496,10 +505,9 @@ impl CanopenPlant {
             }
         }
         let mut monitor = BusMonitor::new();
-        let timeout_ticks =
-            ((CONSUMER_FACTOR * f64::from(heartbeat_ms) / 1000.0) / dt).ceil() as u64;
         for l in &layouts {
-            monitor.watch(l.node, timeout_ticks, 0);
+            let ms = f64::from(consumer_ms(node_heartbeat_ms(l)));
+            monitor.watch(l.node, (ms / 1000.0 / dt).ceil() as u64, 0);
         }
         let tpdo_offsets: Vec<usize> = layouts
             .iter()

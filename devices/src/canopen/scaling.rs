@@ -198,6 +198,7 @@ mod tests {
             rated_torque_nm: 0.4,
             zero: 10.0,
             zero_key: Some("zero_deg"),
+            heartbeat_ms: 100,
         }
     }
 
