@@ -561,3 +561,30 @@ fn a_drive_s_own_heartbeat_time_is_set_and_watched() {
         "the stop began at {began} s"
     );
 }
+
+/// The orderly end turns off a drive's watch on the master only once the
+/// drive is read back in its end state: a drive in Fault at the end keeps
+/// it, so that it still acts by itself when the heartbeat stops.
+#[test]
+fn the_orderly_end_turns_off_the_watch_only_of_a_drive_seen_in_its_end_state() {
+    let watching = |shared: &Shared| -> Vec<Option<u8>> {
+        let mut bus = shared.bus.lock().unwrap();
+        bus.nodes().map(|n| n.watching()).collect()
+    };
+    let fault = Injected::FaultBit {
+        at_s: 0.2,
+        code: 0x4310,
+    };
+    for (faults, after) in [(vec![], None), (vec![(2, fault)], Some(127))] {
+        let (shared, started, _) = on_shared("knee", &faults);
+        let (mut c, rx) = started.unwrap();
+        for _ in 0..500 {
+            c.tick();
+        }
+        assert_eq!(watching(&shared), vec![Some(127)], "{faults:?}");
+        c.finish_plants();
+        let (reached, what) = plant_end(&events(&rx)).unwrap();
+        assert_eq!(reached, after.is_none(), "{what}");
+        assert_eq!(watching(&shared), vec![after], "{faults:?}: {what}");
+    }
+}

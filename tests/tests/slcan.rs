@@ -62,19 +62,25 @@ fn drive_sim(extra: &[&str]) -> (Reaped, String) {
     (sim, pty)
 }
 
+/// `thera run --headless` of the short stretch on the adapter at `pty`,
+/// recording into `out`.
+fn run_command(pty: &str, out: &std::path::Path) -> std::process::Command {
+    let bus = format!("slcan:{pty}");
+    let mut c = thera();
+    c.args(["run", "--headless", "--rig", RIG, "--bus", bus.as_str()])
+        .args(["--out", out.to_str().unwrap()])
+        .args(SHORT_STRETCH);
+    c
+}
+
 /// One attempt: drive-sim and the run; the run's exit code and recording.
 fn attempt(k: usize) -> (Option<i32>, std::path::PathBuf, String) {
     use std::process::Stdio;
     use std::time::{Duration, Instant};
     let (mut sim, pty) = drive_sim(&[]);
     let out = scratch(&format!("slcan-run-{k}"));
-    let bus = format!("slcan:{pty}");
-    let mut args = vec!["run", "--headless", "--rig", RIG, "--bus", bus.as_str()];
-    args.extend(["--out", out.to_str().unwrap()]);
-    args.extend(SHORT_STRETCH);
     let mut run = Reaped(
-        thera()
-            .args(&args)
+        run_command(&pty, &out)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -225,11 +231,7 @@ fn a_knee_run_over_slcan_on_a_pty_in_another_process_matches_the_loopback_run() 
 /// `thera run` on `pty` (the short stretch): exit code and output.
 fn run_on(pty: &str, name: &str) -> (Option<i32>, std::path::PathBuf, String) {
     let out = scratch(name);
-    let bus = format!("slcan:{pty}");
-    let mut args = vec!["run", "--headless", "--rig", RIG, "--bus", bus.as_str()];
-    args.extend(["--out", out.to_str().unwrap()]);
-    args.extend(SHORT_STRETCH);
-    let o = thera().args(&args).output().unwrap();
+    let o = run_command(pty, &out).output().unwrap();
     let text = format!(
         "{}\n{}",
         String::from_utf8_lossy(&o.stdout),
@@ -350,12 +352,8 @@ fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
     let mut lost = None;
     for k in 0..5 {
         let out = scratch(&format!("slcan-killed-{k}"));
-        let mut args = vec!["run", "--headless", "--rig", RIG, "--bus", bus.as_str()];
-        args.extend(["--out", out.to_str().unwrap()]);
-        args.extend(SHORT_STRETCH);
         let mut run = Reaped(
-            thera()
-                .args(&args)
+            run_command(&pty, &out)
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()

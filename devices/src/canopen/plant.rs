@@ -29,8 +29,8 @@
 //! is set to consume it (0x1016) and to take the device's safe state on
 //! its own when it is lost (0x6007), both read back — so that a Thera that
 //! dies, hangs or loses its cable leaves no drive pushing. The session's
-//! orderly end turns the drives' watch off once their end state is read
-//! back, before the heartbeat stops.
+//! orderly end turns a drive's watch off once its end state is read back,
+//! before the heartbeat stops; a drive not seen in it keeps the watch.
 
 use std::time::Duration;
 
@@ -789,7 +789,12 @@ impl CanopenPlant {
             let state = wrote.and_then(|()| self.master.power_state(l.node));
             match state {
                 Ok((_, Some(s))) if s == wanted => {
-                    said.push(format!("node {} {}", l.node, s.name()))
+                    said.push(format!("node {} {}", l.node, s.name()));
+                    // The end state is the drive's own now: its watch on
+                    // the master's heartbeat, which stops with the session,
+                    // is turned off. A drive not seen in it keeps the watch,
+                    // and takes its abort option once the heartbeat stops.
+                    let _ = self.master.unwatch_master(l.node);
                 }
                 Ok((sw, s)) => {
                     reached = false;
@@ -805,11 +810,6 @@ impl CanopenPlant {
                     said.push(format!("node {} not read back: {e}", l.node));
                 }
             }
-        }
-        // The end state is the drives' own now: their watch on the master's
-        // heartbeat, which stops with the session, is turned off.
-        for l in self.layouts.iter().filter(|l| !l.is_io()) {
-            let _ = self.master.unwatch_master(l.node);
         }
         for l in &self.layouts {
             let _ = self.master.nmt(Nmt::Stop, l.node);
