@@ -7,6 +7,13 @@
 
 use std::time::{Duration, Instant};
 
+use crate::latency::Histogram;
+
+/// A duration in ns, saturated.
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
 /// Which clock paces a session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ClockKind {
@@ -17,7 +24,8 @@ pub enum ClockKind {
     Realtime,
 }
 
-/// The real-time pacer: absolute deadlines, sleep then spin, overruns counted.
+/// The real-time pacer: absolute deadlines, sleep then spin, overruns
+/// counted, and the lateness of every wake-up in a histogram.
 #[derive(Debug)]
 pub struct RealtimeClock {
     start: Instant,
@@ -25,7 +33,7 @@ pub struct RealtimeClock {
     spin: Duration,
     next: Duration,
     overruns: u64,
-    worst_lateness: Duration,
+    lateness: Histogram,
 }
 
 impl RealtimeClock {
@@ -38,21 +46,23 @@ impl RealtimeClock {
             spin: Duration::from_micros(80),
             next: period,
             overruns: 0,
-            worst_lateness: Duration::ZERO,
+            lateness: Histogram::new(),
         }
     }
 
     /// Wait for the next deadline. A deadline already passed when called is an
     /// overrun; if the loop fell more than one period behind it resynchronises
-    /// instead of bursting ticks.
+    /// instead of bursting ticks. Every wake-up's lateness — the time past
+    /// the deadline when the wait returns (a sleep that overslept, or an
+    /// overrun) — is counted.
     #[allow(clippy::disallowed_methods)] // the clock module owns the wall clock
     pub fn wait_next(&mut self) {
         let deadline = self.start + self.next;
-        let now = Instant::now();
+        let mut now = Instant::now();
         if now > deadline {
             self.overruns += 1;
             let late = now - deadline;
-            self.worst_lateness = self.worst_lateness.max(late);
+            self.lateness.record_ns(nanos(late));
             if late > self.period {
                 self.next = (now - self.start) + self.period;
                 return;
@@ -61,12 +71,20 @@ impl RealtimeClock {
             let remaining = deadline - now;
             if remaining > self.spin {
                 std::thread::sleep(remaining - self.spin);
+                now = Instant::now();
             }
-            while Instant::now() < deadline {
+            while now < deadline {
                 std::hint::spin_loop();
+                now = Instant::now();
             }
+            self.lateness.record_ns(nanos(now - deadline));
         }
         self.next += self.period;
+    }
+
+    /// The lateness of every wake-up so far.
+    pub fn lateness(&self) -> &Histogram {
+        &self.lateness
     }
 
     /// Deadlines missed so far.
@@ -74,9 +92,10 @@ impl RealtimeClock {
         self.overruns
     }
 
-    /// Worst lateness past a deadline, s.
+    /// Worst lateness past a deadline, s (an overrun's, or a sleep's that
+    /// woke past it).
     pub fn worst_lateness_s(&self) -> f64 {
-        self.worst_lateness.as_secs_f64()
+        self.lateness.max_ns() as f64 * 1e-9
     }
 }
 

@@ -12,6 +12,7 @@
 //! | [`supervisor`] | the per-tick safety supervisor (SAFE-001…013) |
 //! | [`control`] | the control loop stepping every device with the supervisor between |
 //! | [`clock`] | real-time pacing, the stopwatch, wall-clock stamps (only place that reads the wall clock) |
+//! | [`latency`] | wake-up lateness histograms of the real-time loops (logarithmic buckets, no allocation) |
 //! | [`script`] | the sandboxed Rhai host, generic over its backend, and the script API |
 //! | [`condition`] | `wait_until` conditions of the common shape, evaluated natively |
 //! | [`event`] | the event model (what a session records happening), in words and as recorded fields |
@@ -35,6 +36,7 @@ pub mod device;
 pub mod envelope;
 pub mod error;
 pub mod event;
+pub mod latency;
 pub mod outcome;
 pub mod patient;
 pub mod prepare;

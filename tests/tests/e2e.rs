@@ -359,6 +359,31 @@ fn interrupt(signal: i32) {
     );
     let m = manifest(&s);
     assert_eq!(m["outcome"]["code"], "signal_stop");
+    // Every wake-up of the control loop is in its lateness histogram (one
+    // fewer than its ticks: it does not wait after the last), which the
+    // report sums up in a line.
+    let st = &m["stats"];
+    let late = &st["wakeup_lateness"];
+    let wakeups = late["wakeups"].as_u64().unwrap();
+    assert_eq!(wakeups + 1, st["ticks"].as_u64().unwrap(), "{st}");
+    let counted: u64 = late["buckets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted, wakeups, "{late}");
+    assert_eq!(late["overruns"], st["deadline_overruns"], "{st}");
+    let q = |k: &str| late[k].as_f64().unwrap();
+    assert!(
+        q("p50_us") <= q("p99_us") && q("p99_us") <= q("p99_9_us") && q("p99_9_us") <= q("max_us"),
+        "{late}"
+    );
+    assert!(
+        (q("max_us") * 1e-6 - st["worst_lateness_s"].as_f64().unwrap()).abs() < 1e-9,
+        "{st}"
+    );
+    assert!(so.contains("timing     wake-up lateness p50 "), "{so}");
     // The pre-flight that let the session start is in its manifest.
     assert_eq!(m["preflight"]["skipped"], false, "{m}");
     assert_eq!(m["preflight"]["outcome"]["code"], "completed", "{m}");

@@ -612,6 +612,7 @@ impl ControlLoop {
             all_safe: false,
             devices: [blank; MAX_DEVICES],
             n: 0,
+            lateness: None,
             settings_of: (0, 0),
         };
         self.snapshot_into(&mut out);

@@ -49,6 +49,9 @@ pub struct Snapshot {
     pub devices: [DeviceSnapshot; MAX_DEVICES],
     /// Number of devices.
     pub n: usize,
+    /// The control loop's wake-up lateness so far (a real-time session's;
+    /// none in virtual time).
+    pub lateness: Option<crate::latency::Live>,
     /// Whose parameters and envelopes `devices` hold: the loop's identity
     /// and the generation of its settings (see [`ControlLoop::snapshot_into`]).
     pub(super) settings_of: (u64, u64),

@@ -95,6 +95,8 @@ pub struct Report {
     pub wall_s: f64,
     /// The session ran in real time (`thera run`), not in virtual time.
     pub realtime: bool,
+    /// The control loop's wake-up lateness (real time).
+    pub lateness: Option<crate::latency::Summary>,
     /// Protocol parameters.
     pub parameters: Vec<ProtocolParam>,
     /// Phases.
@@ -136,6 +138,8 @@ pub struct ReportInput<'a> {
     pub wall_s: f64,
     /// The session directory (none for a scratch recording).
     pub recording: Option<PathBuf>,
+    /// The control loop's wake-up lateness (real time).
+    pub lateness: Option<crate::latency::Summary>,
 }
 
 impl Report {
@@ -153,6 +157,7 @@ impl Report {
             duration_s,
             wall_s,
             recording,
+            lateness,
         } = input;
         let EventsRead {
             phases,
@@ -182,6 +187,7 @@ impl Report {
             duration_s,
             wall_s,
             realtime: opts.clock == crate::clock::ClockKind::Realtime,
+            lateness,
             parameters,
             phases,
             devices,
@@ -228,6 +234,9 @@ impl Report {
             )
         };
         line(&mut s, &duration);
+        if let Some(l) = &self.lateness {
+            line(&mut s, &format!("timing     {}", l.line()));
+        }
         if !self.parameters.is_empty() {
             line(&mut s, "\nparameters");
             for p in &self.parameters {

@@ -146,6 +146,10 @@ pub(super) struct Stats {
     pub deadline_overruns: u64,
     /// The latest a tick started after its deadline, s (real time).
     pub worst_lateness_s: f64,
+    /// The control loop's wake-up lateness: quantiles, maximum, overruns
+    /// and the histogram's buckets (real time only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wakeup_lateness: Option<crate::latency::Summary>,
 }
 
 /// One device as it started.
@@ -449,6 +453,7 @@ mod tests {
             dropped_events: 0,
             deadline_overruns: 0,
             worst_lateness_s: 0.0,
+            wakeup_lateness: None,
         });
         m.finished_utc = Some("2026-12-17T07:00:01Z".into());
         let v = serde_json::to_value(m).unwrap();

@@ -140,6 +140,8 @@ struct ControlOutput {
     dropped_events: u64,
     overruns: u64,
     worst_lateness_s: f64,
+    /// The control loop's wake-up lateness (real time).
+    lateness: Option<crate::latency::Summary>,
     realtime: Option<RealtimeReport>,
 }
 
@@ -156,6 +158,7 @@ fn control_output(c: &ControlLoop) -> ControlOutput {
         dropped_events: c.stats().dropped_events,
         overruns: 0,
         worst_lateness_s: 0.0,
+        lateness: None,
         realtime: None,
     }
 }
@@ -455,6 +458,7 @@ pub fn run_session(
         duration_s: control_out.t_end,
         wall_s: wall.elapsed_s(),
         recording: (!recording.scratch).then(|| recording.dir.clone()),
+        lateness: control_out.lateness.clone(),
     });
     Ok(SessionResult {
         report,

@@ -131,7 +131,8 @@ pub(super) fn run_realtime(
                     control.tick();
                     n += 1;
                     if n % ticks_per_script == 0 {
-                        let s = control.snapshot();
+                        let mut s = control.snapshot();
+                        s.lateness = Some(clock.lateness().live(clock.overruns()));
                         publish(&snap_tx, &snap_rx_ctl, s);
                         if let Some(o) = &observer {
                             publish(&o.snapshots.0, &o.snapshots.1, s);
@@ -148,6 +149,7 @@ pub(super) fn run_realtime(
                 let mut out = control_output(&control);
                 out.overruns = clock.overruns();
                 out.worst_lateness_s = clock.worst_lateness_s();
+                out.lateness = Some(clock.lateness().summary(clock.overruns()));
                 out.realtime = rt;
                 out
             })

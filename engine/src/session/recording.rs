@@ -182,6 +182,7 @@ impl Recording {
             dropped_events: control.dropped_events,
             deadline_overruns: control.overruns,
             worst_lateness_s: control.worst_lateness_s,
+            wakeup_lateness: control.lateness.clone(),
         });
         manifest.realtime = control.realtime.clone();
         manifest.finished_utc = Some(crate::clock::wall_clock_utc());

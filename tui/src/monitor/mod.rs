@@ -227,6 +227,30 @@ mod tests {
         assert!(s.contains("angle"), "{s}");
         assert!(s.contains("phase approach begins"), "event log:\n{s}");
         assert!(s.contains("Space/Esc stop"), "{s}");
+        assert!(s.contains("control loop  timing from its first"), "{s}");
+    }
+
+    /// The header's second line gives the real-time loop's p99.9 wake-up
+    /// lateness and its overruns as the snapshots bring them.
+    #[test]
+    fn the_header_shows_the_loop_s_p99_9_lateness_and_overruns_live() {
+        let (mut app, mut c) = knee_app();
+        c.tick();
+        let mut snap = c.snapshot();
+        snap.lateness = Some(thera_engine::latency::Live {
+            wakeups: 12_000,
+            overruns: 3,
+            p99_9_us: 1258.9,
+            max_us: 3700.0,
+        });
+        app.on_snapshot(snap);
+        let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        t.draw(|f| view::render(f, &app)).unwrap();
+        let s = text(&t);
+        assert!(
+            s.contains("control loop  p99.9 1.3 ms  max 3.7 ms  overruns 3 of 12000 wake-ups"),
+            "{s}"
+        );
     }
 
     /// One clock: after a pause the header shows the time the event log is

@@ -41,14 +41,17 @@ pub fn render(f: &mut Frame, app: &App) {
         return;
     }
     let [header, timeline, devices, events, footer] = Layout::vertical([
-        Constraint::Length(1),
+        Constraint::Length(2),
         Constraint::Length(3),
         Constraint::Min(6),
-        Constraint::Length(7),
+        Constraint::Length(6),
         Constraint::Length(1),
     ])
     .areas(area);
-    f.render_widget(Paragraph::new(header_line(app)), header);
+    f.render_widget(
+        Paragraph::new(vec![header_line(app), timing_line(app)]),
+        header,
+    );
     render_timeline(f, app, timeline);
     render_devices(f, app, devices);
     render_events(f, app, events);
@@ -86,6 +89,32 @@ fn header_line(app: &App) -> Line<'static> {
         Span::raw(" "),
         Span::styled(state.label(), state_style(&state)),
         Span::raw(clock),
+    ])
+}
+
+/// The header's second line: the control loop's timing so far — its
+/// wake-ups' p99.9 lateness, the largest, and the deadlines it missed (in
+/// yellow once there is one).
+fn timing_line(app: &App) -> Line<'static> {
+    use thera_engine::latency::duration_text;
+    let Some(l) = app.snap.and_then(|s| s.lateness) else {
+        return Line::from("control loop  timing from its first wake-ups");
+    };
+    let style = if l.overruns > 0 {
+        Style::default().fg(Color::Yellow)
+    } else {
+        Style::default()
+    };
+    Line::from(vec![
+        Span::raw(format!(
+            "control loop  p99.9 {}  max {}  ",
+            duration_text(l.p99_9_us),
+            duration_text(l.max_us)
+        )),
+        Span::styled(
+            format!("overruns {} of {} wake-ups", l.overruns, l.wakeups),
+            style,
+        ),
     ])
 }
 
