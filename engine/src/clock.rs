@@ -150,7 +150,7 @@ pub fn format_utc(secs: u64) -> String {
 }
 
 /// What the real-time setup of the control thread obtained from the OS.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct RealtimeReport {
     /// SCHED_FIFO priority obtained, or why not.
     pub sched_fifo: String,

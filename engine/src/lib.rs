@@ -12,6 +12,7 @@
 //! | [`supervisor`] | the per-tick safety supervisor (SAFE-001…013) |
 //! | [`control`] | the control loop stepping every device with the supervisor between |
 //! | [`clock`] | real-time pacing, the stopwatch, wall-clock stamps (only place that reads the wall clock) |
+//! | [`doctor`] | what the host gives a real-time loop: its checks, their fixes, the wake-up probe, the verdict |
 //! | [`latency`] | wake-up lateness histograms of the real-time loops (logarithmic buckets, no allocation) |
 //! | [`script`] | the sandboxed Rhai host, generic over its backend, and the script API |
 //! | [`condition`] | `wait_until` conditions of the common shape, evaluated natively |
@@ -33,6 +34,7 @@ pub mod clock;
 pub mod condition;
 pub mod control;
 pub mod device;
+pub mod doctor;
 pub mod envelope;
 pub mod error;
 pub mod event;

@@ -384,6 +384,22 @@ fn interrupt(signal: i32) {
         "{st}"
     );
     assert!(so.contains("timing     wake-up lateness p50 "), "{so}");
+    // The host's checks, as `thera doctor` makes them (without its probe).
+    let d = thera()
+        .args(["doctor", "--probe-s", "0", "--json"])
+        .output()
+        .unwrap();
+    let d: serde_json::Value = serde_json::from_slice(&d.stdout).unwrap();
+    let checks = |v: &serde_json::Value| -> Vec<(String, String)> {
+        v["findings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| (f["check"].to_string(), f["level"].to_string()))
+            .collect()
+    };
+    assert_eq!(checks(&m["doctor"]), checks(&d), "{}", m["doctor"]);
+    assert_eq!(m["doctor"]["verdict"], d["verdict"]);
     // The pre-flight that let the session start is in its manifest.
     assert_eq!(m["preflight"]["skipped"], false, "{m}");
     assert_eq!(m["preflight"]["outcome"]["code"], "completed", "{m}");
@@ -1008,4 +1024,76 @@ fn a_full_disk_during_run_stops_the_session_at_once_and_says_why() {
     assert!(session_s < 10.0, "the session ran on to {session_s} s");
     // The stop was a real one, decided from the measured state.
     assert!(so.contains("safe state measured"), "{so}");
+}
+
+/// `thera doctor`: every check with its level, the probe's histogram of
+/// exactly the wake-ups asked for, and a verdict; as JSON and as text.
+#[test]
+fn doctor_checks_the_host_and_probes_its_wake_ups() {
+    let o = thera()
+        .args(["doctor", "--probe-s", "0.5", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let findings = v["findings"].as_array().unwrap();
+    let names: Vec<&str> = findings
+        .iter()
+        .map(|f| f["check"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "kernel preemption",
+            "SCHED_FIFO",
+            "locked memory",
+            "CPU frequency governor",
+            "isolated CPUs",
+            "SMT",
+            "virtual machine",
+            "wake-up probe"
+        ]
+    );
+    for f in findings {
+        let level = f["level"].as_str().unwrap();
+        assert!(["ok", "info", "warn", "bad"].contains(&level), "{f}");
+        // Whatever falls short says how to mend it.
+        if level == "warn" || level == "bad" {
+            assert!(f["fix"].as_str().is_some_and(|x| !x.is_empty()), "{f}");
+        }
+    }
+    let late = &v["probe"]["lateness"];
+    assert_eq!(late["wakeups"], 500, "{late}");
+    let counted: u64 = late["buckets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted, 500);
+    let worst = findings
+        .iter()
+        .map(|f| match f["level"].as_str().unwrap() {
+            "ok" => 0,
+            "info" => 1,
+            "warn" => 2,
+            _ => 3,
+        })
+        .max()
+        .unwrap();
+    let level = ["ok", "info", "warn", "bad"][worst];
+    assert_eq!(v["verdict"]["level"], level, "{}", v["verdict"]);
+    let o = thera()
+        .args(["doctor", "--probe-s", "0.2"])
+        .output()
+        .unwrap();
+    let (so, _) = out_str(&o);
+    assert!(so.contains("wake-up probe: 0.2 s at 1000 Hz"), "{so}");
+    assert!(so.contains("\nverdict "), "{so}");
+    let o = thera()
+        .args(["doctor", "--probe-s", "-1"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(out_str(&o).1.contains("a probe of 0 to 600 s is accepted"));
 }

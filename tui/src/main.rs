@@ -6,6 +6,7 @@
 //! stop.
 
 mod catalog;
+mod doctor;
 mod drive_sim;
 mod fault_reset;
 mod monitor;
@@ -176,6 +177,34 @@ enum Cmd {
     },
     /// The script API reference.
     Api,
+    /// Check what this host gives a real-time control loop (preemption, SCHED_FIFO, locked memory, CPU governor, isolated CPUs, SMT, virtualisation), each with its fix, then probe its wake-up lateness; a verdict.
+    Doctor {
+        /// Length of the wake-up probe, s (0: no probe).
+        #[arg(long, value_name = "SECONDS", default_value_t = 10.0, allow_negative_numbers = true, value_parser = parse_probe_s)]
+        probe_s: f64,
+        /// The probe's rate, Hz (the control loops' is 1000).
+        #[arg(long, value_name = "HZ", default_value_t = 1000.0, allow_negative_numbers = true, value_parser = parse_rate)]
+        rate: f64,
+        /// As JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `--probe-s`: 0 to 600 s.
+fn parse_probe_s(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=600.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}`: a probe of 0 to 600 s is accepted")),
+    }
+}
+
+/// `--rate`: 10 to 10000 Hz.
+fn parse_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (10.0..=10_000.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}`: a rate of 10 to 10000 Hz is accepted")),
+    }
 }
 
 #[derive(Args, Clone)]
@@ -719,6 +748,11 @@ fn main() -> ExitCode {
             say_raw!("{}", catalog::api_text(&SimRegistry.kinds()));
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Doctor {
+            probe_s,
+            rate,
+            json,
+        } => doctor::run(*probe_s, *rate, *json),
     };
     match result {
         Ok(c) => c,

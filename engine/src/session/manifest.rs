@@ -53,6 +53,10 @@ pub(super) struct Manifest {
     /// How the pre-flight dry-run went (real-time sessions).
     #[serde(skip_serializing_if = "Option::is_none")]
     preflight: Option<Preflight>,
+    /// `thera doctor`'s checks of the host, without its probe: the
+    /// verdict and each finding (real-time sessions).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    doctor: Option<DoctorEntry>,
     /// The protocol parameters and the values used (once closed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub parameters: Option<Vec<ProtocolParam>>,
@@ -65,6 +69,24 @@ pub(super) struct Manifest {
     /// When the session closed, UTC.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub finished_utc: Option<String>,
+}
+
+/// The host's checks as a real-time session's manifest records them.
+#[derive(Debug, Serialize)]
+struct DoctorEntry {
+    verdict: crate::doctor::Verdict,
+    findings: Vec<crate::doctor::Finding>,
+}
+
+impl DoctorEntry {
+    /// This host, checked now.
+    fn now() -> DoctorEntry {
+        let findings = crate::doctor::inspect(&crate::doctor::ThisHost);
+        DoctorEntry {
+            verdict: crate::doctor::verdict(&findings),
+            findings,
+        }
+    }
 }
 
 /// The outcome as the manifest records it.
@@ -341,6 +363,7 @@ impl Manifest {
             files: FILES,
             outcome: RecordedOutcome::UNFINISHED,
             preflight: opts.preflight.clone(),
+            doctor: (opts.clock == ClockKind::Realtime).then(DoctorEntry::now),
             parameters: None,
             stats: None,
             realtime: None,
@@ -393,6 +416,7 @@ mod tests {
             files: FILES,
             outcome: RecordedOutcome::UNFINISHED,
             preflight: None,
+            doctor: None,
             parameters: None,
             stats: None,
             realtime: None,
