@@ -160,6 +160,23 @@ pub struct RealtimeReport {
     pub affinity: String,
 }
 
+/// Stack the calling thread touches once at set-up, so that the pages a
+/// loop's calls reach are there (and, locked on fault, stay) before the
+/// first deadline.
+pub const PREFAULT_STACK_BYTES: usize = 256 * 1024;
+
+/// Touch [`PREFAULT_STACK_BYTES`] of the calling thread's stack.
+#[inline(never)]
+fn prefault_stack() {
+    let mut buf = [0u8; PREFAULT_STACK_BYTES];
+    // Written through black_box: the compiler may not drop the touch.
+    std::hint::black_box(&mut buf);
+    for b in buf.iter_mut().step_by(4096) {
+        *b = 1;
+    }
+    std::hint::black_box(&buf);
+}
+
 /// Ask the OS for real-time scheduling of the calling thread: SCHED_FIFO,
 /// locked memory, pinned to the last core. Each failure is reported, not fatal.
 pub fn setup_realtime_thread() -> RealtimeReport {
@@ -186,11 +203,19 @@ pub fn setup_realtime_thread_on(core: usize, priority: i32) -> RealtimeReport {
         } else {
             format!("refused: {}", std::io::Error::last_os_error())
         };
-        r.mlockall = if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
-            "locked".into()
-        } else {
-            format!("refused: {}", std::io::Error::last_os_error())
-        };
+        // Lock what is touched, as it is touched (MCL_ONFAULT, Linux 4.4):
+        // every page the loops use stays in memory, and the reserve of a
+        // stack no one reaches (the script thread's, sized for its call
+        // depth) takes none. A kernel without it locks everything.
+        r.mlockall =
+            if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) == 0 {
+                "locked as touched (MCL_ONFAULT)".into()
+            } else if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+                "locked".into()
+            } else {
+                format!("refused: {}", std::io::Error::last_os_error())
+            };
+        prefault_stack();
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         libc::CPU_SET(core, &mut set);
         r.affinity =

@@ -131,12 +131,13 @@ impl HostView for ThisHost {
 /// [`setup_realtime_thread`]).
 pub const PRIORITY: i32 = 50;
 
-/// What `thera run` locks in memory: it calls mlockall on every page it
-/// maps, the script thread's stack among them (its reserve, not only what
-/// it touches), with room for the heap, the recorder's buffers and the
-/// binary.
+/// What `thera run` locks in memory, at most: it locks every page as it is
+/// touched (mlockall with MCL_ONFAULT), so what it locks is what it keeps
+/// resident — the binary, the heap with the row pool, the stacks as far as
+/// they are used (measured: 15 MB for the knee) — with room for four
+/// devices on CANopen and their frame logs.
 pub fn locked_bytes() -> u64 {
-    crate::script::SCRIPT_STACK_BYTES as u64 + 64 * 1024 * 1024
+    64 * 1024 * 1024
 }
 
 /// Capability bits of /proc/self/status's CapEff line.
@@ -274,11 +275,14 @@ fn memlock(host: &dyn HostView) -> Finding {
     let limit = host.rlimit(Resource::MemLock);
     let enough = cap || limit.is_none_or(|l| l >= need);
     let found = format!(
-        "RLIMIT_MEMLOCK {}{}; thera run locks about {} (mlockall: the script thread's {} stack among it)",
+        "RLIMIT_MEMLOCK {}{}; thera run locks what it touches, at most about {}",
         limit.map_or("unlimited".to_string(), mib),
-        if cap { ", CAP_IPC_LOCK (no limit applies)" } else { "" },
+        if cap {
+            ", CAP_IPC_LOCK (no limit applies)"
+        } else {
+            ""
+        },
         mib(need),
-        mib(crate::script::SCRIPT_STACK_BYTES as u64),
     );
     Finding {
         check: "locked memory",

@@ -36,12 +36,18 @@ impl RowBlock {
     /// An empty block for `capacity` rows of `width` values (allocates).
     pub fn new(width: usize, capacity: usize) -> Box<RowBlock> {
         let capacity = capacity.max(1);
-        Box::new(RowBlock {
+        let mut b = Box::new(RowBlock {
             width,
             capacity,
             t: Vec::with_capacity(capacity),
             values: Vec::with_capacity(capacity * width),
-        })
+        });
+        // Touched once here, so that filling it on the control thread
+        // takes no page fault (with memory locked as it is touched).
+        b.t.resize(capacity, 0.0);
+        b.values.resize(capacity * width, 0.0);
+        b.clear();
+        b
     }
 
     /// Append one row made of `parts` laid end to end (one per device),

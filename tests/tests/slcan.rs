@@ -149,6 +149,12 @@ fn a_knee_run_over_slcan_on_a_pty_in_another_process_matches_the_loopback_run() 
     let can = only_session(&out);
     let m = manifest(&can);
     assert_eq!(m["devices"][0]["backend"], "canopen", "{m}");
+    // Memory locked as it is touched: the script thread's stack reserve
+    // is not made resident.
+    assert_eq!(
+        m["realtime"]["mlockall"], "locked as touched (MCL_ONFAULT)",
+        "{m}"
+    );
     assert_eq!(
         m["devices"][0]["simulated"], false,
         "over slcan the master cannot tell the nodes from hardware"

@@ -43,6 +43,12 @@ pub(super) struct Recording {
 /// row blocks the control loop fills.
 pub(super) type TelemetryPath = (Sender<RecordMsg>, RowPool);
 
+/// Messages to the recorder in flight at most in virtual time: with the
+/// pool's blocks (at most [`MAX_BLOCK_BYTES`](crate::rows::MAX_BLOCK_BYTES)
+/// each), what a dry-run holds of its telemetry stays within a few tens of
+/// MB.
+const VIRTUAL_IN_FLIGHT: usize = 16;
+
 impl Recording {
     /// Make the session directory, write the manifest (outcome `unfinished`)
     /// and start the recorder thread; every `telemetry_every`-th control
@@ -74,7 +80,11 @@ impl Recording {
         })?;
 
         let realtime = opts.clock == ClockKind::Realtime;
-        let (tx, rx) = bounded::<RecordMsg>(if realtime { 65_536 } else { 4096 });
+        // Virtual time: the loop waits for the writer once this many
+        // messages are in flight, and blocks come back to the pool, so the
+        // rows held in memory stay bounded however long the session and
+        // however slow the disk.
+        let (tx, rx) = bounded::<RecordMsg>(if realtime { 65_536 } else { VIRTUAL_IN_FLIGHT });
         // Real time: 16 s of telemetry in flight before rows are dropped.
         let pool = RowPool::new(
             layout.width(),
