@@ -111,8 +111,9 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     tmux.wait_for("session resumed", 10);
     // One key, no confirmation.
     tmux.keys("Space");
-    let screen = tmux.wait_for("STOPPED (operator)", 20);
-    assert!(screen.contains("safe state reached"), "{screen}");
+    tmux.wait_for("STOPPED (operator)", 20);
+    // The event comes on its own channel, a moment after the state.
+    tmux.wait_for("safe state reached", 10);
     tmux.keys("q");
     let screen = tmux.wait_for("THERA-EXITED:", 30);
     assert!(
