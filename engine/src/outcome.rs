@@ -65,7 +65,9 @@ impl Outcome {
             StopCause::MonitorLost | StopCause::ScriptLost => {
                 ("lost_thread", exit::LOST, with(detail))
             }
-            StopCause::RecorderLost => ("recording_failed", exit::LOST, with(detail)),
+            StopCause::RecorderLost | StopCause::RecorderBehind => {
+                ("recording_failed", exit::LOST, with(detail))
+            }
         };
         Outcome {
             code,

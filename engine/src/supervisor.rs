@@ -131,6 +131,10 @@ pub enum StopCause {
     /// The recorder could not write the recording (a full disk, a file
     /// size limit, an I/O error) and ended.
     RecorderLost,
+    /// In real time, the recorder fell behind: telemetry or an event could
+    /// not be handed over (the disk did not keep up). Nothing is left out
+    /// unsaid: the session stops rather than go on unrecorded.
+    RecorderBehind,
 }
 
 impl StopCause {
@@ -148,6 +152,7 @@ impl StopCause {
             StopCause::MonitorLost => "monitor_lost",
             StopCause::ScriptLost => "script_lost",
             StopCause::RecorderLost => "recorder_lost",
+            StopCause::RecorderBehind => "recorder_behind",
         }
     }
 }

@@ -1180,3 +1180,58 @@ fn the_closest_approach_is_measured_every_tick_against_the_envelope_then() {
     // The angle: 45 deg of 0 .. 90.
     assert_eq!(end.approaches[0].1.value, 45.0);
 }
+
+/// In real time the loop never waits for the recorder; one that falls
+/// behind (its channel full, or every row block still with it) stops the
+/// session at the next tick, with that cause recorded — rows are never
+/// dropped while the session goes on as if nothing happened.
+#[test]
+fn a_recorder_that_falls_behind_in_real_time_stops_the_session() {
+    for (channel, blocks) in [(2usize, 64usize), (65_536, 1)] {
+        let (tx, rx) = crossbeam::channel::bounded(channel);
+        let st = Script::default();
+        *st.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+        let slot = Slot::new(
+            "m".into(),
+            &MOCK_KIND,
+            Box::new(MockCtl {
+                want: 0.0,
+                stubborn: false,
+                at_stop: None,
+                nan_effort_at: None,
+            }),
+            Box::new(MockPlant { s: st, seq: 0 }),
+            Envelope::hardware(&MOCK),
+        );
+        // Real time (no waiting on the recorder), which reads nothing.
+        let mut c = ControlLoop::new(
+            vec![slot],
+            1000.0,
+            10,
+            (tx, RowPool::new(MOCK.telemetry_len(), 25, blocks)),
+            false,
+            3600.0,
+        );
+        let mut stopped_at = None;
+        for _ in 0..2000 {
+            c.tick();
+            if stopped_at.is_none() && c.stop_cause().is_some() {
+                stopped_at = Some(c.t());
+            }
+        }
+        assert_eq!(
+            c.stop_cause(),
+            Some(StopCause::RecorderBehind),
+            "channel {channel}, blocks {blocks}"
+        );
+        assert!(c.stats().dropped_rows > 0);
+        // The first block of 25 rows (0.25 s at 100 Hz) is where the
+        // channel of two, or the pool of one, runs out.
+        let at = stopped_at.unwrap();
+        assert!(
+            at < 1.0,
+            "channel {channel}, blocks {blocks}: stopped at {at} s"
+        );
+        drop(rx);
+    }
+}

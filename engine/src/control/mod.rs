@@ -95,6 +95,8 @@ pub struct ControlLoop {
     /// The recorder has gone (it could not write: a full disk, a file size
     /// limit, an I/O error): the next tick stops the session.
     recorder_gone: bool,
+    /// In real time, something could not be handed to the recorder.
+    recorder_behind: bool,
 }
 
 /// Identities of control loops (see [`ControlLoop::snapshot_into`]); 0 is
@@ -138,6 +140,7 @@ impl ControlLoop {
             id: NEXT_LOOP_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             settings_gen: 0,
             recorder_gone: false,
+            recorder_behind: false,
         }
     }
 
@@ -193,7 +196,10 @@ impl ControlLoop {
 
     /// Hand a message to the recorder. The recorder ends before the
     /// session only when it cannot write; that is noted here and the next
-    /// tick stops the session ([`StopCause::RecorderLost`]).
+    /// tick stops the session ([`StopCause::RecorderLost`]). In real time
+    /// the loop never waits: a message that finds the channel full is
+    /// counted, and the next tick stops the session
+    /// ([`StopCause::RecorderBehind`]) — nothing goes on unrecorded.
     fn send(&mut self, msg: RecordMsg) {
         if self.blocking_sink {
             if self.sink.send(msg).is_err() {
@@ -203,14 +209,17 @@ impl ControlLoop {
         }
         match self.sink.try_send(msg) {
             Ok(()) => {}
-            Err(TrySendError::Full(m)) => match m {
-                RecordMsg::Rows(b) => {
-                    self.stats.dropped_rows += b.len() as u64;
-                    // Back to the pool rather than freed on the control thread.
-                    let _ = self.pool.recycler().try_send(b);
+            Err(TrySendError::Full(m)) => {
+                self.recorder_behind = true;
+                match m {
+                    RecordMsg::Rows(b) => {
+                        self.stats.dropped_rows += b.len() as u64;
+                        // Back to the pool rather than freed on the control thread.
+                        let _ = self.pool.recycler().try_send(b);
+                    }
+                    _ => self.stats.dropped_events += 1,
                 }
-                _ => self.stats.dropped_events += 1,
-            },
+            }
             Err(TrySendError::Disconnected(_)) => self.recorder_gone = true,
         }
     }
@@ -261,7 +270,9 @@ impl ControlLoop {
         }
         let slots = &self.slots;
         let Some(b) = self.block.as_mut() else {
+            // No free block in real time: the recorder has every one.
             self.stats.dropped_rows += 1;
+            self.recorder_behind = true;
             return;
         };
         b.push(t, slots.iter().map(|s| &s.tel[..s.nc + s.na]));
@@ -377,6 +388,9 @@ impl ControlLoop {
         // continued without a record).
         if self.recorder_gone && self.stop.is_none() {
             self.latch_all(StopCause::RecorderLost);
+        }
+        if self.recorder_behind && self.stop.is_none() {
+            self.latch_all(StopCause::RecorderBehind);
         }
         // Pass 1: read every sensor and check it, so that a fault on any device
         // stops all of them before any command of this tick is computed. The

@@ -368,6 +368,9 @@ impl SessionDevices {
             StopCause::MonitorLost => "the monitor stopped responding".into(),
             StopCause::ScriptLost => "the script thread stopped responding".into(),
             StopCause::RecorderLost => "the recording could not be written".into(),
+            StopCause::RecorderBehind => {
+                "the recording fell behind (the disk did not keep up with the telemetry)".into()
+            }
         }
     }
 
