@@ -67,7 +67,7 @@ const EXIT_CODES: &str = "Exit codes:
   6  stopped by the operator or a signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT)
   7  the session reached its maximum length (--max-duration)
   8  a session thread was lost: the monitor, the script, or the recorder (it could not
-     write the recording: a full disk, a file size limit)";
+     write the recording: a full disk, a file size limit; or, in real time, fell behind)";
 
 #[derive(Parser)]
 #[command(
