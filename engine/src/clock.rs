@@ -34,6 +34,7 @@ pub struct RealtimeClock {
     next: Duration,
     overruns: u64,
     lateness: Histogram,
+    last_ns: u64,
 }
 
 impl RealtimeClock {
@@ -47,6 +48,7 @@ impl RealtimeClock {
             next: period,
             overruns: 0,
             lateness: Histogram::new(),
+            last_ns: 0,
         }
     }
 
@@ -62,7 +64,8 @@ impl RealtimeClock {
         if now > deadline {
             self.overruns += 1;
             let late = now - deadline;
-            self.lateness.record_ns(nanos(late));
+            self.last_ns = nanos(late);
+            self.lateness.record_ns(self.last_ns);
             if late > self.period {
                 self.next = (now - self.start) + self.period;
                 return;
@@ -77,9 +80,15 @@ impl RealtimeClock {
                 std::hint::spin_loop();
                 now = Instant::now();
             }
-            self.lateness.record_ns(nanos(now - deadline));
+            self.last_ns = nanos(now - deadline);
+            self.lateness.record_ns(self.last_ns);
         }
         self.next += self.period;
+    }
+
+    /// How late the last wake-up came, ns.
+    pub fn last_lateness_ns(&self) -> u64 {
+        self.last_ns
     }
 
     /// The lateness of every wake-up so far.

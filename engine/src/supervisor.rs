@@ -66,6 +66,11 @@ pub enum Fault {
     StaleSensor {
         /// Ticks without a new sample.
         ticks: u32,
+        /// In real time, the latest the control loop woke up over those
+        /// ticks, µs: a stale sample on a loop that woke on time is the
+        /// sensor's own; one behind late wake-ups may be the host's timing.
+        /// None in virtual time.
+        wake_late_max_us: Option<f64>,
     },
     /// The plant reported a fault.
     Plant {
@@ -417,6 +422,7 @@ impl Supervisor {
             if self.same_seq >= STALE_TICKS {
                 return Some(Fault::StaleSensor {
                     ticks: self.same_seq,
+                    wake_late_max_us: None,
                 });
             }
         } else {

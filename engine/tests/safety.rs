@@ -429,6 +429,95 @@ fn safe_006_stale_sensor_stops() {
     assert!(matches!(stop_fault(&c), Some(Fault::StaleSensor { .. })));
 }
 
+/// A stale sample explains itself: its age in ticks and in session time,
+/// and in real time how late the loop woke meanwhile — on time, it is the
+/// sensor's silence; late, the host's timing — recorded in the event.
+#[test]
+fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
+    use thera_engine::spec::SessionDevices;
+    let devices = SessionDevices {
+        devices: vec![("mock0".into(), &MOCK)],
+    };
+    for (late_ns, late_us, says) in [
+        (None, None, None),
+        (
+            Some(20_000),
+            Some(20.0),
+            Some("woke on time meanwhile (at most 0.020 ms late): the sensor's own silence"),
+        ),
+        (
+            Some(4_500_000),
+            Some(4500.0),
+            Some("woke up to 4.5 ms late meanwhile: the host's timing"),
+        ),
+    ] {
+        let (mut c, s, rx) = rig(1, 0.0, false);
+        c.tick();
+        s[0].angle.lock().unwrap().3 = true;
+        for k in 0..thera_engine::supervisor::STALE_TICKS {
+            if let Some(ns) = late_ns {
+                // One late wake-up among on-time ones.
+                c.note_wake_lateness(if k == 4 { ns } else { 1_000 });
+            }
+            c.tick();
+        }
+        let f = stop_fault(&c).unwrap();
+        assert_eq!(
+            f,
+            Fault::StaleSensor {
+                ticks: thera_engine::supervisor::STALE_TICKS,
+                wake_late_max_us: late_us,
+            }
+        );
+        let ev = events(&rx);
+        let safety = ev
+            .iter()
+            .find(|e| matches!(e, EventKind::Safety { .. }))
+            .unwrap();
+        let d = devices.describe(safety);
+        let tripped = &d.fields.iter().find(|(k, _)| *k == "tripped").unwrap().1;
+        assert_eq!(tripped["ticks"], 10, "{tripped}");
+        assert_eq!(tripped["session_s"], 0.01, "{tripped}");
+        assert_eq!(tripped["wake_late_max_us"].as_f64(), late_us, "{tripped}");
+        assert!(
+            d.text
+                .contains("no new sensor sample for 10 ticks (10 ms of session time)"),
+            "{}",
+            d.text
+        );
+        match says {
+            Some(w) => assert!(d.text.contains(w), "{}", d.text),
+            None => assert!(!d.text.contains("woke"), "{}", d.text),
+        }
+    }
+}
+
+/// A breach records the channel, its value and the limits in force.
+#[test]
+fn a_breach_records_the_channel_its_value_and_the_limits() {
+    use thera_engine::spec::SessionDevices;
+    let devices = SessionDevices {
+        devices: vec![("mock0".into(), &MOCK)],
+    };
+    let (mut c, s, rx) = rig(1, 0.0, false);
+    c.tick();
+    s[0].angle.lock().unwrap().0 = 500.0;
+    c.tick();
+    let ev = events(&rx);
+    let safety = ev
+        .iter()
+        .find(|e| matches!(e, EventKind::Safety { .. }))
+        .unwrap();
+    let d = devices.describe(safety);
+    let tripped = &d.fields.iter().find(|(k, _)| *k == "tripped").unwrap().1;
+    assert_eq!(tripped["value"], 500.0, "{tripped}");
+    assert!(tripped["channel"].is_string(), "{tripped}");
+    assert!(
+        tripped["min"].as_f64().unwrap() < tripped["max"].as_f64().unwrap(),
+        "{tripped}"
+    );
+}
+
 #[test]
 fn safe_007_plant_fault_stops() {
     let (mut c, s, _rx) = rig(1, 0.0, false);

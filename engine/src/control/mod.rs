@@ -97,6 +97,11 @@ pub struct ControlLoop {
     recorder_gone: bool,
     /// In real time, something could not be handed to the recorder.
     recorder_behind: bool,
+    /// The control thread's wake-up lateness over the last
+    /// [`STALE_TICKS`](crate::supervisor::STALE_TICKS) ticks, ns, and how
+    /// many were noted (real time; none in virtual time).
+    wake_late_ns: [u64; crate::supervisor::STALE_TICKS as usize],
+    wake_late_noted: u64,
 }
 
 /// Identities of control loops (see [`ControlLoop::snapshot_into`]); 0 is
@@ -141,6 +146,8 @@ impl ControlLoop {
             settings_gen: 0,
             recorder_gone: false,
             recorder_behind: false,
+            wake_late_ns: [0; crate::supervisor::STALE_TICKS as usize],
+            wake_late_noted: 0,
         }
     }
 
@@ -287,6 +294,20 @@ impl ControlLoop {
         }
     }
 
+    /// Note how late the control thread woke for the coming tick, ns (the
+    /// real-time backend, after each wait).
+    pub fn note_wake_lateness(&mut self, ns: u64) {
+        let n = self.wake_late_ns.len() as u64;
+        self.wake_late_ns[(self.wake_late_noted % n) as usize] = ns;
+        self.wake_late_noted += 1;
+    }
+
+    /// The latest wake-up over the last ticks noted, µs (none if none was).
+    fn wake_late_max_us(&self) -> Option<f64> {
+        let n = (self.wake_late_noted as usize).min(self.wake_late_ns.len());
+        (n > 0).then(|| self.wake_late_ns[..n].iter().copied().max().unwrap_or(0) as f64 / 1000.0)
+    }
+
     /// Start the protective stop of every device (SAFE-013); the first cause wins.
     pub fn latch_all(&mut self, cause: StopCause) {
         let t = self.t();
@@ -398,8 +419,17 @@ impl ControlLoop {
         for i in 0..self.slots.len() {
             let s = &mut self.slots[i];
             let status = s.plant.sense(&mut s.sensors[..s.n_sensors]);
-            if let Some(f) = s.sup.check_sensors(&s.sensors[..s.n_sensors], status) {
+            if let Some(mut f) = s.sup.check_sensors(&s.sensors[..s.n_sensors], status) {
                 if s.sup.stop_state().is_none() {
+                    // A stale sample says how late the loop itself woke
+                    // meanwhile, so the host's timing can be told from the
+                    // sensor's.
+                    if let Fault::StaleSensor {
+                        wake_late_max_us, ..
+                    } = &mut f
+                    {
+                        *wake_late_max_us = self.wake_late_max_us();
+                    }
                     self.device_fault(i, f);
                 }
             }

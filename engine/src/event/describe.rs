@@ -231,6 +231,7 @@ impl SessionDevices {
                         ("device", json!(d)),
                         ("fault", json!(fault.code())),
                         ("message", json!(message)),
+                        ("tripped", self.tripped(*device, fault)),
                     ],
                 )
             }
@@ -374,6 +375,47 @@ impl SessionDevices {
         }
     }
 
+    /// The values that tripped a fault, as recorded fields: the channel,
+    /// its value and the limits in force; the stale sample's age in ticks,
+    /// in session time and the loop's own lateness meanwhile; the plant's
+    /// code.
+    fn tripped(&self, device: usize, fault: &Fault) -> Value {
+        let (_, spec) = self.dev(device);
+        match fault {
+            Fault::OutOfEnvelope {
+                limit,
+                value,
+                min,
+                max,
+                ..
+            } => {
+                let l = &spec.limits[*limit];
+                let unit = spec
+                    .channel_index(l.channel)
+                    .map(|c| spec.telemetry_column(c).1)
+                    .unwrap_or("");
+                json!({"channel": l.channel, "value": round6(*value), "min": min, "max": max, "unit": unit})
+            }
+            Fault::NonFiniteSensor { sensor } => json!({ "sensor": sensor }),
+            Fault::NonFiniteTelemetry { channel } => {
+                json!({ "channel": spec.telemetry_column(*channel).0 })
+            }
+            Fault::NonFiniteCommand { actuator } => {
+                json!({ "actuator": spec.actuators[*actuator].name })
+            }
+            Fault::StaleSensor {
+                ticks,
+                wake_late_max_us,
+            } => json!({
+                "ticks": ticks,
+                "session_s": round6(f64::from(*ticks) / spec.control_rate_hz),
+                "wake_late_max_us": wake_late_max_us.map(round6),
+            }),
+            Fault::Plant { code, what } => json!({ "code": code, "what": what }),
+            Fault::StopBoundExceeded { bound_s } => json!({ "bound_s": bound_s }),
+        }
+    }
+
     /// Render a fault in words.
     pub fn fault_text(&self, device: usize, fault: &Fault) -> String {
         let (_, spec) = self.dev(device);
@@ -406,7 +448,25 @@ impl SessionDevices {
                 "the controller commanded a non-finite {}",
                 spec.actuators[*actuator].name
             ),
-            Fault::StaleSensor { ticks } => format!("no new sensor sample for {ticks} ticks"),
+            Fault::StaleSensor {
+                ticks,
+                wake_late_max_us,
+            } => {
+                let period_ms = 1000.0 / spec.control_rate_hz;
+                let mut s = format!(
+                    "no new sensor sample for {ticks} ticks ({:.0} ms of session time)",
+                    f64::from(*ticks) * period_ms
+                );
+                if let Some(late) = wake_late_max_us {
+                    let late_ms = late / 1000.0;
+                    s += &if late_ms >= period_ms {
+                        format!("; the control loop woke up to {late_ms:.1} ms late meanwhile: the host's timing, not only the sensor")
+                    } else {
+                        format!("; the control loop woke on time meanwhile (at most {late_ms:.3} ms late): the sensor's own silence")
+                    };
+                }
+                s
+            }
             Fault::Plant { code, what } => format!("plant fault {code}: {what}"),
             Fault::StopBoundExceeded { bound_s } => {
                 format!("safe state not measured within {bound_s} s; commands held to their safe-state limits")

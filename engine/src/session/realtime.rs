@@ -144,6 +144,7 @@ pub(super) fn run_realtime(
                         break;
                     }
                     clock.wait_next();
+                    control.note_wake_lateness(clock.last_lateness_ns());
                 }
                 control.finish_plants();
                 let mut out = control_output(&control);
