@@ -429,15 +429,34 @@ fn safe_006_stale_sensor_stops() {
     assert!(matches!(stop_fault(&c), Some(Fault::StaleSensor { .. })));
 }
 
+/// The first safety event recorded, in words and as its `tripped` field.
+fn safety_description(
+    rx: &Receiver<RecordMsg>,
+) -> (thera_engine::event::Description, serde_json::Value) {
+    let devices = thera_engine::spec::SessionDevices {
+        devices: vec![("mock0".into(), &MOCK)],
+    };
+    let ev = events(rx);
+    let safety = ev
+        .iter()
+        .find(|e| matches!(e, EventKind::Safety { .. }))
+        .expect("a safety event");
+    let d = devices.describe(safety);
+    let tripped = d
+        .fields
+        .iter()
+        .find(|(k, _)| *k == "tripped")
+        .expect("what tripped it")
+        .1
+        .clone();
+    (d, tripped)
+}
+
 /// A stale sample explains itself: its age in ticks and in session time,
 /// and in real time how late the loop woke meanwhile — on time, it is the
 /// sensor's silence; late, the host's timing — recorded in the event.
 #[test]
 fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
-    use thera_engine::spec::SessionDevices;
-    let devices = SessionDevices {
-        devices: vec![("mock0".into(), &MOCK)],
-    };
     for (late_ns, late_us, says) in [
         (None, None, None),
         (
@@ -469,13 +488,7 @@ fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
                 wake_late_max_us: late_us,
             }
         );
-        let ev = events(&rx);
-        let safety = ev
-            .iter()
-            .find(|e| matches!(e, EventKind::Safety { .. }))
-            .unwrap();
-        let d = devices.describe(safety);
-        let tripped = &d.fields.iter().find(|(k, _)| *k == "tripped").unwrap().1;
+        let (d, tripped) = safety_description(&rx);
         assert_eq!(tripped["ticks"], 10, "{tripped}");
         assert_eq!(tripped["session_s"], 0.01, "{tripped}");
         assert_eq!(tripped["wake_late_max_us"].as_f64(), late_us, "{tripped}");
@@ -495,21 +508,11 @@ fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
 /// A breach records the channel, its value and the limits in force.
 #[test]
 fn a_breach_records_the_channel_its_value_and_the_limits() {
-    use thera_engine::spec::SessionDevices;
-    let devices = SessionDevices {
-        devices: vec![("mock0".into(), &MOCK)],
-    };
     let (mut c, s, rx) = rig(1, 0.0, false);
     c.tick();
     s[0].angle.lock().unwrap().0 = 500.0;
     c.tick();
-    let ev = events(&rx);
-    let safety = ev
-        .iter()
-        .find(|e| matches!(e, EventKind::Safety { .. }))
-        .unwrap();
-    let d = devices.describe(safety);
-    let tripped = &d.fields.iter().find(|(k, _)| *k == "tripped").unwrap().1;
+    let (_, tripped) = safety_description(&rx);
     assert_eq!(tripped["value"], 500.0, "{tripped}");
     assert!(tripped["channel"].is_string(), "{tripped}");
     assert!(

@@ -366,13 +366,7 @@ fn interrupt(signal: i32) {
     let late = &st["wakeup_lateness"];
     let wakeups = late["wakeups"].as_u64().unwrap();
     assert_eq!(wakeups + 1, st["ticks"].as_u64().unwrap(), "{st}");
-    let counted: u64 = late["buckets"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|b| b["count"].as_u64().unwrap())
-        .sum();
-    assert_eq!(counted, wakeups, "{late}");
+    assert_eq!(bucket_counts(late), wakeups, "{late}");
     assert_eq!(late["overruns"], st["deadline_overruns"], "{st}");
     let q = |k: &str| late[k].as_f64().unwrap();
     assert!(
@@ -1026,6 +1020,16 @@ fn a_full_disk_during_run_stops_the_session_at_once_and_says_why() {
     assert!(so.contains("safe state measured"), "{so}");
 }
 
+/// The wake-ups a lateness summary's buckets hold.
+fn bucket_counts(late: &serde_json::Value) -> u64 {
+    late["buckets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["count"].as_u64().unwrap())
+        .sum()
+}
+
 /// `thera doctor`: every check with its level, the probe's histogram of
 /// exactly the wake-ups asked for, and a verdict; as JSON and as text.
 #[test]
@@ -1064,13 +1068,7 @@ fn doctor_checks_the_host_and_probes_its_wake_ups() {
     }
     let late = &v["probe"]["lateness"];
     assert_eq!(late["wakeups"], 500, "{late}");
-    let counted: u64 = late["buckets"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|b| b["count"].as_u64().unwrap())
-        .sum();
-    assert_eq!(counted, 500);
+    assert_eq!(bucket_counts(late), 500);
     let worst = findings
         .iter()
         .map(|f| match f["level"].as_str().unwrap() {

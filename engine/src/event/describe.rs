@@ -389,12 +389,8 @@ impl SessionDevices {
                 max,
                 ..
             } => {
-                let l = &spec.limits[*limit];
-                let unit = spec
-                    .channel_index(l.channel)
-                    .map(|c| spec.telemetry_column(c).1)
-                    .unwrap_or("");
-                json!({"channel": l.channel, "value": round6(*value), "min": min, "max": max, "unit": unit})
+                let (channel, unit) = limit_channel(spec, *limit);
+                json!({"channel": channel, "value": round6(*value), "min": min, "max": max, "unit": unit})
             }
             Fault::NonFiniteSensor { sensor } => json!({ "sensor": sensor }),
             Fault::NonFiniteTelemetry { channel } => {
@@ -427,15 +423,8 @@ impl SessionDevices {
                 max,
                 ..
             } => {
-                let l = &spec.limits[*limit];
-                let unit = spec
-                    .channel_index(l.channel)
-                    .map(|c| spec.telemetry_column(c).1)
-                    .unwrap_or("");
-                format!(
-                    "{} = {value:.3} {unit} left the envelope {min} .. {max} {unit}",
-                    l.channel
-                )
+                let (channel, unit) = limit_channel(spec, *limit);
+                format!("{channel} = {value:.3} {unit} left the envelope {min} .. {max} {unit}")
             }
             Fault::NonFiniteSensor { sensor } => {
                 format!("sensor #{sensor} read a non-finite value")
@@ -510,6 +499,16 @@ fn round6(x: f64) -> f64 {
     } else {
         x
     }
+}
+
+/// The channel limit `limit` of `spec` bounds, and its unit.
+fn limit_channel(spec: &crate::spec::DeviceSpec, limit: usize) -> (&'static str, &'static str) {
+    let l = &spec.limits[limit];
+    let unit = spec
+        .channel_index(l.channel)
+        .map(|c| spec.telemetry_column(c).1)
+        .unwrap_or("");
+    (l.channel, unit)
 }
 
 #[cfg(test)]
