@@ -5,6 +5,7 @@
 //! and counts overruns. This module is the only place that reads the wall
 //! clock (enforced by clippy `disallowed-methods` everywhere else).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::latency::Histogram;
@@ -24,6 +25,17 @@ pub enum ClockKind {
     Realtime,
 }
 
+/// How a wait for the next deadline ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// At the deadline, or past it.
+    Deadline,
+    /// Ahead of it, because the request flag was raised (a stop): the tick
+    /// that follows takes the deadline's place, so that a stop's first
+    /// command goes out now rather than up to a period later.
+    Request,
+}
+
 /// The real-time pacer: absolute deadlines, sleep then spin, overruns
 /// counted, and the lateness of every wake-up in a histogram.
 #[derive(Debug)]
@@ -35,6 +47,7 @@ pub struct RealtimeClock {
     overruns: u64,
     lateness: Histogram,
     last_ns: u64,
+    answered: bool,
 }
 
 impl RealtimeClock {
@@ -49,6 +62,7 @@ impl RealtimeClock {
             overruns: 0,
             lateness: Histogram::new(),
             last_ns: 0,
+            answered: false,
         }
     }
 
@@ -57,8 +71,29 @@ impl RealtimeClock {
     /// instead of bursting ticks. Every wake-up's lateness — the time past
     /// the deadline when the wait returns (a sleep that overslept, or an
     /// overrun) — is counted.
-    #[allow(clippy::disallowed_methods)] // the clock module owns the wall clock
     pub fn wait_next(&mut self) {
+        self.wait(None);
+    }
+
+    /// [`wait_next`](Self::wait_next), cut short once `request` is raised:
+    /// the flag is looked at before each sleep and each spin, and a thread
+    /// that raises it and then unparks this one (as
+    /// [`SessionControls::request_stop`](crate::session::SessionControls::request_stop)
+    /// does) ends the sleep at once. One request is answered once: after a
+    /// [`Wake::Request`] this clock waits out its deadlines whatever the
+    /// flag says, so a flag left raised never turns the loop into a burst
+    /// of ticks. An early wake-up is not late and adds nothing to the
+    /// lateness histogram.
+    pub fn wait_next_or(&mut self, request: &AtomicBool) -> Wake {
+        if self.answered {
+            self.wait(None)
+        } else {
+            self.wait(Some(request))
+        }
+    }
+
+    #[allow(clippy::disallowed_methods)] // the clock module owns the wall clock
+    fn wait(&mut self, request: Option<&AtomicBool>) -> Wake {
         let deadline = self.start + self.next;
         let mut now = Instant::now();
         if now > deadline {
@@ -68,22 +103,36 @@ impl RealtimeClock {
             self.lateness.record_ns(self.last_ns);
             if late > self.period {
                 self.next = (now - self.start) + self.period;
-                return;
+                return Wake::Deadline;
             }
-        } else {
+            self.next += self.period;
+            return Wake::Deadline;
+        }
+        loop {
+            if request.is_some_and(|r| r.load(Ordering::SeqCst)) {
+                self.answered = true;
+                self.last_ns = 0;
+                self.next += self.period;
+                return Wake::Request;
+            }
+            if now >= deadline {
+                break;
+            }
             let remaining = deadline - now;
             if remaining > self.spin {
-                std::thread::sleep(remaining - self.spin);
-                now = Instant::now();
-            }
-            while now < deadline {
+                // Parked rather than slept, so that an unpark ends the
+                // sleep (the same kernel timer either way); a spurious
+                // return only comes round the loop again.
+                std::thread::park_timeout(remaining - self.spin);
+            } else {
                 std::hint::spin_loop();
-                now = Instant::now();
             }
-            self.last_ns = nanos(now - deadline);
-            self.lateness.record_ns(self.last_ns);
+            now = Instant::now();
         }
+        self.last_ns = nanos(now - deadline);
+        self.lateness.record_ns(self.last_ns);
         self.next += self.period;
+        Wake::Deadline
     }
 
     /// How late the last wake-up came, ns.
@@ -246,5 +295,23 @@ mod tests {
         assert_eq!(format_utc(0), "1970-01-01T00:00:00Z");
         assert_eq!(format_utc(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(format_utc(1_796_000_000), "2026-11-30T00:53:20Z");
+    }
+
+    #[test]
+    fn a_raised_request_cuts_one_wait_short_and_only_one() {
+        // (That a request's unpark ends a sleep: the session's test of
+        // `SessionControls::request_stop`.)
+        let flag = AtomicBool::new(true);
+        let mut clock = RealtimeClock::new(Duration::from_millis(5));
+        assert_eq!(clock.wait_next_or(&flag), Wake::Request);
+        assert_eq!(
+            clock.lateness().samples(),
+            0,
+            "an early wake-up is not late"
+        );
+        // The flag stays raised; the next waits are paced all the same.
+        assert_eq!(clock.wait_next_or(&flag), Wake::Deadline);
+        assert_eq!(clock.wait_next_or(&flag), Wake::Deadline);
+        assert_eq!(clock.lateness().samples(), 2);
     }
 }

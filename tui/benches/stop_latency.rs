@@ -1,18 +1,20 @@
 //! Stop latency (`cargo bench -p thera --bench stop_latency`): from the
-//! stop request — what the monitor's stop key and a caught signal both do,
-//! raising the session's stop flag — to the end of the control tick whose
+//! stop request — what the monitor's stop key and a caught signal both do:
+//! [`SessionControls::request_stop`], which raises the session's stop flag
+//! and wakes the control thread from its wait — to the end of the control tick whose
 //! command to the actuator is the protective stop's first, over 1,000
 //! stops of the knee's real-time loop (SCHED_FIFO, pinned, 1 kHz, on the
 //! real-time clock), each requested at a different point of its period
 //! from another thread. Reported as a histogram with its quantiles; the
 //! target is at most one control period.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use thera_engine::clock::{setup_realtime_thread, RealtimeClock, Stopwatch};
 use thera_engine::latency::Histogram;
+use thera_engine::session::{SessionControls, EXTERNAL_OPERATOR};
 use thera_engine::supervisor::StopCause;
 
 mod common;
@@ -25,31 +27,32 @@ fn main() {
     let mut rt = String::new();
     for k in 0..STOPS {
         let mut c = knee_loop();
-        let stop = Arc::new(AtomicBool::new(false));
+        let controls = SessionControls::default();
         let requested = Arc::new(Mutex::new(None::<f64>));
         let watch = Stopwatch::start();
-        let (flag, at) = (stop.clone(), requested.clone());
+        let (ctl, at) = (controls.clone(), requested.clone());
         let control = std::thread::spawn(move || {
             let r = setup_realtime_thread();
             let mut clock = RealtimeClock::new(Duration::from_millis(1));
+            ctl.wake_on_stop(std::thread::current());
             loop {
                 // As the real-time backend: a raised flag latches the stop
                 // at the start of the tick, whose command is then the
-                // stop's.
-                if flag.load(Ordering::SeqCst) && c.stop_cause().is_none() {
+                // stop's; the request cuts the wait before it short.
+                if ctl.stop.load(Ordering::SeqCst) && c.stop_cause().is_none() {
                     c.latch_all(StopCause::Operator);
                     c.tick();
                     return (watch.elapsed_s(), r);
                 }
                 c.tick();
-                clock.wait_next();
+                clock.wait_next_or(&ctl.stop);
             }
         });
         // Some ticks in, at a point of the period that moves from stop to
         // stop (k · 37 µs, modulo the period).
         std::thread::sleep(Duration::from_micros(30_000 + (k as u64 * 37) % 1000));
         *at.lock().expect("request time") = Some(watch.elapsed_s());
-        stop.store(true, Ordering::SeqCst);
+        controls.request_stop(EXTERNAL_OPERATOR);
         let (done, r) = control.join().expect("the control thread");
         let asked = requested.lock().expect("request time").expect("requested");
         hist.record_ns(((done - asked) * 1e9).max(0.0) as u64);

@@ -14,7 +14,8 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use std::thread::Thread;
 
 use crossbeam::channel::{bounded, Receiver, Sender};
 
@@ -59,6 +60,9 @@ pub struct SessionControls {
     pub stop: Arc<AtomicBool>,
     /// Why: a signal number, [`EXTERNAL_OPERATOR`] or [`EXTERNAL_MONITOR_LOST`].
     pub cause: Arc<AtomicI32>,
+    /// The thread a stop request wakes: the real-time control thread,
+    /// whose wait for its next deadline the request cuts short.
+    sleeper: Arc<Mutex<Option<Thread>>>,
     operator_tx: Sender<(u64, Command)>,
     operator_rx: Receiver<(u64, Command)>,
 }
@@ -69,6 +73,7 @@ impl Default for SessionControls {
         SessionControls {
             stop: Arc::default(),
             cause: Arc::default(),
+            sleeper: Arc::default(),
             operator_tx,
             operator_rx,
         }
@@ -96,12 +101,27 @@ impl SessionControls {
 
     /// Request the protective stop for `cause` (first request wins). The
     /// cause is stored before the flag is raised, so whoever sees the flag
-    /// reads the cause that raised it.
+    /// reads the cause that raised it; then the thread given to
+    /// [`wake_on_stop`](Self::wake_on_stop) is woken, so that a real-time
+    /// control loop latches the stop now instead of at its next deadline.
     pub fn request_stop(&self, cause: i32) {
         let _ = self
             .cause
             .compare_exchange(NO_CAUSE, cause, Ordering::SeqCst, Ordering::SeqCst);
         self.stop.store(true, Ordering::SeqCst);
+        // A poisoned lock still holds the handle: wake it all the same.
+        let sleeper = self.sleeper.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(t) = sleeper.as_ref() {
+            t.unpark();
+        }
+    }
+
+    /// Wake `thread` on every stop request from now on (the real-time
+    /// control thread, which waits with
+    /// [`RealtimeClock::wait_next_or`](crate::clock::RealtimeClock::wait_next_or)
+    /// on [`stop`](Self::stop)).
+    pub fn wake_on_stop(&self, thread: Thread) {
+        *self.sleeper.lock().unwrap_or_else(|p| p.into_inner()) = Some(thread);
     }
 
     pub(crate) fn stop_cause(&self) -> StopCause {
@@ -464,4 +484,36 @@ pub fn run_session(
         report,
         recording: recording.keep(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::{RealtimeClock, Stopwatch, Wake};
+    use std::time::Duration;
+
+    #[test]
+    fn a_stop_request_wakes_the_control_thread_ahead_of_its_deadline() {
+        let controls = SessionControls::default();
+        controls.wake_on_stop(std::thread::current());
+        // Only the request's wake-up can end this wait before its deadline.
+        let mut clock = RealtimeClock::new(Duration::from_secs(60));
+        let requester = {
+            let c = controls.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(20));
+                c.request_stop(EXTERNAL_OPERATOR);
+            })
+        };
+        let watch = Stopwatch::start();
+        assert_eq!(clock.wait_next_or(&controls.stop), Wake::Request);
+        // Not a timing bound: without the wake-up the wait ends at its
+        // deadline, a minute on; with it, some milliseconds after the request.
+        assert!(
+            watch.elapsed_s() < 30.0,
+            "woken by the request, not the deadline"
+        );
+        requester.join().unwrap();
+        assert_eq!(controls.stop_cause(), StopCause::Operator);
+    }
 }

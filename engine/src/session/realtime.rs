@@ -116,6 +116,9 @@ pub(super) fn run_realtime(
                     None
                 };
                 let mut clock = RealtimeClock::new(Duration::from_secs_f64(dt));
+                // A stop request wakes this thread: the stop is latched at
+                // the tick that follows at once, not at the next deadline.
+                controls_ctl.wake_on_stop(std::thread::current());
                 let mut script_gone = false;
                 let mut n: u64 = 0;
                 loop {
@@ -143,7 +146,7 @@ pub(super) fn run_realtime(
                     if script_gone && control.stop_over(settle_s) {
                         break;
                     }
-                    clock.wait_next();
+                    clock.wait_next_or(&controls_ctl.stop);
                     control.note_wake_lateness(clock.last_lateness_ns());
                 }
                 control.finish_plants();
