@@ -57,6 +57,10 @@ impl Tmux {
     fn screen(&self) -> String {
         self.cmd(&["capture-pane", "-p", "-t", &self.0])
     }
+    /// The pane with its scrollback (what scrolled off the top).
+    fn history(&self) -> String {
+        self.cmd(&["capture-pane", "-p", "-S", "-", "-t", &self.0])
+    }
     fn keys(&self, k: &str) {
         self.cmd(&["send-keys", "-t", &self.0, k]);
     }
@@ -99,6 +103,18 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     assert!(screen.contains("SIMULATED"), "{screen}");
     assert!(screen.contains("RUNNING"), "{screen}");
     assert!(screen.contains("approach"), "phase timeline:\n{screen}");
+    // The header's second line: the loop's timing, live.
+    let first = wakeups(&tmux.wait_for("wake-ups", 10));
+    let mut later = first;
+    let t0 = Instant::now();
+    while later <= first && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(200));
+        later = wakeups(&tmux.screen());
+    }
+    assert!(
+        later > first,
+        "the timing line counts on: {first} then {later}"
+    );
     // q while running does not leave.
     tmux.keys("q");
     tmux.wait_for("stop it first", 10);
@@ -123,6 +139,11 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     tmux.wait_for("TTY-COOKED", 10);
     // Off the alternate screen: the report is on the normal screen.
     assert!(screen.contains("outcome    operator_stop"), "{screen}");
+    let report = tmux.history();
+    assert!(
+        report.contains("timing     "),
+        "the report's timing line:\n{report}"
+    );
     assert_eq!(
         tmux.cmd(&["display-message", "-p", "-t", &name, "#{alternate_on}"])
             .trim(),
@@ -157,6 +178,30 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     assert_eq!(step["param"], "stiffness");
     assert!(step["new"].as_f64().unwrap() > step["old"].as_f64().unwrap());
     assert_eq!(manifest(&s)["outcome"]["code"], "operator_stop");
+}
+
+/// The wake-ups counted on the monitor's timing line, `control loop  p99.9
+/// … overruns N of M wake-ups`, checked for its form on the way.
+fn wakeups(screen: &str) -> u64 {
+    let line = screen
+        .lines()
+        .find(|l| l.contains("control loop  p99.9 "))
+        .unwrap_or_else(|| panic!("no timing line on the monitor:\n{screen}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let at = |w: &str| {
+        words
+            .iter()
+            .position(|x| *x == w)
+            .unwrap_or_else(|| panic!("`{w}` in `{line}`"))
+    };
+    assert_eq!(words[at("p99.9") + 3], "max", "{line}");
+    let of = at("of");
+    assert_eq!(words[of - 2], "overruns", "{line}");
+    assert!(words[of - 1].parse::<u64>().is_ok(), "{line}");
+    assert_eq!(words[of + 2], "wake-ups", "{line}");
+    words[of + 1]
+        .parse()
+        .unwrap_or_else(|_| panic!("a count in `{line}`"))
 }
 
 /// SIGTERM while the monitor is up: the session stops, the monitor leaves by
