@@ -17,7 +17,7 @@ use std::time::Duration;
 use serde::Serialize;
 
 use crate::clock::{setup_realtime_thread, RealtimeClock, RealtimeReport};
-use crate::latency::{duration_text, Summary};
+use crate::latency::{duration_text, Histogram, Summary};
 
 /// How a finding bears on a 1 kHz loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -451,6 +451,17 @@ pub struct Probe {
 /// wake-up. The wake-ups are counted, not the seconds: a host that stalls
 /// the probe makes it last longer.
 pub fn probe(seconds: f64, rate_hz: f64) -> Probe {
+    let (realtime, lateness, overruns) = probe_wakeups(seconds, rate_hz);
+    Probe {
+        period_s: 1.0 / rate_hz,
+        realtime,
+        lateness: lateness.summary(overruns),
+    }
+}
+
+/// [`probe`]'s wake-ups as they were counted: the set-up obtained, the
+/// lateness histogram and the overruns (for a benchmark that pools rounds).
+pub fn probe_wakeups(seconds: f64, rate_hz: f64) -> (RealtimeReport, Histogram, u64) {
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let n = (seconds * rate_hz).round().max(1.0) as u64;
     std::thread::spawn(move || {
@@ -459,18 +470,10 @@ pub fn probe(seconds: f64, rate_hz: f64) -> Probe {
         for _ in 0..n {
             clock.wait_next();
         }
-        Probe {
-            period_s: period.as_secs_f64(),
-            realtime,
-            lateness: clock.lateness().summary(clock.overruns()),
-        }
+        (realtime, clock.lateness().clone(), clock.overruns())
     })
     .join()
-    .unwrap_or_else(|_| Probe {
-        period_s: period.as_secs_f64(),
-        realtime: RealtimeReport::default(),
-        lateness: crate::latency::Histogram::new().summary(0),
-    })
+    .unwrap_or_else(|_| (RealtimeReport::default(), Histogram::new(), 0))
 }
 
 /// The probe as a finding: p99.9 within a tenth of the period is a host a
