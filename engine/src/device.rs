@@ -188,6 +188,26 @@ pub struct SummaryItem {
     pub value: String,
 }
 
+/// One number of a device's end-of-session summary (what a trial gives as
+/// a distribution over its patients): a name in snake case with its unit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Metric {
+    /// Name, snake case (a CSV column: `knee.rom_deg`).
+    pub name: &'static str,
+    /// Unit (`1` for a count or a ratio).
+    pub unit: &'static str,
+    /// Value (NaN when the session never measured it: no ROM before a stop
+    /// at the first tick).
+    pub value: f64,
+}
+
+impl Metric {
+    /// A metric.
+    pub const fn new(name: &'static str, unit: &'static str, value: f64) -> Metric {
+        Metric { name, unit, value }
+    }
+}
+
 /// The controller: the paper's control law (contract 1). Runs on the control
 /// path: implementations must not allocate, lock or do I/O in `update` and
 /// `protective_stop`.
@@ -212,6 +232,9 @@ pub trait Controller: Send {
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64);
     /// Summary of the session for the report (called once, off the control path).
     fn summary(&self) -> Vec<SummaryItem>;
+    /// The summary's numbers, always the same names in the same order for
+    /// a kind (called once, off the control path).
+    fn metrics(&self) -> Vec<Metric>;
 }
 
 /// A clamp applied while planning a primitive, reported to the recording.

@@ -103,6 +103,24 @@ impl Fault {
             Fault::StopBoundExceeded { .. } => "stop_bound_exceeded",
         }
     }
+
+    /// The requirement of the table above that this fault stops by (a
+    /// non-finite computed channel: contract 4 itself).
+    pub fn requirement(&self) -> &'static str {
+        match self {
+            Fault::OutOfEnvelope { kind, .. } => match kind {
+                LimitKind::Position => "SAFE-002",
+                LimitKind::Speed => "SAFE-003",
+                LimitKind::Load => "SAFE-004",
+            },
+            Fault::NonFiniteSensor { .. } => "SAFE-005",
+            Fault::StaleSensor { .. } => "SAFE-006",
+            Fault::Plant { .. } => "SAFE-007",
+            Fault::NonFiniteCommand { .. } => "SAFE-008",
+            Fault::StopBoundExceeded { .. } => "SAFE-010",
+            Fault::NonFiniteTelemetry { .. } => "contract 4",
+        }
+    }
 }
 
 /// Why a protective stop started. `Copy`, with no text: built on the control path.

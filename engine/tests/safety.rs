@@ -233,6 +233,9 @@ impl Controller for MockCtl {
     fn summary(&self) -> Vec<SummaryItem> {
         vec![]
     }
+    fn metrics(&self) -> Vec<thera_engine::device::Metric> {
+        vec![]
+    }
 }
 
 fn rig(n: usize, want: f64, stubborn: bool) -> (ControlLoop, Vec<Script>, Receiver<RecordMsg>) {

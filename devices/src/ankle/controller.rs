@@ -9,7 +9,7 @@
 //! is followed with low impedance. Leg set-points never move faster than the
 //! legs can, nor leave the stroke.
 
-use thera_engine::device::{Controller, SummaryItem, TickIo};
+use thera_engine::device::{Controller, Metric, SummaryItem, TickIo};
 
 use super::kinematics::{workspace, Foot, FootAxes, Tripod, TripodPose};
 use super::LEG_SPEED;
@@ -304,6 +304,31 @@ impl Controller for AnkleController {
         self.yield_to_foot(io, STOP_ADMITTANCE, STOP_YIELD_SPEED);
         self.clamp_reference(io);
         self.actuate(io);
+    }
+
+    fn metrics(&self) -> Vec<Metric> {
+        let end = |r: (f64, f64), x: f64| if r.0.is_finite() { x } else { f64::NAN };
+        let [dp, ie] = self.rom;
+        vec![
+            Metric::new("rom_dp_min_deg", "deg", end(dp, dp.0)),
+            Metric::new("rom_dp_max_deg", "deg", end(dp, dp.1)),
+            Metric::new("rom_dp_deg", "deg", end(dp, dp.1 - dp.0)),
+            Metric::new("rom_ie_min_deg", "deg", end(ie, ie.0)),
+            Metric::new("rom_ie_max_deg", "deg", end(ie, ie.1)),
+            Metric::new("rom_ie_deg", "deg", end(ie, ie.1 - ie.0)),
+            Metric::new("peak_torque_uaj_nm", "Nm", self.peak_torque[0]),
+            Metric::new("peak_torque_stj_nm", "Nm", self.peak_torque[1]),
+            Metric::new("peak_leg_speed_m_s", "m/s", self.peak_leg_speed),
+            Metric::new(
+                "least_singularity_margin",
+                "1",
+                if self.least_sing.is_finite() {
+                    self.least_sing
+                } else {
+                    1.0
+                },
+            ),
+        ]
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

@@ -10,7 +10,7 @@
 //! transparent mode and between interventions (zero-force control), the
 //! trapezoid during one.
 
-use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
+use thera_engine::device::{Controller, Metric, Notice, SummaryItem, TickIo};
 use thera_engine::envelope::Envelope;
 
 use super::uprighting::{self, Lipm, Outcome, Plan, Refusal};
@@ -541,6 +541,29 @@ impl Controller for BalanceController {
         let (f_lo, f_hi) = force_room(io.envelope);
         io.command[0] = (ramp + end_stop_force(io, true)).clamp(f_lo, f_hi);
         self.publish(io.telemetry);
+    }
+
+    fn metrics(&self) -> Vec<Metric> {
+        // The whole session's counts (the report's right-hand column).
+        let c = &self.all;
+        let share = |k: u32| {
+            if c.judged() == 0 {
+                f64::NAN
+            } else {
+                f64::from(k) / f64::from(c.judged())
+            }
+        };
+        let after = c.after_mean_sd().map_or(f64::NAN, |(m, _)| m * 100.0);
+        vec![
+            Metric::new("interventions", "1", f64::from(c.interventions)),
+            Metric::new("successful_share", "1", share(c.success)),
+            Metric::new("too_weak_share", "1", share(c.too_weak)),
+            Metric::new("too_strong_share", "1", share(c.too_strong)),
+            Metric::new("xcom_after_cm", "cm", after),
+            Metric::new("refused", "1", f64::from(c.refused)),
+            Metric::new("peak_force_n", "N", c.peak_force),
+            Metric::new("time_assisted_s", "s", c.assisted_s),
+        ]
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

@@ -34,7 +34,7 @@
 //!   fires when Disp_flex > threshold, ω > ε and θ < θ_max-flexion. The
 //!   reference is a triangle of peak τ_flex (the paper's "triangular signal").
 
-use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
+use thera_engine::device::{Controller, Metric, Notice, SummaryItem, TickIo};
 
 use super::carry::CarriedTrig;
 use super::chain;
@@ -560,6 +560,26 @@ impl Controller for KneeController {
         }
         let cmd = self.hold(io);
         self.finish_tick(io, cmd);
+    }
+
+    fn metrics(&self) -> Vec<Metric> {
+        let seen = |x: f64| {
+            if self.angle_min.is_finite() {
+                x
+            } else {
+                f64::NAN
+            }
+        };
+        vec![
+            Metric::new("rom_min_deg", "deg", seen(self.angle_min)),
+            Metric::new("rom_max_deg", "deg", seen(self.angle_max)),
+            Metric::new("rom_deg", "deg", seen(self.angle_max - self.angle_min)),
+            Metric::new("peak_torque_nm", "Nm", self.peak_torque),
+            Metric::new("peak_motor_torque_nm", "Nm", self.peak_motor),
+            Metric::new("peak_velocity_deg_s", "deg/s", self.peak_velocity),
+            Metric::new("assists", "1", f64::from(self.assists)),
+            Metric::new("least_singularity_margin", "1", self.min_margin),
+        ]
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

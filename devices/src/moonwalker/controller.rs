@@ -9,7 +9,7 @@
 //! The actuator's command is a force on the beam (current-controlled motor,
 //! pinion and rack); the PID closes the position loop on the absolute encoder.
 
-use thera_engine::device::{Controller, Notice, SummaryItem, TickIo};
+use thera_engine::device::{Controller, Metric, Notice, SummaryItem, TickIo};
 
 use super::model::{self, LowPass};
 use super::{ch, mode, p, END_MARGIN_M, HALF_BEAM_M, PINION_M};
@@ -327,6 +327,45 @@ impl Controller for MoonWalkerController {
         t[ch::THETA_D] = 0.0;
         t[ch::X_REF] = self.x_ref;
         t[ch::WORK] = self.work;
+    }
+
+    fn metrics(&self) -> Vec<Metric> {
+        // Over every segment walked.
+        let all = self.segments.iter();
+        let sum = |f: &dyn Fn(&Segment) -> f64| all.clone().map(f).sum::<f64>();
+        let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
+        let time = sum(&|s| s.time_s);
+        vec![
+            Metric::new("calibrated", "1", if self.calibrated { 1.0 } else { 0.0 }),
+            Metric::new("walking_s", "s", time),
+            Metric::new(
+                "unloading_left_n",
+                "N",
+                ratio(sum(&|s| s.stance_force_ns[0]), sum(&|s| s.stance_s[0])),
+            ),
+            Metric::new(
+                "unloading_right_n",
+                "N",
+                ratio(sum(&|s| s.stance_force_ns[1]), sum(&|s| s.stance_s[1])),
+            ),
+            Metric::new(
+                "swing_force_mean_n",
+                "N",
+                ratio(sum(&|s| s.swing_force_ns), sum(&|s| s.swing_s)),
+            ),
+            Metric::new(
+                "swing_force_peak_n",
+                "N",
+                all.clone().map(|s| s.swing_peak_n).fold(0.0, f64::max),
+            ),
+            Metric::new("work_j", "J", sum(&|s| s.work_j)),
+            Metric::new("work_motoring_j", "J", sum(&|s| s.work_pos_j)),
+            Metric::new(
+                "tracking_rms_mm",
+                "mm",
+                ratio(sum(&|s| s.track_sq), time).sqrt() * 1000.0,
+            ),
+        ]
     }
 
     fn summary(&self) -> Vec<SummaryItem> {

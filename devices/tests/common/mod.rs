@@ -108,6 +108,9 @@ impl<C: Controller> Controller for Overdrive<C> {
     fn summary(&self) -> Vec<thera_engine::device::SummaryItem> {
         Vec::new()
     }
+    fn metrics(&self) -> Vec<thera_engine::device::Metric> {
+        Vec::new()
+    }
 }
 
 /// A plant whose sensor `sensor` reads NaN from sample `after` on.

@@ -95,6 +95,7 @@ impl Slot {
             name: self.name.clone(),
             spec: self.spec,
             summary: self.ctl.summary(),
+            metrics: self.ctl.metrics(),
             simulated: self.plant.is_simulated(),
             approaches: self.sup.approaches(),
             stop: self.sup.stop_state().copied(),

@@ -3,7 +3,7 @@
 //! of each device at the end ([`DeviceEnd`]).
 
 use crate::capacity::{MAX_CHANNELS, MAX_DEVICES, MAX_PARAMS};
-use crate::device::SummaryItem;
+use crate::device::{Metric, SummaryItem};
 use crate::envelope::Envelope;
 use crate::spec::DeviceSpec;
 use crate::supervisor::{Approach, StopCause, StopState};
@@ -67,6 +67,8 @@ pub struct DeviceEnd {
     pub spec: &'static DeviceSpec,
     /// The controller's summary.
     pub summary: Vec<SummaryItem>,
+    /// The summary's numbers.
+    pub metrics: Vec<Metric>,
     /// Simulated plant.
     pub simulated: bool,
     /// The closest approach of each limited channel while running: (limit

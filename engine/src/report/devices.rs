@@ -69,6 +69,8 @@ pub struct DeviceReport {
     pub backend: String,
     /// Summary lines.
     pub summary: Vec<SummaryLine>,
+    /// The summary's numbers.
+    pub metrics: Vec<crate::device::Metric>,
     /// How close each limited channel came to its envelope while running.
     pub limits: Vec<LimitLine>,
     /// How the device ended: its stop and its last measured state.
@@ -139,6 +141,7 @@ impl DeviceReport {
                     value: i.value,
                 })
                 .collect(),
+            metrics: d.metrics,
             limits,
             final_state: format!("{stop}; last measured {measured}"),
         }

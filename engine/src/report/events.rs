@@ -2,6 +2,8 @@
 //! clamps and notes summarised as one line each), the script's log, the
 //! phases, the first breach and the first stop that missed its bound.
 
+use serde::Serialize;
+
 use super::{PhaseRow, SafetyLine};
 use crate::event::{Event, EventKind};
 use crate::spec::SessionDevices;
@@ -76,6 +78,19 @@ impl<K> Run<K> {
 }
 
 /// What the report reads from the recorded events.
+/// The first fault the supervisor found, as a trial counts it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultLine {
+    /// Session time, s.
+    pub t: f64,
+    /// The device it was found on.
+    pub device: String,
+    /// The fault's code (`rom_breach`, `load_breach`, `stale_sensor`, ...).
+    pub code: &'static str,
+    /// The requirement it stops by (`SAFE-004`, ...).
+    pub requirement: &'static str,
+}
+
 pub(super) struct EventsRead {
     pub(super) phases: Vec<PhaseRow>,
     /// Safety-relevant events in time order, repeated clamps summarised,
@@ -87,6 +102,8 @@ pub(super) struct EventsRead {
     pub(super) breach: Option<String>,
     /// The first stop that missed its bound, in words.
     pub(super) overrun: Option<String>,
+    /// The first fault the supervisor found.
+    pub(super) first_fault: Option<FaultLine>,
 }
 
 impl EventsRead {
@@ -96,6 +113,7 @@ impl EventsRead {
         let mut safety = Vec::new();
         let mut log = Vec::new();
         let mut script_error = None;
+        let mut first_fault = None;
         // Repeated clamps: by (device, actuator) for commands, by text for plans.
         let mut command_clamps: Vec<Run<(usize, usize)>> = Vec::new();
         let mut plan_clamps: Vec<Run<String>> = Vec::new();
@@ -158,8 +176,14 @@ impl EventsRead {
                 EventKind::Clamped { .. } => {
                     tally(&mut plan_clamps, layout.event_text(e), e, 0.0, true, layout);
                 }
-                EventKind::Safety { fault, .. } => {
+                EventKind::Safety { fault, device } => {
                     let text = layout.event_text(e);
+                    first_fault.get_or_insert_with(|| FaultLine {
+                        t: e.t,
+                        device: layout.dev(*device).0.to_string(),
+                        code: fault.code(),
+                        requirement: fault.requirement(),
+                    });
                     if matches!(fault, Fault::StopBoundExceeded { .. }) {
                         overrun.get_or_insert(text.clone());
                     } else {
@@ -210,6 +234,7 @@ impl EventsRead {
             script_error,
             breach,
             overrun,
+            first_fault,
         }
     }
 }

@@ -22,6 +22,7 @@ mod events;
 
 pub use devices::{DeviceReport, LimitLine, Verdict};
 use events::EventsRead;
+pub use events::FaultLine;
 
 /// One phase of the protocol as it ran.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -111,6 +112,8 @@ pub struct Report {
     pub outcome: Outcome,
     /// The script error that ended the session, if one did: (line, column, message).
     pub script_error: Option<(usize, usize, String)>,
+    /// The first fault the supervisor found, if it found one.
+    pub first_fault: Option<FaultLine>,
     /// Recording directory.
     pub recording: Option<PathBuf>,
 }
@@ -166,6 +169,7 @@ impl Report {
             script_error,
             breach,
             overrun,
+            first_fault,
         } = EventsRead::from(layout, events);
         let devices: Vec<DeviceReport> = devices
             .into_iter()
@@ -195,6 +199,7 @@ impl Report {
             log,
             outcome,
             script_error,
+            first_fault,
             recording,
         }
     }
@@ -461,6 +466,7 @@ mod tests {
             name: "arm".into(),
             spec: &ARM,
             summary: vec![],
+            metrics: vec![],
             simulated: true,
             approaches: vec![(
                 0,
