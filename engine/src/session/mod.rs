@@ -311,6 +311,16 @@ fn slots_of(setups: Vec<DeviceSetup>) -> (Vec<Slot>, Vec<EventKind>) {
     (slots, events)
 }
 
+/// Everything a session checks before anything moves — the protocol read
+/// and checked, the patient profile against it, every device built for
+/// the patient — without running it (a trial checks every patient so
+/// before its first dry-run).
+pub fn check_setup(opts: &SessionOptions, registry: &dyn Registry) -> Result<(), SessionError> {
+    let source = read_protocol(opts)?;
+    let prepared = prepare_source(opts, registry, source)?;
+    set_up_devices(opts, registry, &prepared.devices).map(|_| ())
+}
+
 /// Run a session. `observer` receives snapshots (real time) for a status line or monitor.
 pub fn run_session(
     opts: &SessionOptions,

@@ -49,6 +49,9 @@ pub(super) type TelemetryPath = (Sender<RecordMsg>, RowPool);
 /// MB.
 const VIRTUAL_IN_FLIGHT: usize = 16;
 
+/// Scratch recordings made by this process so far (each gets its own root).
+static SCRATCH: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 impl Recording {
     /// Make the session directory, write the manifest (outcome `unfinished`)
     /// and start the recorder thread; every `telemetry_every`-th control
@@ -64,8 +67,14 @@ impl Recording {
     ) -> Result<(Recording, TelemetryPath), SessionError> {
         let (root, scratch) = match &opts.out_root {
             Some(r) => (r.clone(), false),
+            // One scratch root per session: sessions of one process (a
+            // trial's) run side by side, and each removes its own.
             None => (
-                std::env::temp_dir().join(format!("thera-check-{}", std::process::id())),
+                std::env::temp_dir().join(format!(
+                    "thera-check-{}-{}",
+                    std::process::id(),
+                    SCRATCH.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+                )),
                 true,
             ),
         };
@@ -114,7 +123,14 @@ impl Recording {
                     &mut stats,
                 );
                 let _ = written_tx.send(stats);
-                files?.sync()
+                // A scratch recording is removed at the end: forcing it
+                // to disk first would only cost time.
+                let files = files?;
+                if scratch {
+                    Ok(())
+                } else {
+                    files.sync()
+                }
             })
             .map_err(|source| SessionError::Io {
                 what: "cannot start the recorder thread".into(),
