@@ -25,6 +25,7 @@
 //! | [`outcome`] | how a session ended: outcome code, words, exit code |
 //! | [`report`] | the dry-run report: verdict, devices and their limits, safety lines, phases, log |
 //! | [`patient`] | patient profiles |
+//! | [`trial`] | virtual trials: a protocol dry-run across a population of simulated patients, and its report |
 //! | [`rig`] | rig files: the plant of each session device (simulated, or CANopen drives with their scaling) |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
 //! | [`sha256`] | the SHA-256 of a protocol source, recorded in the manifest |
@@ -52,3 +53,4 @@ pub mod session;
 pub mod sha256;
 pub mod spec;
 pub mod supervisor;
+pub mod trial;

@@ -10,6 +10,7 @@ mod doctor;
 mod drive_sim;
 mod fault_reset;
 mod monitor;
+mod trial;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -55,6 +56,14 @@ use thera_engine::prepare::{prepare, Preflight, SessionOptions};
 use thera_engine::report::Report;
 use thera_engine::rig::Rig;
 use thera_engine::session::{run_session, Observer, SessionControls};
+
+const TRIAL_EXIT_CODES: &str = "Exit codes:
+  0  the trial ran every patient (whatever their outcomes: they are its result)
+  1  usage, file or setup error: a bad population file, or a patient of it the protocol's
+     devices refuse (a key they do not have, a value out of range): nothing ran
+  2  protocol rejected before any motion (syntax error, unknown device or parameter, bad --set)
+  6  stopped by a signal (Ctrl-C, SIGTERM, SIGHUP): the report is of the patients that
+     finished, marked partial";
 
 const EXIT_CODES: &str = "Exit codes:
   0  completed: the protocol ran to its end and every device reached its safe state
@@ -110,6 +119,33 @@ enum Cmd {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// Dry-run a protocol across a population of simulated patients, in parallel: outcomes by cause, each device's metrics and margins as distributions, the worst patients with the command that reproduces each, and which patient parameters drive the stops and margins.
+    #[command(after_help = TRIAL_EXIT_CODES)]
+    Trial {
+        /// Protocol file (.rhai).
+        protocol: PathBuf,
+        /// Population file (TOML): a base profile, a size, a seed, and distributions of profile keys.
+        #[arg(long)]
+        population: PathBuf,
+        /// Run patients 0 .. N instead of the population's size.
+        #[arg(short = 'n', value_name = "N", value_parser = parse_count)]
+        n: Option<u64>,
+        /// Worker threads (default: every core).
+        #[arg(long, value_name = "J", value_parser = parse_jobs)]
+        jobs: Option<usize>,
+        /// Protocol parameter override for every patient, name=value (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Directory for trial directories (report.txt, report.json, patients.csv, worst/).
+        #[arg(long, default_value = "trials")]
+        out: PathBuf,
+        /// Maximum session length of each patient's dry-run, s.
+        #[arg(long, default_value_t = 14_400.0, allow_negative_numbers = true, value_parser = parse_duration)]
+        max_duration: f64,
     },
     /// Parse, validate names and parameters, and dry-run with the patient (default patient unless --patient).
     #[command(after_help = EXIT_CODES)]
@@ -189,6 +225,24 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `-n`: a whole number of patients, 1 or more.
+fn parse_count(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "`{s}`: a whole number of patients, 1 or more, is accepted"
+        )),
+    }
+}
+
+/// `--jobs`: 1 to 1024 threads.
+fn parse_jobs(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if (1..=1024).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}`: 1 to 1024 threads are accepted")),
+    }
 }
 
 /// `--probe-s`: 0 to 600 s.
@@ -724,6 +778,32 @@ fn main() -> ExitCode {
             until_signal: *until_signal,
         }),
         Cmd::DryRun { common, json } => dry_run(common, *json),
+        Cmd::Trial {
+            protocol,
+            population,
+            n,
+            jobs,
+            sets,
+            json,
+            out,
+            max_duration,
+        } => parse_sets(sets)
+            .map_err(anyhow::Error::from)
+            .and_then(|sets| {
+                trial::run(
+                    &trial::Request {
+                        protocol,
+                        population,
+                        n: *n,
+                        jobs: *jobs,
+                        sets,
+                        json: *json,
+                        out,
+                        max_duration_s: *max_duration,
+                    },
+                    trial::stop_on_signals()?,
+                )
+            }),
         Cmd::Check {
             protocols,
             patient,

@@ -1,0 +1,258 @@
+//! Virtual trials: one protocol dry-run across a population of simulated
+//! patients, in parallel, every patient under the full engine and
+//! supervisor exactly as `thera dry-run` runs it, and the report of what
+//! happened across them — outcomes by cause, each device's metrics and
+//! margins to its envelope as distributions, the worst patients with the
+//! command that reproduces each, and which patient parameters drive the
+//! stops and the margins.
+//!
+//! | part | what it holds |
+//! |------|---------------|
+//! | this module | [`run_trial`]: the population checked, then run on J threads; a [`PatientRun`] per patient |
+//! | `population` | population files: distributions, correlations, patient k from (seed, k) |
+//! | `stats` | five-number spreads, Spearman and rank-biserial correlations |
+//! | `report` | the [`TrialReport`] built from the runs, its text, and the per-patient CSV |
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Mutex;
+
+use crate::device::Registry;
+use crate::error::SessionError;
+use crate::prepare::SessionOptions;
+use crate::session::{check_setup, run_session, SessionControls};
+
+pub mod population;
+mod report;
+pub mod stats;
+
+pub use population::{Dist, Patient, Population, PopulationError};
+pub use report::{patients_csv, TrialReport, WorstPatient, CONTEXT_OF_USE};
+
+/// What a trial runs.
+#[derive(Debug, Clone)]
+pub struct TrialOptions {
+    /// The protocol file.
+    pub protocol: PathBuf,
+    /// The population.
+    pub population: Population,
+    /// Patients to run: 0 .. count (the population's size unless `-n`).
+    pub count: u64,
+    /// Worker threads.
+    pub jobs: usize,
+    /// `--set` overrides of protocol parameters, for every patient.
+    pub sets: BTreeMap<String, f64>,
+    /// Maximum session length, s.
+    pub max_duration_s: f64,
+    /// Version string (the sessions' manifests).
+    pub version: String,
+}
+
+/// Why a trial could not run.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrialError {
+    /// A patient of the population cannot be set up for this protocol (a
+    /// varied key the device does not have, a value out of its range, a
+    /// device the protocol does not use): nothing ran.
+    #[error("population {population}, patient {index}: {source}")]
+    Patient {
+        /// The population file.
+        population: String,
+        /// The patient.
+        index: u64,
+        /// What the session refused.
+        source: SessionError,
+    },
+    /// The protocol itself was refused (the first patient's check).
+    #[error(transparent)]
+    Protocol(SessionError),
+    /// A dry-run could not start (an I/O error setting it up).
+    #[error("patient {index}: {source}")]
+    Run {
+        /// The patient.
+        index: u64,
+        /// The error.
+        source: SessionError,
+    },
+}
+
+/// One device's numbers from one patient's run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeviceRun {
+    /// Session name.
+    pub name: String,
+    /// The controller's metrics: (name, unit, value).
+    pub metrics: Vec<(&'static str, &'static str, f64)>,
+    /// Each limited channel's closest approach: (channel, unit, margin,
+    /// share of the envelope used, %).
+    pub margins: Vec<(String, String, f64, f64)>,
+}
+
+/// One patient's run, as the report and the CSV use it.
+#[derive(Debug, Clone)]
+pub struct PatientRun {
+    /// The patient.
+    pub patient: Patient,
+    /// The outcome code (`completed`, `safety_stop`, ...).
+    pub outcome: &'static str,
+    /// The cause it is counted under: `completed`; `supervisor stop
+    /// SAFE-004 (load_breach)`; `aborted`; `script error`; `time limit`.
+    pub cause: String,
+    /// The outcome in words.
+    pub detail: String,
+    /// No limit breached and every stop safe in time, as measured.
+    pub within_limits: bool,
+    /// Session time, s.
+    pub duration_s: f64,
+    /// Each device's numbers.
+    pub devices: Vec<DeviceRun>,
+}
+
+impl PatientRun {
+    /// The largest share of an envelope any limited channel used, % (100
+    /// at an edge).
+    pub fn worst_used_pct(&self) -> f64 {
+        self.devices
+            .iter()
+            .flat_map(|d| d.margins.iter().map(|m| m.3))
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// Stopped before the protocol's end: anything but completed.
+    pub fn stopped(&self) -> bool {
+        self.outcome != "completed"
+    }
+}
+
+/// The dry-run of one patient, as `thera dry-run --patient P --seed S` runs it.
+pub fn session_options(opts: &TrialOptions, p: &Patient) -> SessionOptions {
+    let mut o = SessionOptions::new(&opts.protocol);
+    o.patient = p.profile.clone();
+    o.seed = p.seed;
+    o.sets = opts.sets.clone();
+    o.max_duration_s = opts.max_duration_s;
+    o.out_root = None;
+    o.version = opts.version.clone();
+    o
+}
+
+/// The cause a run is counted under.
+fn cause_of(report: &crate::report::Report) -> String {
+    match report.outcome.code {
+        "safety_stop" => match &report.first_fault {
+            Some(f) => format!("supervisor stop {} ({})", f.requirement, f.code),
+            None => "supervisor stop".into(),
+        },
+        "script_error" | "script_limit" => "script error".into(),
+        "session_time_limit" => "time limit".into(),
+        other => other.to_string(),
+    }
+}
+
+/// Check every patient of `0..opts.count` against the protocol, then
+/// dry-run each on `opts.jobs` threads. `progress` is told each patient
+/// done (done, total); a raised `stop` lets the runs under way finish and
+/// starts no more (the result then holds what finished). The runs come
+/// back in patient order, whatever the threads' timing.
+pub fn run_trial(
+    opts: &TrialOptions,
+    registry: &dyn Registry,
+    stop: &AtomicBool,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<Vec<PatientRun>, TrialError> {
+    let population = opts.population.path.display().to_string();
+    for k in 0..opts.count {
+        let p = opts.population.patient(k);
+        check_setup(&session_options(opts, &p), registry).map_err(|source| match source {
+            e @ (SessionError::Script { .. } | SessionError::BadSet(_)) if k == 0 => {
+                TrialError::Protocol(e)
+            }
+            source => TrialError::Patient {
+                population: population.clone(),
+                index: k,
+                source,
+            },
+        })?;
+    }
+    let next = AtomicU64::new(0);
+    let done = AtomicU64::new(0);
+    let runs: Mutex<Vec<Option<PatientRun>>> = Mutex::new(vec![None; opts.count as usize]);
+    let failure: Mutex<Option<TrialError>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..opts.jobs.max(1) {
+            scope.spawn(|| loop {
+                if stop.load(Ordering::SeqCst) {
+                    return;
+                }
+                let k = next.fetch_add(1, Ordering::SeqCst);
+                if k >= opts.count {
+                    return;
+                }
+                match run_patient(opts, registry, k) {
+                    Ok(run) => {
+                        runs.lock().unwrap_or_else(|p| p.into_inner())[k as usize] = Some(run);
+                    }
+                    Err(e) => {
+                        failure
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .get_or_insert(e);
+                        stop.store(true, Ordering::SeqCst);
+                        return;
+                    }
+                }
+                progress(done.fetch_add(1, Ordering::SeqCst) + 1, opts.count);
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    Ok(runs
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .flatten()
+        .collect())
+}
+
+/// Patient `k`'s dry-run.
+fn run_patient(
+    opts: &TrialOptions,
+    registry: &dyn Registry,
+    k: u64,
+) -> Result<PatientRun, TrialError> {
+    let patient = opts.population.patient(k);
+    let so = session_options(opts, &patient);
+    let r = run_session(&so, registry, &SessionControls::default(), None)
+        .map_err(|source| TrialError::Run { index: k, source })?;
+    let report = r.report;
+    let devices = report
+        .devices
+        .iter()
+        .map(|d| DeviceRun {
+            name: d.name.clone(),
+            metrics: d
+                .metrics
+                .iter()
+                .map(|m| (m.name, m.unit, m.value))
+                .collect(),
+            margins: d
+                .limits
+                .iter()
+                .map(|l| (l.channel.clone(), l.unit.clone(), l.margin, l.used_pct))
+                .collect(),
+        })
+        .collect();
+    Ok(PatientRun {
+        cause: cause_of(&report),
+        outcome: report.outcome.code,
+        detail: report.outcome.detail.clone(),
+        within_limits: report.verdict.within_limits,
+        duration_s: report.duration_s,
+        devices,
+        patient,
+    })
+}

@@ -1,0 +1,214 @@
+//! `thera trial` end to end: the per-patient CSV the same whatever the
+//! threads, a population whose stiffest knees must stop giving that split
+//! with stiffness named first, a worst patient reproduced by its printed
+//! command, and bad populations refused before anything runs.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use thera_tests::*;
+
+thera_tests::binary_helpers!();
+
+const STRETCH: &str = "protocols/knee_progressive_stretch.rhai";
+const SPLIT: &str = "tests/fixtures/populations/stiffness_split.toml";
+
+/// `thera trial ARGS --out OUT`: the output and the one trial directory.
+fn trial(name: &str, args: &[&str]) -> (std::process::Output, PathBuf) {
+    let out = scratch(name);
+    let mut a = vec!["trial"];
+    a.extend_from_slice(args);
+    let o = out.display().to_string();
+    a.extend(["--out", o.as_str()]);
+    let output = run(&a);
+    assert!(
+        output.status.success(),
+        "thera {}: {}",
+        a.join(" "),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (output, only_session(&out))
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// The CSV as rows of cells (no field of these files is quoted).
+fn csv(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = read(&dir.join("patients.csv"));
+    let mut lines = text.lines();
+    let head = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    (head, rows)
+}
+
+fn col(head: &[String], name: &str) -> usize {
+    head.iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column {name} in {head:?}"))
+}
+
+#[test]
+fn the_patients_csv_is_the_same_whatever_the_threads() {
+    let (_, one) = trial(
+        "trial-j1",
+        &[STRETCH, "--population", SPLIT, "-n", "12", "--jobs", "1"],
+    );
+    let (_, two) = trial(
+        "trial-j2",
+        &[STRETCH, "--population", SPLIT, "-n", "12", "--jobs", "2"],
+    );
+    let (a, b) = (
+        read(&one.join("patients.csv")),
+        read(&two.join("patients.csv")),
+    );
+    assert_eq!(a, b, "patients.csv differs between --jobs 1 and --jobs 2");
+    assert_eq!(a.lines().count(), 13, "a header and one row per patient");
+    // And the reports agree in everything but where the worst are written.
+    let strip = |d: &Path| read(&d.join("report.txt")).replace(&d.display().to_string(), "DIR");
+    assert_eq!(strip(&one), strip(&two));
+}
+
+#[test]
+fn the_stiffest_knees_stop_and_stiffness_is_named_first() {
+    let (out, dir) = trial("trial-split", &[STRETCH, "--population", SPLIT, "--json"]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["runs"], 40);
+    assert_eq!(report["partial"], false);
+    let causes: Vec<&str> = report["outcomes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["cause"].as_str().unwrap())
+        .collect();
+    assert!(causes.contains(&"completed"), "{causes:?}");
+    assert!(
+        causes.contains(&"supervisor stop SAFE-004 (load_breach)"),
+        "{causes:?}"
+    );
+    // The split is by stiffness: every stopped knee is stiffer than every
+    // knee that completed.
+    let (head, rows) = csv(&dir);
+    let (k, o) = (col(&head, "knee.body.end_moment_nm"), col(&head, "outcome"));
+    let stiffness = |stopped: bool| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| (r[o] != "completed") == stopped)
+            .map(|r| r[k].parse().unwrap())
+            .collect()
+    };
+    let (stopped, completed) = (stiffness(true), stiffness(false));
+    assert!(!stopped.is_empty() && !completed.is_empty());
+    let least_stopped = stopped.iter().copied().fold(f64::INFINITY, f64::min);
+    let most_completed = completed.iter().copied().fold(0.0, f64::max);
+    assert!(
+        least_stopped > most_completed,
+        "stopped from {least_stopped} Nm, completed up to {most_completed} Nm"
+    );
+    let first = &report["sensitivity"][0];
+    assert_eq!(
+        first["key"], "knee.body.end_moment_nm",
+        "{}",
+        report["sensitivity"]
+    );
+    assert_eq!(first["stop_separation"], 1.0);
+    // The worst are the stopped ones, each with its profile written.
+    let worst = &report["worst"][0];
+    assert!(worst["why"]
+        .as_str()
+        .unwrap()
+        .starts_with("supervisor stop SAFE-004"));
+    assert!(Path::new(worst["profile"].as_str().unwrap()).is_file());
+    assert!(report["context_of_use"]
+        .as_str()
+        .unwrap()
+        .contains("not clinical evidence"));
+}
+
+#[test]
+fn a_worst_patient_s_printed_command_reproduces_its_run() {
+    let (out, dir) = trial(
+        "trial-repro",
+        &[STRETCH, "--population", SPLIT, "-n", "16", "--json"],
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (head, rows) = csv(&dir);
+    for worst in report["worst"].as_array().unwrap().iter().take(2) {
+        let command = worst["command"].as_str().unwrap();
+        let mut words = command.split_whitespace();
+        assert_eq!(words.next(), Some("thera"));
+        let mut args: Vec<&str> = words.collect();
+        let out = scratch("trial-repro-again").display().to_string();
+        args.extend(["--json", "--out", out.as_str()]);
+        let o = thera().args(&args).output().unwrap();
+        let again: serde_json::Value = serde_json::from_slice(&o.stdout)
+            .unwrap_or_else(|_| panic!("{command}: {}", String::from_utf8_lossy(&o.stderr)));
+        let row = &rows[worst["index"].as_u64().unwrap() as usize];
+        assert_eq!(
+            again["outcome"]["code"],
+            row[col(&head, "outcome")].as_str()
+        );
+        assert_eq!(
+            again["duration_s"].as_f64().unwrap(),
+            row[col(&head, "duration_s")].parse::<f64>().unwrap()
+        );
+        for m in again["devices"][0]["metrics"].as_array().unwrap() {
+            let name = format!("knee.{}", m["name"].as_str().unwrap());
+            let cell: f64 = row[col(&head, &name)].parse().unwrap();
+            let v = m["value"].as_f64().unwrap_or(f64::NAN);
+            assert!(
+                v == cell || (v.is_nan() && cell.is_nan()),
+                "{name}: {v} again, {cell} in the trial"
+            );
+        }
+        for l in again["devices"][0]["limits"].as_array().unwrap() {
+            let name = format!("knee.margin.{}", l["channel"].as_str().unwrap());
+            let cell: f64 = row[col(&head, &name)].parse().unwrap();
+            assert_eq!(l["margin"].as_f64().unwrap(), cell, "{name}");
+        }
+    }
+}
+
+#[test]
+fn bad_populations_are_refused_before_anything_runs() {
+    let dir = scratch("trial-bad");
+    let cases: &[(&str, &str)] = &[
+        (
+            "size = 3\nseed = 1\n[vary]\n\"knee.body.stiffness\" = { dist = \"uniform\", min = 1.0, max = 2.0 }\n",
+            "patient 0: patient profile <built-in default>: [knee.body] unknown field `stiffness`",
+        ),
+        (
+            "size = 3\nseed = 1\n[vary]\n\"ankle.body.mass_kg\" = { dist = \"uniform\", min = 1.0, max = 2.0 }\n",
+            "[ankle] is for a device kind the protocol does not use (it uses knee)",
+        ),
+        (
+            "size = 3\nseed = 1\n[vary]\n\"knee.body.mass_kg\" = { dist = \"uniform\", min = 10.0, max = 40.0 }\n",
+            "is out of range: accepts 1 to 15",
+        ),
+        (
+            "size = 3\nseed = 1\n[vary]\n\"knee.body.mass_kg\" = { dist = \"beta\", a = 1.0 }\n",
+            "unknown variant `beta`, expected one of `fixed`, `uniform`, `normal`, `lognormal`, `choice`",
+        ),
+        ("size = 0\nseed = 1\n", "size = 0: a population of 1 patient or more is accepted"),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        let file = dir.join(format!("bad-{i}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let out = dir.join(format!("out-{i}"));
+        let o = run(&[
+            "trial",
+            STRETCH,
+            "--population",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(err.contains(want), "{err}\n  should say: {want}");
+        assert!(!out.exists(), "nothing is written for a refused population");
+    }
+}
