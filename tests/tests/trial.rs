@@ -53,29 +53,82 @@ fn col(head: &[String], name: &str) -> usize {
 }
 
 #[test]
-fn the_patients_csv_is_the_same_whatever_the_threads() {
-    let (_, one) = trial(
-        "trial-j1",
-        &[STRETCH, "--population", SPLIT, "-n", "12", "--jobs", "1"],
+fn the_patients_csv_is_the_same_whatever_the_threads_and_in_shards_merged() {
+    let args = [STRETCH, "--population", SPLIT, "-n", "12"];
+    fn with<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+        [args, extra].concat()
+    }
+    let (_, one) = trial("trial-j1", &with(&args, &["--jobs", "1"]));
+    let (_, two) = trial("trial-j2", &with(&args, &["--jobs", "2"]));
+    let csv_of = |d: &Path| read(&d.join("patients.csv"));
+    let whole = csv_of(&one);
+    assert_eq!(
+        whole,
+        csv_of(&two),
+        "patients.csv differs between --jobs 1 and --jobs 2"
     );
-    let (_, two) = trial(
-        "trial-j2",
-        &[STRETCH, "--population", SPLIT, "-n", "12", "--jobs", "2"],
+    assert_eq!(
+        whole.lines().count(),
+        13,
+        "a header and one row per patient"
     );
-    let (a, b) = (
-        read(&one.join("patients.csv")),
-        read(&two.join("patients.csv")),
-    );
-    assert_eq!(a, b, "patients.csv differs between --jobs 1 and --jobs 2");
-    assert_eq!(a.lines().count(), 13, "a header and one row per patient");
-    // And the reports agree in everything but where the worst are written.
+    // The reports agree in everything but where the worst are written.
     let strip = |d: &Path| read(&d.join("report.txt")).replace(&d.display().to_string(), "DIR");
     assert_eq!(strip(&one), strip(&two));
+
+    // Three shards, merged.
+    let shards: Vec<PathBuf> = (0..3)
+        .map(|k| {
+            let shard = format!("{k}/3");
+            trial(
+                &format!("trial-shard{k}"),
+                &with(&args, &["--shard", &shard]),
+            )
+            .1
+        })
+        .collect();
+    let sizes: Vec<usize> = shards
+        .iter()
+        .map(|d| csv_of(d).lines().count() - 1)
+        .collect();
+    assert_eq!(sizes, [4, 4, 4], "each shard runs its slice");
+    let out = scratch("trial-merged");
+    let mut a = vec!["trial".to_string(), "merge".into()];
+    a.extend(shards.iter().map(|d| d.display().to_string()));
+    a.extend(["--out".into(), out.display().to_string()]);
+    let o = thera().args(&a).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let merged = only_session(&out);
+    assert_eq!(csv_of(&merged), whole, "the merged CSV is the whole run's");
+    assert_eq!(strip(&merged), strip(&one), "and so is the merged report");
+
+    // A shard given twice is refused, naming the patient.
+    let twice = run(&[
+        "trial",
+        "merge",
+        shards[0].to_str().unwrap(),
+        shards[0].to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(twice.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&twice.stderr);
+    assert!(err.contains("patient 0 is in"), "{err}");
 }
 
 #[test]
 fn the_stiffest_knees_stop_and_stiffness_is_named_first() {
-    let (out, dir) = trial("trial-split", &[STRETCH, "--population", SPLIT, "--json"]);
+    let (out, dir) = trial(
+        "trial-split",
+        &[
+            STRETCH,
+            "--population",
+            SPLIT,
+            "--json",
+            "--keep",
+            "stopped",
+        ],
+    );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["runs"], 40);
     assert_eq!(report["partial"], false);
@@ -122,6 +175,19 @@ fn the_stiffest_knees_stop_and_stiffness_is_named_first() {
         .unwrap()
         .starts_with("supervisor stop SAFE-004"));
     assert!(Path::new(worst["profile"].as_str().unwrap()).is_file());
+    // --keep stopped: the full recording of each stopped patient, ending
+    // as its run in the trial did.
+    let kept = dir.join("recordings");
+    for k in rows.iter().filter(|r| r[o] != "completed").map(|r| &r[0]) {
+        let session = only_session(&kept.join(format!("patient-{k}")));
+        assert_eq!(manifest(&session)["outcome"]["code"], "safety_stop");
+        assert!(events(&session).iter().any(|e| e["type"] == "stop_reached"));
+    }
+    assert_eq!(
+        std::fs::read_dir(&kept).unwrap().count(),
+        stopped.len(),
+        "the stopped patients' recordings, no more"
+    );
     assert!(report["context_of_use"]
         .as_str()
         .unwrap()
@@ -211,4 +277,52 @@ fn bad_populations_are_refused_before_anything_runs() {
         assert!(err.contains(want), "{err}\n  should say: {want}");
         assert!(!out.exists(), "nothing is written for a refused population");
     }
+}
+
+#[test]
+fn ctrl_c_stops_a_trial_cleanly_with_the_report_of_what_finished_marked_partial() {
+    let out = scratch("trial-sigint");
+    let child = thera()
+        .args([
+            "trial",
+            STRETCH,
+            "--population",
+            SPLIT,
+            "-n",
+            "1000",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Some patients in (a thousand take far longer than this).
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(6),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["partial"], true);
+    let runs = report["runs"].as_u64().unwrap();
+    assert!(runs < 1000, "{runs}");
+    let dir = only_session(&out);
+    assert!(read(&dir.join("report.txt")).contains("PARTIAL"));
+    assert_eq!(
+        csv(&dir).1.len() as u64,
+        runs,
+        "every finished patient, no more"
+    );
+    assert_eq!(read(&dir.join("runs.jsonl")).lines().count() as u64, runs);
 }

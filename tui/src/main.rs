@@ -121,32 +121,8 @@ enum Cmd {
         json: bool,
     },
     /// Dry-run a protocol across a population of simulated patients, in parallel: outcomes by cause, each device's metrics and margins as distributions, the worst patients with the command that reproduces each, and which patient parameters drive the stops and margins.
-    #[command(after_help = TRIAL_EXIT_CODES)]
-    Trial {
-        /// Protocol file (.rhai).
-        protocol: PathBuf,
-        /// Population file (TOML): a base profile, a size, a seed, and distributions of profile keys.
-        #[arg(long)]
-        population: PathBuf,
-        /// Run patients 0 .. N instead of the population's size.
-        #[arg(short = 'n', value_name = "N", value_parser = parse_count)]
-        n: Option<u64>,
-        /// Worker threads (default: every core).
-        #[arg(long, value_name = "J", value_parser = parse_jobs)]
-        jobs: Option<usize>,
-        /// Protocol parameter override for every patient, name=value (repeatable).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-        /// Directory for trial directories (report.txt, report.json, patients.csv, worst/).
-        #[arg(long, default_value = "trials")]
-        out: PathBuf,
-        /// Maximum session length of each patient's dry-run, s.
-        #[arg(long, default_value_t = 14_400.0, allow_negative_numbers = true, value_parser = parse_duration)]
-        max_duration: f64,
-    },
+    #[command(after_help = TRIAL_EXIT_CODES, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+    Trial(trial::Args),
     /// Parse, validate names and parameters, and dry-run with the patient (default patient unless --patient).
     #[command(after_help = EXIT_CODES)]
     Check {
@@ -227,24 +203,6 @@ enum Cmd {
     },
 }
 
-/// `-n`: a whole number of patients, 1 or more.
-fn parse_count(s: &str) -> Result<u64, String> {
-    match s.trim().parse::<u64>() {
-        Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!(
-            "`{s}`: a whole number of patients, 1 or more, is accepted"
-        )),
-    }
-}
-
-/// `--jobs`: 1 to 1024 threads.
-fn parse_jobs(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(n) if (1..=1024).contains(&n) => Ok(n),
-        _ => Err(format!("`{s}`: 1 to 1024 threads are accepted")),
-    }
-}
-
 /// `--probe-s`: 0 to 600 s.
 fn parse_probe_s(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
@@ -297,7 +255,7 @@ fn parse_seed(s: &str) -> Result<u64, String> {
 }
 
 /// `--max-duration`: a positive, finite number of seconds.
-fn parse_duration(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_duration(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
         _ => Err("expected a positive number of seconds, e.g. 600".to_string()),
@@ -307,7 +265,7 @@ fn parse_duration(s: &str) -> Result<f64, String> {
 /// The `--set NAME=VALUE` options, each a finite number, each name once. A
 /// `--set` that cannot be used rejects the protocol before any motion
 /// (exit 2, as a value the protocol itself refuses does).
-fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>, SessionError> {
+pub(crate) fn parse_sets(sets: &[String]) -> Result<BTreeMap<String, f64>, SessionError> {
     let mut out = BTreeMap::new();
     for s in sets {
         let (k, v) = s.split_once('=').ok_or_else(|| {
@@ -778,32 +736,7 @@ fn main() -> ExitCode {
             until_signal: *until_signal,
         }),
         Cmd::DryRun { common, json } => dry_run(common, *json),
-        Cmd::Trial {
-            protocol,
-            population,
-            n,
-            jobs,
-            sets,
-            json,
-            out,
-            max_duration,
-        } => parse_sets(sets)
-            .map_err(anyhow::Error::from)
-            .and_then(|sets| {
-                trial::run(
-                    &trial::Request {
-                        protocol,
-                        population,
-                        n: *n,
-                        jobs: *jobs,
-                        sets,
-                        json: *json,
-                        out,
-                        max_duration_s: *max_duration,
-                    },
-                    trial::stop_on_signals()?,
-                )
-            }),
+        Cmd::Trial(args) => trial::main(args),
         Cmd::Check {
             protocols,
             patient,

@@ -12,6 +12,7 @@
 //! | `population` | population files: distributions, correlations, patient k from (seed, k) |
 //! | `stats` | five-number spreads, Spearman and rank-biserial correlations |
 //! | `report` | the [`TrialReport`] built from the runs, its text, and the per-patient CSV |
+//! | `runs` | a trial directory's `trial.json` and `runs.jsonl`, and the merge of shards |
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -25,10 +26,12 @@ use crate::session::{check_setup, run_session, SessionControls};
 
 pub mod population;
 mod report;
+mod runs;
 pub mod stats;
 
 pub use population::{Dist, Patient, Population, PopulationError};
 pub use report::{patients_csv, TrialReport, WorstPatient, CONTEXT_OF_USE};
+pub use runs::{merge, write_runs, MergeError};
 
 /// What a trial runs.
 #[derive(Debug, Clone)]
@@ -37,8 +40,10 @@ pub struct TrialOptions {
     pub protocol: PathBuf,
     /// The population.
     pub population: Population,
-    /// Patients to run: 0 .. count (the population's size unless `-n`).
+    /// Patients of the trial: 0 .. count (the population's size unless `-n`).
     pub count: u64,
+    /// The slice of them to run, K of N (K from 0), or all of them.
+    pub shard: Option<(u64, u64)>,
     /// Worker threads.
     pub jobs: usize,
     /// `--set` overrides of protocol parameters, for every patient.
@@ -84,7 +89,7 @@ pub struct DeviceRun {
     /// Session name.
     pub name: String,
     /// The controller's metrics: (name, unit, value).
-    pub metrics: Vec<(&'static str, &'static str, f64)>,
+    pub metrics: Vec<(String, String, f64)>,
     /// Each limited channel's closest approach: (channel, unit, margin,
     /// share of the envelope used, %).
     pub margins: Vec<(String, String, f64, f64)>,
@@ -96,7 +101,7 @@ pub struct PatientRun {
     /// The patient.
     pub patient: Patient,
     /// The outcome code (`completed`, `safety_stop`, ...).
-    pub outcome: &'static str,
+    pub outcome: String,
     /// The cause it is counted under: `completed`; `supervisor stop
     /// SAFE-004 (load_breach)`; `aborted`; `script error`; `time limit`.
     pub cause: String,
@@ -108,6 +113,20 @@ pub struct PatientRun {
     pub duration_s: f64,
     /// Each device's numbers.
     pub devices: Vec<DeviceRun>,
+}
+
+impl TrialOptions {
+    /// The patients this run takes: the K-th of N contiguous slices of
+    /// 0 .. count (slice K: from ⌊K·count/N⌋ up to ⌊(K+1)·count/N⌋), or all.
+    pub fn indices(&self) -> std::ops::Range<u64> {
+        match self.shard {
+            None => 0..self.count,
+            Some((k, n)) => {
+                let at = |i: u64| (u128::from(i) * u128::from(self.count) / u128::from(n)) as u64;
+                at(k)..at(k + 1)
+            }
+        }
+    }
 }
 
 impl PatientRun {
@@ -151,8 +170,8 @@ fn cause_of(report: &crate::report::Report) -> String {
     }
 }
 
-/// Check every patient of `0..opts.count` against the protocol, then
-/// dry-run each on `opts.jobs` threads. `progress` is told each patient
+/// Check every patient of [`TrialOptions::indices`] against the protocol,
+/// then dry-run each on `opts.jobs` threads. `progress` is told each patient
 /// done (done, total); a raised `stop` lets the runs under way finish and
 /// starts no more (the result then holds what finished). The runs come
 /// back in patient order, whatever the threads' timing.
@@ -163,10 +182,11 @@ pub fn run_trial(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<Vec<PatientRun>, TrialError> {
     let population = opts.population.path.display().to_string();
-    for k in 0..opts.count {
+    let range = opts.indices();
+    for k in range.clone() {
         let p = opts.population.patient(k);
         check_setup(&session_options(opts, &p), registry).map_err(|source| match source {
-            e @ (SessionError::Script { .. } | SessionError::BadSet(_)) if k == 0 => {
+            e @ (SessionError::Script { .. } | SessionError::BadSet(_)) if k == range.start => {
                 TrialError::Protocol(e)
             }
             source => TrialError::Patient {
@@ -176,46 +196,81 @@ pub fn run_trial(
             },
         })?;
     }
+    let indices: Vec<u64> = range.collect();
+    let runs = parallel(&indices, opts.jobs, stop, progress, |k| {
+        run_patient(opts, registry, k)
+    })?;
+    Ok(runs.into_iter().flatten().collect())
+}
+
+/// Dry-run patients `indices` again, each recorded in full under `root` as
+/// `thera dry-run --out ROOT` records it: the same runs as the trial's
+/// (a dry-run is deterministic), kept (`--keep`). Returns each patient's
+/// session directory.
+pub fn record_patients(
+    opts: &TrialOptions,
+    registry: &dyn Registry,
+    indices: &[u64],
+    root: &std::path::Path,
+    stop: &AtomicBool,
+) -> Result<Vec<(u64, PathBuf)>, TrialError> {
+    let dirs = parallel(indices, opts.jobs, stop, &|_, _| {}, |k| {
+        let mut so = session_options(opts, &opts.population.patient(k));
+        so.out_root = Some(root.join(format!("patient-{k}")));
+        let r = run_session(&so, registry, &SessionControls::default(), None)
+            .map_err(|source| TrialError::Run { index: k, source })?;
+        Ok((k, r.recording.unwrap_or_default()))
+    })?;
+    Ok(dirs.into_iter().flatten().collect())
+}
+
+/// `work` for each of `items` on `jobs` threads, the results in the
+/// items' order (None for an item not reached: `stop` was raised). The
+/// first error stops the rest and is returned.
+fn parallel<T: Send>(
+    items: &[u64],
+    jobs: usize,
+    stop: &AtomicBool,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    work: impl Fn(u64) -> Result<T, TrialError> + Sync,
+) -> Result<Vec<Option<T>>, TrialError> {
+    let total = items.len() as u64;
     let next = AtomicU64::new(0);
     let done = AtomicU64::new(0);
-    let runs: Mutex<Vec<Option<PatientRun>>> = Mutex::new(vec![None; opts.count as usize]);
+    let out: Mutex<Vec<Option<T>>> = Mutex::new((0..items.len()).map(|_| None).collect());
     let failure: Mutex<Option<TrialError>> = Mutex::new(None);
+    // Set on the first error: the other threads take no more items (the
+    // caller's `stop` stays as the caller left it).
+    let failed = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        for _ in 0..opts.jobs.max(1) {
+        for _ in 0..jobs.max(1) {
             scope.spawn(|| loop {
-                if stop.load(Ordering::SeqCst) {
+                if stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst) {
                     return;
                 }
-                let k = next.fetch_add(1, Ordering::SeqCst);
-                if k >= opts.count {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(&k) = items.get(i as usize) else {
                     return;
-                }
-                match run_patient(opts, registry, k) {
-                    Ok(run) => {
-                        runs.lock().unwrap_or_else(|p| p.into_inner())[k as usize] = Some(run);
-                    }
+                };
+                match work(k) {
+                    Ok(t) => out.lock().unwrap_or_else(|p| p.into_inner())[i as usize] = Some(t),
                     Err(e) => {
                         failure
                             .lock()
                             .unwrap_or_else(|p| p.into_inner())
                             .get_or_insert(e);
-                        stop.store(true, Ordering::SeqCst);
+                        failed.store(true, Ordering::SeqCst);
                         return;
                     }
                 }
-                progress(done.fetch_add(1, Ordering::SeqCst) + 1, opts.count);
+                progress(done.fetch_add(1, Ordering::SeqCst) + 1, total);
             });
         }
     });
     if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e);
     }
-    Ok(runs
-        .into_inner()
-        .unwrap_or_else(|p| p.into_inner())
-        .into_iter()
-        .flatten()
-        .collect())
+    Ok(out.into_inner().unwrap_or_else(|p| p.into_inner()))
 }
 
 /// Patient `k`'s dry-run.
@@ -237,7 +292,7 @@ fn run_patient(
             metrics: d
                 .metrics
                 .iter()
-                .map(|m| (m.name, m.unit, m.value))
+                .map(|m| (m.name.to_string(), m.unit.to_string(), m.value))
                 .collect(),
             margins: d
                 .limits
@@ -248,7 +303,7 @@ fn run_patient(
         .collect();
     Ok(PatientRun {
         cause: cause_of(&report),
-        outcome: report.outcome.code,
+        outcome: report.outcome.code.to_string(),
         detail: report.outcome.detail.clone(),
         within_limits: report.verdict.within_limits,
         duration_s: report.duration_s,

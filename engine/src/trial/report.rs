@@ -88,8 +88,10 @@ pub struct TrialReport {
     pub population_file: String,
     /// Population seed.
     pub seed: u64,
-    /// Patients asked for.
+    /// Patients asked for (of this slice, for a shard).
     pub asked: u64,
+    /// The slice of the population run, `K/N`, for a shard.
+    pub shard: Option<String>,
     /// Patients run.
     pub runs: usize,
     /// Stopped early (Ctrl-C): the report is of the patients that finished.
@@ -191,8 +193,8 @@ impl TrialReport {
                         .iter()
                         .enumerate()
                         .map(|(i, (name, unit, _))| SpreadLine {
-                            name: name.to_string(),
-                            unit: unit.to_string(),
+                            name: name.clone(),
+                            unit: unit.clone(),
                             spread: Spread::of(runs.iter().map(|r| r.devices[d].metrics[i].2)),
                         })
                         .collect(),
@@ -320,7 +322,11 @@ impl TrialReport {
             population: opts.population.name.clone(),
             population_file: opts.population.path.display().to_string(),
             seed: opts.population.seed,
-            asked: opts.count,
+            asked: {
+                let r = opts.indices();
+                r.end - r.start
+            },
+            shard: opts.shard.map(|(k, n)| format!("{k}/{n}")),
             runs: n,
             partial,
             sets: opts.sets.clone(),
@@ -351,6 +357,12 @@ impl TrialReport {
                 ""
             }
         );
+        if let Some(sh) = &self.shard {
+            let _ = writeln!(
+                s,
+                "shard      {sh} of the population (merge the shards with `thera trial merge`)"
+            );
+        }
         for (k, v) in &self.sets {
             let _ = writeln!(s, "set        {k} = {v}");
         }
@@ -459,7 +471,7 @@ pub fn patients_csv(opts: &TrialOptions, runs: &[PatientRun]) -> String {
             r.patient.base.clone(),
         ];
         c.extend(r.patient.values.iter().map(|(_, v)| cell(v)));
-        c.push(r.outcome.to_string());
+        c.push(r.outcome.clone());
         c.push(r.cause.clone());
         c.push(r.within_limits.to_string());
         c.push(format!("{}", r.duration_s));
