@@ -204,6 +204,56 @@ fn wakeups(screen: &str) -> u64 {
         .unwrap_or_else(|_| panic!("a count in `{line}`"))
 }
 
+/// The pid of the `thera` process running with `--out OUT` (this test's own
+/// session: its --out directory is unique), if one runs.
+fn thera_pid_of(out: &std::path::Path) -> Option<String> {
+    let o = Command::new("pgrep")
+        .args(["-f", "--", &format!("--out {}", out.display())])
+        .output()
+        .unwrap();
+    let pids = String::from_utf8_lossy(&o.stdout).into_owned();
+    pids.lines()
+        .map(str::trim)
+        .find(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == "thera")
+        })
+        .map(str::to_string)
+}
+
+/// The same, which must be running.
+fn thera_pid(out: &std::path::Path) -> String {
+    thera_pid_of(out).expect("a thera process for this test")
+}
+
+/// Closing the terminal under the monitor (its tmux session killed: the
+/// pty hangs up, SIGHUP): the session stops with that cause, records its
+/// protective stop, and the process ends — it does not spin on a terminal
+/// that is gone.
+#[test]
+fn closing_the_terminal_under_the_monitor_stops_the_session_and_ends_the_process() {
+    let out = scratch("monitor-hup");
+    let name = format!("thera-e2e-hup-{}", std::process::id());
+    let tmux = Tmux::start(&name, "tests/fixtures/good/long_hold.rhai", &out);
+    tmux.wait_for("RUNNING", 180);
+    let pid = thera_pid(&out);
+    drop(tmux);
+    let t0 = Instant::now();
+    while thera_pid_of(&out).is_some() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "thera (pid {pid}) still runs a minute after its terminal closed"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let s = only_session(&out);
+    assert_eq!(manifest(&s)["outcome"]["code"], "signal_stop");
+    let ev = events(&s);
+    let begin = ev.iter().find(|e| e["type"] == "stop_begin").expect("stop");
+    assert_eq!(begin["cause"], "signal");
+    assert!(ev.iter().any(|e| e["type"] == "stop_reached"));
+    assert_eq!(ev.last().unwrap()["type"], "session_end");
+}
+
 /// SIGTERM while the monitor is up: the session stops, the monitor leaves by
 /// itself once it has, and the terminal is restored.
 #[test]
@@ -212,21 +262,7 @@ fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
     let name = format!("thera-e2e-term-{}", std::process::id());
     let tmux = Tmux::start(&name, "tests/fixtures/good/long_hold.rhai", &out);
     tmux.wait_for("RUNNING", 180);
-    // This test's own session: its --out directory is unique.
-    let o = Command::new("pgrep")
-        .args(["-f", "--", &format!("--out {}", out.display())])
-        .output()
-        .unwrap();
-    let pids = String::from_utf8_lossy(&o.stdout).into_owned();
-    let pid = pids
-        .lines()
-        .map(str::trim)
-        .find(|p| {
-            std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == "thera")
-        })
-        .map(str::to_string)
-        .unwrap_or_default();
-    assert!(!pid.is_empty(), "no thera process among {pids:?}");
+    let pid = thera_pid(&out);
     let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
     assert!(killed.success());
     let screen = tmux.wait_for("THERA-EXITED:", 30);

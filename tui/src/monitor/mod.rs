@@ -24,7 +24,7 @@ use crossbeam::channel::Receiver;
 use ratatui::crossterm::event::{self, Event as TermEvent};
 use thera_engine::control::{Command, Snapshot};
 use thera_engine::event::{Event, Origin, ParamChange};
-use thera_engine::session::{SessionControls, EXTERNAL_OPERATOR};
+use thera_engine::session::{SessionControls, EXTERNAL_MONITOR_LOST, EXTERNAL_OPERATOR};
 
 use app::{action_for, App, Effect};
 
@@ -77,6 +77,46 @@ fn drain(app: &mut App, feeds: &Feeds) {
     }
 }
 
+/// The monitor's terminal hung up or closed.
+#[derive(Debug)]
+struct TerminalGone;
+
+impl std::fmt::Display for TerminalGone {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the terminal is gone (hung up or closed)")
+    }
+}
+
+impl std::error::Error for TerminalGone {}
+
+/// Wait up to `timeout` for a key on stdin: true when one is there. A
+/// terminal that has gone (hung up, closed) is an error — the monitor then
+/// stops the session and leaves — rather than a stream of end-of-files,
+/// which the terminal library would read in a loop without end.
+fn keyboard_ready(timeout: Duration) -> Result<bool> {
+    let mut fd = libc::pollfd {
+        fd: libc::STDIN_FILENO,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ms = libc::c_int::try_from(timeout.as_millis()).unwrap_or(libc::c_int::MAX);
+    // SAFETY-justified FFI: poll(2) on one pollfd that lives on this stack
+    // for the call; no memory is shared.
+    #[allow(unsafe_code)]
+    let n = unsafe { libc::poll(&mut fd, 1, ms) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() == std::io::ErrorKind::Interrupted {
+            return Ok(false);
+        }
+        return Err(e).context("cannot wait for the keyboard");
+    }
+    if fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+        return Err(TerminalGone.into());
+    }
+    Ok(n > 0 && fd.revents & libc::POLLIN != 0)
+}
+
 /// Run the monitor until the operator quits a stopped session (or a signal
 /// has ended it). The terminal is restored on every way out.
 pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()> {
@@ -100,7 +140,9 @@ pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()
             if signalled && app.ended.is_some() {
                 return Ok(());
             }
-            if event::poll(FRAME).context("cannot read the keyboard")? {
+            if keyboard_ready(FRAME)?
+                && event::poll(Duration::ZERO).context("cannot read the keyboard")?
+            {
                 if let TermEvent::Key(k) = event::read().context("cannot read the keyboard")? {
                     if let Some(a) = action_for(&k) {
                         let effect = app.handle(a);
@@ -113,11 +155,22 @@ pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()
             }
         }
     })();
-    if result.is_err() {
+    match &result {
+        // A hung-up terminal is what SIGHUP says, whichever of the two is
+        // seen first: the same cause either way.
+        Err(e) if e.is::<TerminalGone>() => controls.request_stop(libc::SIGHUP),
         // The monitor is gone: the session must not run on unwatched.
-        controls.request_stop(EXTERNAL_OPERATOR);
+        Err(_) => controls.request_stop(EXTERNAL_MONITOR_LOST),
+        Ok(()) => {}
     }
-    ratatui::restore();
+    // Restored without ratatui's messages: on a terminal that has gone they
+    // would be written to a dead stderr, and a failed eprintln! panics —
+    // which would end the process before the session records its stop.
+    if terminal.show_cursor().is_err() {
+        // Its drop would try again and print the failure.
+        std::mem::forget(terminal);
+    }
+    let _ = ratatui::try_restore();
     result
 }
 
