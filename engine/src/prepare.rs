@@ -36,6 +36,10 @@ pub struct SessionOptions {
     pub clock: ClockKind,
     /// Record telemetry at the full control rate instead of 100 Hz.
     pub full_rate_telemetry: bool,
+    /// Record telemetry at all (a trial's patients record their events
+    /// only: the report is read from the events and the control loop's
+    /// measurements; `telemetry.csv` then holds the first row alone).
+    pub record_telemetry: bool,
     /// Maximum session length, s.
     pub max_duration_s: f64,
     /// Script rate, Hz (conditions are evaluated at this rate).
@@ -105,6 +109,7 @@ impl SessionOptions {
             out_root: Some(PathBuf::from("sessions")),
             clock: ClockKind::Virtual,
             full_rate_telemetry: false,
+            record_telemetry: true,
             max_duration_s: 4.0 * 3600.0,
             script_rate_hz: 100.0,
             control_rate_hz: 1000.0,

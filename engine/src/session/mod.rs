@@ -373,7 +373,17 @@ pub fn run_session(
     } else {
         opts.control_rate_hz.min(100.0)
     };
-    let telemetry_every = (opts.control_rate_hz / telemetry_rate_hz).round().max(1.0) as u64;
+    let telemetry_every = if opts.record_telemetry {
+        (opts.control_rate_hz / telemetry_rate_hz).round().max(1.0) as u64
+    } else {
+        // The first tick's row alone.
+        u64::MAX
+    };
+    let telemetry_rate_hz = if opts.record_telemetry {
+        telemetry_rate_hz
+    } else {
+        0.0
+    };
     let manifest = Manifest::at_start(
         opts,
         &prepared,

@@ -154,6 +154,8 @@ pub fn session_options(opts: &TrialOptions, p: &Patient) -> SessionOptions {
     o.max_duration_s = opts.max_duration_s;
     o.out_root = None;
     o.version = opts.version.clone();
+    // The trial reads events and measurements, never the telemetry.
+    o.record_telemetry = false;
     o
 }
 
@@ -183,20 +185,30 @@ pub fn run_trial(
 ) -> Result<Vec<PatientRun>, TrialError> {
     let population = opts.population.path.display().to_string();
     let range = opts.indices();
-    for k in range.clone() {
+    let indices: Vec<u64> = range.clone().collect();
+    // Checked on every thread, each patient's result kept, so that the
+    // error reported is the first patient's in order, whatever the timing.
+    let never = AtomicBool::new(false);
+    let checks = parallel(&indices, opts.jobs, &never, &|_, _| {}, |k| {
         let p = opts.population.patient(k);
-        check_setup(&session_options(opts, &p), registry).map_err(|source| match source {
-            e @ (SessionError::Script { .. } | SessionError::BadSet(_)) if k == range.start => {
-                TrialError::Protocol(e)
-            }
-            source => TrialError::Patient {
-                population: population.clone(),
-                index: k,
-                source,
-            },
-        })?;
+        Ok(check_setup(&session_options(opts, &p), registry))
+    })?;
+    for (k, check) in indices.iter().zip(checks) {
+        if let Some(Err(source)) = check {
+            return Err(match source {
+                e @ (SessionError::Script { .. } | SessionError::BadSet(_))
+                    if *k == range.start =>
+                {
+                    TrialError::Protocol(e)
+                }
+                source => TrialError::Patient {
+                    population: population.clone(),
+                    index: *k,
+                    source,
+                },
+            });
+        }
     }
-    let indices: Vec<u64> = range.collect();
     let runs = parallel(&indices, opts.jobs, stop, progress, |k| {
         run_patient(opts, registry, k)
     })?;
@@ -217,6 +229,7 @@ pub fn record_patients(
     let dirs = parallel(indices, opts.jobs, stop, &|_, _| {}, |k| {
         let mut so = session_options(opts, &opts.population.patient(k));
         so.out_root = Some(root.join(format!("patient-{k}")));
+        so.record_telemetry = true;
         let r = run_session(&so, registry, &SessionControls::default(), None)
             .map_err(|source| TrialError::Run { index: k, source })?;
         Ok((k, r.recording.unwrap_or_default()))
