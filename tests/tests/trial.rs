@@ -326,3 +326,30 @@ fn ctrl_c_stops_a_trial_cleanly_with_the_report_of_what_finished_marked_partial(
     );
     assert_eq!(read(&dir.join("runs.jsonl")).lines().count() as u64, runs);
 }
+
+#[test]
+fn every_shipped_population_runs_with_its_protocol() {
+    for (protocol, population) in [
+        ("knee_progressive_stretch", "stiff_knees"),
+        ("ankle_range", "sprained_ankles"),
+        ("balance_beam_walking", "beam_walkers"),
+        ("moonwalker_supported_walking", "supported_walkers"),
+    ] {
+        let p = format!("protocols/{protocol}.rhai");
+        let pop = format!("protocols/populations/{population}.toml");
+        let (out, dir) = trial(
+            &format!("trial-shipped-{population}"),
+            &[&p, "--population", &pop, "-n", "2", "--json"],
+        );
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["runs"], 2, "{population}");
+        assert_eq!(csv(&dir).1.len(), 2, "{population}");
+        assert!(
+            !report["devices"][0]["metrics"]
+                .as_array()
+                .unwrap()
+                .is_empty(),
+            "{population}: the device's metrics"
+        );
+    }
+}
