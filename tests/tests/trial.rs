@@ -275,7 +275,8 @@ fn bad_populations_are_refused_before_anything_runs() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{err}");
         assert!(err.contains(want), "{err}\n  should say: {want}");
-        assert!(!out.exists(), "nothing is written for a refused population");
+        let written = std::fs::read_dir(&out).map_or(0, |d| d.count());
+        assert_eq!(written, 0, "nothing is written for a refused population");
     }
 }
 

@@ -143,11 +143,18 @@ pub fn main(a: &Args) -> Result<ExitCode> {
         watch: Stopwatch::start(),
         on: std::io::stderr().is_terminal(),
     };
+    // The directory first: a trial whose results could not be written is
+    // refused before it runs, not after.
+    let dir = trial_dir(&a.out, &opts)?;
     let runs = match trial::run_trial(&opts, &SimRegistry, &stop, &|d, t| progress.show(d, t)) {
         Ok(runs) => runs,
-        Err(trial::TrialError::Protocol(e)) => return Err(e.into()),
         Err(e) => {
             progress.end();
+            // Nothing ran: the directory is still empty.
+            let _ = std::fs::remove_dir(&dir);
+            if let trial::TrialError::Protocol(e) = e {
+                return Err(e.into());
+            }
             let _ = writeln!(std::io::stderr(), "error: {e}");
             return Ok(ExitCode::from(exit::SETUP as u8));
         }
@@ -155,7 +162,6 @@ pub fn main(a: &Args) -> Result<ExitCode> {
     progress.end();
     let range = opts.indices();
     let partial = (runs.len() as u64) < range.end - range.start;
-    let dir = trial_dir(&a.out, &opts)?;
     trial::write_runs(&dir, &opts, &runs, partial)?;
     let report = write_report(&dir, &opts, &runs, partial, a.json)?;
     if let Some(keep) = a.keep {
@@ -248,8 +254,9 @@ impl Progress {
         };
         let width = 30;
         let filled = (width as u64 * done / total.max(1)) as usize;
+        // One locked write a line: the workers report side by side.
         let _ = write!(
-            std::io::stderr(),
+            std::io::stderr().lock(),
             "\r[{}{}] {done}/{total}  {rate:.1} patients/s  {left}   ",
             "#".repeat(filled),
             " ".repeat(width - filled)
