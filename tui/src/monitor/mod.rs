@@ -140,9 +140,13 @@ pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()
             if signalled && app.ended.is_some() {
                 return Ok(());
             }
-            if keyboard_ready(FRAME)?
-                && event::poll(Duration::ZERO).context("cannot read the keyboard")?
-            {
+            if !keyboard_ready(FRAME)? {
+                continue;
+            }
+            // Every event the bytes that came hold (one read may bring
+            // several keys; those the library keeps would wait for the next
+            // byte otherwise).
+            while event::poll(Duration::ZERO).context("cannot read the keyboard")? {
                 if let TermEvent::Key(k) = event::read().context("cannot read the keyboard")? {
                     if let Some(a) = action_for(&k) {
                         let effect = app.handle(a);
