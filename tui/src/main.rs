@@ -63,7 +63,7 @@ const TRIAL_EXIT_CODES: &str = "Exit codes:
      devices refuse (a key they do not have, a value out of range): nothing ran
   2  protocol rejected before any motion (syntax error, unknown device or parameter, bad --set)
   6  stopped by a signal (Ctrl-C, SIGTERM, SIGHUP): the report is of the patients that
-     finished, marked partial";
+     finished, marked partial; for `thera trial merge`, slices that do not cover the trial";
 
 const EXIT_CODES: &str = "Exit codes:
   0  completed: the protocol ran to its end and every device reached its safe state
