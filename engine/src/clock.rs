@@ -82,8 +82,8 @@ impl RealtimeClock {
     /// does) ends the sleep at once. One request is answered once: after a
     /// [`Wake::Request`] this clock waits out its deadlines whatever the
     /// flag says, so a flag left raised never turns the loop into a burst
-    /// of ticks. An early wake-up is not late and adds nothing to the
-    /// lateness histogram.
+    /// of ticks. An early wake-up is counted in the lateness histogram as
+    /// every wake-up is, with no lateness (it came ahead of its deadline).
     pub fn wait_next_or(&mut self, request: &AtomicBool) -> Wake {
         if self.answered {
             self.wait(None)
@@ -110,8 +110,10 @@ impl RealtimeClock {
         }
         loop {
             if request.is_some_and(|r| r.load(Ordering::SeqCst)) {
+                // Counted as every wake-up is, and not late: ahead of time.
                 self.answered = true;
                 self.last_ns = 0;
+                self.lateness.record_ns(0);
                 self.next += self.period;
                 return Wake::Request;
             }
@@ -304,14 +306,12 @@ mod tests {
         let flag = AtomicBool::new(true);
         let mut clock = RealtimeClock::new(Duration::from_millis(5));
         assert_eq!(clock.wait_next_or(&flag), Wake::Request);
-        assert_eq!(
-            clock.lateness().samples(),
-            0,
-            "an early wake-up is not late"
-        );
+        // Counted, not late.
+        assert_eq!(clock.lateness().samples(), 1);
+        assert_eq!(clock.lateness().max_ns(), 0, "an early wake-up is not late");
         // The flag stays raised; the next waits are paced all the same.
         assert_eq!(clock.wait_next_or(&flag), Wake::Deadline);
         assert_eq!(clock.wait_next_or(&flag), Wake::Deadline);
-        assert_eq!(clock.lateness().samples(), 2);
+        assert_eq!(clock.lateness().samples(), 3);
     }
 }
