@@ -176,6 +176,14 @@ impl Stopwatch {
     }
 }
 
+/// An RFC 3339 UTC time from [`wall_clock_utc`] as a directory name's
+/// stamp: `2026-12-17T15:20:00Z` → `20261217T152000`.
+pub fn dir_stamp(utc: &str) -> String {
+    utc.chars()
+        .filter(|c| c.is_ascii_digit() || *c == 'T')
+        .collect()
+}
+
 /// The current wall-clock time as an RFC 3339 UTC string, for the manifest
 /// and session directory names only (never for telemetry or events).
 #[allow(clippy::disallowed_methods)] // the clock module owns the wall clock
@@ -297,6 +305,7 @@ mod tests {
         assert_eq!(format_utc(0), "1970-01-01T00:00:00Z");
         assert_eq!(format_utc(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(format_utc(1_796_000_000), "2026-11-30T00:53:20Z");
+        assert_eq!(dir_stamp("2026-11-30T00:53:20Z"), "20261130T005320");
     }
 
     #[test]

@@ -276,10 +276,7 @@ fn trial_dir(out: &Path, opts: &TrialOptions) -> Result<PathBuf> {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default()
     };
-    let stamp: String = thera_engine::clock::wall_clock_utc()
-        .chars()
-        .filter(|c| c.is_ascii_digit() || *c == 'T')
-        .collect();
+    let stamp = thera_engine::clock::dir_stamp(&thera_engine::clock::wall_clock_utc());
     let name = format!("{}-{}", stem(&opts.protocol), stem(&opts.population.path));
     thera_engine::record::create_session_dir(out, &name, &stamp)
         .with_context(|| format!("cannot create a trial directory under {}", out.display()))

@@ -363,10 +363,7 @@ pub fn run_session(
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "protocol".into());
     let started = crate::clock::wall_clock_utc();
-    let stamp: String = started
-        .chars()
-        .filter(|c| c.is_ascii_digit() || *c == 'T')
-        .collect();
+    let stamp = crate::clock::dir_stamp(&started);
     let layout = prepared.layout();
     let telemetry_rate_hz = if opts.full_rate_telemetry {
         opts.control_rate_hz
