@@ -92,6 +92,10 @@ fn the_patients_csv_is_the_same_whatever_the_threads_and_in_shards_merged() {
         .map(|d| csv_of(d).lines().count() - 1)
         .collect();
     assert_eq!(sizes, [4, 4, 4], "each shard runs its slice");
+    for (k, d) in shards.iter().enumerate() {
+        let name = d.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(name.ends_with(&format!("-shard{k}of3")), "{name}");
+    }
     let out = scratch("trial-merged");
     let mut a = vec!["trial".to_string(), "merge".into()];
     a.extend(shards.iter().map(|d| d.display().to_string()));

@@ -277,7 +277,11 @@ fn trial_dir(out: &Path, opts: &TrialOptions) -> Result<PathBuf> {
             .unwrap_or_default()
     };
     let stamp = thera_engine::clock::dir_stamp(&thera_engine::clock::wall_clock_utc());
-    let name = format!("{}-{}", stem(&opts.protocol), stem(&opts.population.path));
+    let mut name = format!("{}-{}", stem(&opts.protocol), stem(&opts.population.path));
+    // A shard says which it is (`thera trial merge results/*-shard*of8`).
+    if let Some((k, n)) = opts.shard {
+        name.push_str(&format!("-shard{k}of{n}"));
+    }
     thera_engine::record::create_session_dir(out, &name, &stamp)
         .with_context(|| format!("cannot create a trial directory under {}", out.display()))
 }
