@@ -53,12 +53,7 @@ fn ratio(probe: &Summary, session: &Summary) -> f64 {
 }
 
 fn main() {
-    let rounds: usize = match std::env::var("THERA_LATENESS_ROUNDS") {
-        Ok(v) => v
-            .parse()
-            .unwrap_or_else(|_| panic!("THERA_LATENESS_ROUNDS={v}: expected a count")),
-        Err(_) => 6,
-    };
+    let rounds: usize = common::env_or("THERA_LATENESS_ROUNDS", 6, "a count");
     let (mut all_probe, mut all_session) = (Histogram::new(), Histogram::new());
     let (mut probe_overruns, mut session_overruns) = (0, 0);
     let mut ratios = Vec::new();

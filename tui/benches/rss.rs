@@ -14,22 +14,8 @@ use std::time::Duration;
 
 use thera_engine::clock::Stopwatch;
 
-/// A `/proc/PID/status` field in kB (`VmRSS`, `VmHWM`), if the process lives.
-fn status_kb(pid: u32, field: &str) -> Option<u64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    text.lines()
-        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-}
-
-fn env_f64(name: &str, default: f64) -> f64 {
-    match std::env::var(name) {
-        Ok(v) => v
-            .parse()
-            .unwrap_or_else(|_| panic!("{name}={v}: expected a number")),
-        Err(_) => default,
-    }
-}
+mod common;
+use common::{env_or, status_kb};
 
 /// The session's scheduling and wake-up lateness, as its manifest records them.
 fn print_manifest(out: &Path) {
@@ -57,8 +43,8 @@ fn mb(kb: u64) -> f64 {
 }
 
 fn main() {
-    let minutes = env_f64("THERA_RSS_MINUTES", 60.0);
-    let every_s = env_f64("THERA_RSS_EVERY_S", 60.0);
+    let minutes = env_or("THERA_RSS_MINUTES", 60.0, "a number of minutes");
+    let every_s = env_or("THERA_RSS_EVERY_S", 60.0, "a number of seconds");
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let protocol = root.join("benches/rss/four_devices.rhai");
     let out = std::env::temp_dir().join(format!("thera-rss-{}", std::process::id()));
@@ -74,7 +60,7 @@ fn main() {
         .stderr(Stdio::null())
         .spawn()
         .expect("cannot start thera run");
-    let pid = child.id();
+    let pid = child.id().to_string();
     let watch = Stopwatch::start();
     println!("resident memory of `thera run` (four devices, {minutes} min of session), every {every_s} s:");
     let mut samples: Vec<(f64, u64)> = Vec::new();
@@ -86,14 +72,14 @@ fn main() {
         }
         let t = watch.elapsed_s();
         if t >= next {
-            if let Some(kb) = status_kb(pid, "VmRSS") {
+            if let Some(kb) = status_kb(&pid, "VmRSS") {
                 println!("  {:>7.1} min  {:>6.1} MB", t / 60.0, mb(kb));
                 samples.push((t, kb));
             }
             next += every_s;
         }
         // The peak so far, read while the process still lives.
-        if let Some(hwm) = status_kb(pid, "VmHWM") {
+        if let Some(hwm) = status_kb(&pid, "VmHWM") {
             peak = peak.max(hwm);
         }
         std::thread::sleep(Duration::from_millis(200));

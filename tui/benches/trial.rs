@@ -20,17 +20,15 @@ use thera_engine::prepare::SessionOptions;
 use thera_engine::session::{run_session, SessionControls};
 use thera_engine::trial::{run_trial, Population, TrialOptions};
 
+mod common;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 /// The process's peak resident set, MB.
 fn peak_mb() -> f64 {
-    let text = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
+    common::status_kb("self", "VmHWM").map_or(f64::NAN, |kb| kb as f64 / 1024.0)
 }
 
 /// A trial of patients 0 .. n on `jobs` threads: its wall time, s.
@@ -79,10 +77,7 @@ fn main() {
     device_speeds();
     let population = Population::load(&root().join("protocols/populations/stiff_knees.toml"))
         .expect("population");
-    let n: u64 = std::env::var("THERA_TRIAL_N")
-        .ok()
-        .map(|v| v.parse().expect("THERA_TRIAL_N: a count"))
-        .unwrap_or(1000);
+    let n: u64 = common::env_or("THERA_TRIAL_N", 1000, "a count");
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
 
     let t = trial(&population, 100, cores);
