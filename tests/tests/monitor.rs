@@ -204,6 +204,17 @@ fn wakeups(screen: &str) -> u64 {
         .unwrap_or_else(|_| panic!("a count in `{line}`"))
 }
 
+/// The session `s` ends in a protective stop for a signal: its stop
+/// began with that cause, reached the safe state, and the session's end
+/// is the last event.
+fn assert_signal_stop_recorded(s: &std::path::Path) {
+    let ev = events(s);
+    let begin = ev.iter().find(|e| e["type"] == "stop_begin").expect("stop");
+    assert_eq!(begin["cause"], "signal");
+    assert!(ev.iter().any(|e| e["type"] == "stop_reached"));
+    assert_eq!(ev.last().unwrap()["type"], "session_end");
+}
+
 /// The pid of the `thera` process running with `--out OUT` (this test's own
 /// session: its --out directory is unique), if one runs.
 fn thera_pid_of(out: &std::path::Path) -> Option<String> {
@@ -247,11 +258,7 @@ fn closing_the_terminal_under_the_monitor_stops_the_session_and_ends_the_process
     }
     let s = only_session(&out);
     assert_eq!(manifest(&s)["outcome"]["code"], "signal_stop");
-    let ev = events(&s);
-    let begin = ev.iter().find(|e| e["type"] == "stop_begin").expect("stop");
-    assert_eq!(begin["cause"], "signal");
-    assert!(ev.iter().any(|e| e["type"] == "stop_reached"));
-    assert_eq!(ev.last().unwrap()["type"], "session_end");
+    assert_signal_stop_recorded(&s);
 }
 
 /// SIGTERM while the monitor is up: the session stops, the monitor leaves by
@@ -269,9 +276,5 @@ fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
     assert!(screen.contains("THERA-EXITED:6"), "{screen}");
     tmux.wait_for("TTY-COOKED", 10);
     let s = only_session(&out);
-    let ev = events(&s);
-    let begin = ev.iter().find(|e| e["type"] == "stop_begin").expect("stop");
-    assert_eq!(begin["cause"], "signal");
-    assert!(ev.iter().any(|e| e["type"] == "stop_reached"));
-    assert_eq!(ev.last().unwrap()["type"], "session_end");
+    assert_signal_stop_recorded(&s);
 }

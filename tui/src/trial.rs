@@ -184,11 +184,16 @@ pub fn main(a: &Args) -> Result<ExitCode> {
             root.display()
         );
     }
-    Ok(if partial {
+    Ok(exit_code(partial))
+}
+
+/// 0 for a trial of every patient asked for, 6 for a partial one.
+fn exit_code(partial: bool) -> ExitCode {
+    if partial {
         ExitCode::from(exit::STOPPED as u8)
     } else {
         ExitCode::SUCCESS
-    })
+    }
 }
 
 /// `thera trial merge DIRS`.
@@ -197,11 +202,7 @@ fn merge(dirs: &[PathBuf], json: bool, out: &Path) -> Result<ExitCode> {
     let dir = trial_dir(out, &opts)?;
     trial::write_runs(&dir, &opts, &runs, partial)?;
     write_report(&dir, &opts, &runs, partial, json)?;
-    Ok(if partial {
-        ExitCode::from(exit::STOPPED as u8)
-    } else {
-        ExitCode::SUCCESS
-    })
+    Ok(exit_code(partial))
 }
 
 /// Build the report, write it with the CSV into `dir`, print it.
