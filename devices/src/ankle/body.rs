@@ -20,7 +20,7 @@ use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
-use super::kinematics::{Foot, FootAxes, Tripod, TripodPose};
+use super::kinematics::{Foot, FootAxes, Tilt, Tripod};
 use super::LEG_SPEED;
 
 /// Leg servo lag, s.
@@ -112,8 +112,10 @@ pub struct AnkleBody {
     /// Actual leg lengths, m, and yaw, deg.
     legs: [f64; 3],
     yaw: f64,
-    /// Platform pose warm start (α, φ, z) and platform ankle angles, deg.
-    pose: (f64, f64, f64),
+    /// Platform pose [u, v, z] (see `Tripod::forward_uv`), the next
+    /// solve's start, and the platform's ankle angles, deg.
+    pose: [f64; 3],
+    pose_prev: [f64; 3],
     plat: [f64; 2],
     plat_prev: [f64; 2],
     /// The foot's ankle angles, deg, and velocities, deg/s.
@@ -146,7 +148,8 @@ impl AnkleBody {
             rng: Rng::fork(seed, 5),
             legs,
             yaw: 0.0,
-            pose: (0.0, 0.0, tripod.z0),
+            pose: [0.0, 0.0, tripod.z0],
+            pose_prev: [0.0, 0.0, tripod.z0],
             plat: [0.0; 2],
             plat_prev: [0.0; 2],
             theta: [0.0; 2],
@@ -219,16 +222,17 @@ impl Plant for AnkleBody {
         let ystep = (k * (command[3] - self.yaw)).clamp(-YAW_SPEED * dt, YAW_SPEED * dt);
         self.yaw += ystep;
         // The platform's ankle angles.
-        if let Some(pose) = self.tripod.forward(self.legs, self.pose) {
-            self.pose = pose;
+        // The legs move smoothly: start from the pose extrapolated a tick.
+        let guess = std::array::from_fn(|k| 2.0 * self.pose[k] - self.pose_prev[k]);
+        self.pose_prev = self.pose;
+        if let Some(solved) = self.tripod.forward_uv(self.legs, guess) {
+            self.pose = solved.pose;
         }
-        let r = Tripod::orientation(&TripodPose {
-            alpha: self.pose.0,
-            phi: self.pose.1,
-            z: self.pose.2,
-            yaw: self.yaw.to_radians(),
-        });
-        let guess = (self.plat[0].to_radians(), self.plat[1].to_radians());
+        let r = Tilt::from_uv(self.pose[0], self.pose[1]).with_yaw(self.yaw.to_radians());
+        let guess = (
+            (2.0 * self.plat[0] - self.plat_prev[0]).to_radians(),
+            (2.0 * self.plat[1] - self.plat_prev[1]).to_radians(),
+        );
         let (dp, ie) = self.foot.angles_for(&r, guess);
         self.plat_prev = self.plat;
         self.plat = [dp.to_degrees(), ie.to_degrees()];
@@ -274,7 +278,7 @@ mod tests {
         let prm = AnkleParams::from_profile(&PatientProfile::default_patient()).unwrap();
         let mut b = AnkleBody::new(prm, axes, 1);
         let c = AnkleController::new(axes);
-        let (legs, yaw, _) = c.command_for([10.0, 5.0]);
+        let (legs, yaw) = c.command_for([10.0, 5.0]);
         let cmd = [legs[0], legs[1], legs[2], yaw];
         let mut s = [0.0; 6];
         for k in 0..2000 {

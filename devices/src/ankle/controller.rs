@@ -11,7 +11,7 @@
 
 use thera_engine::device::{Controller, Metric, SummaryItem, TickIo};
 
-use super::kinematics::{workspace, Foot, FootAxes, Tripod, TripodPose};
+use super::kinematics::{workspace, Foot, FootAxes, Tilt, Tripod};
 use super::LEG_SPEED;
 use super::{ch, mode, p, STROKE, TARGET_MARGIN};
 
@@ -53,11 +53,16 @@ pub struct AnkleController {
     reference: [f64; 2],
     ramp: Option<Ramp>,
     paused: bool,
-    pose: (f64, f64, f64),
+    /// The tripod's pose [u, v, z] (see `Tripod::forward_uv`), the next solve's start.
+    pose: [f64; 3],
+    /// det J of the tripod at that pose (see `Forward::jacobian`).
+    jacobian_det: f64,
     angles: [f64; 2],
     prev: Option<[f64; 2]>,
     vel: [f64; 2],
     cmd: [f64; 4],
+    /// The last reference solved for, with its legs and yaw (`command_for`).
+    solved_reference: Option<([f64; 2], [f64; 3], f64)>,
     det0: f64,
     stopping: bool,
     // Summary.
@@ -84,11 +89,13 @@ impl AnkleController {
             reference: [0.0; 2],
             ramp: None,
             paused: false,
-            pose: (0.0, 0.0, tripod.z0),
+            pose: [0.0, 0.0, tripod.z0],
+            jacobian_det: det0,
             angles: [0.0; 2],
             prev: None,
             vel: [0.0; 2],
             cmd: [legs[0], legs[1], legs[2], 0.0],
+            solved_reference: None,
             det0,
             stopping: false,
             rom: [(f64::INFINITY, f64::NEG_INFINITY); 2],
@@ -99,16 +106,12 @@ impl AnkleController {
     }
 
     /// Leg lengths and yaw (deg) that put the sole at `angles` (deg).
-    pub fn command_for(&self, angles: [f64; 2]) -> ([f64; 3], f64, TripodPose) {
+    pub fn command_for(&self, angles: [f64; 2]) -> ([f64; 3], f64) {
         let (dp, ie) = (angles[0].to_radians(), angles[1].to_radians());
-        let r = self.foot.sole_rotation(dp, ie);
-        let z = self.tripod.z0 + self.foot.sole_point(dp, ie).z - self.foot.sole_point(0.0, 0.0).z;
-        let pose = Tripod::pose_for(&r, z);
-        (
-            self.tripod.legs(pose.alpha, pose.phi, pose.z),
-            pose.yaw.to_degrees(),
-            pose,
-        )
+        let (sole, r) = self.foot.pose(dp, ie);
+        let z = self.tripod.z0 + sole.z - self.foot.neutral_sole_point().z;
+        let (tilt, yaw) = Tripod::tilt_for(&r);
+        (self.tripod.legs_of(&tilt, z), yaw.to_degrees())
     }
 
     /// Estimate the ankle angles from the sensors; fill the measurement channels.
@@ -120,16 +123,13 @@ impl AnkleController {
         ];
         let yaw = io.sensors[sensor::YAW];
         if legs.iter().all(|l| l.is_finite()) {
-            if let Some(p) = self.tripod.forward(legs, self.pose) {
-                self.pose = p;
+            if let Some(solved) = self.tripod.forward_uv(legs, self.pose) {
+                self.pose = solved.pose;
+                self.jacobian_det = solved.jacobian.determinant();
             }
         }
-        let r = Tripod::orientation(&TripodPose {
-            alpha: self.pose.0,
-            phi: self.pose.1,
-            z: self.pose.2,
-            yaw: yaw.to_radians(),
-        });
+        let [u, v, _] = self.pose;
+        let r = Tilt::from_uv(u, v).with_yaw(yaw.to_radians());
         let guess = (self.angles[0].to_radians(), self.angles[1].to_radians());
         let (dp, ie) = self.foot.angles_for(&r, guess);
         // Non-finite sensors make non-finite angles: the supervisor sees them.
@@ -146,12 +146,7 @@ impl AnkleController {
             }
         }
         self.prev = Some(self.angles);
-        let sing = self
-            .tripod
-            .jacobian(self.pose.0, self.pose.1, self.pose.2)
-            .determinant()
-            .abs()
-            / self.det0;
+        let sing = self.jacobian_det.abs() / self.det0;
         let t = &mut *io.telemetry;
         t[ch::DORSI] = self.angles[0];
         t[ch::EVERSION] = self.angles[1];
@@ -206,7 +201,16 @@ impl AnkleController {
 
     /// Leg and yaw set-points for the reference, rate- and stroke-limited.
     fn actuate(&mut self, io: &mut TickIo<'_>) {
-        let (legs, yaw, _) = self.command_for(self.reference);
+        // A reference held still (a hold, a wait, a pause) asks for the same
+        // legs: the inverse kinematics is solved again only when it moves.
+        let (legs, yaw) = match self.solved_reference {
+            Some((r, legs, yaw)) if r == self.reference => (legs, yaw),
+            _ => {
+                let (legs, yaw) = self.command_for(self.reference);
+                self.solved_reference = Some((self.reference, legs, yaw));
+                (legs, yaw)
+            }
+        };
         let step = LEG_SPEED * io.dt;
         let mut fastest: f64 = 0.0;
         for (k, l) in legs.iter().enumerate() {

@@ -29,8 +29,15 @@
 //! paper writes l_i² = ‖R A_i − B_i + O_p‖, which can only be the squared
 //! norm — we use l_i² = ‖R A_i − B_i + O_p‖². A yaw axis on the moving
 //! platform adds the foot's rotation about its normal.
+//!
+//! **Solving them every tick.** The controller and the simulated foot each
+//! turn leg lengths into a platform pose (Newton, closed-form Jacobian, from
+//! the last tick's pose) and a platform orientation into ankle angles (the
+//! least-angle fit, reduced to a one-dimensional Newton search); the foot
+//! model is evaluated as rotations about its two axis lines, equal to the
+//! D-H product. Each is tested against a slower reference run to rounding.
 
-use nalgebra::{Matrix3, Matrix4, Rotation3, Unit, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 
 /// A Denavit–Hartenberg link: T = Rz(θ) Tz(d) Tx(a) Rx(α).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -166,7 +173,48 @@ impl FootAxes {
     }
 }
 
+/// The Newton step after which the ankle's solvers stop, rad or m: Newton's
+/// error after a step is of the order of the step squared, so a step this
+/// small leaves an error near 1e-14 and another evaluation would only confirm
+/// it (the tests hold the solves to 1e-12 against references run to rounding).
+pub const NEWTON_LAST_STEP: f64 = 1e-7;
+
+/// One joint axis as a line: a point on it and the three terms of Rodrigues'
+/// formula for its direction w, R(q) = P₀ + cos q·P₁ + sin q·P₂ with
+/// P₀ = w wᵀ, P₁ = I − w wᵀ, P₂ = [w]×.
+#[derive(Debug, Clone, Copy)]
+struct AxisLine {
+    point: Vector3<f64>,
+    terms: [Matrix3<f64>; 3],
+}
+
+impl AxisLine {
+    /// The axis through `point` along `dir`.
+    fn new(point: Vector3<f64>, dir: Vector3<f64>) -> AxisLine {
+        let w = dir.normalize();
+        let p0 = w * w.transpose();
+        AxisLine {
+            point,
+            terms: [p0, Matrix3::identity() - p0, w.cross_matrix()],
+        }
+    }
+
+    /// The rotation about the axis by the angle whose sine and cosine are given.
+    fn rotation(&self, (s, c): (f64, f64)) -> Matrix3<f64> {
+        let [p0, p1, p2] = &self.terms;
+        p0 + p1 * c + p2 * s
+    }
+}
+
 /// The 2R foot model as a D-H chain (eq. 1).
+///
+/// The chain is built once, in [`Foot::new`], and read off as its two joint
+/// axes as lines in the shank frame; every pose the controller and the
+/// simulated foot ask for is then a rotation about the UAJ line after one
+/// about the STJ line — the same map as the D-H product (a test holds the two
+/// equal to 1e-12), with two sines and cosines in place of five and no 4 × 4
+/// products. The ankle's dry-run speed depends on it: the platform is solved
+/// twice a tick, by the controller and by the simulated foot.
 #[derive(Debug, Clone)]
 pub struct Foot {
     /// The axes it was built from.
@@ -181,6 +229,14 @@ pub struct Foot {
     base: Matrix4<f64>,
     /// The sole orientation in the neutral posture.
     r0: Matrix3<f64>,
+    /// The UAJ (frame 2's z) and the STJ (frame 3's z at θ_dp = 0) as lines.
+    uaj: AxisLine,
+    stj: AxisLine,
+    /// P_f in the shank frame in the neutral posture.
+    sole0: Vector3<f64>,
+    /// `terms_ij` = UAJ term i × STJ term j: the sole rotation is
+    /// Σ x_i y_j terms_ij with x = (1, cos θ_dp, sin θ_dp), y = (1, cos θ_ie, sin θ_ie).
+    terms: [[Matrix3<f64>; 3]; 3],
 }
 
 impl Foot {
@@ -193,23 +249,33 @@ impl Foot {
             z: Vector3::z(),
         };
         let (l1, f2) = dh_to_line(&f1, Vector3::zeros(), axes.uaj());
-        let (l2, f3) = dh_to_line(&f2, Vector3::from(axes.stj_point), axes.stj());
-        // P_f in frame 3 coordinates at θ_dp = θ_ie = 0.
+        let (l2, _) = dh_to_line(&f2, Vector3::from(axes.stj_point), axes.stj());
         let base = Matrix4::identity();
-        let mut foot = Foot {
+        let t2 = base * l1.transform(0.0);
+        let t3 = t2 * l2.transform(0.0);
+        let line = |t: &Matrix4<f64>| {
+            AxisLine::new(
+                t.fixed_view::<3, 1>(0, 3).into_owned(),
+                t.fixed_view::<3, 1>(0, 2).into_owned(),
+            )
+        };
+        let (uaj, stj) = (line(&t2), line(&t3));
+        let sole0 = Vector3::new(0.0, 0.0, -axes.ankle_height);
+        let t3_inv = t3.try_inverse().unwrap_or_else(Matrix4::identity);
+        let terms = std::array::from_fn(|i| std::array::from_fn(|j| uaj.terms[i] * stj.terms[j]));
+        Foot {
             axes,
             l1,
             l2,
-            p_f: Vector4::new(0.0, 0.0, 0.0, 1.0),
+            // P_f in frame 3 coordinates at θ_dp = θ_ie = 0.
+            p_f: t3_inv * sole0.push(1.0),
             base,
-            r0: Matrix3::identity(),
-        };
-        let t3 = foot.frame3(0.0);
-        let t3_inv = t3.try_inverse().unwrap_or_else(Matrix4::identity);
-        foot.p_f = t3_inv * Vector4::new(0.0, 0.0, -axes.ankle_height, 1.0);
-        foot.r0 = foot.rotation_raw(0.0, 0.0);
-        let _ = f3;
-        foot
+            r0: t3.fixed_view::<3, 3>(0, 0).into_owned(),
+            uaj,
+            stj,
+            sole0,
+            terms,
+        }
     }
 
     /// T_1^3 at dorsiflexion `dp` (rad), before the STJ rotation.
@@ -229,19 +295,36 @@ impl Foot {
         self.frame3(dp) * rz
     }
 
-    fn rotation_raw(&self, dp: f64, ie: f64) -> Matrix3<f64> {
-        self.transform(dp, ie).fixed_view::<3, 3>(0, 0).into_owned()
+    /// The sole point P_f, m, and the sole's rotation from its neutral
+    /// orientation at (`dp`, `ie`), rad: eq. (1) as rotations about the two
+    /// axis lines (see the type's doc).
+    pub fn pose(&self, dp: f64, ie: f64) -> (Vector3<f64>, Matrix3<f64>) {
+        let ru = self.uaj.rotation(dp.sin_cos());
+        let rs = self.stj.rotation(ie.sin_cos());
+        let (a, b) = (self.uaj.point, self.stj.point);
+        let p = a + ru * (b - a + rs * (self.sole0 - b));
+        (p, ru * rs)
     }
 
     /// The sole point P_f, m, in the shank frame (eq. 1).
     pub fn sole_point(&self, dp: f64, ie: f64) -> Vector3<f64> {
-        let p = self.transform(dp, ie) * self.p_f;
-        Vector3::new(p.x, p.y, p.z)
+        self.pose(dp, ie).0
+    }
+
+    /// The sole point P_f in the neutral posture, m.
+    pub fn neutral_sole_point(&self) -> Vector3<f64> {
+        self.sole0
     }
 
     /// The sole's rotation from its neutral orientation.
     pub fn sole_rotation(&self, dp: f64, ie: f64) -> Matrix3<f64> {
-        self.rotation_raw(dp, ie) * self.r0.transpose()
+        self.pose(dp, ie).1
+    }
+
+    /// The sole's rotation from its neutral orientation as the D-H product of
+    /// eq. (1) itself (the reference [`Foot::pose`] is tested against).
+    pub fn sole_rotation_dh(&self, dp: f64, ie: f64) -> Matrix3<f64> {
+        self.transform(dp, ie).fixed_view::<3, 3>(0, 0) * self.r0.transpose()
     }
 
     /// Roll (about x), pitch (about y), yaw (about z) of the sole, rad
@@ -250,44 +333,59 @@ impl Foot {
         rpy(&self.sole_rotation(dp, ie))
     }
 
-    /// The ankle angles (dp, ie) whose sole orientation is closest to `r`
-    /// (Gauss–Newton from `guess`), rad.
+    /// The ankle angles (dp, ie) whose sole orientation is closest to `r` —
+    /// the least rotation angle θ between the two — searched from `guess`, rad.
+    ///
+    /// With x = (1, cos dp, sin dp) and y = (1, cos ie, sin ie), tr(R(dp, ie)ᵀ r)
+    /// = xᵀ K y with K_ij = ⟨terms_ij, r⟩, and the trace is 1 + 2 cos θ:
+    /// the closest orientation maximises it. For a given ie the best dp is
+    /// closed-form (v = K y: dp = atan2(v₂, v₁), trace v₀ + |(v₁, v₂)|), which
+    /// leaves a one-dimensional Newton search in ie with exact derivatives,
+    /// steps at most 0.2 rad, ended by a step below [`NEWTON_LAST_STEP`]
+    /// (see [`Tripod::forward_uv`]). A fit may keep a residual θ (an
+    /// orientation the foot cannot take exactly, as a measured platform with
+    /// sensor noise): the maximum is found all the same.
     pub fn angles_for(&self, r: &Matrix3<f64>, guess: (f64, f64)) -> (f64, f64) {
-        let (mut dp, mut ie) = guess;
-        let err = |dp: f64, ie: f64| -> Vector3<f64> {
-            let e = self.sole_rotation(dp, ie).transpose() * r;
-            Rotation3::from_matrix_unchecked(e).scaled_axis()
-        };
+        let k = Matrix3::from_fn(|i, j| self.terms[i][j].dot(r));
+        let mut ie = guess.1;
+        // The last ie evaluated and its v: dp is read off them once, at the end.
+        let mut last = None;
         for _ in 0..30 {
-            let e0 = err(dp, ie);
-            if e0.norm() < 1e-12 {
+            let (s, c) = ie.sin_cos();
+            let v = k * Vector3::new(1.0, c, s);
+            let d1 = k * Vector3::new(0.0, -s, c);
+            let d2 = k * Vector3::new(0.0, -c, -s);
+            let h = (v.y * v.y + v.z * v.z).sqrt();
+            if h.is_nan() || h <= 1e-9 {
+                // No best dp for this ie (or non-finite input): keep what we have.
                 break;
             }
-            let h = 1e-6;
-            let j0 = (err(dp + h, ie) - e0) / h;
-            let j1 = (err(dp, ie + h) - e0) / h;
-            // Normal equations of the 3×2 least squares.
-            let a = [[j0.dot(&j0), j0.dot(&j1)], [j0.dot(&j1), j1.dot(&j1)]];
-            let b = [-j0.dot(&e0), -j1.dot(&e0)];
-            let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-            if det.abs() < 1e-18 {
+            last = Some((v, ie));
+            // g(ie) = v₀ + h and its first two derivatives.
+            let q = v.y * d1.y + v.z * d1.z;
+            let g1 = d1.x + q / h;
+            let g2 = d2.x + (d1.y * d1.y + d1.z * d1.z + v.y * d2.y + v.z * d2.z) / h
+                - q * q / (h * h * h);
+            // Newton where g is concave, else uphill by the largest step.
+            let step = if g2 < 0.0 {
+                -g1 / g2
+            } else {
+                0.2 * g1.signum()
+            };
+            let step = step.clamp(-0.2, 0.2);
+            if !step.is_finite() {
                 break;
             }
-            // Damped: at most 0.2 rad per iteration.
-            let sdp = ((b[0] * a[1][1] - b[1] * a[0][1]) / det).clamp(-0.2, 0.2);
-            let sie = ((a[0][0] * b[1] - a[1][0] * b[0]) / det).clamp(-0.2, 0.2);
-            if !(sdp.is_finite() && sie.is_finite()) {
-                break;
-            }
-            dp += sdp;
-            ie += sie;
-            // A least-squares fit may keep a residual (an orientation the foot
-            // cannot take exactly): stop once the step is negligible.
-            if sdp.abs().max(sie.abs()) < 1e-10 {
-                break;
+            ie += step;
+            if step.abs() < NEWTON_LAST_STEP {
+                // dp at the new ie, to first order in the step (its error is
+                // of the order of the step squared, as ie's): dp = atan2(v₂, v₁)
+                // changes by (v₁ v₂′ − v₂ v₁′)/h² per radian of ie.
+                let slope = (v.y * d1.z - v.z * d1.y) / (h * h);
+                return (v.z.atan2(v.y) + slope * step, ie);
             }
         }
-        (dp, ie)
+        last.map_or(guess, |(v, ie)| (v.z.atan2(v.y), ie))
     }
 }
 
@@ -357,12 +455,15 @@ impl Default for Tripod {
     }
 }
 
-/// Joint angles of leg i around the vertical axis, rad: leg 1 on the x axis,
-/// the others at 120° and 240° — the placement for which eqs. (4)–(5) hold
-/// (checked in the tests).
-fn leg_angle(i: usize) -> f64 {
-    i as f64 * std::f64::consts::TAU / 3.0
-}
+/// (cos, sin) of the joint angles of the legs around the vertical axis: leg
+/// 1 on the x axis, the others at 120° and 240° — the placement for which
+/// eqs. (4)–(5) hold (checked in the tests) — written out so that the solvers
+/// do not take them again each evaluation.
+const LEG_DIRECTIONS: [(f64, f64); 3] = [
+    (1.0, 0.0),
+    (-0.5, 0.866_025_403_784_438_6),
+    (-0.5, -0.866_025_403_784_438_6),
+];
 
 /// A tripod pose: tilt axis angle α, tilt φ, height z, platform yaw γ.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -377,11 +478,91 @@ pub struct TripodPose {
     pub yaw: f64,
 }
 
-impl Tripod {
+/// A solved tripod pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Forward {
+    /// The pose [u, v, z], (u, v) = φ (cos α, sin α), m for z.
+    pub pose: [f64; 3],
+    /// d(legs)/d(u, v, z) of the solve's last Newton step: within 1e-9 m of
+    /// the pose, for its singularity margin.
+    pub jacobian: Matrix3<f64>,
+}
+
+/// A tilt of the tripod's platform by φ about the horizontal axis
+/// k = (cos α, sin α, 0), held as k and φ's sine and cosine — all that
+/// eqs. (2)–(5) use — so that the solvers need one sine and cosine (of φ)
+/// an evaluation and none of α.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tilt {
+    /// k_x = cos α.
+    pub kx: f64,
+    /// k_y = sin α.
+    pub ky: f64,
+    /// sin φ.
+    pub sin: f64,
+    /// cos φ.
+    pub cos: f64,
+}
+
+impl Tilt {
+    /// The tilt by `phi` about the axis at angle `alpha`, rad.
+    pub fn from_angles(alpha: f64, phi: f64) -> Tilt {
+        let (ky, kx) = alpha.sin_cos();
+        let (sin, cos) = phi.sin_cos();
+        Tilt { kx, ky, sin, cos }
+    }
+
+    /// The tilt at (u, v) = φ (cos α, sin α), the forward solver's
+    /// coordinates, smooth through φ = 0 (where the axis is taken as x).
+    pub fn from_uv(u: f64, v: f64) -> Tilt {
+        // Not `hypot`: these are small and finite, and it costs the solvers a
+        // tenth of their time.
+        let phi = (u * u + v * v).sqrt();
+        let (kx, ky) = if phi > 1e-12 {
+            (u / phi, v / phi)
+        } else {
+            (1.0, 0.0)
+        };
+        let (sin, cos) = phi.sin_cos();
+        Tilt { kx, ky, sin, cos }
+    }
+
+    /// The least tilt that turns the platform's normal z onto the unit
+    /// vector `n`. Eq. (2)'s third column is R z = (k_y sin φ, −k_x sin φ,
+    /// cos φ), so k and φ are read off `n` without trigonometry.
+    pub fn onto(n: &Vector3<f64>) -> Tilt {
+        let sin = (n.x * n.x + n.y * n.y).sqrt();
+        let (kx, ky) = if sin > 1e-9 {
+            (-n.y / sin, n.x / sin)
+        } else {
+            (1.0, 0.0)
+        };
+        Tilt {
+            kx,
+            ky,
+            sin,
+            cos: n.z.clamp(-1.0, 1.0),
+        }
+    }
+
+    /// α, rad.
+    pub fn alpha(&self) -> f64 {
+        self.ky.atan2(self.kx)
+    }
+
+    /// φ, rad.
+    pub fn phi(&self) -> f64 {
+        self.sin.atan2(self.cos)
+    }
+
     /// R of eq. (2).
-    pub fn rotation(alpha: f64, phi: f64) -> Matrix3<f64> {
-        let (kx, ky) = (alpha.cos(), alpha.sin());
-        let (s, c) = phi.sin_cos();
+    pub fn rotation(&self) -> Matrix3<f64> {
+        let Tilt {
+            kx,
+            ky,
+            sin: s,
+            cos: c,
+        } = *self;
         Matrix3::new(
             kx * kx + ky * ky * c,
             kx * ky * (1.0 - c),
@@ -395,15 +576,39 @@ impl Tripod {
         )
     }
 
+    /// The top platform's orientation: this tilt, then the yaw axis by `yaw` rad.
+    pub fn with_yaw(&self, yaw: f64) -> Matrix3<f64> {
+        let (s, c) = yaw.sin_cos();
+        let rz = Matrix3::new(
+            c, -s, 0.0, //
+            s, c, 0.0, //
+            0.0, 0.0, 1.0,
+        );
+        self.rotation() * rz
+    }
+}
+
+impl Tripod {
+    /// R of eq. (2).
+    pub fn rotation(alpha: f64, phi: f64) -> Matrix3<f64> {
+        Tilt::from_angles(alpha, phi).rotation()
+    }
+
     /// The parasitic centre motion x_c, y_c of eqs. (4)–(5), m.
     pub fn centre(&self, alpha: f64, phi: f64) -> (f64, f64) {
-        let k = 0.5 * self.plat_r * (1.0 - phi.cos());
-        (k * (2.0 * alpha).cos(), -k * (2.0 * alpha).sin())
+        self.centre_of(&Tilt::from_angles(alpha, phi))
+    }
+
+    /// Eqs. (4)–(5) for `tilt`, with cos 2α = k_x² − k_y² and sin 2α = 2 k_x k_y, m.
+    pub fn centre_of(&self, tilt: &Tilt) -> (f64, f64) {
+        let k = 0.5 * self.plat_r * (1.0 - tilt.cos);
+        let (kx, ky) = (tilt.kx, tilt.ky);
+        (k * (kx * kx - ky * ky), -k * (2.0 * kx * ky))
     }
 
     /// Base joint B_i and platform joint A_i (platform frame), m.
     pub fn joints(&self, i: usize) -> (Vector3<f64>, Vector3<f64>) {
-        let (s, c) = leg_angle(i).sin_cos();
+        let (c, s) = LEG_DIRECTIONS[i];
         (
             Vector3::new(self.base_r * c, self.base_r * s, 0.0),
             Vector3::new(self.plat_r * c, self.plat_r * s, 0.0),
@@ -412,103 +617,206 @@ impl Tripod {
 
     /// Leg lengths of eq. (3) (with the squared norm), m.
     pub fn legs(&self, alpha: f64, phi: f64, z: f64) -> [f64; 3] {
-        let r = Self::rotation(alpha, phi);
-        let (xc, yc) = self.centre(alpha, phi);
-        let o = Vector3::new(xc, yc, z);
-        let mut out = [0.0; 3];
-        for (i, l) in out.iter_mut().enumerate() {
-            let (b, a) = self.joints(i);
-            let l2 = (r * a - b + o).norm_squared();
-            *l = l2.sqrt();
-        }
-        out
+        self.legs_of(&Tilt::from_angles(alpha, phi), z)
     }
 
-    /// Tripod pose (α, φ, z) from leg lengths, by Newton from `guess`.
+    /// The leg vectors R A_i − B_i + O_p of eq. (3) for `tilt` at height `z`, m.
+    fn leg_vectors(&self, tilt: &Tilt, z: f64) -> [Vector3<f64>; 3] {
+        let r = tilt.rotation();
+        let (xc, yc) = self.centre_of(tilt);
+        let o = Vector3::new(xc, yc, z);
+        std::array::from_fn(|i| {
+            let (b, a) = self.joints(i);
+            r * a - b + o
+        })
+    }
+
+    /// Leg lengths of eq. (3) for `tilt` at height `z`, m.
+    pub fn legs_of(&self, tilt: &Tilt, z: f64) -> [f64; 3] {
+        self.leg_vectors(tilt, z).map(|l| l.norm())
+    }
+
+    /// Leg lengths of eq. (3) and their derivatives by (u, v, z), with
+    /// (u, v) = φ (cos α, sin α), in closed form (derived at `Tripod::jacobian_of`).
+    pub fn legs_and_jacobian(&self, u: f64, v: f64, z: f64) -> (Vector3<f64>, Matrix3<f64>) {
+        let tilt = Tilt::from_uv(u, v);
+        let legs = self.leg_vectors(&tilt, z);
+        (
+            Vector3::from(legs.map(|l| l.norm())),
+            self.jacobian_of(u, v, &tilt, &legs),
+        )
+    }
+
+    /// The derivatives of the leg lengths by (u, v, z) at (u, v) = φ (cos α,
+    /// sin α) with its `tilt`, given the leg vectors there, in closed form.
+    ///
+    /// Write w = (u, v, 0), S = sin φ / φ, C = (1 − cos φ) / φ². Eq. (2) is
+    /// R a = cos φ a + S (w × a) + C w (w · a), and eqs. (4)–(5) are
+    /// x_c = ½ r C (u² − v²), y_c = −r C u v; differentiate with
+    /// ∂φ/∂u = u/φ, using S′/φ = (cos φ − S)/φ² and C′/φ = (S − 2C)/φ² (their
+    /// series below φ = 0.01, where those differences cancel). Each leg's row
+    /// is L_iᵀ ∂L_i / l_i. Its determinant vanishes at singular configurations.
+    fn jacobian_of(&self, u: f64, v: f64, tilt: &Tilt, legs: &[Vector3<f64>; 3]) -> Matrix3<f64> {
+        let p2 = u * u + v * v;
+        let (sf, cf, s1, c1) = if p2 < 1e-4 {
+            (
+                1.0 - p2 / 6.0 + p2 * p2 / 120.0,
+                0.5 - p2 / 24.0 + p2 * p2 / 720.0,
+                -1.0 / 3.0 + p2 / 30.0 - p2 * p2 / 840.0,
+                -1.0 / 12.0 + p2 / 180.0 - p2 * p2 / 6720.0,
+            )
+        } else {
+            let phi = p2.sqrt();
+            let sf = tilt.sin / phi;
+            let cf = (1.0 - tilt.cos) / p2;
+            (sf, cf, (tilt.cos - sf) / p2, (sf - 2.0 * cf) / p2)
+        };
+        let r = self.plat_r;
+        let mut j = Matrix3::zeros();
+        for (i, l) in legs.iter().enumerate() {
+            let (_, a) = self.joints(i);
+            let (ax, ay) = (a.x, a.y);
+            let d = u * ax + v * ay;
+            let m = u * ay - v * ax;
+            let du = Vector3::new(
+                -sf * u * ax
+                    + c1 * u * u * d
+                    + cf * (d + u * ax)
+                    + 0.5 * r * (c1 * u * (u * u - v * v) + 2.0 * cf * u),
+                -sf * u * ay + c1 * u * v * d + cf * v * ax - r * (c1 * u * u * v + cf * v),
+                s1 * u * m + sf * ay,
+            );
+            let dv = Vector3::new(
+                -sf * v * ax
+                    + c1 * v * u * d
+                    + cf * u * ay
+                    + 0.5 * r * (c1 * v * (u * u - v * v) - 2.0 * cf * v),
+                -sf * v * ay + c1 * v * v * d + cf * (d + v * ay) - r * (c1 * v * u * v + cf * u),
+                s1 * v * m - sf * ax,
+            );
+            let n = l.norm();
+            j[(i, 0)] = l.dot(&du) / n;
+            j[(i, 1)] = l.dot(&dv) / n;
+            j[(i, 2)] = l.z / n;
+        }
+        j
+    }
+
+    /// Tripod pose (α, φ, z) from leg lengths, from `guess` (see
+    /// [`Tripod::forward_uv`]).
     pub fn forward(&self, legs: [f64; 3], guess: (f64, f64, f64)) -> Option<(f64, f64, f64)> {
-        // Work in (u, v) = φ (cos α, sin α): smooth through φ = 0.
-        let (mut u, mut v, mut z) = (guess.1 * guess.0.cos(), guess.1 * guess.0.sin(), guess.2);
-        let to_pose = |u: f64, v: f64| -> (f64, f64) {
-            let phi = (u * u + v * v).sqrt();
-            let alpha = if phi > 1e-12 { v.atan2(u) } else { 0.0 };
-            (alpha, phi)
-        };
-        let f = |u: f64, v: f64, z: f64| -> Vector3<f64> {
-            let (a, p) = to_pose(u, v);
-            let l = self.legs(a, p, z);
-            Vector3::new(l[0] - legs[0], l[1] - legs[1], l[2] - legs[2])
-        };
+        let (a, p, z) = guess;
+        let [u, v, z] = self.forward_uv(legs, [p * a.cos(), p * a.sin(), z])?.pose;
+        let phi = (u * u + v * v).sqrt();
+        let alpha = if phi > 1e-12 { v.atan2(u) } else { 0.0 };
+        Some((alpha, phi, z))
+    }
+
+    /// Tripod pose [u, v, z] (u, v = φ cos α, φ sin α: smooth through φ = 0)
+    /// from leg lengths: Newton's method from `guess` with the closed-form
+    /// Jacobian of [`Tripod::legs_and_jacobian`]. It ends when the legs are within
+    /// 1e-12 m, or after a step below [`NEWTON_LAST_STEP`]: Newton's error
+    /// after a step is of the order of the step squared, so that step leaves
+    /// the legs within 1e-12 m as well (the tests hold every solve there, and
+    /// within 1e-11 of a solve run to rounding). None where it does not
+    /// converge (legs within 1e-9 m after 40 steps) or meets a singular
+    /// Jacobian.
+    pub fn forward_uv(&self, legs: [f64; 3], guess: [f64; 3]) -> Option<Forward> {
+        let target = Vector3::from(legs);
+        let mut q = Vector3::from(guess);
+        let mut last = None;
         for _ in 0..40 {
-            let r = f(u, v, z);
+            let tilt = Tilt::from_uv(q.x, q.y);
+            let vectors = self.leg_vectors(&tilt, q.z);
+            let r = Vector3::from(vectors.map(|l| l.norm())) - target;
             if r.norm() < 1e-12 {
-                break;
+                let jacobian = last.unwrap_or_else(|| self.jacobian_of(q.x, q.y, &tilt, &vectors));
+                return Some(Forward {
+                    pose: q.into(),
+                    jacobian,
+                });
             }
-            let h = 1e-7;
-            let j = Matrix3::from_columns(&[
-                (f(u + h, v, z) - r) / h,
-                (f(u, v + h, z) - r) / h,
-                (f(u, v, z + h) - r) / h,
-            ]);
+            let j = self.jacobian_of(q.x, q.y, &tilt, &vectors);
             let step = j.try_inverse()? * r;
-            u -= step.x;
-            v -= step.y;
-            z -= step.z;
-            if step.norm() < 1e-12 {
-                break;
+            last = Some(j);
+            q -= step;
+            let size = step.norm();
+            if size < NEWTON_LAST_STEP {
+                return Some(Forward {
+                    pose: q.into(),
+                    jacobian: j,
+                });
+            }
+            if !size.is_finite() {
+                return None;
             }
         }
-        let (a, p) = to_pose(u, v);
-        (f(u, v, z).norm() < 1e-9).then_some((a, p, z))
+        let l = Vector3::from(self.legs_of(&Tilt::from_uv(q.x, q.y), q.z));
+        ((l - target).norm() < 1e-9).then(|| Forward {
+            pose: q.into(),
+            jacobian: last.unwrap_or_else(|| self.legs_and_jacobian(q.x, q.y, q.z).1),
+        })
     }
 
     /// d(legs)/d(u, v, z) with (u, v) = φ(cos α, sin α); its determinant
     /// vanishes at singular configurations.
     pub fn jacobian(&self, alpha: f64, phi: f64, z: f64) -> Matrix3<f64> {
         let (u, v) = (phi * alpha.cos(), phi * alpha.sin());
-        let legs = |u: f64, v: f64, z: f64| -> Vector3<f64> {
-            let phi = (u * u + v * v).sqrt();
-            let alpha = if phi > 1e-12 { v.atan2(u) } else { 0.0 };
-            Vector3::from(self.legs(alpha, phi, z))
-        };
-        let h = 1e-7;
-        let l0 = legs(u, v, z);
-        Matrix3::from_columns(&[
-            (legs(u + h, v, z) - l0) / h,
-            (legs(u, v + h, z) - l0) / h,
-            (legs(u, v, z + h) - l0) / h,
-        ])
+        self.legs_and_jacobian(u, v, z).1
     }
 
-    /// The tripod pose that gives the sole orientation `r` at height `z`:
+    /// The tilt and yaw (rad) that give the top platform the orientation `r`:
     /// the tilt brings the platform normal onto the sole's, the yaw axis adds
     /// the rest.
+    pub fn tilt_for(r: &Matrix3<f64>) -> (Tilt, f64) {
+        let tilt = Tilt::onto(&r.column(2).into_owned());
+        // The yaw is that of m = R_tiltᵀ r; only its first column is needed.
+        let rt = tilt.rotation();
+        let (m00, m10) = (
+            rt.column(0).dot(&r.column(0)),
+            rt.column(1).dot(&r.column(0)),
+        );
+        (tilt, m10.atan2(m00))
+    }
+
+    /// The tripod pose that gives the sole orientation `r` at height `z`
+    /// (see [`Tripod::tilt_for`]).
     pub fn pose_for(r: &Matrix3<f64>, z: f64) -> TripodPose {
-        let n = r * Vector3::z();
-        let phi = n.z.clamp(-1.0, 1.0).acos();
-        let alpha = if phi > 1e-9 { n.x.atan2(-n.y) } else { 0.0 };
-        let rt = Self::rotation(alpha, phi);
-        let m = rt.transpose() * r;
+        let (tilt, yaw) = Self::tilt_for(r);
         TripodPose {
-            alpha,
-            phi,
+            alpha: tilt.alpha(),
+            phi: tilt.phi(),
             z,
-            yaw: m[(1, 0)].atan2(m[(0, 0)]),
+            yaw,
         }
     }
 
     /// The orientation a tripod pose gives the top platform.
     pub fn orientation(p: &TripodPose) -> Matrix3<f64> {
-        let rz = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::z()), p.yaw);
-        Self::rotation(p.alpha, p.phi) * rz.matrix()
+        Tilt::from_angles(p.alpha, p.phi).with_yaw(p.yaw)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Rotation3, Unit};
 
     fn deg(x: f64) -> f64 {
         x.to_radians()
+    }
+
+    /// Joint angle of leg i around the vertical axis, rad.
+    fn leg_angle(i: usize) -> f64 {
+        i as f64 * std::f64::consts::TAU / 3.0
+    }
+
+    #[test]
+    fn the_written_out_leg_directions_are_those_of_0_120_and_240_degrees() {
+        for (i, (c, s)) in LEG_DIRECTIONS.iter().enumerate() {
+            let (si, ci) = leg_angle(i).sin_cos();
+            assert!((c - ci).abs() < 1e-15 && (s - si).abs() < 1e-15, "leg {i}");
+        }
     }
 
     /// An independent model: rotate the sole point about the two axis lines
@@ -647,6 +955,166 @@ mod tests {
                         assert!(((world - b).norm() - l).abs() < 1e-12);
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_axis_form_of_eq_1_equals_the_dh_product() {
+        for axes in [
+            FootAxes::default(),
+            FootAxes {
+                uaj_incline: deg(15.0),
+                uaj_rotation: deg(-4.0),
+                stj_incline: deg(30.0),
+                stj_deviation: deg(35.0),
+                stj_point: [0.02, 0.0, -0.04],
+                ankle_height: 0.09,
+            },
+        ] {
+            let foot = Foot::new(axes);
+            for dp in [-40.0, -12.5, 0.0, 7.0, 30.0] {
+                for ie in [-20.0, -3.0, 0.0, 11.0, 20.0] {
+                    let (p, r) = foot.pose(deg(dp), deg(ie));
+                    let t = foot.transform(deg(dp), deg(ie)) * foot.p_f;
+                    assert!((p - Vector3::new(t.x, t.y, t.z)).norm() < 1e-12);
+                    assert!((r - foot.sole_rotation_dh(deg(dp), deg(ie))).norm() < 1e-12);
+                }
+            }
+            assert!((foot.neutral_sole_point() - foot.sole_point(0.0, 0.0)).norm() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn the_closed_form_jacobian_matches_central_differences() {
+        let t = Tripod::default();
+        let h = 1e-6;
+        let legs = |u: f64, v: f64, z: f64| Vector3::from(t.legs_of(&Tilt::from_uv(u, v), z));
+        // φ = 0, inside the series (φ < 0.01), at its edge, and beyond.
+        for phi in [0.0, 1e-5, 0.004, 0.0099, 0.0101, 0.05, 0.3, 0.6] {
+            for alpha in [0.0, 0.5, 2.0, -2.7] {
+                for z in [0.27, 0.30, 0.33] {
+                    let (u, v) = (phi * f64::cos(alpha), phi * f64::sin(alpha));
+                    let (l, j) = t.legs_and_jacobian(u, v, z);
+                    assert!((l - legs(u, v, z)).norm() < 1e-15);
+                    let fd = Matrix3::from_columns(&[
+                        (legs(u + h, v, z) - legs(u - h, v, z)) / (2.0 * h),
+                        (legs(u, v + h, z) - legs(u, v - h, z)) / (2.0 * h),
+                        (legs(u, v, z + h) - legs(u, v, z - h)) / (2.0 * h),
+                    ]);
+                    assert!(
+                        (j - fd).norm() < 1e-8,
+                        "phi {phi} alpha {alpha} z {z}: {}",
+                        (j - fd).norm()
+                    );
+                }
+            }
+        }
+    }
+
+    /// Newton with central-difference Jacobians, run until the step stops
+    /// shrinking: the reference the solver's early end is held to.
+    fn forward_to_rounding(t: &Tripod, legs: [f64; 3], guess: [f64; 3]) -> Vector3<f64> {
+        let target = Vector3::from(legs);
+        let f = |q: &Vector3<f64>| Vector3::from(t.legs_of(&Tilt::from_uv(q.x, q.y), q.z)) - target;
+        let mut q = Vector3::from(guess);
+        for _ in 0..60 {
+            let h = 1e-7;
+            let col = |k: usize| {
+                let mut e = Vector3::zeros();
+                e[k] = h;
+                (f(&(q + e)) - f(&(q - e))) / (2.0 * h)
+            };
+            let j = Matrix3::from_columns(&[col(0), col(1), col(2)]);
+            let step = j.try_inverse().expect("regular") * f(&q);
+            q -= step;
+            if step.norm() < 1e-16 {
+                break;
+            }
+        }
+        q
+    }
+
+    #[test]
+    fn forward_solves_end_with_the_legs_within_1e_12_m_like_solves_run_to_rounding() {
+        let t = Tripod::default();
+        let mut rng = thera_engine::rng::Rng::new(4);
+        let mut worst: f64 = 0.0;
+        for _ in 0..400 {
+            let phi = 0.6 * rng.uniform();
+            let alpha = std::f64::consts::TAU * rng.uniform();
+            let z = 0.26 + 0.08 * rng.uniform();
+            let truth = [phi * alpha.cos(), phi * alpha.sin(), z];
+            let legs = t.legs_of(&Tilt::from_uv(truth[0], truth[1]), z);
+            // Starts as a tick gives them (a leg move of up to 0.25 mm) and
+            // farther (up to 5 mm or 0.05 rad).
+            for spread in [1e-7, 2.5e-4, 5e-3] {
+                let guess: [f64; 3] =
+                    std::array::from_fn(|k| truth[k] + spread * (2.0 * rng.uniform() - 1.0));
+                let solved = t.forward_uv(legs, guess).expect("converges");
+                let reference = forward_to_rounding(&t, legs, guess);
+                // Legs within 1e-12 m are a pose within about ten times
+                // that (|J⁻¹| is of order 10 here).
+                let err = (Vector3::from(solved.pose) - reference).norm();
+                worst = worst.max(err);
+                assert!(err < 1e-11, "{truth:?} from {guess:?}: {err:e}");
+                let legs_at = t.legs_of(
+                    &Tilt::from_uv(solved.pose[0], solved.pose[1]),
+                    solved.pose[2],
+                );
+                let miss = (Vector3::from(legs_at) - Vector3::from(legs)).norm();
+                assert!(
+                    miss < 1e-12,
+                    "{truth:?} from {guess:?}: legs off by {miss:e}"
+                );
+            }
+        }
+        eprintln!("forward: largest distance to the solve run to rounding {worst:e}");
+    }
+
+    /// The least rotation angle between `r` and the sole at (dp, ie).
+    fn misfit(foot: &Foot, r: &Matrix3<f64>, dp: f64, ie: f64) -> f64 {
+        let e = foot.sole_rotation(dp, ie).transpose() * r;
+        Rotation3::from_matrix_unchecked(e).angle()
+    }
+
+    #[test]
+    fn angles_for_finds_the_closest_foot_orientation_with_and_without_a_residual() {
+        let foot = Foot::new(FootAxes::default());
+        let mut rng = thera_engine::rng::Rng::new(9);
+        for _ in 0..300 {
+            let dp = deg(-40.0 + 70.0 * rng.uniform());
+            let ie = deg(-20.0 + 40.0 * rng.uniform());
+            // Exactly reachable: recovered to rounding, from a tick's start
+            // and from neutral.
+            let r = foot.sole_rotation(dp, ie);
+            for guess in [(dp + 3e-4, ie - 3e-4), (0.0, 0.0)] {
+                let (a, b) = foot.angles_for(&r, guess);
+                assert!(
+                    (a - dp).abs() < 1e-12 && (b - ie).abs() < 1e-12,
+                    "{dp} {ie}: {a} {b}"
+                );
+            }
+            // With a residual (a measured platform, sensor noise of 0.01 to
+            // 1 deg): the result is the least-angle fit — no nearby pair of
+            // angles brings the sole closer.
+            for noise in [2e-4, 2e-2] {
+                let w = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * noise;
+                let r = r * Rotation3::new(w).into_inner();
+                let (a, b) = foot.angles_for(&r, (dp, ie));
+                let best = misfit(&foot, &r, a, b);
+                for (da, db) in [(1e-6, 0.0), (-1e-6, 0.0), (0.0, 1e-6), (0.0, -1e-6)] {
+                    assert!(
+                        misfit(&foot, &r, a + da, b + db) >= best,
+                        "{dp} {ie} noise {noise}"
+                    );
+                }
+                // Gradient of cos θ zero to rounding (a stationary point).
+                let c = |a: f64, b: f64| (foot.sole_rotation(a, b).transpose() * r).trace();
+                let h = 1e-5;
+                let ga = (c(a + h, b) - c(a - h, b)) / (2.0 * h);
+                let gb = (c(a, b + h) - c(a, b - h)) / (2.0 * h);
+                assert!(ga.abs() < 1e-9 && gb.abs() < 1e-9, "gradient {ga:e} {gb:e}");
             }
         }
     }
