@@ -155,7 +155,14 @@ pub struct Walker {
     pub stair_steps: u32,
     /// Last foot heights (left, right), m.
     pub feet: [f64; 2],
+    /// The gait at time `.0` (sensing and actuation ask for it in the same
+    /// tick; `set_activity` forgets it).
+    gait_at: Option<(f64, Gait)>,
 }
+
+/// Per foot: Some(phase within its stance, 0..1) or None in swing; the
+/// weight shares; the swing progress.
+type Gait = ([Option<f64>; 2], [f64; 2], [f64; 2]);
 
 /// Smoothstep on [0, 1].
 fn smooth(u: f64) -> f64 {
@@ -195,6 +202,7 @@ impl Walker {
             seq: 0,
             stair_steps: 0,
             feet: [0.0; 2],
+            gait_at: None,
         }
     }
 
@@ -228,7 +236,7 @@ impl Walker {
 
     /// Gait state: per foot, Some(phase within its stance, 0..1) or None in
     /// swing with the swing progress; and the weight shares.
-    fn gait(&self) -> ([Option<f64>; 2], [f64; 2], [f64; 2]) {
+    fn gait(&self) -> Gait {
         if self.activity == Activity::Seated {
             return ([Some(0.5); 2], [0.0; 2], [0.0; 2]);
         }
@@ -273,6 +281,18 @@ impl Walker {
         (stance, share, swing)
     }
 
+    /// The gait now, computed once a tick.
+    fn gait_now(&mut self) -> Gait {
+        match self.gait_at {
+            Some((t, g)) if t == self.t => g,
+            _ => {
+                let g = self.gait();
+                self.gait_at = Some((self.t, g));
+                g
+            }
+        }
+    }
+
     /// Heel share of a foot's load at `s` through its stance.
     fn heel(s: f64) -> f64 {
         1.0 / (1.0 + ((s - 0.35) / 0.06).exp())
@@ -295,22 +315,32 @@ impl Plant for Walker {
     }
 
     fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
-        let (stance, share, _) = self.gait();
+        let (stance, share, _) = self.gait_now();
         let eps = (self.x / (HALF_BEAM_M - END_MARGIN_M)).clamp(-1.0, 1.0);
         let (fl, fr) = super::model::stick_forces(eps, self.prm.support_n);
         let w = self.weight();
         let legs = [(w * share[0] - fl).max(0.0), (w * share[1] - fr).max(0.0)];
         for side in 0..2 {
             let (heel, fore) = match stance[side] {
-                Some(s) => (Self::heel(s), 1.0 - Self::heel(s)),
+                Some(s) => {
+                    let heel = Self::heel(s);
+                    (heel, 1.0 - heel)
+                }
                 None => (0.0, 0.0),
             };
             let zones = [heel, 0.6 * fore, 0.4 * fore];
             for (k, z) in zones.iter().enumerate() {
                 let i = side * 3 + k;
                 let f = legs[side] * z;
+                // An unloaded sensor (a foot in swing) reads its offset: the
+                // saturating response is 0 there, without its exponential.
+                let response = if f > 0.0 {
+                    1.0 - (-f / FSR_SAT_N).exp()
+                } else {
+                    0.0
+                };
                 out[i] = self.offset[i]
-                    + self.gain[i] * FSR_FULL_V * (1.0 - (-f / FSR_SAT_N).exp())
+                    + self.gain[i] * FSR_FULL_V * response
                     + self.prm.fsr_noise_v * self.rng.gauss();
             }
         }
@@ -329,7 +359,7 @@ impl Plant for Walker {
 
     fn actuate(&mut self, command: &[f64], dt: f64) {
         // Feet: placements and swing heights.
-        let (stance, _, swing) = self.gait();
+        let (stance, _, swing) = self.gait_now();
         let rise = match self.activity {
             Activity::StairsUp => self.prm.stair_height_m,
             Activity::StairsDown => -self.prm.stair_height_m,
@@ -385,6 +415,7 @@ impl Plant for Walker {
             self.walk_t0 = self.t;
         }
         self.activity = activity;
+        self.gait_at = None;
     }
 
     fn is_simulated(&self) -> bool {
