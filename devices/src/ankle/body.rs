@@ -112,7 +112,7 @@ pub struct AnkleBody {
     /// Actual leg lengths, m, and yaw, deg.
     legs: [f64; 3],
     yaw: f64,
-    /// Platform pose [u, v, z] (see `Tripod::forward_uv`), the next
+    /// Platform pose [g_x, g_y, z] (see `Tripod::forward_gibbs`), the next
     /// solve's start, and the platform's ankle angles, deg.
     pose: [f64; 3],
     pose_prev: [f64; 3],
@@ -225,10 +225,10 @@ impl Plant for AnkleBody {
         // The legs move smoothly: start from the pose extrapolated a tick.
         let guess = std::array::from_fn(|k| 2.0 * self.pose[k] - self.pose_prev[k]);
         self.pose_prev = self.pose;
-        if let Some(solved) = self.tripod.forward_uv(self.legs, guess) {
+        if let Some(solved) = self.tripod.forward_gibbs(self.legs, guess) {
             self.pose = solved.pose;
         }
-        let r = Tilt::from_uv(self.pose[0], self.pose[1]).with_yaw(self.yaw.to_radians());
+        let r = Tilt::from_gibbs(self.pose[0], self.pose[1]).with_yaw(self.yaw.to_radians());
         let guess = (
             (2.0 * self.plat[0] - self.plat_prev[0]).to_radians(),
             (2.0 * self.plat[1] - self.plat_prev[1]).to_radians(),

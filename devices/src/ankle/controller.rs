@@ -53,7 +53,7 @@ pub struct AnkleController {
     reference: [f64; 2],
     ramp: Option<Ramp>,
     paused: bool,
-    /// The tripod's pose [u, v, z] (see `Tripod::forward_uv`), the next solve's start.
+    /// The tripod's pose [g_x, g_y, z] (see `Tripod::forward_gibbs`), the next solve's start.
     pose: [f64; 3],
     /// det J of the tripod at that pose (see `Forward::jacobian`).
     jacobian_det: f64,
@@ -76,11 +76,7 @@ impl AnkleController {
     /// A controller for a foot with `axes`, at neutral.
     pub fn new(axes: FootAxes) -> AnkleController {
         let tripod = Tripod::default();
-        let det0 = tripod
-            .jacobian(0.0, 0.0, tripod.z0)
-            .determinant()
-            .abs()
-            .max(1e-12);
+        let det0 = tripod.singularity_det(0.0, 0.0, tripod.z0).abs().max(1e-12);
         let legs = tripod.legs(0.0, 0.0, tripod.z0);
         AnkleController {
             foot: Foot::new(axes),
@@ -123,13 +119,13 @@ impl AnkleController {
         ];
         let yaw = io.sensors[sensor::YAW];
         if legs.iter().all(|l| l.is_finite()) {
-            if let Some(solved) = self.tripod.forward_uv(legs, self.pose) {
+            if let Some(solved) = self.tripod.forward_gibbs(legs, self.pose) {
                 self.pose = solved.pose;
-                self.jacobian_det = solved.jacobian.determinant();
+                self.jacobian_det = solved.det_exponential();
             }
         }
-        let [u, v, _] = self.pose;
-        let r = Tilt::from_uv(u, v).with_yaw(yaw.to_radians());
+        let [gx, gy, _] = self.pose;
+        let r = Tilt::from_gibbs(gx, gy).with_yaw(yaw.to_radians());
         let guess = (self.angles[0].to_radians(), self.angles[1].to_radians());
         let (dp, ie) = self.foot.angles_for(&r, guess);
         // Non-finite sensors make non-finite angles: the supervisor sees them.

@@ -342,7 +342,7 @@ impl Foot {
     /// closed-form (v = K y: dp = atan2(v₂, v₁), trace v₀ + |(v₁, v₂)|), which
     /// leaves a one-dimensional Newton search in ie with exact derivatives,
     /// steps at most 0.2 rad, ended by a step below [`NEWTON_LAST_STEP`]
-    /// (see [`Tripod::forward_uv`]). A fit may keep a residual θ (an
+    /// (see [`Tripod::forward_gibbs`]). A fit may keep a residual θ (an
     /// orientation the foot cannot take exactly, as a measured platform with
     /// sensor noise): the maximum is found all the same.
     pub fn angles_for(&self, r: &Matrix3<f64>, guess: (f64, f64)) -> (f64, f64) {
@@ -481,11 +481,30 @@ pub struct TripodPose {
 /// A solved tripod pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Forward {
-    /// The pose [u, v, z], (u, v) = φ (cos α, sin α), m for z.
+    /// The pose [g_x, g_y, z]: the tilt's Gibbs vector (see
+    /// [`Tilt::from_gibbs`]) and the height, m.
     pub pose: [f64; 3],
-    /// d(legs)/d(u, v, z) of the solve's last Newton step: within 1e-9 m of
-    /// the pose, for its singularity margin.
+    /// d(legs)/d(g_x, g_y, z) of the solve's last Newton step: within
+    /// 1e-9 m of the pose, for its singularity margin.
     pub jacobian: Matrix3<f64>,
+}
+
+impl Forward {
+    /// The determinant of d(legs)/d(u, v, z), (u, v) = φ (cos α, sin α), in
+    /// which the singularity margin is measured (see
+    /// [`Tripod::singularity_det`]).
+    pub fn det_exponential(&self) -> f64 {
+        self.jacobian.determinant() * gibbs_per_exponential(self.pose[0], self.pose[1])
+    }
+}
+
+/// det ∂g/∂(u, v): g = (t/φ)(u, v) with t = |g| = tan(φ/2) is a radial map,
+/// whose determinant is (t/φ) dt/dφ = (t/φ)(1 + t²)/2 (½·½ at φ = 0).
+fn gibbs_per_exponential(gx: f64, gy: f64) -> f64 {
+    let s = gx * gx + gy * gy;
+    let t = s.sqrt();
+    let ratio = if t > 1e-8 { t / (2.0 * t.atan()) } else { 0.5 };
+    ratio * (1.0 + s) / 2.0
 }
 
 /// A tilt of the tripod's platform by φ about the horizontal axis
@@ -512,19 +531,31 @@ impl Tilt {
         Tilt { kx, ky, sin, cos }
     }
 
-    /// The tilt at (u, v) = φ (cos α, sin α), the forward solver's
-    /// coordinates, smooth through φ = 0 (where the axis is taken as x).
-    pub fn from_uv(u: f64, v: f64) -> Tilt {
-        // Not `hypot`: these are small and finite, and it costs the solvers a
-        // tenth of their time.
-        let phi = (u * u + v * v).sqrt();
-        let (kx, ky) = if phi > 1e-12 {
-            (u / phi, v / phi)
+    /// The tilt with Gibbs vector g = tan(φ/2) k = (g_x, g_y, 0), the
+    /// forward solver's coordinates: cos φ = (1 − |g|²)/(1 + |g|²) and
+    /// sin φ = 2|g|/(1 + |g|²), so that eq. (2) needs no trigonometry; smooth
+    /// through φ = 0 (where the axis is taken as x).
+    pub fn from_gibbs(gx: f64, gy: f64) -> Tilt {
+        let s = gx * gx + gy * gy;
+        let t = s.sqrt();
+        let (kx, ky) = if t > 1e-12 {
+            (gx / t, gy / t)
         } else {
             (1.0, 0.0)
         };
-        let (sin, cos) = phi.sin_cos();
-        Tilt { kx, ky, sin, cos }
+        let d = 1.0 / (1.0 + s);
+        Tilt {
+            kx,
+            ky,
+            sin: 2.0 * t * d,
+            cos: (1.0 - s) * d,
+        }
+    }
+
+    /// The Gibbs vector (g_x, g_y) = tan(φ/2) k of this tilt.
+    pub fn gibbs(&self) -> [f64; 2] {
+        let t = self.sin / (1.0 + self.cos);
+        [t * self.kx, t * self.ky]
     }
 
     /// The least tilt that turns the platform's normal z onto the unit
@@ -636,107 +667,98 @@ impl Tripod {
         self.leg_vectors(tilt, z).map(|l| l.norm())
     }
 
-    /// Leg lengths of eq. (3) and their derivatives by (u, v, z), with
-    /// (u, v) = φ (cos α, sin α), in closed form (derived at `Tripod::jacobian_of`).
-    pub fn legs_and_jacobian(&self, u: f64, v: f64, z: f64) -> (Vector3<f64>, Matrix3<f64>) {
-        let tilt = Tilt::from_uv(u, v);
+    /// Leg lengths of eq. (3) and their derivatives by (g_x, g_y, z), g
+    /// the tilt's Gibbs vector, in closed form (derived at
+    /// `Tripod::jacobian_of`).
+    pub fn legs_and_jacobian(&self, gx: f64, gy: f64, z: f64) -> (Vector3<f64>, Matrix3<f64>) {
+        let tilt = Tilt::from_gibbs(gx, gy);
         let legs = self.leg_vectors(&tilt, z);
         (
             Vector3::from(legs.map(|l| l.norm())),
-            self.jacobian_of(u, v, &tilt, &legs),
+            self.jacobian_of(gx, gy, z, &legs),
         )
     }
 
-    /// The derivatives of the leg lengths by (u, v, z) at (u, v) = φ (cos α,
-    /// sin α) with its `tilt`, given the leg vectors there, in closed form.
+    /// The derivatives of the leg lengths by (g_x, g_y, z) at the Gibbs
+    /// vector g, given the leg vectors L_i = R A_i − B_i + O_p there.
     ///
-    /// Write w = (u, v, 0), S = sin φ / φ, C = (1 − cos φ) / φ². Eq. (2) is
-    /// R a = cos φ a + S (w × a) + C w (w · a), and eqs. (4)–(5) are
-    /// x_c = ½ r C (u² − v²), y_c = −r C u v; differentiate with
-    /// ∂φ/∂u = u/φ, using S′/φ = (cos φ − S)/φ² and C′/φ = (S − 2C)/φ² (their
-    /// series below φ = 0.01, where those differences cancel). Each leg's row
-    /// is L_iᵀ ∂L_i / l_i. Its determinant vanishes at singular configurations.
-    fn jacobian_of(&self, u: f64, v: f64, tilt: &Tilt, legs: &[Vector3<f64>; 3]) -> Matrix3<f64> {
-        let p2 = u * u + v * v;
-        let (sf, cf, s1, c1) = if p2 < 1e-4 {
-            (
-                1.0 - p2 / 6.0 + p2 * p2 / 120.0,
-                0.5 - p2 / 24.0 + p2 * p2 / 720.0,
-                -1.0 / 3.0 + p2 / 30.0 - p2 * p2 / 840.0,
-                -1.0 / 12.0 + p2 / 180.0 - p2 * p2 / 6720.0,
-            )
-        } else {
-            let phi = p2.sqrt();
-            let sf = tilt.sin / phi;
-            let cf = (1.0 - tilt.cos) / p2;
-            (sf, cf, (tilt.cos - sf) / p2, (sf - 2.0 * cf) / p2)
-        };
-        let r = self.plat_r;
+    /// With the Gibbs vector, R = ((1 − |g|²) I + 2 g gᵀ + 2 [g]×)/(1 + |g|²)
+    /// (eq. 2 in Cayley's form), and ∂R/∂g_k = [ω_k]× R with
+    /// ω_k = 2 (e_k + g × e_k)/(1 + |g|²): so ∂(R A_i)/∂g_k · L_i =
+    /// ω_k · (R A_i × L_i). Eqs. (4)–(5) become x_c = r (g_x² − g_y²)/(1 + |g|²),
+    /// y_c = −2 r g_x g_y/(1 + |g|²), differentiated directly. Each leg's row
+    /// is (those terms)/l_i, and ∂l_i/∂z = L_iz/l_i. Rational throughout: no
+    /// trigonometry, no series near φ = 0.
+    fn jacobian_of(&self, gx: f64, gy: f64, z: f64, legs: &[Vector3<f64>; 3]) -> Matrix3<f64> {
+        let s = gx * gx + gy * gy;
+        let d = 1.0 / (1.0 + s);
+        let omega = [
+            Vector3::new(2.0 * d, 0.0, -2.0 * gy * d),
+            Vector3::new(0.0, 2.0 * d, 2.0 * gx * d),
+        ];
+        let r2 = 2.0 * self.plat_r * d * d;
+        let dxc = [
+            r2 * gx * (1.0 + 2.0 * gy * gy),
+            -r2 * gy * (1.0 + 2.0 * gx * gx),
+        ];
+        let dyc = [
+            -r2 * gy * (1.0 - gx * gx + gy * gy),
+            -r2 * gx * (1.0 + gx * gx - gy * gy),
+        ];
+        let (xc, yc) = (
+            self.plat_r * (gx * gx - gy * gy) * d,
+            -2.0 * self.plat_r * gx * gy * d,
+        );
         let mut j = Matrix3::zeros();
         for (i, l) in legs.iter().enumerate() {
-            let (_, a) = self.joints(i);
-            let (ax, ay) = (a.x, a.y);
-            let d = u * ax + v * ay;
-            let m = u * ay - v * ax;
-            let du = Vector3::new(
-                -sf * u * ax
-                    + c1 * u * u * d
-                    + cf * (d + u * ax)
-                    + 0.5 * r * (c1 * u * (u * u - v * v) + 2.0 * cf * u),
-                -sf * u * ay + c1 * u * v * d + cf * v * ax - r * (c1 * u * u * v + cf * v),
-                s1 * u * m + sf * ay,
-            );
-            let dv = Vector3::new(
-                -sf * v * ax
-                    + c1 * v * u * d
-                    + cf * u * ay
-                    + 0.5 * r * (c1 * v * (u * u - v * v) - 2.0 * cf * v),
-                -sf * v * ay + c1 * v * v * d + cf * (d + v * ay) - r * (c1 * v * u * v + cf * u),
-                s1 * v * m - sf * ax,
-            );
+            let (b, _) = self.joints(i);
+            // R A_i = L_i + B_i − O_p.
+            let ra = Vector3::new(l.x + b.x - xc, l.y + b.y - yc, l.z - z);
+            let c = ra.cross(l);
             let n = l.norm();
-            j[(i, 0)] = l.dot(&du) / n;
-            j[(i, 1)] = l.dot(&dv) / n;
+            for k in 0..2 {
+                j[(i, k)] = (omega[k].dot(&c) + l.x * dxc[k] + l.y * dyc[k]) / n;
+            }
             j[(i, 2)] = l.z / n;
         }
         j
     }
 
     /// Tripod pose (α, φ, z) from leg lengths, from `guess` (see
-    /// [`Tripod::forward_uv`]).
+    /// [`Tripod::forward_gibbs`]).
     pub fn forward(&self, legs: [f64; 3], guess: (f64, f64, f64)) -> Option<(f64, f64, f64)> {
         let (a, p, z) = guess;
-        let [u, v, z] = self.forward_uv(legs, [p * a.cos(), p * a.sin(), z])?.pose;
-        let phi = (u * u + v * v).sqrt();
-        let alpha = if phi > 1e-12 { v.atan2(u) } else { 0.0 };
-        Some((alpha, phi, z))
+        let [g0, g1] = Tilt::from_angles(a, p).gibbs();
+        let [gx, gy, z] = self.forward_gibbs(legs, [g0, g1, z])?.pose;
+        let tilt = Tilt::from_gibbs(gx, gy);
+        Some((tilt.alpha(), tilt.phi(), z))
     }
 
-    /// Tripod pose [u, v, z] (u, v = φ cos α, φ sin α: smooth through φ = 0)
-    /// from leg lengths: Newton's method from `guess` with the closed-form
-    /// Jacobian of [`Tripod::legs_and_jacobian`]. It ends when the legs are within
+    /// Tripod pose [g_x, g_y, z] (the tilt's Gibbs vector, see
+    /// [`Tilt::from_gibbs`], and the height) from leg lengths: Newton's
+    /// method from `guess` with the closed-form Jacobian of
+    /// [`Tripod::legs_and_jacobian`]. It ends when the legs are within
     /// 1e-12 m, or after a step below [`NEWTON_LAST_STEP`]: Newton's error
     /// after a step is of the order of the step squared, so that step leaves
     /// the legs within 1e-12 m as well (the tests hold every solve there, and
     /// within 1e-11 of a solve run to rounding). None where it does not
     /// converge (legs within 1e-9 m after 40 steps) or meets a singular
     /// Jacobian.
-    pub fn forward_uv(&self, legs: [f64; 3], guess: [f64; 3]) -> Option<Forward> {
+    pub fn forward_gibbs(&self, legs: [f64; 3], guess: [f64; 3]) -> Option<Forward> {
         let target = Vector3::from(legs);
         let mut q = Vector3::from(guess);
         let mut last = None;
         for _ in 0..40 {
-            let tilt = Tilt::from_uv(q.x, q.y);
-            let vectors = self.leg_vectors(&tilt, q.z);
+            let vectors = self.leg_vectors(&Tilt::from_gibbs(q.x, q.y), q.z);
             let r = Vector3::from(vectors.map(|l| l.norm())) - target;
             if r.norm() < 1e-12 {
-                let jacobian = last.unwrap_or_else(|| self.jacobian_of(q.x, q.y, &tilt, &vectors));
+                let jacobian = last.unwrap_or_else(|| self.jacobian_of(q.x, q.y, q.z, &vectors));
                 return Some(Forward {
                     pose: q.into(),
                     jacobian,
                 });
             }
-            let j = self.jacobian_of(q.x, q.y, &tilt, &vectors);
+            let j = self.jacobian_of(q.x, q.y, q.z, &vectors);
             let step = j.try_inverse()? * r;
             last = Some(j);
             q -= step;
@@ -751,18 +773,18 @@ impl Tripod {
                 return None;
             }
         }
-        let l = Vector3::from(self.legs_of(&Tilt::from_uv(q.x, q.y), q.z));
+        let l = Vector3::from(self.legs_of(&Tilt::from_gibbs(q.x, q.y), q.z));
         ((l - target).norm() < 1e-9).then(|| Forward {
             pose: q.into(),
             jacobian: last.unwrap_or_else(|| self.legs_and_jacobian(q.x, q.y, q.z).1),
         })
     }
 
-    /// d(legs)/d(u, v, z) with (u, v) = φ(cos α, sin α); its determinant
-    /// vanishes at singular configurations.
-    pub fn jacobian(&self, alpha: f64, phi: f64, z: f64) -> Matrix3<f64> {
-        let (u, v) = (phi * alpha.cos(), phi * alpha.sin());
-        self.legs_and_jacobian(u, v, z).1
+    /// det d(legs)/d(u, v, z) with (u, v) = φ(cos α, sin α), the exponential
+    /// coordinates of the tilt; it vanishes at singular configurations.
+    pub fn singularity_det(&self, alpha: f64, phi: f64, z: f64) -> f64 {
+        let [gx, gy] = Tilt::from_angles(alpha, phi).gibbs();
+        self.legs_and_jacobian(gx, gy, z).1.determinant() * gibbs_per_exponential(gx, gy)
     }
 
     /// The tilt and yaw (rad) that give the top platform the orientation `r`:
@@ -928,7 +950,7 @@ mod tests {
                 let pos = (z2 - z).abs() * 1000.0;
                 worst = (worst.0.max(ang), worst.1.max(pos));
                 // Away from singular configurations.
-                assert!(t.jacobian(pose.alpha, pose.phi, pose.z).determinant().abs() > 1e-4);
+                assert!(t.singularity_det(pose.alpha, pose.phi, pose.z).abs() > 1e-4);
             }
         }
         assert!(worst.0 < 1.0 && worst.1 < 1.0, "{worst:?}");
@@ -985,28 +1007,56 @@ mod tests {
         }
     }
 
+    /// Leg lengths at the tilt (α, φ) as eq. (2) writes it, with sines and cosines.
+    fn legs_by_angles(t: &Tripod, u: f64, v: f64, z: f64) -> Vector3<f64> {
+        Vector3::from(t.legs(v.atan2(u), u.hypot(v), z))
+    }
+
     #[test]
-    fn the_closed_form_jacobian_matches_central_differences() {
+    fn the_gibbs_form_of_eq_2_and_its_closed_form_jacobian_match_the_angles_and_central_differences(
+    ) {
         let t = Tripod::default();
         let h = 1e-6;
-        let legs = |u: f64, v: f64, z: f64| Vector3::from(t.legs_of(&Tilt::from_uv(u, v), z));
-        // φ = 0, inside the series (φ < 0.01), at its edge, and beyond.
-        for phi in [0.0, 1e-5, 0.004, 0.0099, 0.0101, 0.05, 0.3, 0.6] {
+        let legs =
+            |gx: f64, gy: f64, z: f64| Vector3::from(t.legs_of(&Tilt::from_gibbs(gx, gy), z));
+        for phi in [0.0, 1e-5, 0.004, 0.05, 0.3, 0.6] {
             for alpha in [0.0, 0.5, 2.0, -2.7] {
                 for z in [0.27, 0.30, 0.33] {
-                    let (u, v) = (phi * f64::cos(alpha), phi * f64::sin(alpha));
-                    let (l, j) = t.legs_and_jacobian(u, v, z);
-                    assert!((l - legs(u, v, z)).norm() < 1e-15);
+                    let tilt = Tilt::from_angles(alpha, phi);
+                    let [gx, gy] = tilt.gibbs();
+                    let back = Tilt::from_gibbs(gx, gy);
+                    assert!((back.rotation() - tilt.rotation()).norm() < 1e-15);
+                    let (l, j) = t.legs_and_jacobian(gx, gy, z);
+                    let (u, v) = (phi * alpha.cos(), phi * alpha.sin());
+                    assert!((l - legs_by_angles(&t, u, v, z)).norm() < 1e-15);
                     let fd = Matrix3::from_columns(&[
-                        (legs(u + h, v, z) - legs(u - h, v, z)) / (2.0 * h),
-                        (legs(u, v + h, z) - legs(u, v - h, z)) / (2.0 * h),
-                        (legs(u, v, z + h) - legs(u, v, z - h)) / (2.0 * h),
+                        (legs(gx + h, gy, z) - legs(gx - h, gy, z)) / (2.0 * h),
+                        (legs(gx, gy + h, z) - legs(gx, gy - h, z)) / (2.0 * h),
+                        (legs(gx, gy, z + h) - legs(gx, gy, z - h)) / (2.0 * h),
                     ]);
                     assert!(
                         (j - fd).norm() < 1e-8,
                         "phi {phi} alpha {alpha} z {z}: {}",
                         (j - fd).norm()
                     );
+                    // The singularity margin's determinant is that of the
+                    // legs by (u, v, z), here by central differences.
+                    let fd_uv = Matrix3::from_columns(&[
+                        (legs_by_angles(&t, u + h, v, z) - legs_by_angles(&t, u - h, v, z))
+                            / (2.0 * h),
+                        (legs_by_angles(&t, u, v + h, z) - legs_by_angles(&t, u, v - h, z))
+                            / (2.0 * h),
+                        (legs_by_angles(&t, u, v, z + h) - legs_by_angles(&t, u, v, z - h))
+                            / (2.0 * h),
+                    ]);
+                    if phi > 1e-3 || phi == 0.0 {
+                        let det = t.singularity_det(alpha, phi, z);
+                        assert!(
+                            (det - fd_uv.determinant()).abs() < 1e-8,
+                            "phi {phi} alpha {alpha}: {det} {}",
+                            fd_uv.determinant()
+                        );
+                    }
                 }
             }
         }
@@ -1016,7 +1066,8 @@ mod tests {
     /// shrinking: the reference the solver's early end is held to.
     fn forward_to_rounding(t: &Tripod, legs: [f64; 3], guess: [f64; 3]) -> Vector3<f64> {
         let target = Vector3::from(legs);
-        let f = |q: &Vector3<f64>| Vector3::from(t.legs_of(&Tilt::from_uv(q.x, q.y), q.z)) - target;
+        let f =
+            |q: &Vector3<f64>| Vector3::from(t.legs_of(&Tilt::from_gibbs(q.x, q.y), q.z)) - target;
         let mut q = Vector3::from(guess);
         for _ in 0..60 {
             let h = 1e-7;
@@ -1044,14 +1095,15 @@ mod tests {
             let phi = 0.6 * rng.uniform();
             let alpha = std::f64::consts::TAU * rng.uniform();
             let z = 0.26 + 0.08 * rng.uniform();
-            let truth = [phi * alpha.cos(), phi * alpha.sin(), z];
-            let legs = t.legs_of(&Tilt::from_uv(truth[0], truth[1]), z);
+            let [gx, gy] = Tilt::from_angles(alpha, phi).gibbs();
+            let truth = [gx, gy, z];
+            let legs = t.legs_of(&Tilt::from_gibbs(gx, gy), z);
             // Starts as a tick gives them (a leg move of up to 0.25 mm) and
             // farther (up to 5 mm or 0.05 rad).
             for spread in [1e-7, 2.5e-4, 5e-3] {
                 let guess: [f64; 3] =
                     std::array::from_fn(|k| truth[k] + spread * (2.0 * rng.uniform() - 1.0));
-                let solved = t.forward_uv(legs, guess).expect("converges");
+                let solved = t.forward_gibbs(legs, guess).expect("converges");
                 let reference = forward_to_rounding(&t, legs, guess);
                 // Legs within 1e-12 m are a pose within about ten times
                 // that (|J⁻¹| is of order 10 here).
@@ -1059,7 +1111,7 @@ mod tests {
                 worst = worst.max(err);
                 assert!(err < 1e-11, "{truth:?} from {guess:?}: {err:e}");
                 let legs_at = t.legs_of(
-                    &Tilt::from_uv(solved.pose[0], solved.pose[1]),
+                    &Tilt::from_gibbs(solved.pose[0], solved.pose[1]),
                     solved.pose[2],
                 );
                 let miss = (Vector3::from(legs_at) - Vector3::from(legs)).norm();
