@@ -11,7 +11,7 @@
 
 use thera_engine::device::{Controller, Metric, SummaryItem, TickIo};
 
-use super::kinematics::{workspace, Foot, FootAxes, Tilt, Tripod};
+use super::kinematics::{workspace, Foot, FootAxes, Forward, Tilt, Tripod};
 use super::LEG_SPEED;
 use super::{ch, mode, p, STROKE, TARGET_MARGIN};
 
@@ -53,10 +53,8 @@ pub struct AnkleController {
     reference: [f64; 2],
     ramp: Option<Ramp>,
     paused: bool,
-    /// The tripod's pose [g_x, g_y, z] (see `Tripod::forward_gibbs`), the next solve's start.
-    pose: [f64; 3],
-    /// det J of the tripod at that pose (see `Forward::jacobian`).
-    jacobian_det: f64,
+    /// The tripod's last solved pose and its Jacobian, the next solve's start.
+    solved: Forward,
     angles: [f64; 2],
     prev: Option<[f64; 2]>,
     vel: [f64; 2],
@@ -85,8 +83,10 @@ impl AnkleController {
             reference: [0.0; 2],
             ramp: None,
             paused: false,
-            pose: [0.0, 0.0, tripod.z0],
-            jacobian_det: det0,
+            solved: Forward {
+                pose: [0.0, 0.0, tripod.z0],
+                jacobian: tripod.legs_and_jacobian(0.0, 0.0, tripod.z0).1,
+            },
             angles: [0.0; 2],
             prev: None,
             vel: [0.0; 2],
@@ -119,12 +119,11 @@ impl AnkleController {
         ];
         let yaw = io.sensors[sensor::YAW];
         if legs.iter().all(|l| l.is_finite()) {
-            if let Some(solved) = self.tripod.forward_gibbs(legs, self.pose) {
-                self.pose = solved.pose;
-                self.jacobian_det = solved.det_exponential();
+            if let Some(solved) = self.tripod.forward_from(legs, &self.solved) {
+                self.solved = solved;
             }
         }
-        let [gx, gy, _] = self.pose;
+        let [gx, gy, _] = self.solved.pose;
         let r = Tilt::from_gibbs(gx, gy).with_yaw(yaw.to_radians());
         let guess = (self.angles[0].to_radians(), self.angles[1].to_radians());
         let (dp, ie) = self.foot.angles_for(&r, guess);
@@ -142,7 +141,7 @@ impl AnkleController {
             }
         }
         self.prev = Some(self.angles);
-        let sing = self.jacobian_det.abs() / self.det0;
+        let sing = self.solved.det_exponential().abs() / self.det0;
         let t = &mut *io.telemetry;
         t[ch::DORSI] = self.angles[0];
         t[ch::EVERSION] = self.angles[1];

@@ -745,8 +745,27 @@ impl Tripod {
     /// converge (legs within 1e-9 m after 40 steps) or meets a singular
     /// Jacobian.
     pub fn forward_gibbs(&self, legs: [f64; 3], guess: [f64; 3]) -> Option<Forward> {
+        self.solve(legs, guess, None)
+    }
+
+    /// [`Tripod::forward_gibbs`] from the pose of an earlier solve, whose
+    /// Jacobian (at that pose) serves the first step: a sensor read a tick
+    /// later asks for one evaluation of the Jacobian, not two.
+    pub fn forward_from(&self, legs: [f64; 3], start: &Forward) -> Option<Forward> {
+        self.solve(legs, start.pose, Some(start.jacobian))
+    }
+
+    /// Newton's method for [`Tripod::forward_gibbs`]; `first`, the Jacobian
+    /// at `guess` if the caller has it.
+    fn solve(
+        &self,
+        legs: [f64; 3],
+        guess: [f64; 3],
+        mut first: Option<Matrix3<f64>>,
+    ) -> Option<Forward> {
         let target = Vector3::from(legs);
         let mut q = Vector3::from(guess);
+        // The last Jacobian evaluated here (the one returned).
         let mut last = None;
         for _ in 0..40 {
             let vectors = self.leg_vectors(&Tilt::from_gibbs(q.x, q.y), q.z);
@@ -758,16 +777,24 @@ impl Tripod {
                     jacobian,
                 });
             }
-            let j = self.jacobian_of(q.x, q.y, q.z, &vectors);
+            let j = match first.take() {
+                Some(j) => j,
+                None => {
+                    let j = self.jacobian_of(q.x, q.y, q.z, &vectors);
+                    last = Some(j);
+                    j
+                }
+            };
             let step = j.try_inverse()? * r;
-            last = Some(j);
             q -= step;
             let size = step.norm();
             if size < NEWTON_LAST_STEP {
-                return Some(Forward {
-                    pose: q.into(),
-                    jacobian: j,
-                });
+                if let Some(jacobian) = last {
+                    return Some(Forward {
+                        pose: q.into(),
+                        jacobian,
+                    });
+                }
             }
             if !size.is_finite() {
                 return None;
@@ -1119,6 +1146,22 @@ mod tests {
                     miss < 1e-12,
                     "{truth:?} from {guess:?}: legs off by {miss:e}"
                 );
+                // From an earlier solve's pose and Jacobian: the same result.
+                let start = Forward {
+                    pose: guess,
+                    jacobian: t.legs_and_jacobian(guess[0], guess[1], guess[2]).1,
+                };
+                let again = t.forward_from(legs, &start).expect("converges");
+                let err = (Vector3::from(again.pose) - reference).norm();
+                assert!(
+                    err < 1e-11,
+                    "{truth:?} from {guess:?} with its Jacobian: {err:e}"
+                );
+                // The Jacobian returned is the pose's own (to the last step).
+                let own = t
+                    .legs_and_jacobian(again.pose[0], again.pose[1], again.pose[2])
+                    .1;
+                assert!((again.jacobian - own).norm() < 1e-6 * own.norm());
             }
         }
         eprintln!("forward: largest distance to the solve run to rounding {worst:e}");
