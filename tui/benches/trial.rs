@@ -1,7 +1,8 @@
 //! Virtual trials' speed (`cargo bench -p thera --bench trial`), in one run:
 //!
 //! 1. each device's dry-run speed in its shipped protocol (default
-//!    patient), simulated seconds per wall second (target at least 2,000×);
+//!    patient), simulated seconds per wall second, the median of five runs
+//!    (target at least 2,000×);
 //! 2. 1,000 patients of `protocols/populations/stiff_knees.toml` through a
 //!    10-minute knee protocol (`benches/trial/knee_10min.rhai`) on every
 //!    core: wall time (target under 60 s) and patients per second
@@ -50,8 +51,15 @@ fn trial(population: &Population, n: u64, jobs: usize) -> f64 {
     watch.elapsed_s()
 }
 
+/// Runs of each protocol for its dry-run speed: the median is quoted, with
+/// the slowest and fastest, because a shared machine's other load moves
+/// single runs by a third.
+const SPEED_RUNS: usize = 5;
+
 fn device_speeds() {
-    println!("dry-run speed of each device in its shipped protocol (default patient):");
+    println!(
+        "dry-run speed of each device in its shipped protocol (default patient), median of {SPEED_RUNS} runs (slowest .. fastest):"
+    );
     for (device, protocol) in [
         ("knee", "knee_progressive_stretch.rhai"),
         ("knee", "knee_flexion_assist.rhai"),
@@ -60,15 +68,22 @@ fn device_speeds() {
         ("ankle", "ankle_range.rhai"),
     ] {
         let opts = SessionOptions::new(root().join("protocols").join(protocol));
-        let watch = Stopwatch::start();
-        let r = run_session(&opts, &SimRegistry, &SessionControls::default(), None)
-            .expect("the dry-run");
-        let wall = watch.elapsed_s();
+        let mut speeds = Vec::new();
+        let mut simulated = 0.0;
+        for _ in 0..SPEED_RUNS {
+            let watch = Stopwatch::start();
+            let r = run_session(&opts, &SimRegistry, &SessionControls::default(), None)
+                .expect("the dry-run");
+            let wall = watch.elapsed_s();
+            simulated = r.report.duration_s;
+            speeds.push(simulated / wall);
+        }
+        speeds.sort_by(f64::total_cmp);
         println!(
-            "  {device:<11} {protocol:<36} {:>7.1} s simulated in {:.3} s: {:>7.0}x real time",
-            r.report.duration_s,
-            wall,
-            r.report.duration_s / wall
+            "  {device:<11} {protocol:<36} {simulated:>7.1} s simulated: {:>6.0}x real time ({:.0} .. {:.0}; target at least 2000x)",
+            speeds[SPEED_RUNS / 2],
+            speeds[0],
+            speeds[SPEED_RUNS - 1]
         );
     }
 }
