@@ -1,9 +1,11 @@
 //! Helpers for the end-to-end tests, which are test targets of the `thera`
 //! package (see its `Cargo.toml`) kept here beside their fixtures: run the
 //! `thera` binary cargo built for them ([`binary_helpers!`]), and read
-//! session recordings.
+//! session recordings; drive a terminal program in tmux ([`tmux::Tmux`]).
 
 use std::path::{Path, PathBuf};
+
+pub mod tmux;
 
 /// The workspace root.
 pub fn root() -> PathBuf {

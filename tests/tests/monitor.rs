@@ -9,90 +9,30 @@
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use thera_tests::tmux::Tmux;
 use thera_tests::{events, manifest, only_session, root, scratch};
 
 thera_tests::binary_helpers!();
 
-/// A tmux session that is killed however the test ends.
-struct Tmux(String);
-
-impl Tmux {
-    /// A detached 100×32 session `name` running `thera run ARGS --no-rt --out OUT`
-    /// from the workspace root; after thera exits the pane shows its exit
-    /// code and whether the tty is back in canonical (cooked) mode.
-    fn start(name: &str, args: &str, out: &std::path::Path) -> Tmux {
-        let script = format!(
-            "cd '{}' && '{}' run {args} --no-rt --out '{}'; \
-             echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
-            root().display(),
-            thera_bin().display(),
-            out.display()
-        );
-        let tmux = Tmux(name.to_string());
-        let started = Command::new("tmux")
-            .args([
-                "new-session",
-                "-d",
-                "-s",
-                name,
-                "-x",
-                "100",
-                "-y",
-                "32",
-                &script,
-            ])
-            .status()
-            .expect("tmux runs (`.ci/run` installs it)");
-        assert!(started.success());
-        tmux
-    }
-
-    fn cmd(&self, args: &[&str]) -> String {
-        let o = Command::new("tmux")
-            .args(args)
-            .output()
-            .expect("tmux runs (`.ci/run` installs it)");
-        String::from_utf8_lossy(&o.stdout).into_owned()
-    }
-    fn screen(&self) -> String {
-        self.cmd(&["capture-pane", "-p", "-t", &self.0])
-    }
-    /// The pane with its scrollback (what scrolled off the top).
-    fn history(&self) -> String {
-        self.cmd(&["capture-pane", "-p", "-S", "-", "-t", &self.0])
-    }
-    fn keys(&self, k: &str) {
-        self.cmd(&["send-keys", "-t", &self.0, k]);
-    }
-    fn wait_for(&self, what: &str, secs: u64) -> String {
-        let t0 = Instant::now();
-        loop {
-            let s = self.screen();
-            if s.contains(what) {
-                return s;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(secs),
-                "`{what}` did not appear within {secs} s; the pane shows:\n{s}"
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Tmux {
-    fn drop(&mut self) {
-        let _ = Command::new("tmux")
-            .args(["kill-session", "-t", &self.0])
-            .output();
-    }
+/// A detached 100×32 tmux session `name` running `thera run ARGS --no-rt
+/// --out OUT` from the workspace root; after thera exits the pane shows its
+/// exit code and whether the tty is back in canonical (cooked) mode.
+fn start_monitor(name: &str, args: &str, out: &std::path::Path) -> Tmux {
+    let script = format!(
+        "cd '{}' && '{}' run {args} --no-rt --out '{}'; \
+         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
+        root().display(),
+        thera_bin().display(),
+        out.display()
+    );
+    Tmux::start(name, 100, 32, &script)
 }
 
 #[test]
 fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     let out = scratch("monitor");
     let name = format!("thera-e2e-{}", std::process::id());
-    let tmux = Tmux::start(
+    let tmux = start_monitor(
         &name,
         "protocols/knee_progressive_stretch.rhai --patient protocols/patients/stiff_knee.toml",
         &out,
@@ -145,8 +85,14 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
         "the report's timing line:\n{report}"
     );
     assert_eq!(
-        tmux.cmd(&["display-message", "-p", "-t", &name, "#{alternate_on}"])
-            .trim(),
+        tmux.cmd(&[
+            "display-message",
+            "-p",
+            "-t",
+            tmux.name(),
+            "#{alternate_on}"
+        ])
+        .trim(),
         "0"
     );
 
@@ -244,7 +190,7 @@ fn thera_pid(out: &std::path::Path) -> String {
 fn closing_the_terminal_under_the_monitor_stops_the_session_and_ends_the_process() {
     let out = scratch("monitor-hup");
     let name = format!("thera-e2e-hup-{}", std::process::id());
-    let tmux = Tmux::start(&name, "tests/fixtures/good/long_hold.rhai", &out);
+    let tmux = start_monitor(&name, "tests/fixtures/good/long_hold.rhai", &out);
     tmux.wait_for("RUNNING", 180);
     let pid = thera_pid(&out);
     drop(tmux);
@@ -267,7 +213,7 @@ fn closing_the_terminal_under_the_monitor_stops_the_session_and_ends_the_process
 fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
     let out = scratch("monitor-term");
     let name = format!("thera-e2e-term-{}", std::process::id());
-    let tmux = Tmux::start(&name, "tests/fixtures/good/long_hold.rhai", &out);
+    let tmux = start_monitor(&name, "tests/fixtures/good/long_hold.rhai", &out);
     tmux.wait_for("RUNNING", 180);
     let pid = thera_pid(&out);
     let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();

@@ -1,12 +1,14 @@
 //! `thera trial` end to end: the per-patient CSV the same whatever the
 //! threads, a population whose stiffest knees must stop giving that split
 //! with stiffness named first, a worst patient reproduced by its printed
-//! command, and bad populations refused before anything runs.
+//! command, bad populations refused before anything runs, and the progress
+//! bar on a terminal (in tmux).
 
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 
+use thera_tests::tmux::Tmux;
 use thera_tests::*;
 
 thera_tests::binary_helpers!();
@@ -58,7 +60,10 @@ fn the_patients_csv_is_the_same_whatever_the_threads_and_in_shards_merged() {
     fn with<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
         [args, extra].concat()
     }
-    let (_, one) = trial("trial-j1", &with(&args, &["--jobs", "1"]));
+    let (output, one) = trial("trial-j1", &with(&args, &["--jobs", "1"]));
+    // Not a terminal: no progress bar in what a script or a log captures.
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!stderr.contains("patients/s"), "{stderr}");
     let (_, two) = trial("trial-j2", &with(&args, &["--jobs", "2"]));
     let csv_of = |d: &Path| read(&d.join("patients.csv"));
     let whole = csv_of(&one);
@@ -357,4 +362,76 @@ fn every_shipped_population_runs_with_its_protocol() {
             "{population}: the device's metrics"
         );
     }
+}
+
+/// The count of a progress line `[###   ] K/N  R patients/s  T s left`.
+fn progress_count(screen: &str, total: u64) -> Option<u64> {
+    let line = screen.lines().rev().find(|l| l.contains("patients/s"))?;
+    let field = line
+        .split_whitespace()
+        .find(|w| w.ends_with(&format!("/{total}")))?;
+    let count = field.rsplit(']').next()?.split('/').next()?;
+    count.parse().ok()
+}
+
+#[test]
+// Watching another process needs the wall clock.
+#[allow(clippy::disallowed_methods)]
+fn on_a_terminal_a_trial_shows_count_rate_and_time_left_and_then_its_report() {
+    let out = scratch("trial-progress");
+    let total = 60;
+    let script = format!(
+        "cd '{}' && '{}' trial tui/benches/trial/knee_10min.rhai --population protocols/populations/stiff_knees.toml -n {total} --jobs 2 --out '{}'; echo THERA-EXITED:$?; sleep 60",
+        root().display(),
+        thera_bin().display(),
+        out.display()
+    );
+    let tmux = Tmux::start(
+        &format!("thera-trial-{}", std::process::id()),
+        120,
+        40,
+        &script,
+    );
+    // Watch the bar while the patients run.
+    let mut counts = Vec::new();
+    let t0 = std::time::Instant::now();
+    let end = loop {
+        let screen = tmux.screen();
+        if screen.contains("THERA-EXITED:") {
+            break screen;
+        }
+        if let Some(k) = progress_count(&screen, total) {
+            counts.push(k);
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(600),
+            "the trial did not end; the pane shows:\n{screen}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert!(end.contains("THERA-EXITED:0"), "{end}");
+    // The bar counted on while it ran, never back, and ended full.
+    assert!(
+        counts.iter().any(|&k| k > 0 && k < total),
+        "no count between 0 and {total} was seen: {counts:?}"
+    );
+    assert!(counts.windows(2).all(|w| w[0] <= w[1]), "{counts:?}");
+    let history = tmux.history();
+    assert_eq!(progress_count(&history, total), Some(total), "{history}");
+    let bar = history
+        .lines()
+        .find(|l| l.contains(&format!("] {total}/{total}")))
+        .unwrap_or_else(|| panic!("no full bar:\n{history}"));
+    assert!(bar.starts_with(&format!("[{}]", "#".repeat(30))), "{bar}");
+    assert!(
+        bar.contains("patients/s") && bar.contains("s left"),
+        "{bar}"
+    );
+    // The report follows on its own lines, and names the trial's directory.
+    assert!(history.contains("Context of use"), "{history}");
+    let dir = only_session(&out);
+    assert!(
+        history.contains(&format!("trial      {}", dir.display())),
+        "{history}"
+    );
 }
