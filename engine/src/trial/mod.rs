@@ -14,10 +14,10 @@
 //! | `report` | the [`TrialReport`] built from the runs, its text, and the per-patient CSV |
 //! | `runs` | a trial directory's `trial.json` and `runs.jsonl`, and the merge of shards |
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use crate::device::Registry;
 use crate::error::SessionError;
@@ -29,7 +29,7 @@ mod report;
 mod runs;
 pub mod stats;
 
-pub use population::{Dist, Patient, Population, PopulationError};
+pub use population::{Dist, Drawn, Patient, Population, PopulationError};
 pub use report::{patients_csv, TrialReport, WorstPatient, CONTEXT_OF_USE};
 pub use runs::{merge, write_runs, MergeError};
 
@@ -83,30 +83,54 @@ pub enum TrialError {
     },
 }
 
+/// A name every patient's results repeat (a device, metric, unit,
+/// channel, varied key, cause): one copy shared through [`Names`].
+pub type Name = Arc<str>;
+
+/// One copy of each [`Name`] a trial's results hold, so that a trial's
+/// memory grows by a patient's numbers, not by its names and profile: peak
+/// memory stays nearly flat in the number of patients.
+#[derive(Debug, Default)]
+pub struct Names(Mutex<BTreeSet<Name>>);
+
+impl Names {
+    /// The shared copy of `s`.
+    pub fn get(&self, s: &str) -> Name {
+        // A panic elsewhere cannot leave the set half-changed: take it.
+        let mut set = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(name) = set.get(s) {
+            return name.clone();
+        }
+        let name: Name = Arc::from(s);
+        set.insert(name.clone());
+        name
+    }
+}
+
 /// One device's numbers from one patient's run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DeviceRun {
     /// Session name.
-    pub name: String,
+    pub name: Name,
     /// The controller's metrics: (name, unit, value).
-    pub metrics: Vec<(String, String, f64)>,
+    pub metrics: Vec<(Name, Name, f64)>,
     /// Each limited channel's closest approach: (channel, unit, margin,
     /// share of the envelope used, %).
-    pub margins: Vec<(String, String, f64, f64)>,
+    pub margins: Vec<(Name, Name, f64, f64)>,
 }
 
 /// One patient's run, as the report and the CSV use it.
 #[derive(Debug, Clone)]
 pub struct PatientRun {
-    /// The patient.
-    pub patient: Patient,
+    /// The patient (its profile is drawn again where it is written out).
+    pub patient: Drawn,
     /// The outcome code (`completed`, `safety_stop`, ...).
-    pub outcome: String,
+    pub outcome: Name,
     /// The cause it is counted under: `completed`; `supervisor stop
     /// SAFE-004 (load_breach)`; `aborted`; `script error`; `time limit`.
-    pub cause: String,
+    pub cause: Name,
     /// The outcome in words.
-    pub detail: String,
+    pub detail: Name,
     /// No limit breached and every stop safe in time, as measured.
     pub within_limits: bool,
     /// Session time, s.
@@ -141,7 +165,7 @@ impl PatientRun {
 
     /// Stopped before the protocol's end: anything but completed.
     pub fn stopped(&self) -> bool {
-        self.outcome != "completed"
+        &*self.outcome != "completed"
     }
 }
 
@@ -209,8 +233,9 @@ pub fn run_trial(
             });
         }
     }
+    let names = Names::default();
     let runs = parallel(&indices, opts.jobs, stop, progress, |k| {
-        run_patient(opts, registry, k)
+        run_patient(opts, registry, k, &names)
     })?;
     Ok(runs.into_iter().flatten().collect())
 }
@@ -291,6 +316,7 @@ fn run_patient(
     opts: &TrialOptions,
     registry: &dyn Registry,
     k: u64,
+    names: &Names,
 ) -> Result<PatientRun, TrialError> {
     let patient = opts.population.patient(k);
     let so = session_options(opts, &patient);
@@ -301,26 +327,26 @@ fn run_patient(
         .devices
         .iter()
         .map(|d| DeviceRun {
-            name: d.name.clone(),
+            name: names.get(&d.name),
             metrics: d
                 .metrics
                 .iter()
-                .map(|m| (m.name.to_string(), m.unit.to_string(), m.value))
+                .map(|m| (names.get(m.name), names.get(m.unit), m.value))
                 .collect(),
             margins: d
                 .limits
                 .iter()
-                .map(|l| (l.channel.clone(), l.unit.clone(), l.margin, l.used_pct))
+                .map(|l| (names.get(&l.channel), names.get(&l.unit), l.margin, l.used_pct))
                 .collect(),
         })
         .collect();
     Ok(PatientRun {
-        cause: cause_of(&report),
-        outcome: report.outcome.code.to_string(),
-        detail: report.outcome.detail.clone(),
+        cause: names.get(&cause_of(&report)),
+        outcome: names.get(report.outcome.code),
+        detail: names.get(&report.outcome.detail),
         within_limits: report.verdict.within_limits,
         duration_s: report.duration_s,
         devices,
-        patient,
+        patient: patient.drawn(names),
     })
 }

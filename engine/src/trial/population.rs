@@ -359,6 +359,38 @@ pub struct Patient {
     pub values: Vec<(String, toml::Value)>,
 }
 
+/// A patient as a trial's results keep it: what the CSV, the report and
+/// the sensitivity table name. Its whole profile is drawn again from the
+/// population (`Population::patient`) where a worst patient's file is
+/// written, rather than kept for every patient.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Drawn {
+    /// Its index in the population, from 0.
+    pub index: u64,
+    /// The seed of its simulated body and sensors.
+    pub seed: u64,
+    /// The name of the base profile it was drawn on.
+    pub base: super::Name,
+    /// Every varied key's value, in key order.
+    pub values: Vec<(super::Name, toml::Value)>,
+}
+
+impl Patient {
+    /// What a trial's results keep of this patient, its names shared.
+    pub fn drawn(self, names: &super::Names) -> Drawn {
+        Drawn {
+            index: self.index,
+            seed: self.seed,
+            base: names.get(&self.base),
+            values: self
+                .values
+                .into_iter()
+                .map(|(k, v)| (names.get(&k), v))
+                .collect(),
+        }
+    }
+}
+
 /// A key's stream: FNV-1a of its name (stable across builds and platforms,
 /// which std's hasher is not).
 fn key_stream(key: &str) -> u64 {

@@ -168,7 +168,7 @@ impl TrialReport {
         let n = runs.len();
         let mut causes: BTreeMap<&str, usize> = BTreeMap::new();
         for r in runs {
-            *causes.entry(r.cause.as_str()).or_default() += 1;
+            *causes.entry(&*r.cause).or_default() += 1;
         }
         let mut outcomes: Vec<CauseCount> = causes
             .into_iter()
@@ -187,14 +187,14 @@ impl TrialReport {
                 .iter()
                 .enumerate()
                 .map(|(d, dev)| DeviceSpreads {
-                    name: dev.name.clone(),
+                    name: dev.name.to_string(),
                     metrics: dev
                         .metrics
                         .iter()
                         .enumerate()
                         .map(|(i, (name, unit, _))| SpreadLine {
-                            name: name.clone(),
-                            unit: unit.clone(),
+                            name: name.to_string(),
+                            unit: unit.to_string(),
                             spread: Spread::of(runs.iter().map(|r| r.devices[d].metrics[i].2)),
                         })
                         .collect(),
@@ -203,8 +203,8 @@ impl TrialReport {
                         .iter()
                         .enumerate()
                         .map(|(i, (channel, unit, _, _))| SpreadLine {
-                            name: channel.clone(),
-                            unit: unit.clone(),
+                            name: channel.to_string(),
+                            unit: unit.to_string(),
                             spread: Spread::of(runs.iter().map(|r| r.devices[d].margins[i].2)),
                         })
                         .collect(),
@@ -250,7 +250,9 @@ impl TrialReport {
             let (profile, shown) = match worst_dir {
                 Some(dir) => {
                     let path = dir.join(format!("patient-{}.toml", r.patient.index));
-                    let text = toml::to_string(&r.patient.profile.table)
+                    // Drawn again: a trial keeps no patient's whole profile.
+                    let profile = opts.population.patient(r.patient.index).profile;
+                    let text = toml::to_string(&profile.table)
                         .map_err(|e| std::io::Error::other(e.to_string()))?;
                     std::fs::write(&path, text)?;
                     let shown = path.display().to_string();
@@ -468,11 +470,11 @@ pub fn patients_csv(opts: &TrialOptions, runs: &[PatientRun]) -> String {
         let mut c = vec![
             r.patient.index.to_string(),
             r.patient.seed.to_string(),
-            r.patient.base.clone(),
+            r.patient.base.to_string(),
         ];
         c.extend(r.patient.values.iter().map(|(_, v)| cell(v)));
-        c.push(r.outcome.clone());
-        c.push(r.cause.clone());
+        c.push(r.outcome.to_string());
+        c.push(r.cause.to_string());
         c.push(r.within_limits.to_string());
         c.push(format!("{}", r.duration_s));
         for d in &r.devices {

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{DeviceRun, PatientRun, Population, TrialOptions};
+use super::{DeviceRun, Names, PatientRun, Population, TrialOptions};
 
 /// `trial.json`'s format tag.
 const FORMAT: &str = "thera-trial/1";
@@ -133,25 +133,25 @@ pub fn write_runs(
     for r in runs {
         let line = RunLine {
             patient: r.patient.index,
-            outcome: r.outcome.clone(),
-            cause: r.cause.clone(),
-            detail: r.detail.clone(),
+            outcome: r.outcome.to_string(),
+            cause: r.cause.to_string(),
+            detail: r.detail.to_string(),
             within_limits: r.within_limits,
             duration_s: Num(r.duration_s),
             devices: r
                 .devices
                 .iter()
                 .map(|d| DeviceLine {
-                    name: d.name.clone(),
+                    name: d.name.to_string(),
                     metrics: d
                         .metrics
                         .iter()
-                        .map(|(n, u, v)| (n.clone(), u.clone(), Num(*v)))
+                        .map(|(n, u, v)| (n.to_string(), u.to_string(), Num(*v)))
                         .collect(),
                     margins: d
                         .margins
                         .iter()
-                        .map(|(c, u, m, p)| (c.clone(), u.clone(), Num(*m), Num(*p)))
+                        .map(|(c, u, m, p)| (c.to_string(), u.to_string(), Num(*m), Num(*p)))
                         .collect(),
                 })
                 .collect(),
@@ -250,25 +250,30 @@ pub fn merge(dirs: &[PathBuf]) -> Result<(TrialOptions, Vec<PatientRun>, bool), 
     if (lines.len() as u64) < file.count {
         partial = true;
     }
+    let names = Names::default();
     let runs = lines
         .into_values()
         .map(|(_, l)| PatientRun {
-            patient: population.patient(l.patient),
-            outcome: l.outcome,
-            cause: l.cause,
-            detail: l.detail,
+            patient: population.patient(l.patient).drawn(&names),
+            outcome: names.get(&l.outcome),
+            cause: names.get(&l.cause),
+            detail: names.get(&l.detail),
             within_limits: l.within_limits,
             duration_s: l.duration_s.0,
             devices: l
                 .devices
                 .into_iter()
                 .map(|d| DeviceRun {
-                    name: d.name,
-                    metrics: d.metrics.into_iter().map(|(n, u, v)| (n, u, v.0)).collect(),
+                    name: names.get(&d.name),
+                    metrics: d
+                        .metrics
+                        .into_iter()
+                        .map(|(n, u, v)| (names.get(&n), names.get(&u), v.0))
+                        .collect(),
                     margins: d
                         .margins
                         .into_iter()
-                        .map(|(c, u, m, p)| (c, u, m.0, p.0))
+                        .map(|(c, u, m, p)| (names.get(&c), names.get(&u), m.0, p.0))
                         .collect(),
                 })
                 .collect(),
