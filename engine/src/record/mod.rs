@@ -79,6 +79,22 @@ pub fn commit_manifest(dir: &Path) -> std::io::Result<()> {
     sync_dir(dir)
 }
 
+/// The report of a session's end, as `report.json` beside its manifest:
+/// what the session page (`thera report`) reads for the devices' summaries,
+/// which the events and telemetry do not hold. Written atomically (a
+/// temporary file renamed over it) and forced to disk; a recording without
+/// it (a session killed before its end) is one whose end was not recorded.
+pub fn write_report(dir: &Path, value: &impl serde::Serialize) -> std::io::Result<()> {
+    let tmp = dir.join("report.json.tmp");
+    let mut f = File::create(&tmp)?;
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    f.write_all(text.as_bytes())?;
+    f.write_all(b"\n")?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, dir.join("report.json"))?;
+    sync_dir(dir)
+}
+
 fn write_draft(dir: &Path, value: &impl serde::Serialize, sync: bool) -> std::io::Result<()> {
     let mut f = File::create(dir.join(MANIFEST_DRAFT))?;
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;

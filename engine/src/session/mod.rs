@@ -148,6 +148,10 @@ pub struct SessionResult {
     pub report: Report,
     /// The recording directory (None when recorded to scratch).
     pub recording: Option<PathBuf>,
+    /// What could not be written after the session ended (its
+    /// `report.json`), for the command line to say: the session and its
+    /// recording are complete without it.
+    pub warnings: Vec<String>,
 }
 
 /// Everything the control side hands back at the end.
@@ -497,9 +501,19 @@ pub fn run_session(
         recording: (!recording.scratch).then(|| recording.dir.clone()),
         lateness: control_out.lateness.clone(),
     });
+    let mut warnings = Vec::new();
+    if let Some(dir) = &report.recording {
+        if let Err(e) = crate::record::write_report(dir, &report) {
+            warnings.push(format!(
+                "cannot write {}/report.json ({e}): the recording is complete, but `thera report` will show no device summaries for it",
+                dir.display()
+            ));
+        }
+    }
     Ok(SessionResult {
         report,
         recording: recording.keep(),
+        warnings,
     })
 }
 
