@@ -23,7 +23,7 @@
 //! | [`prepare`] | a session prepared: options, the protocol read and checked, the patient's envelope |
 //! | [`session`] | a session run, from the prepared protocol to the final protective stop: manifest, recording, the virtual-time and real-time backends |
 //! | [`outcome`] | how a session ended: outcome code, words, exit code |
-//! | [`report`] | the dry-run report: verdict, devices and their limits, safety lines, phases, log |
+//! | [`report`] | the dry-run report: verdict, devices and their limits, safety lines, phases, log; the session page (HTML with SVG plots) of a recording |
 //! | [`patient`] | patient profiles |
 //! | [`trial`] | virtual trials: a protocol dry-run across a population of simulated patients, and its report |
 //! | [`rig`] | rig files: the plant of each session device (simulated, or CANopen drives with their scaling) |

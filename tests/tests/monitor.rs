@@ -124,6 +124,29 @@ fn space_in_the_monitor_stops_the_session_safely_and_restores_the_terminal() {
     assert_eq!(step["param"], "stiffness");
     assert!(step["new"].as_f64().unwrap() > step["old"].as_f64().unwrap());
     assert_eq!(manifest(&s)["outcome"]["code"], "operator_stop");
+
+    // The session page marks the operator's changes where they happened,
+    // and lists them with who made them.
+    let o = Command::new(thera_bin())
+        .args(["report", &s.display().to_string()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let page = std::fs::read_to_string(s.join("report.html")).unwrap();
+    let t = step["t"].as_f64().unwrap();
+    assert!(
+        page.contains(&format!(
+            r#"<title>{t:.3} s: knee.stiffness {} → {} Nm/deg (by the operator)</title>"#,
+            thera_engine::event::fmt_num(step["old"].as_f64().unwrap()),
+            thera_engine::event::fmt_num(step["new"].as_f64().unwrap())
+        )),
+        "the operator's step on the plots"
+    );
+    assert!(page.contains(r#"class="m-operator""#));
+    assert!(
+        page.contains("<td>pause</td><td>operator</td>"),
+        "the pause in the changes"
+    );
 }
 
 /// The wake-ups counted on the monitor's timing line, `control loop  p99.9

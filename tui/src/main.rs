@@ -189,6 +189,14 @@ enum Cmd {
     },
     /// The script API reference.
     Api,
+    /// The session page of a recording: one self-contained HTML file, for a browser or A4 print — the protocol, patient, devices and outcome; the phases; each device's monitor channels plotted against time with the envelope, phases, marks, safety events, clamps and operator changes; the device summaries; the parameters and every change, with who made it.
+    Report {
+        /// The session's recording directory (under sessions/ by default).
+        session: PathBuf,
+        /// Where to write the page [default: SESSION/report.html].
+        #[arg(long, value_name = "FILE")]
+        html: Option<PathBuf>,
+    },
     /// Check what this host gives a real-time control loop (preemption, SCHED_FIFO, locked memory, CPU governor, isolated CPUs, SMT, virtualisation), each with its fix, then probe its wake-up lateness; a verdict.
     Doctor {
         /// Length of the wake-up probe, s (0: no probe).
@@ -245,6 +253,9 @@ struct Common {
     /// (every device simulated without one).
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// Also write the session page (as `thera report` makes it) to this HTML file.
+    #[arg(long, value_name = "FILE")]
+    html: Option<PathBuf>,
 }
 
 /// `--seed`: a whole number, said so when it is not.
@@ -397,6 +408,35 @@ fn stop_flag_on_signals(controls: &SessionControls) -> Result<()> {
     Ok(())
 }
 
+/// Write the session page of the recording `dir` to `file`, and say where.
+fn write_page(dir: &std::path::Path, file: &std::path::Path) -> Result<()> {
+    let kinds = SimRegistry.kinds();
+    let spec_of = |kind: &str| kinds.iter().map(|k| k.spec()).find(|s| s.kind == kind);
+    let page = thera_engine::report::html::session_page(dir, &spec_of)?;
+    std::fs::write(file, page)
+        .with_context(|| format!("cannot write the session page {}", file.display()))?;
+    warn!("page       {}", file.display());
+    Ok(())
+}
+
+/// After a session: say what could not be written, and write its page if
+/// `--html` asked for one.
+fn after_session(r: &thera_engine::session::SessionResult, common: &Common) -> Result<()> {
+    for w in &r.warnings {
+        warn!("warning: {w}");
+    }
+    if let Some(file) = &common.html {
+        match &r.report.recording {
+            Some(dir) => write_page(dir, file)?,
+            None => warn!(
+                "warning: no recording was kept, so no page was written to {}",
+                file.display()
+            ),
+        }
+    }
+    Ok(())
+}
+
 fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
     let opts = options(common)?;
     let controls = SessionControls::default();
@@ -411,6 +451,7 @@ fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
         say_raw!("{}", r.report.to_text());
     }
     print_runtime_error(&r.report, &opts.protocol_path);
+    after_session(&r, common)?;
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
@@ -683,6 +724,7 @@ fn run(
     };
     say_raw!("{}", r.report.to_text());
     print_runtime_error(&r.report, &opts.protocol_path);
+    after_session(&r, common)?;
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
@@ -760,6 +802,10 @@ fn main() -> ExitCode {
         Cmd::Api => {
             say_raw!("{}", catalog::api_text(&SimRegistry.kinds()));
             Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Report { session, html } => {
+            let file = html.clone().unwrap_or_else(|| session.join("report.html"));
+            write_page(session, &file).map(|()| ExitCode::SUCCESS)
         }
         Cmd::Doctor {
             probe_s,

@@ -1,10 +1,13 @@
-//! The session report: what a dry-run prints (text, or JSON with `--json`).
+//! The session report: what a dry-run prints (text, or JSON with `--json`),
+//! and the session page, one HTML file made from a recording.
 //!
 //! | part | what it holds |
 //! |------|---------------|
 //! | this module | the [`Report`], built from one [`ReportInput`], and its text |
 //! | `devices` | each device's summary and limits, and the [`Verdict`] |
 //! | `events` | the events read for the report: safety lines, log, phases, breach |
+//! | `html` | the session page from a recording directory ([`html::session_page`]) |
+//! | `svg` | its plots: a channel against time, decimated, envelope, phases, events |
 
 use std::path::PathBuf;
 
@@ -19,6 +22,8 @@ use crate::spec::SessionDevices;
 
 mod devices;
 mod events;
+pub mod html;
+pub mod svg;
 
 pub use devices::{DeviceReport, LimitLine, Verdict};
 use events::EventsRead;

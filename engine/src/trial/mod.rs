@@ -336,7 +336,14 @@ fn run_patient(
             margins: d
                 .limits
                 .iter()
-                .map(|l| (names.get(&l.channel), names.get(&l.unit), l.margin, l.used_pct))
+                .map(|l| {
+                    (
+                        names.get(&l.channel),
+                        names.get(&l.unit),
+                        l.margin,
+                        l.used_pct,
+                    )
+                })
                 .collect(),
         })
         .collect();

@@ -1,0 +1,336 @@
+//! The session page end to end: every shipped protocol's page parses as
+//! HTML by html5lib's strict parser (the WHATWG parsing algorithm, a parser
+//! no one here wrote; `.ci/run` installs it), names no external resource,
+//! and holds one plot per declared monitor channel with its envelope and the
+//! phases; a killed session's recording gets a page that says it was
+//! interrupted; headless Chromium renders pages to PNG without a console
+//! error (`.ci/run` installs Chromium).
+
+// Waiting on a real process needs the wall clock; unwrap is fine in a test.
+#![allow(clippy::unwrap_used, clippy::disallowed_methods)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use thera_devices::SimRegistry;
+use thera_engine::device::Registry;
+use thera_tests::*;
+
+thera_tests::binary_helpers!();
+
+/// html5lib's strict parser finds no parse error in `page`.
+fn assert_parses(page: &Path) {
+    let o = Command::new("python3")
+        .args([
+            "-c",
+            "import sys, html5lib\nhtml5lib.HTMLParser(strict=True, namespaceHTMLElements=False).parse(open(sys.argv[1], 'rb'))",
+        ])
+        .arg(page)
+        .output()
+        .expect("python3 runs (`.ci/run` installs html5lib)");
+    assert!(
+        o.status.success(),
+        "{} is not valid HTML: {}",
+        page.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// No element or style that fetches anything: the page stands alone.
+fn assert_self_contained(page: &str) {
+    for fetch in [
+        "src=", "href=", "url(", "@import", "<link", "<script", "<iframe", "<object", "<embed",
+        "<img",
+    ] {
+        assert!(!page.contains(fetch), "the page has `{fetch}`");
+    }
+    // The one URL is SVG's namespace: a name, not a resource.
+    assert_eq!(
+        page.matches("http").count(),
+        page.matches(r#"xmlns="http://www.w3.org/2000/svg""#)
+            .count(),
+        "a URL other than SVG's namespace"
+    );
+}
+
+/// Each plot of the page: its channel and its SVG.
+fn plots(page: &str) -> Vec<(String, String)> {
+    page.split(r#"<svg class="plot""#)
+        .skip(1)
+        .map(|rest| {
+            let svg = &rest[..rest.find("</svg>").unwrap()];
+            let at = svg.find(r#"data-channel=""#).unwrap() + 14;
+            let channel = svg[at..at + svg[at..].find('"').unwrap()].to_string();
+            (channel, svg.to_string())
+        })
+        .collect()
+}
+
+/// The page holds one plot per monitor channel of each recorded device,
+/// each with the phases behind it and, on a limited channel, its envelope.
+fn assert_plots(page: &str, session: &Path) {
+    let m = manifest(session);
+    let found = plots(page);
+    let kinds = SimRegistry.kinds();
+    let mut expected = 0;
+    for d in m["devices"].as_array().unwrap() {
+        let (name, kind) = (d["name"].as_str().unwrap(), d["kind"].as_str().unwrap());
+        let spec = kinds
+            .iter()
+            .map(|k| k.spec())
+            .find(|s| s.kind == kind)
+            .unwrap();
+        for ch in spec.monitor {
+            expected += 1;
+            let channel = format!("{name}.{ch}");
+            let mine: Vec<&(String, String)> = found.iter().filter(|p| p.0 == channel).collect();
+            assert_eq!(mine.len(), 1, "one plot of {channel}");
+            let svg = &mine[0].1;
+            assert!(
+                svg.contains(r#"<path class="data" d="M"#),
+                "{channel}: no data"
+            );
+            assert!(svg.contains(r#"class="phase""#), "{channel}: no phases");
+            if spec.limits.iter().any(|l| l.channel == *ch) {
+                assert!(
+                    svg.contains(r#"class="edge""#) || svg.contains("off scale"),
+                    "{channel}: no envelope"
+                );
+            }
+        }
+    }
+    assert_eq!(found.len(), expected, "no other plot");
+}
+
+#[test]
+fn every_shipped_protocol_gets_a_self_contained_page_with_a_plot_per_monitor_channel() {
+    let mut pages = 0;
+    for protocol in protocols() {
+        let rel = protocol.strip_prefix(root()).unwrap().display().to_string();
+        let mut runs: Vec<Vec<String>> = vec![vec![]];
+        for patient in patients().into_iter().filter(|p| fits(&protocol, p)) {
+            runs.push(vec!["--patient".into(), patient.display().to_string()]);
+        }
+        for extra in runs {
+            let name = format!("page-{pages}");
+            let page = scratch(&name).join("page.html");
+            let page_s = page.display().to_string();
+            let mut args = vec![rel.as_str(), "--html", page_s.as_str()];
+            args.extend(extra.iter().map(String::as_str));
+            let (o, out) = dry_run(&format!("{name}-rec"), &args);
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            assert!(o.status.code().is_some_and(|c| c < 8), "{args:?}: {stderr}");
+            assert!(stderr.contains(&format!("page       {page_s}")), "{stderr}");
+            let session = only_session(&out);
+            let text = std::fs::read_to_string(&page).unwrap();
+            assert_parses(&page);
+            assert_self_contained(&text);
+            assert_plots(&text, &session);
+            // What the page says of the session, from its files.
+            let m = manifest(&session);
+            assert!(text.contains(m["protocol"]["sha256"].as_str().unwrap()));
+            assert!(text.contains("<h2>Phases</h2>") && text.contains("class=\"timeline\""));
+            assert!(text.contains("Closest approach to each limit"), "{args:?}");
+            assert!(!text.contains("This session was interrupted"));
+            // `thera report` makes the same page from the recording alone.
+            let again = session.join("report.html");
+            let o = run(&["report", &session.display().to_string()]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            assert_eq!(std::fs::read_to_string(&again).unwrap(), text);
+            pages += 1;
+        }
+    }
+    assert!(pages >= 12, "{pages} pages");
+}
+
+/// The recording of a session that stopped on a breach: its page marks the
+/// supervisor's stop where it happened and says what tripped it.
+#[test]
+fn a_stopped_session_s_page_marks_its_safety_events() {
+    let page = scratch("page-stop").join("page.html");
+    let page_s = page.display().to_string();
+    let (o, out) = dry_run(
+        "page-stop-rec",
+        &["tests/fixtures/good/leg_drop.rhai", "--html", &page_s],
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let session = only_session(&out);
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert_parses(&page);
+    let ev = events(&session);
+    let stop = ev.iter().find(|e| e["type"] == "stop_begin").unwrap();
+    let t = stop["t"].as_f64().unwrap();
+    // In every plot of the device, and in the events table.
+    let device = stop["device"].as_str().unwrap();
+    for (channel, svg) in plots(&text) {
+        if channel.starts_with(&format!("{device}.")) {
+            assert!(
+                svg.contains(r#"class="m-safety""#)
+                    && svg.contains(&format!("<title>{t:.3} s: {device}: protective stop")),
+                "{channel}"
+            );
+        }
+    }
+    assert!(text.contains(r#"<span class="outcome bad">safety_stop</span>"#));
+    assert!(text.contains("first fault: SAFE-"), "the cause");
+}
+
+/// The newest session directory under `out`, once its telemetry holds more
+/// than `rows` rows.
+fn wait_for_rows(out: &Path, rows: usize, child: &mut std::process::Child) -> PathBuf {
+    let t0 = Instant::now();
+    loop {
+        if let Some(Ok(e)) = std::fs::read_dir(out).ok().and_then(|mut d| d.next()) {
+            let s = e.path();
+            let n =
+                std::fs::read_to_string(s.join("telemetry.csv")).map_or(0, |t| t.lines().count());
+            if n > rows {
+                return s;
+            }
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("thera ended before the test killed it: {status}");
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "no telemetry");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_killed_session_gets_a_page_that_says_it_was_interrupted() {
+    let out = scratch("page-kill");
+    let mut child = thera()
+        .args([
+            "run",
+            "tests/fixtures/good/long_hold.rhai",
+            "--headless",
+            "--no-rt",
+        ])
+        .args(["--skip-preflight", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let session = wait_for_rows(&out, 150, &mut child);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(manifest(&session)["outcome"]["code"], "unfinished");
+    assert!(!session.join("report.json").exists());
+    let page = session.join("report.html");
+    let o = run(&["report", &session.display().to_string()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert_parses(&page);
+    assert_self_contained(&text);
+    assert!(text.contains("This session was interrupted."), "the banner");
+    assert!(text.contains(r#"<span class="outcome warn">interrupted</span>"#));
+    assert!(text.contains("No device summary: the session's end was not recorded."));
+    // What was recorded is drawn: the hold phase, not ended, and the data.
+    assert!(text.contains("not ended (the recording stops)"));
+    assert_plots(&text, &session);
+}
+
+#[test]
+fn thera_report_refuses_a_directory_that_is_not_a_recording() {
+    let dir = scratch("page-not-a-recording");
+    let o = run(&["report", &dir.display().to_string()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("not a session recording (no manifest.json"),
+        "{stderr}"
+    );
+    assert!(!dir.join("report.html").exists());
+}
+
+/// Chromium, headless: a screenshot of `page` to `png`, and the console
+/// lines it logged (a page's errors, a resource it could not load).
+fn chromium(page: &Path, png: &Path) -> Vec<String> {
+    let bin = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|b| {
+            Command::new(b)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        })
+        .expect("chromium runs (`.ci/run` installs it)");
+    let profile = scratch(&format!(
+        "chromium-profile-{}",
+        png.file_stem().unwrap().to_string_lossy()
+    ));
+    let o = Command::new(bin)
+        .args([
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--no-first-run",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--window-size=1000,3000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(format!("--screenshot={}", png.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stderr)
+        .lines()
+        .filter(|l| l.contains(":CONSOLE") || l.contains("Failed to load resource"))
+        .map(String::from)
+        .collect()
+}
+
+#[test]
+fn chromium_renders_pages_without_console_errors() {
+    let dir = scratch("page-chromium");
+    // The check can fail: a page with a script error is caught.
+    let bad = dir.join("bad.html");
+    std::fs::write(
+        &bad,
+        "<!DOCTYPE html><html><head><title>bad</title></head><body><script>console.error('broken page'); nosuch();</script></body></html>",
+    )
+    .unwrap();
+    let caught = chromium(&bad, &dir.join("bad.png"));
+    assert!(!caught.is_empty(), "a console error is seen");
+    for (protocol, patient) in [
+        (
+            "protocols/knee_progressive_stretch.rhai",
+            "protocols/patients/stiff_knee.toml",
+        ),
+        (
+            "protocols/moonwalker_supported_walking.rhai",
+            "protocols/patients/weak_leg_walker.toml",
+        ),
+    ] {
+        let page = dir.join(format!(
+            "{}.html",
+            Path::new(protocol).file_stem().unwrap().to_string_lossy()
+        ));
+        let page_s = page.display().to_string();
+        let (o, _) = dry_run(
+            "page-chromium-rec",
+            &[protocol, "--patient", patient, "--html", &page_s],
+        );
+        assert!(o.status.code().is_some_and(|c| c < 8));
+        let png = page.with_extension("png");
+        let console = chromium(&page, &png);
+        assert!(console.is_empty(), "{}: {console:?}", page.display());
+        let bytes = std::fs::read(&png).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "a PNG");
+        assert!(
+            bytes.len() > 50_000,
+            "a drawn page, not a blank one: {} bytes",
+            bytes.len()
+        );
+    }
+}
