@@ -181,6 +181,32 @@ fn a_stopped_session_s_page_marks_its_safety_events() {
     assert!(text.contains("first fault: SAFE-"), "the cause");
 }
 
+/// A script's texts with terminal control characters: the page shows them
+/// escaped as the text report does, and stays valid HTML (HTML allows no
+/// control character, not even as a reference).
+#[test]
+fn a_script_s_control_characters_are_shown_escaped_on_the_page() {
+    let page = scratch("page-control").join("page.html");
+    let page_s = page.display().to_string();
+    let (o, _) = dry_run(
+        "page-control-rec",
+        &[
+            "tests/fixtures/good/control_characters.rhai",
+            "--html",
+            &page_s,
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_parses(&page);
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert!(text.contains(r"\x1b]0;pwned\x07"), "the log line, escaped");
+    assert!(
+        text.contains(r"line one\x0dOVERWRITTEN"),
+        "the mark, escaped"
+    );
+    assert!(!text.chars().any(|c| c.is_control() && c != '\n'));
+}
+
 /// The newest session directory under `out`, once its telemetry holds more
 /// than `rows` rows.
 fn wait_for_rows(out: &Path, rows: usize, child: &mut std::process::Child) -> PathBuf {

@@ -123,16 +123,26 @@ pub struct Plot {
     pub max_gap_s: f64,
 }
 
-/// `&`, `<`, `>`, `"` and `'` escaped for XML and HTML text and attributes.
+/// Text made fit for XML and HTML text and attributes: `&`, `<`, `>`, `"`
+/// and `'` escaped; every control character written as a visible `\xNN`,
+/// as the text report writes it ([`super::terminal_safe`]), and every
+/// noncharacter as `\u{XXXX}` — HTML allows neither, even as a character
+/// reference, and a script's texts may hold them (the recording keeps them
+/// exactly).
 pub fn escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
+        let u = c as u32;
         match c {
             '&' => out.push_str("&amp;"),
             '<' => out.push_str("&lt;"),
             '>' => out.push_str("&gt;"),
             '"' => out.push_str("&quot;"),
             '\'' => out.push_str("&#39;"),
+            c if c.is_control() => out.push_str(&format!("\\x{u:02x}")),
+            _ if (0xFDD0..=0xFDEF).contains(&u) || u & 0xFFFE == 0xFFFE => {
+                out.push_str(&format!("\\u{{{u:04x}}}"));
+            }
             c => out.push(c),
         }
     }
@@ -470,6 +480,27 @@ mod tests {
             g.add(k as f64 * 0.01, k as f64);
         }
         assert_eq!(path(&plot(g).to_svg()).matches('M').count(), 2);
+    }
+
+    #[test]
+    fn escaped_text_holds_no_markup_control_character_or_noncharacter() {
+        assert_eq!(
+            escape("a<b & 'c' \"d\">"),
+            "a&lt;b &amp; &#39;c&#39; &quot;d&quot;&gt;"
+        );
+        assert_eq!(
+            escape("\u{1b}]0;x\u{7}\r\n\u{85}"),
+            "\\x1b]0;x\\x07\\x0d\\x0a\\x85"
+        );
+        assert_eq!(
+            escape("\u{fdd0}\u{fffe}\u{1ffff}ok é"),
+            "\\u{fdd0}\\u{fffe}\\u{1ffff}ok é"
+        );
+        // As the text report shows controls.
+        assert_eq!(
+            escape("\u{1b}[2J"),
+            super::super::terminal_safe("\u{1b}[2J")
+        );
     }
 
     #[test]
