@@ -3,6 +3,7 @@
 //! the simulated body (`[KIND.body]`, read by the device crate).
 //!
 //! ```toml
+//! id = "p-0042"            # optional: names the patient across sessions (`thera history`)
 //! name = "stiff knee"
 //! description = "post-operative arthrofibrosis, flexion limited to ~60 deg"
 //! [knee.limits]
@@ -24,6 +25,15 @@ pub struct PatientProfile {
     pub path: Option<PathBuf>,
     /// The profile as parsed, kept whole for the manifest.
     pub table: toml::Table,
+}
+
+/// A patient id: 1 to 64 ASCII letters, digits, `.`, `_` or `-` (safe in a
+/// file name, a command line and a database key).
+fn valid_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
 }
 
 /// Why a profile could not be used.
@@ -106,12 +116,28 @@ impl PatientProfile {
                 .unwrap_or_else(|| "unnamed".into())
         });
         let description = get_str("description")?.unwrap_or_default();
+        if let Some(id) = get_str("id")? {
+            if !valid_id(&id) {
+                return Err(PatientError::Field {
+                    path: p.clone(),
+                    message: format!(
+                        "`id` = {id:?}: a patient id is 1 to 64 letters, digits, `.`, `_` or `-` (it names the patient across sessions)"
+                    ),
+                });
+            }
+        }
         Ok(PatientProfile {
             name,
             description,
             path,
             table,
         })
+    }
+
+    /// The patient's `id`, which names them across sessions (`thera
+    /// history`), if the profile gives one.
+    pub fn id(&self) -> Option<&str> {
+        self.table.get("id")?.as_str()
     }
 
     /// Where the profile came from, for messages.
@@ -183,13 +209,13 @@ impl PatientProfile {
             message,
         };
         for (kind, v) in &self.table {
-            if kind == "name" || kind == "description" {
+            if kind == "id" || kind == "name" || kind == "description" {
                 continue;
             }
             let Some(&(_, sections)) = known.iter().find(|(k, _)| k == kind) else {
                 let kinds: Vec<&str> = known.iter().map(|(k, _)| *k).collect();
                 return Err(field(format!(
-                    "unknown key or device kind `{kind}`: a profile has name, description and a table per device kind ({})",
+                    "unknown key or device kind `{kind}`: a profile has id, name, description and a table per device kind ({})",
                     kinds.join(", ")
                 )));
             };

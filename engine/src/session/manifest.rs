@@ -123,6 +123,8 @@ struct ProtocolEntry {
 
 #[derive(Debug, Serialize)]
 struct PatientEntry {
+    /// The profile's `id`, naming the patient across sessions (null without one).
+    id: Option<String>,
     name: String,
     description: String,
     path: Option<String>,
@@ -332,6 +334,7 @@ impl Manifest {
                 source: prepared.source.clone(),
             },
             patient: PatientEntry {
+                id: opts.patient.id().map(str::to_string),
                 name: opts.patient.name.clone(),
                 description: opts.patient.description.clone(),
                 path: opts.patient.path.as_ref().map(|p| p.display().to_string()),
@@ -400,6 +403,7 @@ mod tests {
                 source: String::new(),
             },
             patient: PatientEntry {
+                id: None,
                 name: "default".into(),
                 description: String::new(),
                 path: None,
