@@ -173,6 +173,18 @@ pub fn patients() -> Vec<PathBuf> {
     list(&root().join("protocols").join("patients"), "toml")
 }
 
+/// The directories in `dir`, sorted.
+pub fn list_dirs(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .expect("dir")
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    v.sort();
+    v
+}
+
 /// Files with extension `ext` in `dir`, sorted.
 pub fn list(dir: &Path, ext: &str) -> Vec<PathBuf> {
     let mut v: Vec<_> = std::fs::read_dir(dir)

@@ -9,6 +9,7 @@ mod catalog;
 mod doctor;
 mod drive_sim;
 mod fault_reset;
+mod history;
 mod monitor;
 mod trial;
 
@@ -189,6 +190,9 @@ enum Cmd {
     },
     /// The script API reference.
     Api,
+    /// A patient's sessions, from the session index, with each assessment session by session (`thera history PATIENT`); `thera history import DIR...` indexes recordings made before or elsewhere.
+    #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+    History(history::Args),
     /// The session page of a recording: one self-contained HTML file, for a browser or A4 print — the protocol, patient, devices and outcome; the phases; each device's monitor channels plotted against time with the envelope, phases, marks, safety events, clamps and operator changes; the device summaries; the parameters and every change, with who made it.
     Report {
         /// The session's recording directory (under sessions/ by default).
@@ -256,6 +260,9 @@ struct Common {
     /// Also write the session page (as `thera report` makes it) to this HTML file.
     #[arg(long, value_name = "FILE")]
     html: Option<PathBuf>,
+    /// The session index the session is added to at its end [default: OUT/thera.db].
+    #[arg(long, value_name = "FILE")]
+    db: Option<PathBuf>,
 }
 
 /// `--seed`: a whole number, said so when it is not.
@@ -424,6 +431,21 @@ fn write_page(dir: &std::path::Path, file: &std::path::Path) -> Result<()> {
 fn after_session(r: &thera_engine::session::SessionResult, common: &Common) -> Result<()> {
     for w in &r.warnings {
         warn!("warning: {w}");
+    }
+    // The session index: the recording is complete without it, and an
+    // import adds what could not be added now.
+    if let Some(dir) = &r.report.recording {
+        let db = common
+            .db
+            .clone()
+            .unwrap_or_else(|| common.out.join("thera.db"));
+        if let Err(e) = history::add_session(&db, dir) {
+            warn!(
+                "warning: the session was not added to the index {} ({e:#}); `thera history import {}` adds it",
+                db.display(),
+                dir.display()
+            );
+        }
     }
     if let Some(file) = &common.html {
         match &r.report.recording {
@@ -803,6 +825,7 @@ fn main() -> ExitCode {
             say_raw!("{}", catalog::api_text(&SimRegistry.kinds()));
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::History(args) => history::main(args),
         Cmd::Report { session, html } => {
             let file = html.clone().unwrap_or_else(|| session.join("report.html"));
             write_page(session, &file).map(|()| ExitCode::SUCCESS)
