@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod html;
 pub mod tmux;
 
 /// The workspace root.

@@ -8,6 +8,7 @@
 
 use std::path::Path;
 
+use thera_tests::html::{assert_parses, assert_self_contained, chromium};
 use thera_tests::*;
 
 thera_tests::binary_helpers!();
@@ -92,6 +93,37 @@ fn sessions_are_indexed_at_their_end_and_a_changed_parameter_shows_in_the_trend(
     let sessions = thera_tests::list_dirs(&out.join("sessions"));
     let first = manifest(&sessions[0]);
     assert_eq!(first["patient"]["id"], "p-0042");
+
+    // The history page: the sessions, and one trend a assessment with a
+    // point a session, told apart as simulated.
+    let page = out.join("p-0042.html");
+    let o = run(&[
+        "history",
+        "p-0042",
+        "--db",
+        &db.display().to_string(),
+        "--html",
+        &page.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert_parses(&page);
+    assert_self_contained(&text);
+    let assessments = h.lines().filter(|l| l.starts_with("  knee.")).count();
+    assert_eq!(text.matches(r#"<svg class="trend""#).count(), assessments);
+    let rom = text
+        .split(r#"data-assessment="knee.rom_max_deg""#)
+        .nth(1)
+        .and_then(|t| t.split("</svg>").next())
+        .unwrap();
+    assert_eq!(rom.matches(r#"<circle class="simulated""#).count(), 3);
+    assert!(
+        !text.contains(r#"class="hardware""#),
+        "no session on hardware"
+    );
+    assert!(text.contains("resistance_nm=12.0"));
+    let console = chromium(&page, &out.join("p-0042.png"));
+    assert!(console.is_empty(), "{console:?}");
 }
 
 #[test]

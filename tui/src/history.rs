@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
+use thera_engine::report::html::{history_page, HistoryRow};
 use thera_history::sqlite::SqliteStore;
 use thera_history::{import, Session, Store};
 
@@ -22,6 +23,9 @@ pub struct Args {
     /// The session index.
     #[arg(long, value_name = "FILE", default_value = "sessions/thera.db")]
     db: PathBuf,
+    /// Also write the history page (the sessions, each assessment's trend) to this HTML file.
+    #[arg(long, value_name = "FILE")]
+    html: Option<PathBuf>,
 }
 
 #[derive(clap::Subcommand, Clone)]
@@ -146,6 +150,34 @@ pub fn main(a: &Args) -> Result<ExitCode> {
                 values.join("  ")
             );
         }
+    }
+    if let Some(file) = &a.html {
+        let rows: Vec<HistoryRow> = sessions
+            .iter()
+            .map(|s| HistoryRow {
+                started_utc: s.started_utc.clone(),
+                protocol: s.protocol.clone(),
+                outcome: s.outcome.clone(),
+                simulated: s.simulated,
+                duration_s: s.duration_s,
+                parameters: s.parameters.clone(),
+                dir: s.dir.clone(),
+                values: s
+                    .assessments
+                    .iter()
+                    .map(|x| {
+                        (
+                            format!("{}.{}", x.device, x.metric),
+                            x.unit.clone(),
+                            x.value,
+                        )
+                    })
+                    .collect(),
+            })
+            .collect();
+        std::fs::write(file, history_page(id, &sessions[0].patient, &rows))
+            .with_context(|| format!("cannot write the history page {}", file.display()))?;
+        let _ = writeln!(std::io::stderr(), "page       {}", file.display());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -53,7 +53,9 @@ tr { break-inside: avoid; }
 .banner { border: 1px solid #d9a300; background: #fff8e1; padding: 2mm 3mm; margin: 2mm 0 4mm; }
 figure { margin: 2mm 0 4mm; break-inside: avoid; }
 figcaption { font-size: 9pt; color: #444; }
-svg.plot, svg.timeline { width: 100%; height: auto; display: block; }
+svg.plot, svg.timeline, svg.trend { width: 100%; height: auto; display: block; }
+.simulated { fill: #fff; stroke: #1f4e9c; stroke-width: 1.5; }
+.hardware { fill: #b23c17; stroke: #b23c17; }
 svg text { font-family: inherit; font-size: 10px; fill: #333; }
 .frame { fill: none; stroke: #8a939e; stroke-width: 0.8; }
 .grid { stroke: #e6e9ed; stroke-width: 0.6; }
@@ -858,6 +860,125 @@ fn clip(name: &str, width: f64) -> String {
         c.push('…');
         c
     }
+}
+
+/// One session on a patient's history page.
+#[derive(Debug, Clone)]
+pub struct HistoryRow {
+    /// Start, UTC.
+    pub started_utc: String,
+    /// The protocol's name.
+    pub protocol: String,
+    /// The outcome code.
+    pub outcome: String,
+    /// Every device simulated.
+    pub simulated: bool,
+    /// Session time, s.
+    pub duration_s: f64,
+    /// The protocol parameters it ran with.
+    pub parameters: String,
+    /// Where its recording was indexed from.
+    pub dir: String,
+    /// Its assessments: (`device.metric`, unit, value).
+    pub values: Vec<(String, String, f64)>,
+}
+
+/// A patient's history page: their sessions as a table, and each
+/// assessment's trend session by session, simulated sessions and sessions
+/// on hardware told apart. Self-contained, as the session page is.
+pub fn history_page(id: &str, name: &str, rows: &[HistoryRow]) -> String {
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n<title>{} — Thera history</title>\n<style>{STYLE}</style>\n</head>\n<body>\n",
+        escape(id)
+    );
+    let _ = writeln!(
+        s,
+        "<header><h1>{}</h1><p class=\"lead\">{} — {} sessions</p></header>",
+        escape(id),
+        escape(name),
+        rows.len()
+    );
+    s.push_str("<h2>Sessions</h2><table class=\"sessions\"><thead><tr><th>#</th><th>start (UTC)</th><th>protocol</th><th>outcome</th><th>devices</th><th>duration, s</th><th>parameters</th></tr></thead><tbody>");
+    for (i, r) in rows.iter().enumerate() {
+        row(
+            &mut s,
+            &[
+                (i + 1).to_string(),
+                escape(&r.started_utc),
+                format!(
+                    "{} <span class=\"small\"><code>{}</code></span>",
+                    escape(&r.protocol),
+                    escape(&r.dir)
+                ),
+                escape(&r.outcome),
+                if r.simulated {
+                    "simulated".into()
+                } else {
+                    "<strong>hardware</strong>".into()
+                },
+                format!("{:.1}", r.duration_s),
+                escape(&r.parameters),
+            ],
+        );
+    }
+    s.push_str("</tbody></table>\n<h2>Assessments, session by session</h2><p class=\"legend\"><span>○ simulated session</span><span>■ session on hardware</span></p>");
+    let mut names: Vec<(String, String)> = Vec::new();
+    for r in rows {
+        for (n, u, _) in &r.values {
+            if !names.iter().any(|(m, _)| m == n) {
+                names.push((n.clone(), u.clone()));
+            }
+        }
+    }
+    for (n, unit) in &names {
+        let trend = svg::Trend {
+            name: n.clone(),
+            unit: unit.clone(),
+            points: rows
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let v = r
+                        .values
+                        .iter()
+                        .find(|(m, _, _)| m == n)
+                        .map_or(f64::NAN, |x| x.2);
+                    (
+                        v,
+                        !r.simulated,
+                        format!(
+                            "session {}, {}: {} {unit} ({}, {})",
+                            i + 1,
+                            r.started_utc,
+                            if v.is_finite() {
+                                fmt_num(v)
+                            } else {
+                                "not measured".into()
+                            },
+                            r.protocol,
+                            if r.simulated { "simulated" } else { "hardware" }
+                        ),
+                    )
+                })
+                .collect(),
+        };
+        let _ = write!(
+            s,
+            "<figure>{}<figcaption><strong>{}</strong> [{}]</figcaption></figure>",
+            trend.to_svg(),
+            escape(n),
+            escape(unit)
+        );
+    }
+    if names.is_empty() {
+        s.push_str(
+            "<p>No assessment was recorded (sessions whose end was not recorded have none).</p>",
+        );
+    }
+    s.push_str("<footer>Made by Thera from the session index; the recordings it names are the source of truth. Simulated sessions are evidence about the protocol and the models, not clinical evidence.</footer>\n</body>\n</html>\n");
+    s
 }
 
 /// Per channel of every device, how many plots the page draws (its tests).

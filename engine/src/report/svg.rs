@@ -372,6 +372,136 @@ impl Plot {
     }
 }
 
+/// One assessment across a patient's sessions: a point a session, in
+/// order, a line through them; simulated sessions as open circles, sessions
+/// on hardware as filled squares.
+#[derive(Debug, Clone)]
+pub struct Trend {
+    /// The assessment (`knee.rom_max_deg`).
+    pub name: String,
+    /// Its unit.
+    pub unit: String,
+    /// Per session in order: its value (NaN: not measured), whether it ran
+    /// on hardware, and what its point says on hover.
+    pub points: Vec<(f64, bool, String)>,
+}
+
+impl Trend {
+    /// The trend as an `<svg>` element.
+    pub fn to_svg(&self) -> String {
+        let n = self.points.len().max(1);
+        let finite: Vec<f64> = self
+            .points
+            .iter()
+            .map(|p| p.0)
+            .filter(|v| v.is_finite())
+            .collect();
+        let (lo, hi) = finite
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let (v0, v1) = if !lo.is_finite() {
+            (0.0, 1.0)
+        } else if hi - lo < 1e-9 {
+            let pad = lo.abs().max(1.0) * 0.05;
+            (lo - pad, hi + pad)
+        } else {
+            let pad = 0.08 * (hi - lo);
+            (lo - pad, hi + pad)
+        };
+        let x = |i: usize| {
+            if n == 1 {
+                0.5 * (LEFT + RIGHT)
+            } else {
+                LEFT + 12.0 + i as f64 / (n - 1) as f64 * (RIGHT - LEFT - 24.0)
+            }
+        };
+        let y = |v: f64| BOTTOM - (v - v0) / (v1 - v0) * (BOTTOM - TOP);
+        let mut s = String::new();
+        let _ = write!(
+            s,
+            r#"<svg class="trend" viewBox="0 0 {WIDTH} {HEIGHT}" xmlns="http://www.w3.org/2000/svg" role="img" data-assessment="{}" aria-label="{} [{}] session by session">"#,
+            escape(&self.name),
+            escape(&self.name),
+            escape(&self.unit)
+        );
+        let _ = write!(
+            s,
+            r#"<rect class="frame" x="{LEFT}" y="{TOP}" width="{:.1}" height="{:.1}"/>"#,
+            RIGHT - LEFT,
+            BOTTOM - TOP
+        );
+        let vstep = nice_step(v1 - v0, 4.0);
+        let mut v = (v0 / vstep).ceil() * vstep;
+        while v <= v1 + 1e-12 * vstep {
+            let yv = y(v);
+            let _ = write!(
+                s,
+                r#"<line class="grid" x1="{LEFT}" y1="{yv:.1}" x2="{RIGHT}" y2="{yv:.1}"/><text class="tick" x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
+                LEFT - 4.0,
+                yv + 3.5,
+                tick_label(v, vstep)
+            );
+            v += vstep;
+        }
+        for i in 0..self.points.len() {
+            let _ = write!(
+                s,
+                r#"<text class="tick" x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+                x(i),
+                BOTTOM + 15.0,
+                i + 1
+            );
+        }
+        let _ = write!(
+            s,
+            r#"<text class="axis" x="{RIGHT}" y="{:.1}" text-anchor="end">session</text><text class="axis" x="4" y="{:.1}">{}</text>"#,
+            HEIGHT - 2.0,
+            TOP - 6.0,
+            escape(&self.unit)
+        );
+        let mut path = String::new();
+        for (i, (v, _, _)) in self.points.iter().enumerate() {
+            if v.is_finite() {
+                let _ = write!(
+                    path,
+                    "{}{:.1},{:.1}",
+                    if path.is_empty() { "M" } else { "L" },
+                    x(i),
+                    y(*v)
+                );
+            }
+        }
+        if !path.is_empty() {
+            let _ = write!(s, r#"<path class="data" d="{path}"/>"#);
+        }
+        for (i, (v, hardware, title)) in self.points.iter().enumerate() {
+            if !v.is_finite() {
+                continue;
+            }
+            let (xi, yi) = (x(i), y(*v));
+            if *hardware {
+                let _ = write!(
+                    s,
+                    r#"<rect class="hardware" x="{:.1}" y="{:.1}" width="7" height="7"><title>{}</title></rect>"#,
+                    xi - 3.5,
+                    yi - 3.5,
+                    escape(title)
+                );
+            } else {
+                let _ = write!(
+                    s,
+                    r#"<circle class="simulated" cx="{xi:.1}" cy="{yi:.1}" r="3.5"><title>{}</title></circle>"#,
+                    escape(title)
+                );
+            }
+        }
+        s.push_str("</svg>");
+        s
+    }
+}
+
 /// A phase name cut to what fits `width` px (about 6 px a character).
 fn clip_label(name: &str, width: f64) -> String {
     let fits = (width / 6.0).floor() as usize;
@@ -500,6 +630,30 @@ mod tests {
         assert_eq!(
             escape("\u{1b}[2J"),
             super::super::terminal_safe("\u{1b}[2J")
+        );
+    }
+
+    #[test]
+    fn a_trend_draws_a_point_a_session_and_tells_hardware_from_simulation() {
+        let t = Trend {
+            name: "knee.rom_max_deg".into(),
+            unit: "deg".into(),
+            points: vec![
+                (32.0, false, "session 1".into()),
+                (f64::NAN, false, "session 2: not measured".into()),
+                (47.7, true, "session 3 <hw>".into()),
+                (53.4, false, "session 4".into()),
+            ],
+        };
+        let svg = t.to_svg();
+        assert_eq!(svg.matches(r#"<circle class="simulated""#).count(), 2);
+        assert_eq!(svg.matches(r#"<rect class="hardware""#).count(), 1);
+        assert!(svg.contains("session 3 &lt;hw&gt;"));
+        let path = svg.split(r#"<path class="data" d=""#).nth(1).unwrap();
+        assert_eq!(
+            path.split('"').next().unwrap().matches('L').count(),
+            2,
+            "three points joined"
         );
     }
 
