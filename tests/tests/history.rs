@@ -189,4 +189,11 @@ fn a_patient_with_no_session_is_told_which_patients_there_are() {
             && se.contains("indexed patients: p-0042 (1)"),
         "{se}"
     );
+    // No index there: said so, and none is made.
+    let missing = out.join("elsewhere/thera.db");
+    let r = run(&["history", "p-0042", "--db", &missing.display().to_string()]);
+    let se = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{se}");
+    assert!(se.contains("no session index at"), "{se}");
+    assert!(!missing.exists() && !out.join("elsewhere").exists());
 }

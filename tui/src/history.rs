@@ -76,6 +76,13 @@ pub fn main(a: &Args) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let id = a.patient.as_deref().unwrap_or_default();
+    // Reading makes no index where there is none.
+    if !a.db.is_file() {
+        anyhow::bail!(
+            "no session index at {} (every dry-run and run adds its session to OUT/thera.db; `thera history import DIR` builds one from recordings)",
+            a.db.display()
+        );
+    }
     let store = open(&a.db)?;
     let sessions = store.sessions_of(id)?;
     let mut out = std::io::stdout().lock();

@@ -276,25 +276,7 @@ impl Plot {
             let _ = write!(s, "</g>");
         }
         // Axes and ticks.
-        let _ = write!(
-            s,
-            r#"<rect class="frame" x="{LEFT}" y="{TOP}" width="{:.1}" height="{:.1}"/>"#,
-            RIGHT - LEFT,
-            BOTTOM - TOP
-        );
-        let vstep = nice_step(v1 - v0, 4.0);
-        let mut v = (v0 / vstep).ceil() * vstep;
-        while v <= v1 + 1e-12 * vstep {
-            let yv = y(v);
-            let _ = write!(
-                s,
-                r#"<line class="grid" x1="{LEFT}" y1="{yv:.1}" x2="{RIGHT}" y2="{yv:.1}"/><text class="tick" x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
-                LEFT - 4.0,
-                yv + 3.5,
-                tick_label(v, vstep)
-            );
-            v += vstep;
-        }
+        frame_and_value_axis(&mut s, (v0, v1), &y);
         let tstep = nice_step(tspan, 6.0);
         let mut t = (t0 / tstep).ceil() * tstep;
         while t <= t1 + 1e-12 * tstep {
@@ -426,25 +408,7 @@ impl Trend {
             escape(&self.name),
             escape(&self.unit)
         );
-        let _ = write!(
-            s,
-            r#"<rect class="frame" x="{LEFT}" y="{TOP}" width="{:.1}" height="{:.1}"/>"#,
-            RIGHT - LEFT,
-            BOTTOM - TOP
-        );
-        let vstep = nice_step(v1 - v0, 4.0);
-        let mut v = (v0 / vstep).ceil() * vstep;
-        while v <= v1 + 1e-12 * vstep {
-            let yv = y(v);
-            let _ = write!(
-                s,
-                r#"<line class="grid" x1="{LEFT}" y1="{yv:.1}" x2="{RIGHT}" y2="{yv:.1}"/><text class="tick" x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
-                LEFT - 4.0,
-                yv + 3.5,
-                tick_label(v, vstep)
-            );
-            v += vstep;
-        }
+        frame_and_value_axis(&mut s, (v0, v1), &y);
         for i in 0..self.points.len() {
             let _ = write!(
                 s,
@@ -499,6 +463,30 @@ impl Trend {
         }
         s.push_str("</svg>");
         s
+    }
+}
+
+/// The plotting area's frame, and the value axis over `(v0, v1)` with its
+/// grid lines and labels (`y` maps a value to its pixel row).
+fn frame_and_value_axis(s: &mut String, (v0, v1): (f64, f64), y: &dyn Fn(f64) -> f64) {
+    let _ = write!(
+        s,
+        r#"<rect class="frame" x="{LEFT}" y="{TOP}" width="{:.1}" height="{:.1}"/>"#,
+        RIGHT - LEFT,
+        BOTTOM - TOP
+    );
+    let vstep = nice_step(v1 - v0, 4.0);
+    let mut v = (v0 / vstep).ceil() * vstep;
+    while v <= v1 + 1e-12 * vstep {
+        let yv = y(v);
+        let _ = write!(
+            s,
+            r#"<line class="grid" x1="{LEFT}" y1="{yv:.1}" x2="{RIGHT}" y2="{yv:.1}"/><text class="tick" x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
+            LEFT - 4.0,
+            yv + 3.5,
+            tick_label(v, vstep)
+        );
+        v += vstep;
     }
 }
 
