@@ -229,6 +229,25 @@ fn a_killed_session_gets_a_page_that_says_it_was_interrupted() {
     assert_plots(&text, &session);
 }
 
+/// A page that cannot be written is a warning: the session's own outcome
+/// and exit code stand.
+#[test]
+fn a_page_that_cannot_be_written_leaves_the_session_s_exit_code() {
+    let dir = scratch("page-unwritable");
+    let page = dir.join("no-such-dir/page.html").display().to_string();
+    let (o, out) = dry_run(
+        "page-unwritable-rec",
+        &["tests/fixtures/good/leg_drop.rhai", "--html", &page],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "the safety stop's code: {stderr}");
+    assert!(
+        stderr.contains("warning: no session page was written"),
+        "{stderr}"
+    );
+    assert!(only_session(&out).join("report.json").exists());
+}
+
 #[test]
 fn thera_report_refuses_a_directory_that_is_not_a_recording() {
     let dir = scratch("page-not-a-recording");

@@ -426,9 +426,10 @@ fn write_page(dir: &std::path::Path, file: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
-/// After a session: say what could not be written, and write its page if
-/// `--html` asked for one.
-fn after_session(r: &thera_engine::session::SessionResult, common: &Common) -> Result<()> {
+/// After a session: say what could not be written, add it to the session
+/// index, and write its page if `--html` asked for one. None of these can
+/// change how the session ended or its exit code: a failure is a warning.
+fn after_session(r: &thera_engine::session::SessionResult, common: &Common) {
     for w in &r.warnings {
         warn!("warning: {w}");
     }
@@ -449,14 +450,20 @@ fn after_session(r: &thera_engine::session::SessionResult, common: &Common) -> R
     }
     if let Some(file) = &common.html {
         match &r.report.recording {
-            Some(dir) => write_page(dir, file)?,
+            Some(dir) => {
+                if let Err(e) = write_page(dir, file) {
+                    warn!(
+                        "warning: no session page was written ({e:#}); `thera report {}` makes it from the recording",
+                        dir.display()
+                    );
+                }
+            }
             None => warn!(
                 "warning: no recording was kept, so no page was written to {}",
                 file.display()
             ),
         }
     }
-    Ok(())
 }
 
 fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
@@ -473,7 +480,7 @@ fn dry_run(common: &Common, json: bool) -> Result<ExitCode> {
         say_raw!("{}", r.report.to_text());
     }
     print_runtime_error(&r.report, &opts.protocol_path);
-    after_session(&r, common)?;
+    after_session(&r, common);
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
@@ -746,7 +753,7 @@ fn run(
     };
     say_raw!("{}", r.report.to_text());
     print_runtime_error(&r.report, &opts.protocol_path);
-    after_session(&r, common)?;
+    after_session(&r, common);
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
