@@ -518,11 +518,12 @@ pub fn session_page(
     s.push_str("</table>\n");
 
     // Phases.
+    let outer_phases = outer(&phases);
     s.push_str("<h2>Phases</h2>");
     if phases.is_empty() {
         s.push_str("<p>No phase was recorded.</p>");
     } else {
-        s.push_str(&timeline(&outer(&phases), end));
+        s.push_str(&timeline(&outer_phases, end));
         s.push_str("<table class=\"phases\"><thead><tr><th>phase</th><th>start, s</th><th>duration, s</th><th>status</th></tr></thead><tbody>");
         for (a, b, n, st) in &phases {
             row(
@@ -544,7 +545,36 @@ pub fn session_page(
         .iter()
         .filter_map(|e| marked(e).map(|(k, d, t)| (e["t"].as_f64().unwrap_or(0.0), k, d, t)))
         .collect();
-    let outer_phases = outer(&phases);
+    // Each device's monitor channels that the telemetry holds: (column,
+    // channel), or None for a kind this build does not know.
+    let plotted_of = |d: &Value| -> Option<(&'static DeviceSpec, Vec<(usize, &'static str)>)> {
+        let name = str_of(&d["name"]);
+        let spec = spec_of(&str_of(&d["kind"]))?;
+        let wanted = spec
+            .monitor
+            .iter()
+            .filter_map(|ch| {
+                let col = format!("{name}.{ch}");
+                rec.columns
+                    .iter()
+                    .position(|(c, _)| *c == col)
+                    .map(|i| (i, *ch))
+            })
+            .collect();
+        Some((spec, wanted))
+    };
+    // Every plotted column of every device, decimated in one pass over the
+    // telemetry.
+    let columns: Vec<usize> = devices
+        .iter()
+        .filter_map(|d| plotted_of(d))
+        .flat_map(|(_, wanted)| wanted.into_iter().map(|w| w.0))
+        .collect();
+    let mut decimated: BTreeMap<usize, Decimated> = columns
+        .iter()
+        .copied()
+        .zip(rec.decimate(dir, &columns, (0.0, end.max(1e-3))))
+        .collect();
     for d in &devices {
         let name = str_of(&d["name"]);
         let kind = str_of(&d["kind"]);
@@ -555,28 +585,15 @@ pub fn session_page(
             escape(&kind)
         );
         s.push_str("<p class=\"legend\"><span><i class=\"k-envelope\"></i>envelope in force (beyond it shaded)</span><span><i class=\"k-mark\"></i>mark</span><span><i class=\"k-safety\"></i>safety event</span><span><i class=\"k-clamp\"></i>clamp</span><span><i class=\"k-operator\"></i>operator change</span></p>");
-        match spec_of(&kind) {
+        match plotted_of(d) {
             None => {
                 let _ = write!(s, "<p>This build of Thera does not know the device kind <code>{}</code>: its channels are not plotted.</p>", escape(&kind));
             }
-            Some(spec) => {
-                let wanted: Vec<(usize, &str)> = spec
-                    .monitor
-                    .iter()
-                    .filter_map(|ch| {
-                        let col = format!("{name}.{ch}");
-                        rec.columns
-                            .iter()
-                            .position(|(c, _)| *c == col)
-                            .map(|i| (i, *ch))
-                    })
-                    .collect();
-                let data = rec.decimate(
-                    dir,
-                    &wanted.iter().map(|w| w.0).collect::<Vec<_>>(),
-                    (0.0, end.max(1e-3)),
-                );
-                for ((i, ch), data) in wanted.iter().zip(data) {
+            Some((spec, wanted)) => {
+                for (i, ch) in &wanted {
+                    let Some(data) = decimated.remove(i) else {
+                        continue;
+                    };
                     let unit = rec.columns[*i].1.clone();
                     let envelope = envelope_of(d, &rec.events, &name, ch);
                     let plot = Plot {

@@ -290,13 +290,7 @@ impl Plot {
             );
             t += tstep;
         }
-        let _ = write!(
-            s,
-            r#"<text class="axis" x="{RIGHT}" y="{:.1}" text-anchor="end">s</text><text class="axis" x="4" y="{:.1}">{}</text>"#,
-            HEIGHT - 2.0,
-            TOP - 6.0,
-            escape(&self.unit)
-        );
+        axis_names(&mut s, "s", &self.unit);
         // The data: per column a stroke from its least to its greatest value,
         // joined to the next column's; columns without samples are bridged
         // (a short session has fewer samples than columns) unless they span
@@ -418,13 +412,7 @@ impl Trend {
                 i + 1
             );
         }
-        let _ = write!(
-            s,
-            r#"<text class="axis" x="{RIGHT}" y="{:.1}" text-anchor="end">session</text><text class="axis" x="4" y="{:.1}">{}</text>"#,
-            HEIGHT - 2.0,
-            TOP - 6.0,
-            escape(&self.unit)
-        );
+        axis_names(&mut s, "session", &self.unit);
         let mut path = String::new();
         for (i, (v, _, _)) in self.points.iter().enumerate() {
             if v.is_finite() {
@@ -488,6 +476,19 @@ fn frame_and_value_axis(s: &mut String, (v0, v1): (f64, f64), y: &dyn Fn(f64) ->
         );
         v += vstep;
     }
+}
+
+/// The axes' names: `x` at the right end of the horizontal axis, the
+/// value's `unit` above the vertical one.
+fn axis_names(s: &mut String, x: &str, unit: &str) {
+    let _ = write!(
+        s,
+        r#"<text class="axis" x="{RIGHT}" y="{:.1}" text-anchor="end">{}</text><text class="axis" x="4" y="{:.1}">{}</text>"#,
+        HEIGHT - 2.0,
+        escape(x),
+        TOP - 6.0,
+        escape(unit)
+    );
 }
 
 /// A phase name cut to what fits `width` px (about 6 px a character).
