@@ -18,47 +18,41 @@ pub struct Description {
     pub fields: Vec<(&'static str, Value)>,
 }
 
-impl Description {
-    fn new<const N: usize>(text: String, fields: [(&'static str, Value); N]) -> Description {
+impl SessionDevices {
+    /// An event in words and as recorded fields. The words are made from
+    /// the fields ([`SessionDevices::recorded_text`]), so that a recording
+    /// read back (a replay) shows each event as the session showed it.
+    pub fn describe(&self, kind: &EventKind) -> Description {
+        let fields = self.fields(kind);
+        let mut object = Map::new();
+        for (key, value) in &fields {
+            object.insert((*key).into(), value.clone());
+        }
         Description {
-            text,
-            fields: fields.into(),
+            text: self.text_of(kind.code(), &object),
+            fields,
         }
     }
-}
 
-impl SessionDevices {
-    /// An event in words and as recorded fields.
-    pub fn describe(&self, kind: &EventKind) -> Description {
-        use Description as D;
+    /// The fields recorded of an event, after its time and type.
+    fn fields(&self, kind: &EventKind) -> Vec<(&'static str, Value)> {
         match kind {
-            EventKind::PhaseBegin { name } => {
-                D::new(format!("phase {name} begins"), [("phase", json!(name))])
+            EventKind::PhaseBegin { name } => vec![("phase", json!(name))],
+            EventKind::PhaseEnd { name, status } => {
+                vec![("phase", json!(name)), ("status", json!(status))]
             }
-            EventKind::PhaseEnd { name, status } => D::new(
-                format!("phase {name} ends ({status})"),
-                [("phase", json!(name)), ("status", json!(status))],
-            ),
-            EventKind::Log { msg } => D::new(msg.clone(), [("message", json!(msg))]),
-            EventKind::Mark { label } => {
-                D::new(format!("mark: {label}"), [("label", json!(label))])
-            }
-            EventKind::Activity { name } => D::new(
-                format!("patient activity: {name}"),
-                [("activity", json!(name))],
-            ),
+            EventKind::Log { msg } => vec![("message", json!(msg))],
+            EventKind::Mark { label } => vec![("label", json!(label))],
+            EventKind::Activity { name } => vec![("activity", json!(name))],
             EventKind::ProtocolParam {
                 name,
                 value,
                 source,
-            } => D::new(
-                format!("protocol parameter {name} = {} ({source})", fmt_num(*value)),
-                [
-                    ("name", json!(name)),
-                    ("value", json!(value)),
-                    ("source", json!(source)),
-                ],
-            ),
+            } => vec![
+                ("name", json!(name)),
+                ("value", json!(value)),
+                ("source", json!(source)),
+            ],
             EventKind::Param {
                 change:
                     ParamChange {
@@ -71,36 +65,22 @@ impl SessionDevices {
             } => {
                 let (d, s) = self.dev(*device);
                 let p = &s.params[*param];
-                D::new(
-                    format!(
-                        "{d}.{} {} -> {} {} (by {})",
-                        p.name,
-                        fmt_num(*old),
-                        fmt_num(*value),
-                        p.unit,
-                        by.name()
-                    ),
-                    [
-                        ("device", json!(d)),
-                        ("param", json!(p.name)),
-                        ("unit", json!(p.unit)),
-                        ("old", json!(old)),
-                        ("new", json!(value)),
-                        ("by", json!(by.name())),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("param", json!(p.name)),
+                    ("unit", json!(p.unit)),
+                    ("old", json!(old)),
+                    ("new", json!(value)),
+                    ("by", json!(by.name())),
+                ]
             }
             EventKind::Mode(ModeChange { device, mode, by }) => {
                 let (d, s) = self.dev(*device);
-                let mode = s.modes[*mode].name;
-                D::new(
-                    format!("{d}: mode {mode} (by {})", by.name()),
-                    [
-                        ("device", json!(d)),
-                        ("mode", json!(mode)),
-                        ("by", json!(by.name())),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("mode", json!(s.modes[*mode].name)),
+                    ("by", json!(by.name())),
+                ]
             }
             EventKind::Limit {
                 request:
@@ -113,22 +93,13 @@ impl SessionDevices {
                 applied,
             } => {
                 let (d, s) = self.dev(*device);
-                let channel = s.limits[*limit].channel;
-                D::new(
-                    format!(
-                        "{d}: {channel} limited to {} .. {} (by {})",
-                        applied.0,
-                        applied.1,
-                        by.name()
-                    ),
-                    [
-                        ("device", json!(d)),
-                        ("channel", json!(channel)),
-                        ("requested", json!([requested.0, requested.1])),
-                        ("applied", json!([applied.0, applied.1])),
-                        ("by", json!(by.name())),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("channel", json!(s.limits[*limit].channel)),
+                    ("requested", json!([requested.0, requested.1])),
+                    ("applied", json!([applied.0, applied.1])),
+                    ("by", json!(by.name())),
+                ]
             }
             EventKind::Primitive(
                 start @ PrimitiveStart {
@@ -136,22 +107,11 @@ impl SessionDevices {
                 },
             ) => {
                 let (d, s) = self.dev(*device);
-                let name = s.primitives[*primitive].name;
-                let args = start.args();
-                D::new(
-                    format!(
-                        "{d}.{name}({})",
-                        args.iter()
-                            .map(|a| fmt_num(*a))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                    [
-                        ("device", json!(d)),
-                        ("primitive", json!(name)),
-                        ("args", json!(args)),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("primitive", json!(s.primitives[*primitive].name)),
+                    ("args", json!(start.args())),
+                ]
             }
             EventKind::MotionEnd {
                 device,
@@ -160,37 +120,19 @@ impl SessionDevices {
             } => {
                 let (d, s) = self.dev(*device);
                 let p = &s.primitives[*primitive];
-                let unit = s
-                    .channel_index(p.tracking.first().map_or("", |t| t.1))
-                    .map_or("", |i| s.telemetry_column(i).1);
-                let on_target = *error <= p.tolerance;
-                let text = if on_target {
-                    format!("{d}.{} ended on target ({error:.2} {unit})", p.name)
-                } else {
-                    format!(
-                        "{d}.{} ended {} {unit} from its reference, beyond its tolerance of {} {unit}",
-                        p.name,
-                        fmt_beyond(*error, p.tolerance),
-                        fmt_num(p.tolerance)
-                    )
-                };
-                D::new(
-                    text,
-                    [
-                        ("device", json!(d)),
-                        ("primitive", json!(p.name)),
-                        ("tracking_error", json!(round6(*error))),
-                        ("tolerance", json!(p.tolerance)),
-                        ("on_target", json!(on_target)),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("primitive", json!(p.name)),
+                    ("tracking_error", json!(round6(*error))),
+                    ("tolerance", json!(p.tolerance)),
+                    ("on_target", json!(*error <= p.tolerance)),
+                ]
             }
             EventKind::Clamped { device, what } => {
-                let d = self.dev(*device).0;
-                D::new(
-                    format!("{d}: {what}"),
-                    [("device", json!(d)), ("what", json!(what))],
-                )
+                vec![
+                    ("device", json!(self.dev(*device).0)),
+                    ("what", json!(what)),
+                ]
             }
             EventKind::CommandClamp {
                 device,
@@ -199,130 +141,204 @@ impl SessionDevices {
                 applied,
             } => {
                 let (d, s) = self.dev(*device);
-                let actuator = s.actuators[*actuator].name;
-                D::new(
-                    format!("{d}: {actuator} command clamped from {requested:.2} to {applied:.2}"),
-                    [
-                        ("device", json!(d)),
-                        ("actuator", json!(actuator)),
-                        ("requested", json!(round6(*requested))),
-                        ("applied", json!(round6(*applied))),
-                    ],
-                )
+                vec![
+                    ("device", json!(d)),
+                    ("actuator", json!(s.actuators[*actuator].name)),
+                    ("requested", json!(round6(*requested))),
+                    ("applied", json!(round6(*applied))),
+                ]
             }
-            EventKind::Notice { device, notice } => {
-                let d = self.dev(*device).0;
-                D::new(
-                    format!("{d}: {} ({:.3})", notice.what, notice.value),
-                    [
-                        ("device", json!(d)),
-                        ("code", json!(notice.code)),
-                        ("message", json!(notice.what)),
-                        ("value", json!(round6(notice.value))),
-                    ],
-                )
-            }
-            EventKind::Safety { device, fault } => {
-                let d = self.dev(*device).0;
-                let message = self.fault_text(*device, fault);
-                D::new(
-                    format!("{d}: {message}"),
-                    [
-                        ("device", json!(d)),
-                        ("fault", json!(fault.code())),
-                        ("message", json!(message)),
-                        ("tripped", self.tripped(*device, fault)),
-                    ],
-                )
-            }
-            EventKind::StopBegin { device, cause } => {
-                let d = self.dev(*device).0;
-                let message = self.cause_text(cause);
-                D::new(
-                    format!("{d}: protective stop begins ({message})"),
-                    [
-                        ("device", json!(d)),
-                        ("cause", json!(cause.code())),
-                        ("message", json!(message)),
-                    ],
-                )
-            }
+            EventKind::Notice { device, notice } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("code", json!(notice.code)),
+                ("message", json!(notice.what)),
+                ("value", json!(round6(notice.value))),
+            ],
+            EventKind::Safety { device, fault } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("fault", json!(fault.code())),
+                ("message", json!(self.fault_text(*device, fault))),
+                ("tripped", self.tripped(*device, fault)),
+            ],
+            EventKind::StopBegin { device, cause } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("cause", json!(cause.code())),
+                ("message", json!(self.cause_text(cause))),
+            ],
             EventKind::StopReached {
                 device,
                 after_s,
                 bound_s,
                 settle_s,
-            } => {
-                let d = self.dev(*device).0;
-                D::new(
-                    format!(
-                        "{d}: safe state reached after {after_s:.3} s (bound {bound_s} s; measured at rest for {settle_s} s)"
-                    ),
-                    [
-                        ("device", json!(d)),
-                        ("after_s", json!(round6(*after_s))),
-                        ("bound_s", json!(bound_s)),
-                        ("settle_s", json!(settle_s)),
-                    ],
-                )
-            }
+            } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("after_s", json!(round6(*after_s))),
+                ("bound_s", json!(bound_s)),
+                ("settle_s", json!(settle_s)),
+            ],
             EventKind::IgnoredAfterStop { device, what } => {
-                let d = self.dev(*device).0;
-                D::new(
-                    format!("{d}: {what} ignored after the protective stop"),
-                    [("device", json!(d)), ("what", json!(what))],
-                )
+                vec![
+                    ("device", json!(self.dev(*device).0)),
+                    ("what", json!(what)),
+                ]
             }
-            EventKind::Pause { paused, by } => D::new(
-                format!(
-                    "session {} (by {})",
-                    if *paused { "paused" } else { "resumed" },
-                    by.name()
-                ),
-                [("by", json!(by.name()))],
-            ),
-            EventKind::Abort { reason } => {
-                D::new(format!("abort: {reason}"), [("reason", json!(reason))])
-            }
+            EventKind::Pause { by, .. } => vec![("by", json!(by.name()))],
+            EventKind::Abort { reason } => vec![("reason", json!(reason))],
             EventKind::ScriptError {
                 message,
                 line,
                 column,
-            } => D::new(
-                format!("script error at {line}:{column}: {message}"),
-                [
-                    ("message", json!(message)),
-                    ("line", json!(line)),
-                    ("column", json!(column)),
-                ],
-            ),
+            } => vec![
+                ("message", json!(message)),
+                ("line", json!(line)),
+                ("column", json!(column)),
+            ],
             EventKind::PlantEnd {
                 device,
                 reached,
                 what,
-            } => {
-                let d = self.dev(*device).0;
-                D::new(
-                    format!(
-                        "{d}: {} {what}",
-                        if *reached {
-                            "drives left in their end state:"
-                        } else {
-                            "END STATE NOT REACHED:"
-                        }
-                    ),
-                    [
-                        ("device", json!(d)),
-                        ("reached", json!(reached)),
-                        ("message", json!(what)),
-                    ],
-                )
+            } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("reached", json!(reached)),
+                ("message", json!(what)),
+            ],
+            EventKind::SessionEnd { outcome, detail } => {
+                vec![("outcome", json!(outcome)), ("detail", json!(detail))]
             }
-            EventKind::SessionEnd { outcome, detail } => D::new(
-                format!("session end: {outcome} — {detail}"),
-                [("outcome", json!(outcome)), ("detail", json!(detail))],
-            ),
         }
+    }
+
+    /// A recorded event (one line of `events.jsonl`) in the words the
+    /// session showed it in: the monitor's event log and the report's
+    /// lines are made by this, live and read back alike. A field missing
+    /// from the line (a recording cut or edited) shows as nothing, or as
+    /// `?` for a number; an unknown type as its fields.
+    pub fn recorded_text(&self, event: &Value) -> String {
+        let empty = Map::new();
+        let object = event.as_object().unwrap_or(&empty);
+        self.text_of(event["type"].as_str().unwrap_or(""), object)
+    }
+
+    /// The words of an event of type `code` with recorded fields `f`.
+    fn text_of(&self, code: &str, f: &Map<String, Value>) -> String {
+        let s = |k: &str| f.get(k).and_then(Value::as_str).unwrap_or("");
+        let x = |k: &str| f.get(k).and_then(Value::as_f64);
+        let num = |k: &str| x(k).map_or("?".into(), fmt_num);
+        let pair = |k: &str, i: usize| {
+            f.get(k)
+                .and_then(|v| v.get(i))
+                .and_then(Value::as_f64)
+                .map_or("?".into(), |v| v.to_string())
+        };
+        let fixed =
+            |k: &str, decimals: usize| x(k).map_or("?".into(), |v| format!("{v:.decimals$}"));
+        let d = s("device");
+        match code {
+            "phase_begin" => format!("phase {} begins", s("phase")),
+            "phase_end" => format!("phase {} ends ({})", s("phase"), s("status")),
+            "log" => s("message").to_string(),
+            "mark" => format!("mark: {}", s("label")),
+            "activity" => format!("patient activity: {}", s("activity")),
+            "protocol_param" => format!(
+                "protocol parameter {} = {} ({})",
+                s("name"),
+                num("value"),
+                s("source")
+            ),
+            "param" => format!(
+                "{d}.{} {} -> {} {} (by {})",
+                s("param"),
+                num("old"),
+                num("new"),
+                s("unit"),
+                s("by")
+            ),
+            "mode" => format!("{d}: mode {} (by {})", s("mode"), s("by")),
+            "limit" => format!(
+                "{d}: {} limited to {} .. {} (by {})",
+                s("channel"),
+                pair("applied", 0),
+                pair("applied", 1),
+                s("by")
+            ),
+            "primitive" => format!(
+                "{d}.{}({})",
+                s("primitive"),
+                f.get("args")
+                    .and_then(Value::as_array)
+                    .map(|a| a
+                        .iter()
+                        .map(|v| v.as_f64().map_or("?".into(), fmt_num))
+                        .collect::<Vec<_>>()
+                        .join(", "))
+                    .unwrap_or_default()
+            ),
+            "motion_end" => {
+                let unit = self.tracking_unit(d, s("primitive"));
+                let error = x("tracking_error").unwrap_or(f64::NAN);
+                let tolerance = x("tolerance").unwrap_or(f64::NAN);
+                if f.get("on_target").and_then(Value::as_bool).unwrap_or(false) {
+                    format!("{d}.{} ended on target ({error:.2} {unit})", s("primitive"))
+                } else {
+                    format!(
+                        "{d}.{} ended {} {unit} from its reference, beyond its tolerance of {} {unit}",
+                        s("primitive"),
+                        fmt_beyond(error, tolerance),
+                        fmt_num(tolerance)
+                    )
+                }
+            }
+            "clamped" => format!("{d}: {}", s("what")),
+            "command_clamp" => format!(
+                "{d}: {} command clamped from {} to {}",
+                s("actuator"),
+                fixed("requested", 2),
+                fixed("applied", 2)
+            ),
+            "notice" => format!("{d}: {} ({})", s("message"), fixed("value", 3)),
+            "safety" => format!("{d}: {}", s("message")),
+            "stop_begin" => format!("{d}: protective stop begins ({})", s("message")),
+            "stop_reached" => format!(
+                "{d}: safe state reached after {} s (bound {} s; measured at rest for {} s)",
+                fixed("after_s", 3),
+                x("bound_s").map_or("?".into(), |v| v.to_string()),
+                x("settle_s").map_or("?".into(), |v| v.to_string())
+            ),
+            "ignored_after_stop" => format!("{d}: {} ignored after the protective stop", s("what")),
+            "pause" => format!("session paused (by {})", s("by")),
+            "resume" => format!("session resumed (by {})", s("by")),
+            "abort" => format!("abort: {}", s("reason")),
+            "script_error" => format!(
+                "script error at {}:{}: {}",
+                x("line").unwrap_or(0.0),
+                x("column").unwrap_or(0.0),
+                s("message")
+            ),
+            "plant_end" => format!(
+                "{d}: {} {}",
+                if f.get("reached").and_then(Value::as_bool).unwrap_or(false) {
+                    "drives left in their end state:"
+                } else {
+                    "END STATE NOT REACHED:"
+                },
+                s("message")
+            ),
+            "session_end" => format!("session end: {} — {}", s("outcome"), s("detail")),
+            other => format!("{other} {}", Value::Object(f.clone())),
+        }
+    }
+
+    /// The unit of the channel primitive `primitive` of device `device`
+    /// tracks (`""` when the session has no such device or primitive).
+    fn tracking_unit(&self, device: &str, primitive: &str) -> &'static str {
+        let Some((_, s)) = self.devices.iter().find(|(n, _)| n == device) else {
+            return "";
+        };
+        s.primitives
+            .iter()
+            .find(|p| p.name == primitive)
+            .and_then(|p| s.channel_index(p.tracking.first().map_or("", |t| t.1)))
+            .map_or("", |i| s.telemetry_column(i).1)
     }
 
     /// An event as one line of text, for the monitor's event log and the
@@ -337,7 +353,7 @@ impl SessionDevices {
         let mut object = Map::new();
         object.insert("t".into(), json!(round6(e.t)));
         object.insert("type".into(), json!(e.kind.code()));
-        for (key, value) in self.describe(&e.kind).fields {
+        for (key, value) in self.fields(&e.kind) {
             object.insert(key.into(), value);
         }
         Value::Object(object)
@@ -514,6 +530,289 @@ fn limit_channel(spec: &crate::spec::DeviceSpec, limit: usize) -> (&'static str,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::device::Notice;
+    use crate::event::{Origin, MAX_ARGS};
+    use crate::spec::{
+        ActuatorSpec, ChannelSpec, DeviceSpec, LimitKind, LimitSpec, ModeSpec, ParamSpec,
+        PrimitiveSpec, StopSpec,
+    };
+    use crate::supervisor::{Fault, StopCause};
+
+    static ARM: DeviceSpec = DeviceSpec {
+        kind: "arm",
+        doc: "",
+        control_rate_hz: 1000.0,
+        modes: &[ModeSpec {
+            name: "position",
+            doc: "",
+        }],
+        params: &[ParamSpec {
+            name: "gain",
+            unit: "Nm/deg",
+            min: 0.0,
+            max: 2.0,
+            default: 0.5,
+            live: true,
+            doc: "",
+        }],
+        channels: &[ChannelSpec {
+            name: "angle",
+            unit: "deg",
+            decimals: 2,
+            doc: "",
+        }],
+        limits: &[LimitSpec {
+            channel: "angle",
+            kind: LimitKind::Position,
+            hw_min: -5.0,
+            hw_max: 120.0,
+            doc: "",
+        }],
+        actuators: &[ActuatorSpec {
+            name: "motor",
+            unit: "Nm",
+            max: 40.0,
+            doc: "",
+        }],
+        primitives: &[PrimitiveSpec {
+            name: "move_to",
+            args: &["angle", "duration"],
+            modes: &["position"],
+            doc: "",
+            tracking: &[("reference", "angle")],
+            tolerance: 2.0,
+        }],
+        stop: StopSpec {
+            doc: "",
+            bound_s: 0.3,
+            settle_s: 0.2,
+            rest: &[],
+        },
+        monitor: &["angle"],
+    };
+
+    /// Every kind of event, and the words the session shows it in.
+    fn every_kind() -> Vec<(EventKind, &'static str)> {
+        let mut args = [0.0; MAX_ARGS];
+        args[0] = 20.0 / 3.0;
+        args[1] = 2.5;
+        let fault = Fault::OutOfEnvelope {
+            limit: 0,
+            kind: LimitKind::Position,
+            value: 121.23456,
+            min: -2.0,
+            max: 120.0,
+        };
+        vec![
+            (EventKind::PhaseBegin { name: "hold".into() }, "phase hold begins"),
+            (
+                EventKind::PhaseEnd {
+                    name: "hold".into(),
+                    status: "stopped",
+                },
+                "phase hold ends (stopped)",
+            ),
+            (EventKind::Log { msg: "hello".into() }, "hello"),
+            (EventKind::Mark { label: "peak".into() }, "mark: peak"),
+            (EventKind::Activity { name: "spasm" }, "patient activity: spasm"),
+            (
+                EventKind::ProtocolParam {
+                    name: "step_deg".into(),
+                    value: 0.1 + 0.2,
+                    source: "--set",
+                },
+                "protocol parameter step_deg = 0.3 (--set)",
+            ),
+            (
+                EventKind::Param {
+                    change: ParamChange {
+                        device: 0,
+                        param: 0,
+                        value: 0.55,
+                        by: Origin::Operator,
+                    },
+                    old: 0.5,
+                },
+                "arm.gain 0.5 -> 0.55 Nm/deg (by operator)",
+            ),
+            (
+                EventKind::Mode(ModeChange {
+                    device: 0,
+                    mode: 0,
+                    by: Origin::Script,
+                }),
+                "arm: mode position (by script)",
+            ),
+            (
+                EventKind::Limit {
+                    request: LimitRequest {
+                        device: 0,
+                        limit: 0,
+                        requested: (-10.0, 100.5),
+                        by: Origin::Patient,
+                    },
+                    applied: (-5.0, 100.5),
+                },
+                "arm: angle limited to -5 .. 100.5 (by patient)",
+            ),
+            (
+                EventKind::Primitive(PrimitiveStart {
+                    device: 0,
+                    primitive: 0,
+                    args,
+                    n: 2,
+                }),
+                "arm.move_to(6.6667, 2.5)",
+            ),
+            (
+                EventKind::MotionEnd {
+                    device: 0,
+                    primitive: 0,
+                    error: 0.123,
+                },
+                "arm.move_to ended on target (0.12 deg)",
+            ),
+            (
+                EventKind::MotionEnd {
+                    device: 0,
+                    primitive: 0,
+                    error: 2.004,
+                },
+                "arm.move_to ended 2.004 deg from its reference, beyond its tolerance of 2 deg",
+            ),
+            (
+                EventKind::Clamped {
+                    device: 0,
+                    what: "move_to clamped".into(),
+                },
+                "arm: move_to clamped",
+            ),
+            (
+                EventKind::CommandClamp {
+                    device: 0,
+                    actuator: 0,
+                    requested: 61.5,
+                    applied: 40.0,
+                },
+                "arm: motor command clamped from 61.50 to 40.00",
+            ),
+            (
+                EventKind::Notice {
+                    device: 0,
+                    notice: Notice {
+                        code: "near_singularity",
+                        what: "near a singularity",
+                        value: 0.0421,
+                    },
+                },
+                "arm: near a singularity (0.042)",
+            ),
+            (
+                EventKind::Safety { device: 0, fault },
+                "arm: angle = 121.235 deg left the envelope -2 .. 120 deg",
+            ),
+            (
+                EventKind::StopBegin {
+                    device: 0,
+                    cause: StopCause::Fault { device: 0, fault },
+                },
+                "arm: protective stop begins (arm: angle = 121.235 deg left the envelope -2 .. 120 deg)",
+            ),
+            (
+                EventKind::StopReached {
+                    device: 0,
+                    after_s: 0.1234,
+                    bound_s: 0.3,
+                    settle_s: 0.2,
+                },
+                "arm: safe state reached after 0.123 s (bound 0.3 s; measured at rest for 0.2 s)",
+            ),
+            (
+                EventKind::IgnoredAfterStop {
+                    device: 0,
+                    what: "move_to",
+                },
+                "arm: move_to ignored after the protective stop",
+            ),
+            (
+                EventKind::Pause {
+                    paused: true,
+                    by: Origin::Operator,
+                },
+                "session paused (by operator)",
+            ),
+            (
+                EventKind::Pause {
+                    paused: false,
+                    by: Origin::Operator,
+                },
+                "session resumed (by operator)",
+            ),
+            (EventKind::Abort { reason: "pain".into() }, "abort: pain"),
+            (
+                EventKind::ScriptError {
+                    message: "oops".into(),
+                    line: 12,
+                    column: 3,
+                },
+                "script error at 12:3: oops",
+            ),
+            (
+                EventKind::PlantEnd {
+                    device: 0,
+                    reached: true,
+                    what: "disabled".into(),
+                },
+                "arm: drives left in their end state: disabled",
+            ),
+            (
+                EventKind::PlantEnd {
+                    device: 0,
+                    reached: false,
+                    what: "still enabled".into(),
+                },
+                "arm: END STATE NOT REACHED: still enabled",
+            ),
+            (
+                EventKind::SessionEnd {
+                    outcome: "completed".into(),
+                    detail: "protocol completed".into(),
+                },
+                "session end: completed — protocol completed",
+            ),
+        ]
+    }
+
+    /// A recording read back shows every event in the session's own words:
+    /// the text is made from the recorded line, and the line written to
+    /// `events.jsonl` and parsed again gives the same text.
+    #[test]
+    fn every_event_reads_back_from_its_recorded_line_in_the_session_s_words() {
+        let layout = SessionDevices {
+            devices: vec![("arm".into(), &ARM)],
+        };
+        for (kind, words) in every_kind() {
+            let e = Event { t: 1.5, kind };
+            assert_eq!(layout.event_text(&e), words, "{:?}", e.kind);
+            let line = layout.event_json(&e).to_string();
+            let read: Value = serde_json::from_str(&line).unwrap();
+            assert_eq!(layout.recorded_text(&read), words, "{line}");
+        }
+    }
+
+    /// A line that lacks its fields, or has an unknown type, still reads
+    /// as something, never as a panic.
+    #[test]
+    fn a_damaged_line_reads_as_what_it_holds() {
+        let layout = SessionDevices {
+            devices: vec![("arm".into(), &ARM)],
+        };
+        let v: Value = serde_json::from_str(r#"{"t":1,"type":"param","device":"arm"}"#).unwrap();
+        assert_eq!(layout.recorded_text(&v), "arm. ? -> ?  (by )");
+        let v: Value = serde_json::from_str(r#"{"t":1,"type":"later","x":2}"#).unwrap();
+        assert!(layout.recorded_text(&v).starts_with("later {"));
+        assert_eq!(layout.recorded_text(&json!([1, 2])), " {}");
+    }
 
     #[test]
     fn a_value_beyond_its_bound_is_shown_beyond_it() {
