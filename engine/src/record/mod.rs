@@ -19,11 +19,13 @@
 //! |------|---------------|
 //! | this module | the session directory and the manifest's atomic writes |
 //! | `recorder` | the recorder thread: telemetry CSV and event lines, flushes and syncs |
+//! | [`read`] | a recording read back, for the session page and the replay |
 
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+pub mod read;
 mod recorder;
 
 pub use recorder::{

@@ -18,13 +18,13 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io::BufRead as _;
 use std::path::Path;
 
 use serde_json::Value;
 
 use super::svg::{self, escape, Decimated, MarkKind, Plot};
 use crate::event::fmt_num;
+use crate::record::read::{str_of, ReadError, Recorded, RecordedPhase};
 use crate::spec::DeviceSpec;
 
 /// Why a page could not be made.
@@ -83,144 +83,27 @@ code { font-family: ui-monospace, "SFMono-Regular", Menlo, Consolas, monospace; 
 footer { margin-top: 8mm; font-size: 8.5pt; color: #666; border-top: 1px solid #e3e7ec; padding-top: 2mm; }
 "#;
 
-/// A recording as read for its page.
-struct Recording {
-    manifest: Value,
-    events: Vec<Value>,
-    /// The last line of `events.jsonl` was cut (the process died writing it).
-    events_torn: bool,
-    report: Option<Value>,
-    /// Telemetry columns (`knee.angle`) and units, in file order.
-    columns: Vec<(String, String)>,
-    /// Time of the last telemetry row, s.
-    telemetry_end: Option<f64>,
-}
-
-fn read_json(path: &Path) -> Result<Option<Value>, PageError> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| PageError(format!("{}: not JSON ({e})", path.display()))),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(PageError(format!("cannot read {}: {e}", path.display()))),
+impl From<ReadError> for PageError {
+    fn from(e: ReadError) -> PageError {
+        PageError(e.0)
     }
 }
 
-/// A telemetry header cell `ankle.dorsi[deg]` as (`ankle.dorsi`, `deg`).
-fn column_of(cell: &str) -> (String, String) {
-    match cell.split_once('[') {
-        Some((name, unit)) => (name.to_string(), unit.trim_end_matches(']').to_string()),
-        None => (cell.to_string(), String::new()),
-    }
-}
-
-impl Recording {
-    fn read(dir: &Path) -> Result<Recording, PageError> {
-        let manifest = read_json(&dir.join("manifest.json"))?.ok_or_else(|| {
-            PageError(format!(
-                "{}: not a session recording (no manifest.json; a recording holds manifest.json, events.jsonl and telemetry.csv)",
-                dir.display()
-            ))
-        })?;
-        let mut events = Vec::new();
-        let mut events_torn = false;
-        if let Ok(text) = std::fs::read_to_string(dir.join("events.jsonl")) {
-            let lines: Vec<&str> = text.lines().collect();
-            for (i, line) in lines.iter().enumerate() {
-                match serde_json::from_str::<Value>(line) {
-                    Ok(v) => events.push(v),
-                    // Only the last line can be cut short by a killed writer.
-                    Err(_) if i + 1 == lines.len() => events_torn = true,
-                    Err(e) => {
-                        return Err(PageError(format!(
-                            "{}/events.jsonl:{}: not an event ({e})",
-                            dir.display(),
-                            i + 1
-                        )))
-                    }
-                }
+/// Decimate the telemetry columns `wanted` (indexes into its columns) of
+/// `rec` over `t`.
+fn decimate(rec: &Recorded, wanted: &[usize], t: (f64, f64)) -> Vec<Decimated> {
+    let mut out: Vec<Decimated> = wanted
+        .iter()
+        .map(|_| Decimated::new(t, svg::columns()))
+        .collect();
+    rec.for_each_row(|time, cells| {
+        for (d, &i) in out.iter_mut().zip(wanted) {
+            if let Some(v) = cells.get(i).and_then(|c| c.parse::<f64>().ok()) {
+                d.add(time, v);
             }
         }
-        let report = read_json(&dir.join("report.json"))?;
-        let mut columns = Vec::new();
-        let mut telemetry_end = None;
-        if let Ok(f) = std::fs::File::open(dir.join("telemetry.csv")) {
-            let mut lines = std::io::BufReader::new(f).lines();
-            if let Some(Ok(head)) = lines.next() {
-                columns = head.split(',').map(column_of).collect();
-            }
-            for line in lines.map_while(Result::ok) {
-                if let Some(t) = line.split(',').next().and_then(|c| c.parse::<f64>().ok()) {
-                    telemetry_end = Some(t);
-                }
-            }
-        }
-        Ok(Recording {
-            manifest,
-            events,
-            events_torn,
-            report,
-            columns,
-            telemetry_end,
-        })
-    }
-
-    /// The session's end: its recorded end, else the last thing recorded.
-    fn end_s(&self) -> f64 {
-        let stats = self.manifest["stats"]["session_s"].as_f64();
-        let last_event = self
-            .events
-            .iter()
-            .filter_map(|e| e["t"].as_f64())
-            .fold(0.0, f64::max);
-        stats
-            .unwrap_or(0.0)
-            .max(last_event)
-            .max(self.telemetry_end.unwrap_or(0.0))
-    }
-
-    /// The session did not record its end (killed, or the power went).
-    fn interrupted(&self) -> bool {
-        self.manifest["outcome"]["code"].as_str() == Some("unfinished")
-            || !self.events.iter().any(|e| e["type"] == "session_end")
-    }
-
-    /// Decimate the telemetry columns `wanted` (indexes into `columns`)
-    /// over `t`.
-    fn decimate(&self, dir: &Path, wanted: &[usize], t: (f64, f64)) -> Vec<Decimated> {
-        let mut out: Vec<Decimated> = wanted
-            .iter()
-            .map(|_| Decimated::new(t, svg::columns()))
-            .collect();
-        let Ok(f) = std::fs::File::open(dir.join("telemetry.csv")) else {
-            return out;
-        };
-        for line in std::io::BufReader::new(f)
-            .lines()
-            .skip(1)
-            .map_while(Result::ok)
-        {
-            let cells: Vec<&str> = line.split(',').collect();
-            let Some(time) = cells.first().and_then(|c| c.parse::<f64>().ok()) else {
-                continue;
-            };
-            for (d, &i) in out.iter_mut().zip(wanted) {
-                if let Some(v) = cells.get(i).and_then(|c| c.parse::<f64>().ok()) {
-                    d.add(time, v);
-                }
-            }
-        }
-        out
-    }
-}
-
-fn str_of(v: &Value) -> String {
-    match v {
-        Value::String(s) => s.clone(),
-        Value::Null => String::new(),
-        Value::Number(n) => n.as_f64().map_or_else(|| n.to_string(), fmt_num),
-        other => other.to_string(),
-    }
+    });
+    out
 }
 
 fn num(v: &Value) -> String {
@@ -311,33 +194,8 @@ fn change_text(e: &Value) -> String {
     }
 }
 
-/// The phases: (start, end, name, status), nested ones in order of start.
-fn phases(events: &[Value], end: f64) -> Vec<(f64, f64, String, String)> {
-    let mut open: Vec<(f64, String)> = Vec::new();
-    let mut out = Vec::new();
-    for e in events {
-        let t = e["t"].as_f64().unwrap_or(0.0);
-        match e["type"].as_str() {
-            Some("phase_begin") => open.push((t, str_of(&e["phase"]))),
-            Some("phase_end") => {
-                let name = str_of(&e["phase"]);
-                if let Some(i) = open.iter().rposition(|(_, n)| *n == name) {
-                    let (t0, n) = open.remove(i);
-                    out.push((t0, t, n, str_of(&e["status"])));
-                }
-            }
-            _ => {}
-        }
-    }
-    for (t0, n) in open {
-        out.push((t0, end, n, "not ended (the recording stops)".into()));
-    }
-    out.sort_by(|a, b| a.0.total_cmp(&b.0));
-    out
-}
-
 /// The outermost phases (those within no other), for shading the plots.
-fn outer(phases: &[(f64, f64, String, String)]) -> Vec<(f64, f64, String)> {
+fn outer(phases: &[RecordedPhase]) -> Vec<(f64, f64, String)> {
     let mut out: Vec<(f64, f64, String)> = Vec::new();
     for (a, b, n, _) in phases {
         if out.last().is_some_and(|l| *a < l.1) {
@@ -371,11 +229,11 @@ pub fn session_page(
     dir: &Path,
     spec_of: &dyn Fn(&str) -> Option<&'static DeviceSpec>,
 ) -> Result<String, PageError> {
-    let rec = Recording::read(dir)?;
+    let rec = Recorded::read(dir)?;
     let m = &rec.manifest;
     let end = rec.end_s();
     let interrupted = rec.interrupted();
-    let phases = phases(&rec.events, end);
+    let phases = rec.phases(end);
     let protocol = &m["protocol"];
     let title = format!("{} — Thera session", str_of(&protocol["name"]));
     let mut s = String::new();
@@ -573,7 +431,7 @@ pub fn session_page(
     let mut decimated: BTreeMap<usize, Decimated> = columns
         .iter()
         .copied()
-        .zip(rec.decimate(dir, &columns, (0.0, end.max(1e-3))))
+        .zip(decimate(&rec, &columns, (0.0, end.max(1e-3))))
         .collect();
     for d in &devices {
         let name = str_of(&d["name"]);
