@@ -1,7 +1,8 @@
 //! The live monitor end to end, inside tmux (`.ci/run` installs it): start
 //! `thera run` on the simulated knee, wait for the monitor, press Space, and
 //! check that the recording ends in a protective stop reached within the
-//! device's bound, that `q` leaves, and that the terminal was restored.
+//! device's bound, that `q` leaves, and that the terminal was restored;
+//! and `thera replay`, which plays a recording in the same views.
 
 // Waiting on a real process needs the wall clock; unwrap is fine in a test.
 #![allow(clippy::unwrap_used, clippy::disallowed_methods)]
@@ -246,4 +247,89 @@ fn sigterm_under_the_monitor_stops_the_session_and_restores_the_terminal() {
     tmux.wait_for("TTY-COOKED", 10);
     let s = only_session(&out);
     assert_signal_stop_recorded(&s);
+}
+
+/// `thera replay` plays a dry-run's recording in the monitor's views to
+/// its end: the place advances, the phases and the event log follow, and
+/// the end shows the recorded outcome; q leaves with the terminal restored.
+#[test]
+fn a_replay_plays_a_recording_to_its_end_in_the_monitor_s_views() {
+    let (o, out) = dry_run(
+        "replay-e2e",
+        &[
+            "protocols/ankle_range.rhai",
+            "--patient",
+            "protocols/patients/healthy_ankle.toml",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = only_session(&out);
+    let name = format!("thera-replay-{}", std::process::id());
+    let script = format!(
+        "cd '{}' && '{}' replay '{}' --speed 32; \
+         echo THERA-EXITED:$?; stty -a | tr ' ;' '\\n\\n' | grep -qx icanon && echo TTY-COOKED; sleep 60",
+        root().display(),
+        thera_bin().display(),
+        s.display()
+    );
+    let tmux = Tmux::start(&name, 100, 32, &script);
+    let first = tmux.wait_for("playing x32", 30);
+    assert!(first.contains("REPLAY"), "{first}");
+    assert!(
+        first.contains("ankle_range.rhai | healthy ankle"),
+        "{first}"
+    );
+    assert!(first.contains("dorsi/plantar"), "the phases:\n{first}");
+    let place = |screen: &str| -> f64 {
+        let line = screen
+            .lines()
+            .find(|l| l.contains("playing x32"))
+            .unwrap_or("");
+        line.split_whitespace()
+            .nth(2)
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(-1.0)
+    };
+    let a = place(&first);
+    let screen = tmux.wait_for("end of the recording", 60);
+    assert!(
+        screen.contains("end of the recording: completed — protocol completed"),
+        "{screen}"
+    );
+    assert!(screen.contains("STOPPED (completed)"), "{screen}");
+    assert!(
+        screen.contains("session end: completed"),
+        "the event log:\n{screen}"
+    );
+    let end: f64 = manifest(&s)["stats"]["session_s"].as_f64().unwrap();
+    assert!(
+        screen.contains(&format!("{end:.1} / {end:.1} s")),
+        "at the end ({end} s):\n{screen}"
+    );
+    assert!(a >= 0.0 && a < end, "it started before its end: {a}");
+    tmux.keys("q");
+    let screen = tmux.wait_for("THERA-EXITED:", 10);
+    assert!(screen.contains("THERA-EXITED:0"), "{screen}");
+    tmux.wait_for("TTY-COOKED", 10);
+
+    // Not on a terminal: refused, saying what writes the page instead; a
+    // directory that holds no recording: refused, saying what one holds.
+    let o = run(&["replay", &s.display().to_string()]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("a replay needs a terminal") && err.contains("thera report"),
+        "{err}"
+    );
+    let o = run(&["replay", &out.display().to_string()]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("not a session recording"), "{err}");
+    let o = run(&["replay", &s.display().to_string(), "--speed", "3"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("the speeds are 0.5, 1, 2, 4, 8, 16 and 32"),
+        "{err}"
+    );
 }

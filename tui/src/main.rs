@@ -201,6 +201,14 @@ enum Cmd {
         #[arg(long, value_name = "FILE")]
         html: Option<PathBuf>,
     },
+    /// Replay a recording in the live monitor's views: play and pause, speed x0.5 to x32, seek by time, by phase and by event; the same charts, phases and event log as during the session.
+    Replay {
+        /// The session's recording directory (under sessions/ by default).
+        session: PathBuf,
+        /// Speed to start at, x real time: 0.5, 1, 2, 4, 8, 16 or 32.
+        #[arg(long, value_name = "X", default_value_t = 1.0, value_parser = parse_speed)]
+        speed: f64,
+    },
     /// Check what this host gives a real-time control loop (preemption, SCHED_FIFO, locked memory, CPU governor, isolated CPUs, SMT, virtualisation), each with its fix, then probe its wake-up lateness; a verdict.
     Doctor {
         /// Length of the wake-up probe, s (0: no probe).
@@ -213,6 +221,41 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `--speed` of a replay: one of [`monitor::replay::SPEEDS`].
+fn parse_speed(s: &str) -> Result<f64, String> {
+    let speeds = monitor::replay::SPEEDS;
+    let x: f64 = s
+        .trim_start_matches('x')
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number; the speeds are 0.5, 1, 2, 4, 8, 16 and 32"))?;
+    if speeds.contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!(
+            "{s} is not a replay speed; the speeds are 0.5, 1, 2, 4, 8, 16 and 32"
+        ))
+    }
+}
+
+/// `thera replay`: a recording in the monitor's views, on this terminal.
+fn replay(dir: &std::path::Path, speed: f64) -> Result<ExitCode> {
+    use std::io::IsTerminal;
+    let kinds = SimRegistry.kinds();
+    let spec_of = |kind: &str| kinds.iter().map(|k| k.spec()).find(|s| s.kind == kind);
+    // Read first: a recording that cannot be played says so on a plain
+    // terminal, before the screen is taken over.
+    let player = monitor::replay::open(dir, &spec_of, speed)?;
+    if !(std::io::stdout().is_terminal() && std::io::stdin().is_terminal()) {
+        warn!(
+            "error: a replay needs a terminal (stdin and stdout); `thera report {}` writes the session's page instead",
+            dir.display()
+        );
+        return Ok(ExitCode::from(exit::SETUP as u8));
+    }
+    monitor::play(player)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `--probe-s`: 0 to 600 s.
@@ -837,6 +880,7 @@ fn main() -> ExitCode {
             let file = html.clone().unwrap_or_else(|| session.join("report.html"));
             write_page(session, &file).map(|()| ExitCode::SUCCESS)
         }
+        Cmd::Replay { session, speed } => replay(session, *speed),
         Cmd::Doctor {
             probe_s,
             rate,

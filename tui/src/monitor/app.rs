@@ -2,12 +2,20 @@
 //! the end of the session) and what the operator has selected, plus the
 //! mapping of keys to actions. No terminal here, so all of it is tested
 //! directly.
+//!
+//! The model holds the session as shown ([`Shown`]), not the control loop's
+//! own snapshot, and takes events as their recorded lines: a live session
+//! and a replayed recording ([`super::replay`]) feed the same model, and the
+//! same views draw it.
 
 use std::collections::VecDeque;
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use serde_json::Value;
 use thera_engine::control::Snapshot;
-use thera_engine::event::{Event, EventKind};
+use thera_engine::event::Event;
+use thera_engine::latency::Live;
+use thera_engine::record::read::str_of;
 use thera_engine::spec::DeviceSpec;
 use thera_engine::spec::SessionDevices;
 use thera_engine::supervisor::StopCause;
@@ -28,17 +36,82 @@ pub struct PlannedPhase {
     pub duration_s: f64,
 }
 
+/// One device at one moment, as the monitor shows it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ShownDevice {
+    /// Telemetry (controller channels, then actuators).
+    pub telemetry: Vec<f64>,
+    /// Parameter values.
+    pub params: Vec<f64>,
+    /// Mode index.
+    pub mode: usize,
+    /// The envelope in force: each limit's (min, max).
+    pub limits: Vec<(f64, f64)>,
+    /// The plant is simulated (not hardware).
+    pub simulated: bool,
+}
+
+/// The session at one moment, as the monitor shows it: from the control
+/// loop's snapshot during a session, from the recording in a replay.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Shown {
+    /// Session time, s.
+    pub t: f64,
+    /// Script time, s (session time less the time spent paused).
+    pub script_t: f64,
+    /// The operator has paused the session.
+    pub paused: bool,
+    /// The session's stop cause, once stopping: its code (`operator`,
+    /// `safety`, ...).
+    pub stop: Option<String>,
+    /// Every device has reached its safe state.
+    pub all_safe: bool,
+    /// The control loop's wake-up lateness so far (real time only).
+    pub lateness: Option<Live>,
+    /// Devices, in session order.
+    pub devices: Vec<ShownDevice>,
+}
+
+impl Shown {
+    /// A snapshot of the control loop as shown.
+    pub fn of(s: &Snapshot, layout: &SessionDevices) -> Shown {
+        let devices = layout
+            .devices
+            .iter()
+            .zip(&s.devices[..s.n])
+            .map(|((_, spec), d)| ShownDevice {
+                telemetry: d.telemetry[..spec.telemetry_len()].to_vec(),
+                params: d.params[..spec.params.len()].to_vec(),
+                mode: d.mode,
+                limits: (0..d.envelope.n_limits())
+                    .map(|k| d.envelope.limit(k))
+                    .collect(),
+                simulated: d.simulated,
+            })
+            .collect();
+        Shown {
+            t: s.t,
+            script_t: s.script_t,
+            paused: s.paused,
+            stop: s.stop.map(|c| c.code().to_string()),
+            all_safe: s.all_safe,
+            lateness: s.lateness,
+            devices,
+        }
+    }
+}
+
 /// What the header says about the session.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum State {
     /// Running.
     Running,
     /// Paused by the operator.
     Paused,
-    /// The protective stop is under way.
-    Stopping(StopCause),
+    /// The protective stop is under way: its cause's code.
+    Stopping(String),
     /// Every device has reached its safe state (or the session has ended).
-    Stopped(StopCause),
+    Stopped(String),
 }
 
 impl State {
@@ -47,8 +120,8 @@ impl State {
         match self {
             State::Running => "RUNNING".into(),
             State::Paused => "PAUSED".into(),
-            State::Stopping(c) => format!("STOPPING ({})", c.code()),
-            State::Stopped(c) => format!("STOPPED ({})", c.code()),
+            State::Stopping(c) => format!("STOPPING ({c})"),
+            State::Stopped(c) => format!("STOPPED ({c})"),
         }
     }
 }
@@ -144,8 +217,8 @@ pub struct App {
     pub devices: Vec<DeviceView>,
     /// Names to render events.
     pub layout: SessionDevices,
-    /// Newest snapshot.
-    pub snap: Option<Snapshot>,
+    /// The session as last shown.
+    pub snap: Option<Shown>,
     /// Event log lines, newest last.
     pub events: VecDeque<String>,
     /// The phase running now.
@@ -158,6 +231,27 @@ pub struct App {
     pub message: Option<String>,
     /// The session has ended: its outcome line.
     pub ended: Option<String>,
+    /// A replay's place and pace, when the model shows a recording.
+    pub replay: Option<ReplayBar>,
+}
+
+/// Where a replay is and how it plays, for the header and the footer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayBar {
+    /// The recording's directory name.
+    pub source: String,
+    /// When the session started (UTC, as recorded).
+    pub started: String,
+    /// Playing (not paused).
+    pub playing: bool,
+    /// Speed, × real time.
+    pub speed: f64,
+    /// The replay's place, s of session time.
+    pub at_s: f64,
+    /// The recording's end, s.
+    pub end_s: f64,
+    /// The recording has no recorded end (a killed session).
+    pub interrupted: bool,
 }
 
 impl App {
@@ -199,6 +293,7 @@ impl App {
             help: false,
             message: None,
             ended: None,
+            replay: None,
         };
         app.selected = app.live_params().first().copied();
         app
@@ -224,10 +319,10 @@ impl App {
     pub fn state(&self) -> State {
         match &self.snap {
             None => State::Running,
-            Some(s) => match s.stop {
-                Some(c) if s.all_safe || self.ended.is_some() => State::Stopped(c),
-                Some(c) => State::Stopping(c),
-                None if self.ended.is_some() => State::Stopped(StopCause::Completed),
+            Some(s) => match &s.stop {
+                Some(c) if s.all_safe || self.ended.is_some() => State::Stopped(c.clone()),
+                Some(c) => State::Stopping(c.clone()),
+                None if self.ended.is_some() => State::Stopped(StopCause::Completed.code().into()),
                 None if s.paused => State::Paused,
                 None => State::Running,
             },
@@ -239,31 +334,45 @@ impl App {
         self.ended.is_some() || matches!(self.state(), State::Stopped(_))
     }
 
-    /// Take a new snapshot: update the charts' histories.
+    /// Take a new snapshot of the control loop.
     pub fn on_snapshot(&mut self, s: Snapshot) {
-        for (d, view) in self.devices.iter_mut().enumerate().take(s.n) {
+        let shown = Shown::of(&s, &self.layout);
+        self.on_shown(shown);
+    }
+
+    /// Take the session as it is now: update the charts' histories.
+    pub fn on_shown(&mut self, s: Shown) {
+        for (view, dev) in self.devices.iter_mut().zip(&s.devices) {
             for (ch, hist) in &mut view.charts {
-                hist.push_back((s.t, s.devices[d].telemetry[*ch]));
+                hist.push_back((s.t, dev.telemetry.get(*ch).copied().unwrap_or(f64::NAN)));
                 while hist.front().is_some_and(|(t, _)| *t < s.t - HISTORY_S) {
                     hist.pop_front();
                 }
             }
         }
-        self.simulated = s.devices.iter().take(s.n).all(|d| d.simulated);
+        self.simulated = s.devices.iter().all(|d| d.simulated);
         self.snap = Some(s);
     }
 
-    /// Take a recorded event: the log line and the current phase.
+    /// Take an event of the session: as recorded, so that a live event
+    /// and one read back from a recording take the same path.
     pub fn on_event(&mut self, e: &Event) {
-        match &e.kind {
-            EventKind::PhaseBegin { name } => self.phase = Some(name.clone()),
-            EventKind::PhaseEnd { .. } => self.phase = None,
+        let line = self.layout.event_json(e);
+        self.on_recorded(&line);
+    }
+
+    /// Take an event as recorded (a line of `events.jsonl`): the log line
+    /// and the current phase.
+    pub fn on_recorded(&mut self, e: &Value) {
+        match e["type"].as_str() {
+            Some("phase_begin") => self.phase = Some(str_of(&e["phase"])),
+            Some("phase_end") => self.phase = None,
             _ => {}
         }
         self.events.push_back(format!(
             "{:>8.2}  {}",
-            e.t,
-            thera_engine::report::terminal_safe(&self.layout.event_text(e))
+            e["t"].as_f64().unwrap_or(f64::NAN),
+            thera_engine::report::terminal_safe(&self.layout.recorded_text(e))
         ));
         while self.events.len() > EVENT_LINES {
             self.events.pop_front();
@@ -329,7 +438,9 @@ impl App {
                     return Effect::None;
                 }
                 let spec = &self.devices[d].spec.params[p];
-                let cur = s.devices[d].params[p];
+                let Some(cur) = s.devices.get(d).and_then(|v| v.params.get(p).copied()) else {
+                    return Effect::None;
+                };
                 let step = Self::step(spec.min, spec.max);
                 let want = if a == Action::StepUp {
                     cur + step
@@ -369,12 +480,12 @@ impl App {
     /// The session clock, for the header: the time the event log is
     /// written in (pauses included), so the two always agree.
     pub fn clock(&self) -> f64 {
-        self.snap.map_or(0.0, |s| s.t)
+        self.snap.as_ref().map_or(0.0, |s| s.t)
     }
 
     /// Progress through the planned phases, 0..1.
     pub fn progress(&self) -> f64 {
-        match (self.snap, self.expected_s) {
+        match (&self.snap, self.expected_s) {
             (Some(s), Some(e)) if e > 0.0 => (s.script_t / e).clamp(0.0, 1.0),
             _ => 0.0,
         }

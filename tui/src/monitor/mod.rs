@@ -1,10 +1,12 @@
-//! The live session monitor of `thera run`: ratatui on crossterm.
+//! The live session monitor of `thera run`, and the replay of a recording
+//! in the same views (`thera replay`): ratatui on crossterm.
 //!
 //! | file | what it holds |
 //! |------|---------------|
-//! | `app.rs` | the model fed by the runtime, and keys mapped to actions |
+//! | `app.rs` | the model fed by the runtime (or a replay), and keys mapped to actions |
 //! | `view.rs` | pure render functions |
-//! | `mod.rs` | the terminal: set up, frame loop, always restored |
+//! | `replay.rs` | a recording played back into the model: speed, seeking by time, phase and event |
+//! | `mod.rs` | the terminal: set up, frame loops, always restored |
 //!
 //! The monitor never sits on the control path: it reads the newest snapshot
 //! from a latest-value hand-off the control loop overwrites without waiting,
@@ -15,6 +17,7 @@
 //! restored and the session stopped.
 
 pub mod app;
+pub mod replay;
 pub mod view;
 
 use std::time::Duration;
@@ -167,14 +170,51 @@ pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()
         Err(_) => controls.request_stop(EXTERNAL_MONITOR_LOST),
         Ok(()) => {}
     }
-    // Restored without ratatui's messages: on a terminal that has gone they
-    // would be written to a dead stderr, and a failed eprintln! panics —
-    // which would end the process before the session records its stop.
+    restore(terminal);
+    result
+}
+
+/// Give the terminal back. Without ratatui's messages: on a terminal that
+/// has gone they would be written to a dead stderr, and a failed eprintln!
+/// panics — which during a session would end the process before the
+/// session records its stop.
+fn restore(mut terminal: ratatui::DefaultTerminal) {
     if terminal.show_cursor().is_err() {
         // Its drop would try again and print the failure.
         std::mem::forget(terminal);
     }
     let _ = ratatui::try_restore();
+}
+
+/// Play a recording in the monitor's views until the operator quits (or
+/// the terminal goes). The terminal is restored on every way out.
+pub fn play(mut player: replay::Player) -> Result<()> {
+    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    let result = (|| -> Result<()> {
+        let watch = thera_engine::clock::Stopwatch::start();
+        let mut last = watch.elapsed_s();
+        loop {
+            let now = watch.elapsed_s();
+            player.advance(now - last);
+            last = now;
+            terminal
+                .draw(|f| view::render(f, &player.app))
+                .context("cannot draw the replay")?;
+            if !keyboard_ready(FRAME)? {
+                continue;
+            }
+            while event::poll(Duration::ZERO).context("cannot read the keyboard")? {
+                if let TermEvent::Key(k) = event::read().context("cannot read the keyboard")? {
+                    if let Some(a) = replay::action_for(&k) {
+                        if player.handle(a) {
+                            return Ok(());
+                        }
+                    }
+                }
+            }
+        }
+    })();
+    restore(terminal);
     result
 }
 
@@ -401,7 +441,10 @@ mod tests {
             c.tick();
         }
         app.on_snapshot(c.snapshot());
-        assert!(matches!(app.state(), State::Stopped(StopCause::Operator)));
+        assert_eq!(
+            app.state(),
+            State::Stopped(StopCause::Operator.code().into())
+        );
         assert_eq!(app.handle(Action::Quit), Effect::Quit);
     }
 

@@ -48,16 +48,18 @@ pub fn render(f: &mut Frame, app: &App) {
         Constraint::Length(1),
     ])
     .areas(area);
-    f.render_widget(
-        Paragraph::new(vec![header_line(app), timing_line(app)]),
-        header,
-    );
+    let second = if app.replay.is_some() {
+        replay_line(app)
+    } else {
+        timing_line(app)
+    };
+    f.render_widget(Paragraph::new(vec![header_line(app), second]), header);
     render_timeline(f, app, timeline);
     render_devices(f, app, devices);
     render_events(f, app, events);
     f.render_widget(Paragraph::new(footer_line(app)), footer);
     if app.help {
-        render_help(f, area);
+        render_help(f, app, area);
     }
 }
 
@@ -82,13 +84,46 @@ fn header_line(app: &App) -> Line<'static> {
     } else {
         format!("  t {t:.1} s")
     };
-    Line::from(vec![
+    let mut spans = vec![
         Span::styled("THERA ", Style::default().add_modifier(Modifier::BOLD)),
         Span::raw(format!("{} | {} ", app.protocol, app.patient)),
+    ];
+    if app.replay.is_some() {
+        spans.push(Span::styled(
+            " REPLAY ",
+            Style::default().fg(Color::Black).bg(Color::Magenta),
+        ));
+        spans.push(Span::raw(" "));
+    }
+    spans.extend([
         badge,
         Span::raw(" "),
         Span::styled(state.label(), state_style(&state)),
         Span::raw(clock),
+    ]);
+    Line::from(spans)
+}
+
+/// A replay's second header line: playing or paused, the speed, the place
+/// in the recording, and which recording it is.
+fn replay_line(app: &App) -> Line<'static> {
+    let Some(r) = &app.replay else {
+        return Line::from("");
+    };
+    let speed = if r.speed < 1.0 {
+        format!("x{}", r.speed)
+    } else {
+        format!("x{:.0}", r.speed)
+    };
+    Line::from(vec![
+        Span::styled(
+            if r.playing { "playing " } else { "paused  " },
+            Style::default().add_modifier(Modifier::BOLD),
+        ),
+        Span::raw(format!(
+            "{speed:<4} {:.1} / {:.1} s   {}  recorded {}",
+            r.at_s, r.end_s, r.source, r.started
+        )),
     ])
 }
 
@@ -97,7 +132,7 @@ fn header_line(app: &App) -> Line<'static> {
 /// yellow once there is one).
 fn timing_line(app: &App) -> Line<'static> {
     use thera_engine::latency::duration_text;
-    let Some(l) = app.snap.and_then(|s| s.lateness) else {
+    let Some(l) = app.snap.as_ref().and_then(|s| s.lateness) else {
         return Line::from("control loop  timing from its first wake-ups");
     };
     let style = if l.overruns > 0 {
@@ -119,7 +154,7 @@ fn timing_line(app: &App) -> Line<'static> {
 }
 
 fn render_timeline(f: &mut Frame, app: &App, area: Rect) {
-    let t = app.snap.map_or(0.0, |s| s.script_t);
+    let t = app.snap.as_ref().map_or(0.0, |s| s.script_t);
     let mut spans = Vec::new();
     for (i, p) in app.phases.iter().enumerate() {
         if i > 0 {
@@ -180,8 +215,10 @@ fn render_devices(f: &mut Frame, app: &App, area: Rect) {
 fn render_device(f: &mut Frame, app: &App, d: usize, area: Rect) {
     let view = &app.devices[d];
     let spec = view.spec;
-    let snap = app.snap.as_ref().filter(|s| d < s.n);
-    let mode = snap.map_or("-", |s| spec.modes[s.devices[d].mode].name);
+    let snap = app.snap.as_ref().filter(|s| d < s.devices.len());
+    let mode = snap
+        .and_then(|s| spec.modes.get(s.devices[d].mode))
+        .map_or("-", |m| m.name);
     let block = Block::bordered().title(format!(" {} ({}) — mode {mode} ", view.name, spec.kind));
     let inner = block.inner(area);
     f.render_widget(block, area);
@@ -202,7 +239,7 @@ fn render_device(f: &mut Frame, app: &App, d: usize, area: Rect) {
             let data: Vec<(f64, f64)> = hist.iter().copied().collect();
             let limit = spec
                 .limit_index(name)
-                .and_then(|k| snap.map(|s| s.devices[d].envelope.limit(k)));
+                .and_then(|k| snap.and_then(|s| s.devices[d].limits.get(k).copied()));
             let (mut lo, mut hi) = data
                 .iter()
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, v)| {
@@ -255,7 +292,7 @@ fn render_device(f: &mut Frame, app: &App, d: usize, area: Rect) {
             lines.push(Line::from(format!(
                 "{name:<14}{:>10.*} {unit}",
                 dec.min(3) as usize,
-                dev.telemetry[i]
+                dev.telemetry.get(i).copied().unwrap_or(f64::NAN)
             )));
         }
         lines.push(Line::from(Span::styled(
@@ -274,7 +311,7 @@ fn render_device(f: &mut Frame, app: &App, d: usize, area: Rect) {
                     "{}{:<14}{:>9.3} {}",
                     if sel { ">" } else { " " },
                     ps.name,
-                    dev.params[p],
+                    dev.params.get(p).copied().unwrap_or(f64::NAN),
                     ps.unit
                 ),
                 style,
@@ -307,6 +344,18 @@ fn render_events(f: &mut Frame, app: &App, area: Rect) {
 }
 
 fn footer_line(app: &App) -> Line<'static> {
+    if let Some(r) = &app.replay {
+        if r.at_s < r.end_s {
+            return Line::from(
+                "Space play/pause  +/- speed  Left/Right 5 s  n/N phase  e/E event  ? help  q quit",
+            );
+        }
+        return Line::from(match (&app.ended, r.interrupted) {
+            (Some(o), false) => format!("end of the recording: {o}. Space plays again, q quits"),
+            _ => "end of the recording: interrupted, no recorded end. Space plays again, q quits"
+                .to_string(),
+        });
+    }
     if let Some(m) = &app.message {
         return Line::from(Span::styled(
             m.clone(),
@@ -321,21 +370,30 @@ fn footer_line(app: &App) -> Line<'static> {
     Line::from("Space/Esc stop  p pause  Tab select  +/- step  ? help  q quit")
 }
 
-fn render_help(f: &mut Frame, area: Rect) {
+fn render_help(f: &mut Frame, app: &App, area: Rect) {
+    let keys = if app.replay.is_some() {
+        super::replay::KEYS
+    } else {
+        KEYS
+    };
     let w = area.width.min(64);
-    let h = (KEYS.len() as u16 + 4).min(area.height);
+    let h = (keys.len() as u16 + 4).min(area.height);
     let popup = Rect {
         x: area.x + (area.width - w) / 2,
         y: area.y + (area.height - h) / 2,
         width: w,
         height: h,
     };
-    let mut lines: Vec<Line> = KEYS
+    let mut lines: Vec<Line> = keys
         .iter()
         .map(|(k, v)| Line::from(format!("{k:<13} {v}")))
         .collect();
     lines.push(Line::from(""));
-    lines.push(Line::from("Every change is recorded with who and when."));
+    lines.push(Line::from(if app.replay.is_some() {
+        "A replay shows the recording; nothing moves."
+    } else {
+        "Every change is recorded with who and when."
+    }));
     f.render_widget(Clear, popup);
     f.render_widget(
         Paragraph::new(lines).block(Block::bordered().title(" keys ")),
@@ -352,7 +410,11 @@ fn render_compact(f: &mut Frame, app: &App, area: Rect) {
             Span::styled(state.label(), state_style(&state)),
         ]),
         Line::from(format!("t {t:.1} s")),
-        Line::from("Space: STOP"),
+        Line::from(if app.replay.is_some() {
+            "REPLAY  q: quit"
+        } else {
+            "Space: STOP"
+        }),
         Line::from("(enlarge the terminal for the full monitor)"),
     ];
     f.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), area);
