@@ -293,3 +293,74 @@ fn a_walker_pushing_through_the_stopped_knee_is_not_loaded_past_the_torque_envel
         }
     }
 }
+
+/// The end-range assessment: a seated knee stretched in position mode and
+/// held reads, at rest, the joint's resistance at the angle held: the
+/// body's passive moment and the shank's weight there, beyond what they
+/// were where the mode began (the load it took over). Only holds count
+/// (not the ramps), and only at the largest angle held: a step back leaves
+/// the assessment where it was.
+#[test]
+fn the_end_range_resistance_is_the_body_s_moment_at_the_angle_held() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocols/patients");
+    let p = PatientProfile::load(&dir.join("stiff_knee.toml")).expect("knee profile");
+    let model = KneeBody::from_profile(&p, 1).expect("knee body");
+    let (mut c, _rx) = knee(&p, Activity::Seated);
+    set_mode(&mut c, mode::POSITION);
+    c.tick();
+    let a0 = tel(&c)[ch::ANGLE];
+    let metric = |c: &ControlLoop, name: &str| {
+        c.slots()[0]
+            .end()
+            .metrics
+            .iter()
+            .find(|m| m.name == name)
+            .map(|m| m.value)
+            .expect("knee metric")
+    };
+    // Held where the mode began: no resistance beyond the load taken over.
+    assert!(metric(&c, "end_resistance_nm").abs() < 0.05);
+    let go = |c: &mut ControlLoop, to: f64| {
+        c.apply(
+            2,
+            Command::Primitive(PrimitiveStart {
+                device: 0,
+                primitive: 0,
+                args: [to, 4.0, 0.0, 0.0],
+                n: 2,
+            }),
+        );
+        c.run_until(c.t() + 20.0);
+    };
+    // The body's moment on the sensor: passive and gravity, relative to
+    // the start (the sensor reads the reaction, hence the sign).
+    let moment = |deg: f64| model.passive_moment(deg) + model.gravity_moment(deg.to_radians());
+    let mut last = (f64::NAN, f64::NAN);
+    for target in [40.0, 55.0] {
+        go(&mut c, target);
+        let held = tel(&c)[ch::ANGLE];
+        let r = metric(&c, "end_resistance_nm");
+        let angle = metric(&c, "end_resistance_angle_deg");
+        let want = moment(a0) - moment(held);
+        assert!(
+            (r - want).abs() <= 0.03 * want.abs() + 0.05,
+            "held at {held:.2} deg towards {target}: {r:.3} Nm, the body's {want:.3} Nm"
+        );
+        assert!((angle - held).abs() < END_BAND, "{angle} vs {held}");
+        assert!(
+            r > last.0 || last.0.is_nan(),
+            "further, more: {r} after {}",
+            last.0
+        );
+        last = (r, angle);
+    }
+    // A step back: the end of the range stays the one reached.
+    go(&mut c, 45.0);
+    assert!(tel(&c)[ch::ANGLE] < last.1 - 1.0, "it stepped back");
+    assert_eq!(metric(&c, "end_resistance_nm"), last.0);
+    assert_eq!(metric(&c, "end_resistance_angle_deg"), last.1);
+}
+
+/// The band of angles that count as one end of the range, deg (the
+/// controller's own, by its documentation).
+const END_BAND: f64 = 0.5;

@@ -89,6 +89,14 @@ fn sessions_are_indexed_at_their_end_and_a_changed_parameter_shows_in_the_trend(
     let rom = row(&h, "knee.rom_max_deg [deg]");
     assert_eq!(rom.len(), 3);
     assert!(rom[0] < rom[1] && rom[1] < rom[2], "{rom:?}");
+    // And the resistance held at the end of that range rises with it.
+    let end = row(&h, "knee.end_resistance_nm [Nm]");
+    assert_eq!(end.len(), 3);
+    assert!(end[0] < end[1] && end[1] < end[2], "{end:?}");
+    let end_at = row(&h, "knee.end_resistance_angle_deg [deg]");
+    for (a, r) in end_at.iter().zip(&rom) {
+        assert!((a - r).abs() < 1.0, "held at the end reached: {a} and {r}");
+    }
     // As each session's own report gave it.
     let sessions = thera_tests::list_dirs(&out.join("sessions"));
     let first = manifest(&sessions[0]);

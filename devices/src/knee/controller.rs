@@ -115,6 +115,13 @@ pub fn carried(tau_s: f64, (lo, hi): (f64, f64)) -> f64 {
 const HOLD_ENVELOPE_SHARE: f64 = 0.97;
 /// Hysteresis of the singularity notice.
 const WARN_CLEAR: f64 = 0.3;
+/// The knee is held at rest in position mode while its velocity stays
+/// below this, deg/s: the spring's torque then balances the joint's
+/// resistance (the end-range assessment).
+const REST_DEG_S: f64 = 1.0;
+/// Holds within this of the largest angle held count as one end of the
+/// range, deg (a hold creeps as tissue gives; a step moves it by more).
+const END_BAND_DEG: f64 = 0.5;
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Ramp {
@@ -170,6 +177,12 @@ pub struct KneeController {
     peak_motor: f64,
     peak_velocity: f64,
     min_margin: f64,
+    /// End-range resistance: the largest angle the knee was held at rest
+    /// at in position mode, and the spring's torque summed over those
+    /// ticks (and their count).
+    end_angle: f64,
+    end_torque_sum: f64,
+    end_ticks: u32,
 }
 
 impl Default for KneeController {
@@ -215,6 +228,9 @@ impl KneeController {
             peak_motor: 0.0,
             peak_velocity: 0.0,
             min_margin: 1.0,
+            end_angle: f64::NEG_INFINITY,
+            end_torque_sum: 0.0,
+            end_ticks: 0,
         }
     }
 
@@ -429,8 +445,44 @@ impl KneeController {
             .min(END_STOP_GAIN * (hi - 0.5 - angle))
             .max(END_STOP_GAIN * (lo + 0.5 - angle));
         self.tau_ref = tau_p;
+        self.assess_end(angle, tau_p);
         let m = io.envelope.actuator_max(0);
         self.velocity_loop(w_cmd, io.dt, (-m, m))
+    }
+
+    /// The resistance at the end of the range reached: at rest in position
+    /// mode the admittance's speed command is zero, so the eq. (5) spring's
+    /// torque equals the interaction torque less the load the mode took
+    /// over (the shank's weight then): the joint's own resistance. Averaged
+    /// over the holds at the largest angle held; a hold beyond it by more
+    /// than [`END_BAND_DEG`] starts a new end.
+    fn assess_end(&mut self, angle: f64, tau_p: f64) {
+        if self.velocity.abs() >= REST_DEG_S || self.stopping || self.ramp.is_some() {
+            return;
+        }
+        if angle > self.end_angle + END_BAND_DEG {
+            self.end_angle = angle;
+            self.end_torque_sum = 0.0;
+            self.end_ticks = 0;
+        }
+        if angle >= self.end_angle - END_BAND_DEG {
+            self.end_angle = self.end_angle.max(angle);
+            self.end_torque_sum += tau_p;
+            self.end_ticks += 1;
+        }
+    }
+
+    /// The mean resistance torque held at the end of the range, Nm, and
+    /// that end's angle, deg; NaN when the knee was never held at rest in
+    /// position mode.
+    fn end_resistance(&self) -> (f64, f64) {
+        if self.end_ticks == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        (
+            self.end_torque_sum / f64::from(self.end_ticks),
+            self.end_angle,
+        )
     }
 
     fn assist_reference(&mut self, io: &TickIo<'_>) -> f64 {
@@ -579,6 +631,8 @@ impl Controller for KneeController {
             Metric::new("peak_velocity_deg_s", "deg/s", self.peak_velocity),
             Metric::new("assists", "1", f64::from(self.assists)),
             Metric::new("least_singularity_margin", "1", self.min_margin),
+            Metric::new("end_resistance_nm", "Nm", self.end_resistance().0),
+            Metric::new("end_resistance_angle_deg", "deg", self.end_resistance().1),
         ]
     }
 
@@ -609,6 +663,15 @@ impl Controller for KneeController {
             item(
                 "least singularity margin",
                 format!("{:.3}", self.min_margin),
+            ),
+            item(
+                "resistance at the end of range",
+                match self.end_resistance() {
+                    (tau, angle) if tau.is_finite() => {
+                        format!("{tau:.2} Nm held at {angle:.1} deg")
+                    }
+                    _ => "- (never held at rest in position mode)".into(),
+                },
             ),
         ]
     }
