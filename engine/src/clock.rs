@@ -195,26 +195,25 @@ pub fn wall_clock_utc() -> String {
     format_utc(secs)
 }
 
-/// Format seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ`.
+/// Format seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ` (RFC 3339,
+/// UTC, whole seconds).
 pub fn format_utc(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    // Civil-from-days (proleptic Gregorian), after H. Hinnant's algorithm.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
+    i64::try_from(secs)
+        .ok()
+        .and_then(|s| time::OffsetDateTime::from_unix_timestamp(s).ok())
+        .and_then(|t| {
+            t.format(&time::format_description::well_known::Rfc3339)
+                .ok()
+        })
+        .unwrap_or_else(|| "9999-12-31T23:59:59Z".into())
+}
+
+/// Seconds since the Unix epoch of an RFC 3339 time (`2026-12-17T15:20:00Z`,
+/// or with an offset); None when `utc` is not one.
+pub fn parse_utc(utc: &str) -> Option<i64> {
+    time::OffsetDateTime::parse(utc, &time::format_description::well_known::Rfc3339)
+        .ok()
+        .map(|t| t.unix_timestamp())
 }
 
 /// What the real-time setup of the control thread obtained from the OS.
@@ -305,6 +304,11 @@ mod tests {
         assert_eq!(format_utc(0), "1970-01-01T00:00:00Z");
         assert_eq!(format_utc(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(format_utc(1_796_000_000), "2026-11-30T00:53:20Z");
+        for secs in [0, 951_782_400, 1_796_000_000] {
+            assert_eq!(parse_utc(&format_utc(secs)), Some(secs as i64));
+        }
+        assert_eq!(parse_utc("2026-12-17T16:20:00+01:00"), Some(1_797_520_800));
+        assert_eq!(parse_utc("yesterday"), None);
         assert_eq!(dir_stamp("2026-11-30T00:53:20Z"), "20261130T005320");
     }
 

@@ -6,7 +6,7 @@
 //! is refused rather than guessed at. The SQL is kept to what PostgreSQL
 //! also accepts — text keys instead of SQLite's row ids, `DOUBLE PRECISION`,
 //! `ON CONFLICT … DO NOTHING` rather than `INSERT OR IGNORE` — so that a
-//! second [`Store`](crate::Store) on a database server can share it.
+//! second [`Store`] on a database server can share it.
 
 use std::path::{Path, PathBuf};
 

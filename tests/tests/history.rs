@@ -205,3 +205,69 @@ fn a_patient_with_no_session_is_told_which_patients_there_are() {
     assert!(se.contains("no session index at"), "{se}");
     assert!(!missing.exists() && !out.join("elsewhere").exists());
 }
+
+/// Sessions weeks apart (their recordings' start times set so, and indexed
+/// by an import) are drawn against the calendar: a three-week break is
+/// three times as wide as a week, and the axis is dated.
+#[test]
+fn sessions_weeks_apart_are_drawn_against_the_calendar() {
+    let out = scratch("history-calendar");
+    let profile = patient(&out);
+    let o = out.join("sessions").display().to_string();
+    for r in ["4", "8", "12"] {
+        let set = format!("resistance_nm={r}");
+        ok(&run(&[
+            "dry-run",
+            STRETCH,
+            "--patient",
+            &profile,
+            "--set",
+            &set,
+            "--out",
+            &o,
+        ]));
+    }
+    let days = [
+        "2026-11-02T09:00:00Z",
+        "2026-11-09T09:00:00Z",
+        "2026-11-30T09:00:00Z",
+    ];
+    for (dir, day) in list_dirs(&out.join("sessions")).iter().zip(days) {
+        let mut m = manifest(dir);
+        m["started_utc"] = day.into();
+        std::fs::write(
+            dir.join("manifest.json"),
+            serde_json::to_string_pretty(&m).unwrap(),
+        )
+        .unwrap();
+    }
+    let db = out.join("weeks.db").display().to_string();
+    ok(&run(&["history", "import", &o, "--db", &db]));
+    let page = out.join("weeks.html");
+    ok(&run(&[
+        "history",
+        "p-0042",
+        "--db",
+        &db,
+        "--html",
+        &page.display().to_string(),
+    ]));
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert_parses(&page);
+    let rom = text
+        .split(r#"data-assessment="knee.rom_max_deg""#)
+        .nth(1)
+        .and_then(|t| t.split("</svg>").next())
+        .unwrap();
+    assert!(rom.contains(">date (UTC)</text>"), "{rom}");
+    assert!(rom.contains(">Nov 9</text>"), "{rom}");
+    let x: Vec<f64> = rom
+        .split(r#"<circle class="simulated" cx=""#)
+        .skip(1)
+        .map(|p| p.split('"').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(x.len(), 3);
+    assert!(((x[2] - x[1]) / (x[1] - x[0]) - 3.0).abs() < 0.02, "{x:?}");
+    let console = chromium(&page, &out.join("weeks.png"));
+    assert!(console.is_empty(), "{console:?}");
+}

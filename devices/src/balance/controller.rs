@@ -41,7 +41,7 @@ const END_STOP_DECEL_MIN: f64 = 0.5;
 /// typed, and a walker heavier than it pulls harder at the edge than the
 /// model says (eq. 2), so braking planned with it would start too late and
 /// leave the walker to the mechanical end stops. The drive stops a walker
-/// of this mass short of the edge at [`END_STOP_DECEL_MIN`] and holds them
+/// of this mass short of the edge at `END_STOP_DECEL_MIN` and holds them
 /// there.
 pub const HEAVIEST_WALKER_KG: f64 = 110.0;
 /// Distance kept from the position envelope by the virtual end stops, m.

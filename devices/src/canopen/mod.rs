@@ -10,7 +10,7 @@
 //! | `mod.rs` | a kind's map, and building a device on CANopen from a rig |
 //! | `scaling.rs` | drive units ↔ the device's SI units, from the rig's numbers |
 //! | `frame_log.rs` | the candump log of a device's bus traffic, written off the control thread |
-//! | `plant.rs` | the [`Plant`](thera_engine::device::Plant) over a bus: bring-up, cycle, stale data |
+//! | `plant.rs` | the [`Plant`] over a bus: bring-up, cycle, stale data |
 //! | `sim_bus.rs` | the loopback bus: simulated drive nodes with the simulated body behind them |
 
 mod frame_log;

@@ -759,7 +759,7 @@ pub struct HistoryRow {
 }
 
 /// A patient's history page: their sessions as a table, and each
-/// assessment's trend session by session, simulated sessions and sessions
+/// assessment's trend over time ([`svg::Trend`]), simulated sessions and sessions
 /// on hardware told apart. Self-contained, as the session page is.
 pub fn history_page(id: &str, name: &str, rows: &[HistoryRow]) -> String {
     let mut s = String::new();
@@ -798,7 +798,7 @@ pub fn history_page(id: &str, name: &str, rows: &[HistoryRow]) -> String {
             ],
         );
     }
-    s.push_str("</tbody></table>\n<h2>Assessments, session by session</h2><p class=\"legend\"><span>○ simulated session</span><span>■ session on hardware</span></p>");
+    s.push_str("</tbody></table>\n<h2>Assessments over time</h2><p class=\"legend\"><span>○ simulated session</span><span>■ session on hardware</span></p>");
     let mut names: Vec<(String, String)> = Vec::new();
     for r in rows {
         for (n, u, _) in &r.values {
@@ -820,10 +820,10 @@ pub fn history_page(id: &str, name: &str, rows: &[HistoryRow]) -> String {
                         .iter()
                         .find(|(m, _, _)| m == n)
                         .map_or(f64::NAN, |x| x.2);
-                    (
-                        v,
-                        !r.simulated,
-                        format!(
+                    svg::TrendPoint {
+                        value: v,
+                        hardware: !r.simulated,
+                        title: format!(
                             "session {}, {}: {} {unit} ({}, {})",
                             i + 1,
                             r.started_utc,
@@ -835,7 +835,8 @@ pub fn history_page(id: &str, name: &str, rows: &[HistoryRow]) -> String {
                             r.protocol,
                             if r.simulated { "simulated" } else { "hardware" }
                         ),
-                    )
+                        at: crate::clock::parse_utc(&r.started_utc),
+                    }
                 })
                 .collect(),
         };

@@ -350,16 +350,100 @@ impl Plot {
 
 /// One assessment across a patient's sessions: a point a session, in
 /// order, a line through them; simulated sessions as open circles, sessions
-/// on hardware as filled squares.
+/// on hardware as filled squares. Against the calendar when every session
+/// has its date (a gap of weeks between two sessions shows as one), else
+/// session by session.
 #[derive(Debug, Clone)]
 pub struct Trend {
     /// The assessment (`knee.rom_max_deg`).
     pub name: String,
     /// Its unit.
     pub unit: String,
-    /// Per session in order: its value (NaN: not measured), whether it ran
-    /// on hardware, and what its point says on hover.
-    pub points: Vec<(f64, bool, String)>,
+    /// Per session, in order.
+    pub points: Vec<TrendPoint>,
+}
+
+/// One session's point of a [`Trend`].
+#[derive(Debug, Clone)]
+pub struct TrendPoint {
+    /// The value (NaN: not measured).
+    pub value: f64,
+    /// The session ran on hardware.
+    pub hardware: bool,
+    /// What the point says on hover.
+    pub title: String,
+    /// When the session started, s since the Unix epoch (UTC), if known.
+    pub at: Option<i64>,
+}
+
+/// Steps of a time axis, s: seconds to a year; the first that gives at
+/// most [`TIME_TICKS`] ticks is taken.
+const TIME_STEPS: [i64; 25] = [
+    1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 900, 1800, 3600, 7200, 10_800, 21_600, 43_200, 86_400,
+    172_800, 604_800, 1_209_600, 2_419_200, 7_862_400, 15_724_800, 31_536_000,
+];
+
+/// A trend is drawn against the calendar when its sessions span this at
+/// least, s (two days).
+const CALENDAR_MIN_S: i64 = 2 * 86_400;
+
+/// At most this many ticks on a time axis.
+const TIME_TICKS: i64 = 6;
+
+/// A time axis over `(a, b)` s since the epoch: its step and each tick's
+/// time and label (`Dec 17` for days and weeks, `Dec 17 2026` beyond, `15:20`
+/// within a day, `15:20:05` within minutes), and the axis's name.
+fn time_axis((a, b): (i64, i64)) -> (Vec<(i64, String)>, String) {
+    let step = TIME_STEPS
+        .into_iter()
+        .find(|s| (b - a) / s < TIME_TICKS)
+        .unwrap_or_else(|| (b - a) / (TIME_TICKS - 1) + 1);
+    let when = |t: i64| time::OffsetDateTime::from_unix_timestamp(t).ok();
+    let label = |t: i64| {
+        let Some(d) = when(t) else {
+            return String::new();
+        };
+        if step >= 2_419_200 {
+            format!("{} {} {}", short_month(d.month()), d.day(), d.year())
+        } else if step >= 86_400 {
+            format!("{} {}", short_month(d.month()), d.day())
+        } else if step >= 60 {
+            format!("{:02}:{:02}", d.hour(), d.minute())
+        } else {
+            format!("{:02}:{:02}:{:02}", d.hour(), d.minute(), d.second())
+        }
+    };
+    // Weeks begin on Mondays (the epoch was a Thursday); days at midnight.
+    let origin = if step >= 604_800 { 4 * 86_400 } else { 0 };
+    let mut ticks = Vec::new();
+    let mut t = (a - origin).div_euclid(step) * step + origin;
+    while t <= b {
+        if t >= a {
+            ticks.push((t, label(t)));
+        }
+        t += step;
+    }
+    let name = if step >= 86_400 {
+        "date (UTC)".to_string()
+    } else {
+        when(a).map_or("time (UTC)".into(), |d| {
+            format!(
+                "time (UTC) on {} {} {}",
+                short_month(d.month()),
+                d.day(),
+                d.year()
+            )
+        })
+    };
+    (ticks, name)
+}
+
+/// `Jan` … `Dec`.
+fn short_month(m: time::Month) -> &'static str {
+    const NAMES: [&str; 12] = [
+        "Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec",
+    ];
+    NAMES[usize::from(u8::from(m)).saturating_sub(1).min(11)]
 }
 
 impl Trend {
@@ -369,7 +453,7 @@ impl Trend {
         let finite: Vec<f64> = self
             .points
             .iter()
-            .map(|p| p.0)
+            .map(|p| p.value)
             .filter(|v| v.is_finite())
             .collect();
         let (lo, hi) = finite
@@ -386,35 +470,69 @@ impl Trend {
             let pad = 0.08 * (hi - lo);
             (lo - pad, hi + pad)
         };
-        let x = |i: usize| {
-            if n == 1 {
-                0.5 * (LEFT + RIGHT)
-            } else {
-                LEFT + 12.0 + i as f64 / (n - 1) as f64 * (RIGHT - LEFT - 24.0)
-            }
+        // The calendar when every session has its time and they span
+        // [`CALENDAR_MIN_S`] at least (within a day, session order says as
+        // much and keeps sessions minutes apart from sitting on one another);
+        // padded by a twentieth of the span so that no point sits on the frame.
+        let times: Option<Vec<i64>> = self.points.iter().map(|p| p.at).collect();
+        let span = times.as_ref().and_then(|t| {
+            let (lo, hi) = (t.iter().min().copied()?, t.iter().max().copied()?);
+            let pad = (hi - lo) / 20;
+            (hi - lo >= CALENDAR_MIN_S).then_some((lo - pad, hi + pad))
+        });
+        let x = |i: usize| match (&times, span) {
+            (Some(t), Some((a, b))) => LEFT + (t[i] - a) as f64 / (b - a) as f64 * (RIGHT - LEFT),
+            _ if n == 1 => 0.5 * (LEFT + RIGHT),
+            _ => LEFT + 12.0 + i as f64 / (n - 1) as f64 * (RIGHT - LEFT - 24.0),
         };
         let y = |v: f64| BOTTOM - (v - v0) / (v1 - v0) * (BOTTOM - TOP);
         let mut s = String::new();
         let _ = write!(
             s,
-            r#"<svg class="trend" viewBox="0 0 {WIDTH} {HEIGHT}" xmlns="http://www.w3.org/2000/svg" role="img" data-assessment="{}" aria-label="{} [{}] session by session">"#,
+            r#"<svg class="trend" viewBox="0 0 {WIDTH} {HEIGHT}" xmlns="http://www.w3.org/2000/svg" role="img" data-assessment="{}" aria-label="{} [{}] {}">"#,
             escape(&self.name),
             escape(&self.name),
-            escape(&self.unit)
+            escape(&self.unit),
+            if span.is_some() {
+                "over time"
+            } else {
+                "session by session"
+            }
         );
         frame_and_value_axis(&mut s, (v0, v1), &y);
-        for i in 0..self.points.len() {
+        let tick = |s: &mut String, x: f64, text: &str| {
             let _ = write!(
                 s,
-                r#"<text class="tick" x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
-                x(i),
+                r#"<text class="tick" x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
                 BOTTOM + 15.0,
-                i + 1
+                escape(text)
             );
+        };
+        if let Some((a, b)) = span {
+            let (ticks, name) = time_axis((a, b));
+            // Labels clear of the axis's name at the bottom right (about 6 px
+            // a character).
+            let name_left = RIGHT - 6.0 * name.chars().count() as f64 - 6.0;
+            for (t, label) in ticks {
+                let xt = LEFT + (t - a) as f64 / (b - a) as f64 * (RIGHT - LEFT);
+                let _ = write!(
+                    s,
+                    r#"<line class="grid" x1="{xt:.1}" y1="{TOP}" x2="{xt:.1}" y2="{BOTTOM}"/>"#
+                );
+                if xt + 3.0 * label.chars().count() as f64 <= name_left {
+                    tick(&mut s, xt, &label);
+                }
+            }
+            axis_names(&mut s, &name, &self.unit);
+        } else {
+            for i in 0..self.points.len() {
+                tick(&mut s, x(i), &(i + 1).to_string());
+            }
+            axis_names(&mut s, "session", &self.unit);
         }
-        axis_names(&mut s, "session", &self.unit);
         let mut path = String::new();
-        for (i, (v, _, _)) in self.points.iter().enumerate() {
+        for (i, p) in self.points.iter().enumerate() {
+            let v = &p.value;
             if v.is_finite() {
                 let _ = write!(
                     path,
@@ -428,12 +546,13 @@ impl Trend {
         if !path.is_empty() {
             let _ = write!(s, r#"<path class="data" d="{path}"/>"#);
         }
-        for (i, (v, hardware, title)) in self.points.iter().enumerate() {
+        for (i, p) in self.points.iter().enumerate() {
+            let (v, title) = (p.value, &p.title);
             if !v.is_finite() {
                 continue;
             }
-            let (xi, yi) = (x(i), y(*v));
-            if *hardware {
+            let (xi, yi) = (x(i), y(v));
+            if p.hardware {
                 let _ = write!(
                     s,
                     r#"<rect class="hardware" x="{:.1}" y="{:.1}" width="7" height="7"><title>{}</title></rect>"#,
@@ -622,19 +741,29 @@ mod tests {
         );
     }
 
+    fn point(value: f64, hardware: bool, title: &str, at: Option<i64>) -> TrendPoint {
+        TrendPoint {
+            value,
+            hardware,
+            title: title.into(),
+            at,
+        }
+    }
+
     #[test]
     fn a_trend_draws_a_point_a_session_and_tells_hardware_from_simulation() {
         let t = Trend {
             name: "knee.rom_max_deg".into(),
             unit: "deg".into(),
             points: vec![
-                (32.0, false, "session 1".into()),
-                (f64::NAN, false, "session 2: not measured".into()),
-                (47.7, true, "session 3 <hw>".into()),
-                (53.4, false, "session 4".into()),
+                point(32.0, false, "session 1", None),
+                point(f64::NAN, false, "session 2: not measured", None),
+                point(47.7, true, "session 3 <hw>", None),
+                point(53.4, false, "session 4", None),
             ],
         };
         let svg = t.to_svg();
+        assert!(svg.contains(">session</text>"), "by session without dates");
         assert_eq!(svg.matches(r#"<circle class="simulated""#).count(), 2);
         assert_eq!(svg.matches(r#"<rect class="hardware""#).count(), 1);
         assert!(svg.contains("session 3 &lt;hw&gt;"));
@@ -644,6 +773,83 @@ mod tests {
             2,
             "three points joined"
         );
+    }
+
+    /// The x positions of a trend's points, in order.
+    fn xs(svg: &str) -> Vec<f64> {
+        svg.split(r#"<circle class="simulated" cx=""#)
+            .skip(1)
+            .map(|p| p.split('"').next().unwrap().parse().unwrap())
+            .collect()
+    }
+
+    /// Sessions over weeks sit on the calendar: a three-week break is three
+    /// times as wide as a week, and the axis is dated.
+    #[test]
+    fn a_trend_over_weeks_is_drawn_against_the_calendar() {
+        let day = 86_400;
+        let monday = crate::clock::parse_utc("2026-11-02T09:00:00Z").unwrap();
+        let at = [monday, monday + 7 * day, monday + 28 * day];
+        let t = Trend {
+            name: "knee.rom_max_deg".into(),
+            unit: "deg".into(),
+            points: at
+                .iter()
+                .enumerate()
+                .map(|(i, a)| point(40.0 + i as f64, false, "s", Some(*a)))
+                .collect(),
+        };
+        let svg = t.to_svg();
+        let x = xs(&svg);
+        let (week, break3) = (x[1] - x[0], x[2] - x[1]);
+        assert!((break3 / week - 3.0).abs() < 0.01, "{x:?}");
+        assert!(svg.contains(">date (UTC)</text>"), "{svg}");
+        assert!(
+            svg.contains(">Nov 9</text>"),
+            "a week's tick on its Monday: {svg}"
+        );
+        // Within a day (hours or seconds apart): session by session.
+        let t = Trend {
+            points: (0..3)
+                .map(|i| point(1.0, false, "s", Some(monday + i * 3600)))
+                .collect(),
+            ..t
+        };
+        let svg = t.to_svg();
+        assert!(svg.contains(">session</text>"), "{svg}");
+        let x = xs(&svg);
+        assert!(
+            x[1] - x[0] > 100.0 && (x[2] - x[1] - (x[1] - x[0])).abs() < 0.2,
+            "{x:?}"
+        );
+        // A session without its date: session by session for all.
+        let mut t = t;
+        t.points[1].at = Some(monday + 30 * day);
+        assert!(!t.to_svg().contains(">session</text>"));
+        t.points[1].at = None;
+        assert!(t.to_svg().contains(">session</text>"));
+    }
+
+    #[test]
+    fn time_axes_take_at_most_six_ticks_of_a_round_step() {
+        for span in [
+            1,
+            59,
+            3_600,
+            86_400,
+            30 * 86_400,
+            400 * 86_400,
+            40 * 365 * 86_400,
+        ] {
+            let (ticks, _) = time_axis((1_797_520_800, 1_797_520_800 + span));
+            assert!(ticks.len() <= 6, "{span}: {ticks:?}");
+            assert!(!ticks.is_empty() || span < 2, "{span}");
+        }
+        let (ticks, name) = time_axis((1_797_520_800, 1_797_520_800 + 3 * 3600));
+        assert_eq!(name, "time (UTC) on Dec 17 2026");
+        assert_eq!(ticks[0].1, "16:00", "on the hour");
+        let (ticks, _) = time_axis((1_797_520_800, 1_797_520_800 + 300 * 86_400));
+        assert_eq!(ticks[0].1, "Jan 25 2027", "a Monday, dated: {ticks:?}");
     }
 
     #[test]

@@ -32,7 +32,7 @@
 //! distribution function restricted to the truncation bounds (exact
 //! truncation, no rejection loop), which also makes a correlation a
 //! Gaussian copula: the two keys' normal scores are correlated by `rho`.
-//! The random source is [`Rng`](crate::rng::Rng) rather than a crate's so
+//! The random source is [`Rng`] rather than a crate's so
 //! that the stream, and with it every patient, never changes under a
 //! dependency update.
 

@@ -13,7 +13,7 @@
 //! and the stop. Seeking forward feeds on; seeking back starts the model
 //! afresh and feeds it up to the new place, so that what is shown at a
 //! place never depends on the way there. Only the last
-//! [`HISTORY_S`](super::app::HISTORY_S) of rows before a place are shown
+//! [`HISTORY_S`] of rows before a place are shown
 //! (the charts hold no more); every event before it is.
 
 use std::path::Path;
