@@ -188,8 +188,15 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// The script API reference.
-    Api,
+    /// The script API reference: as text; as Markdown (--markdown); or as Rhai definition files for an editor's language server (--definitions DIR).
+    Api {
+        /// Write the API as Rhai definition files (`.d.rhai`) into DIR, for the Rhai language server (completion and hover docs).
+        #[arg(long, value_name = "DIR", conflicts_with = "markdown")]
+        definitions: Option<PathBuf>,
+        /// Print the API as Markdown (docs/api.md is this).
+        #[arg(long)]
+        markdown: bool,
+    },
     /// A patient's sessions, from the session index, with each assessment session by session (`thera history PATIENT`); `thera history import DIR...` indexes recordings made before or elsewhere.
     #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
     History(history::Args),
@@ -221,6 +228,26 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `thera api`: the script API as text, as Markdown, or as definition files.
+fn api(definitions: Option<&std::path::Path>, markdown: bool) -> Result<ExitCode> {
+    use thera_engine::script::reference;
+    let kinds = SimRegistry.kinds();
+    if let Some(dir) = definitions {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot make {}", dir.display()))?;
+        for (name, text) in reference::definitions(&kinds) {
+            let path = dir.join(&name);
+            std::fs::write(&path, text)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            warn!("wrote {}", path.display());
+        }
+    } else if markdown {
+        say_raw!("{}", reference::markdown(&kinds));
+    } else {
+        say_raw!("{}", catalog::api_text(&kinds));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `--speed` of a replay: one of [`monitor::replay::SPEEDS`].
@@ -871,10 +898,10 @@ fn main() -> ExitCode {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Api => {
-            say_raw!("{}", catalog::api_text(&SimRegistry.kinds()));
-            Ok(ExitCode::SUCCESS)
-        }
+        Cmd::Api {
+            definitions,
+            markdown,
+        } => api(definitions.as_deref(), *markdown),
         Cmd::History(args) => history::main(args),
         Cmd::Report { session, html } => {
             let file = html.clone().unwrap_or_else(|| session.join("report.html"));

@@ -57,6 +57,35 @@ pub struct Snapshot {
     pub(super) settings_of: (u64, u64),
 }
 
+impl Snapshot {
+    /// A session of no device at its start: what a script engine built only
+    /// to describe the script API sees (see [`crate::script::reference`]).
+    pub fn idle() -> Snapshot {
+        let blank = DeviceSnapshot {
+            telemetry: [0.0; MAX_CHANNELS],
+            params: [0.0; MAX_PARAMS],
+            mode: 0,
+            busy: false,
+            stop: None,
+            envelope: Envelope::hardware(&crate::spec::EMPTY_SPEC),
+            simulated: false,
+        };
+        Snapshot {
+            t: 0.0,
+            script_t: 0.0,
+            paused: false,
+            tick: 0,
+            applied_seq: 0,
+            stop: None,
+            all_safe: false,
+            devices: [blank; MAX_DEVICES],
+            n: 0,
+            lateness: None,
+            settings_of: (0, 0),
+        }
+    }
+}
+
 /// What the control loop hands the report about one device at the end of
 /// a session: measured, not recounted.
 #[derive(Debug, Clone)]

@@ -1,14 +1,19 @@
 //! The script API (contract 6) bound to a [`Host`]: the sandboxed engine
 //! every protocol is compiled with, and the functions, properties and
 //! motion primitives a protocol calls, each a thin shell over the host.
+//!
+//! Every function is registered with its parameters' names and types and
+//! its documentation (rhai's `metadata`), so that the editor definitions
+//! and the Markdown reference ([`super::reference`]) are read off the very
+//! registration a protocol runs against, and cannot drift from it.
 
-use std::any::TypeId;
 use std::cell::RefCell;
 use std::rc::Rc;
 use std::sync::atomic::Ordering;
 
 use rhai::{
-    Dynamic, Engine, EvalAltResult, FnPtr, ImmutableString, Map, NativeCallContext, Position,
+    Dynamic, Engine, EvalAltResult, FnPtr, FuncRegistration, ImmutableString, Map,
+    NativeCallContext, Position,
 };
 
 use super::{
@@ -47,6 +52,61 @@ pub fn sandboxed_engine(limits: ScriptLimits) -> Engine {
     engine.set_max_map_size(limits.max_map);
     engine.set_max_operations(0);
     engine
+}
+
+/// A registration of `name` with its parameters (`name: type`, the return
+/// type last) and its documentation, one `///` line each.
+fn documented(name: &str, params: &[&str], doc: &[&str]) -> FuncRegistration {
+    let comment = doc
+        .iter()
+        .map(|l| format!("/// {l}"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    FuncRegistration::new(name)
+        .with_params_info(params)
+        .with_comments([comment])
+}
+
+/// What the script API says of a device property `name` on each kind that
+/// has it: telemetry (unit, doc), an actuator's command, a parameter (unit,
+/// range, default, doc), as documentation lines; and whether any kind lets
+/// a script set it.
+fn property_doc(kinds: &[&'static dyn DeviceKind], name: &str) -> (Vec<String>, bool) {
+    let mut doc = Vec::new();
+    let mut settable = false;
+    for k in kinds {
+        let s = k.spec();
+        if let Some(c) = s.channels.iter().find(|c| c.name == name) {
+            doc.push(format!(
+                "{}: telemetry, {} (read-only). {}",
+                s.kind, c.unit, c.doc
+            ));
+        }
+        if let Some(a) = s.actuators.iter().find(|a| a.name == name) {
+            doc.push(format!(
+                "{}: actuator command as applied, {}, at most {} (read-only). {}",
+                s.kind, a.unit, a.max, a.doc
+            ));
+        }
+        if let Some(p) = s.params.iter().find(|p| p.name == name) {
+            settable = true;
+            doc.push(format!(
+                "{}: parameter, {}, {} to {}, default {}{}. {}",
+                s.kind,
+                p.unit,
+                p.min,
+                p.max,
+                p.default,
+                if p.live {
+                    "; the operator may step it live"
+                } else {
+                    ""
+                },
+                p.doc
+            ));
+        }
+    }
+    (doc, settable)
 }
 
 /// Bind the script API (contract 6) and the sandbox's operation budget to
@@ -106,7 +166,12 @@ pub fn register_api<B: Backend + 'static>(
     engine.register_type_with_name::<DeviceHandle>("Device");
     {
         let h = host.clone();
-        engine.register_fn("to_string", move |d: &mut DeviceHandle| -> String {
+        documented(
+            "to_string",
+            &["dev: Device", "String"],
+            &["The device's name and kind, as text: `device knee (knee)`."],
+        )
+        .register_into_engine(engine, move |d: &mut DeviceHandle| -> String {
             let b = h.borrow();
             format!("device {} ({})", b.device_name(*d), b.kind(*d).spec().kind)
         });
@@ -115,7 +180,22 @@ pub fn register_api<B: Backend + 'static>(
     // device(name)
     {
         let h = host.clone();
-        engine.register_fn("device", move |name: &str| -> RResult<DeviceHandle> {
+        let kinds_text = kinds
+            .iter()
+            .map(|k| k.spec().kind)
+            .collect::<Vec<_>>()
+            .join(", ");
+        let line = format!("The device kinds: {kinds_text}.");
+        documented(
+            "device",
+            &["name: String", "Device"],
+            &[
+                "The session's device of that name (the rig's, or the kind's own name in a dry-run).",
+                &line,
+                "An unknown name is an error that lists the session's devices.",
+            ],
+        )
+        .register_into_engine(engine, move |name: &str| -> RResult<DeviceHandle> {
             let b = h.borrow();
             match b.devices.iter().position(|(n, _)| n == name) {
                 Some(index) => Ok(DeviceHandle { index }),
@@ -134,22 +214,33 @@ pub fn register_api<B: Backend + 'static>(
     // Properties: telemetry (read), parameters (read/write), mode.
     {
         let h = host.clone();
-        engine.register_indexer_get(
-            move |d: &mut DeviceHandle, prop: ImmutableString| -> RResult<Dynamic> {
-                h.borrow().get_prop(*d, &prop)
-            },
-        );
+        FuncRegistration::new_index_getter()
+            .with_params_info(["this: Device", "property: String", "?"])
+            .with_comments(["/// `dev[\"name\"]`: a property by its name, as `dev.name` reads it; an unknown name is an error that lists the device's channels and parameters."])
+            .register_into_engine(
+                engine,
+                move |d: &mut DeviceHandle, prop: ImmutableString| -> RResult<Dynamic> {
+                    h.borrow().get_prop(*d, &prop)
+                },
+            );
         let h = host.clone();
-        engine.register_indexer_set(
-            move |d: &mut DeviceHandle, prop: ImmutableString, v: Dynamic| -> RResult<()> {
-                h.borrow_mut().set_prop(*d, &prop, v)
-            },
-        );
+        FuncRegistration::new_index_setter()
+            .with_params_info(["this: Device", "property: String", "value: ?", "()"])
+            .with_comments(["/// `dev[\"name\"] = value`: a parameter or the mode set by its name, as `dev.name = value` sets it; telemetry is read-only."])
+            .register_into_engine(
+                engine,
+                move |d: &mut DeviceHandle, prop: ImmutableString, v: Dynamic| -> RResult<()> {
+                    h.borrow_mut().set_prop(*d, &prop, v)
+                },
+            );
         // The same properties as named getters and setters: Rhai finds a named
         // property by its hash at once, where the indexer is its fallback
         // after a failed lookup (a condition read 100 times a second pays
         // for that). The indexer stays for the error on an unknown name.
-        let mut names: Vec<&'static str> = vec!["mode", "stopped"];
+        // Telemetry has setters too, documented as read-only: assigning one
+        // is an error that points at the property's name (the indexer's
+        // fallback would point at the dot before it).
+        let mut names: Vec<&'static str> = Vec::new();
         for k in kinds {
             let spec = k.spec();
             names.extend(spec.channels.iter().map(|c| c.name));
@@ -158,33 +249,123 @@ pub fn register_api<B: Backend + 'static>(
         }
         names.sort_unstable();
         names.dedup();
+        let modes: Vec<String> = kinds
+            .iter()
+            .map(|k| {
+                let s = k.spec();
+                format!(
+                    "{}: {}",
+                    s.kind,
+                    s.modes
+                        .iter()
+                        .map(|m| m.name)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
+            .collect();
+        let mut mode_doc =
+            vec!["The device's mode (a string); assigning one switches to it.".to_string()];
+        mode_doc.extend(modes);
+        let special: [(&'static str, Vec<String>, &str, bool); 2] = [
+            ("mode", mode_doc, "String", true),
+            (
+                "stopped",
+                vec!["True once the device's protective stop is latched (read-only).".into()],
+                "bool",
+                false,
+            ),
+        ];
+        let mut props: Vec<(&'static str, Vec<String>, &str, bool)> = special.into();
         for name in names {
+            let (doc, settable) = property_doc(kinds, name);
+            props.push((name, doc, "float", settable));
+        }
+        for (name, doc, ty, settable) in props {
+            let lines: Vec<&str> = doc.iter().map(String::as_str).collect();
             let h = host.clone();
-            engine.register_get(name, move |d: &mut DeviceHandle| -> RResult<Dynamic> {
-                h.borrow().get_prop(*d, name)
-            });
-            let h = host.clone();
-            engine.register_set(
-                name,
-                move |d: &mut DeviceHandle, v: Dynamic| -> RResult<()> {
-                    h.borrow_mut().set_prop(*d, name, v)
-                },
-            );
+            FuncRegistration::new_getter(name)
+                .with_params_info(["this: Device", ty])
+                .with_comments([lines
+                    .iter()
+                    .map(|l| format!("/// {l}"))
+                    .collect::<Vec<_>>()
+                    .join("\n")])
+                .register_into_engine(engine, move |d: &mut DeviceHandle| -> RResult<Dynamic> {
+                    h.borrow().get_prop(*d, name)
+                });
+            {
+                let h = host.clone();
+                let value = format!("value: {ty}");
+                let comment = if settable {
+                    lines
+                        .iter()
+                        .map(|l| format!("/// {l}"))
+                        .collect::<Vec<_>>()
+                        .join("\n")
+                } else {
+                    format!(
+                        "/// Read-only: assigning `{name}` is an error that names the parameters."
+                    )
+                };
+                FuncRegistration::new_setter(name)
+                    .with_params_info(["this: Device", value.as_str(), "()"])
+                    .with_comments([comment])
+                    .register_into_engine(
+                        engine,
+                        move |d: &mut DeviceHandle, v: Dynamic| -> RResult<()> {
+                            h.borrow_mut().set_prop(*d, name, v)
+                        },
+                    );
+            }
         }
     }
 
     // limit(channel, min, max)
     {
         let h = host.clone();
-        engine.register_fn(
+        let channels: Vec<String> = kinds
+            .iter()
+            .map(|k| {
+                let s = k.spec();
+                format!(
+                    "{}: {}",
+                    s.kind,
+                    s.limits
+                        .iter()
+                        .map(|l| l.channel)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
+            .collect();
+        let mut doc = vec![
+            "Narrow the envelope of a limited channel to min .. max for this protocol: within the hardware's and the patient's, never wider.".to_string(),
+            "The channels that have a limit:".to_string(),
+        ];
+        doc.extend(channels);
+        let lines: Vec<&str> = doc.iter().map(String::as_str).collect();
+        documented(
             "limit",
+            &[
+                "dev: Device",
+                "channel: String",
+                "min: float",
+                "max: float",
+                "()",
+            ],
+            &lines,
+        )
+        .register_into_engine(
+            engine,
             move |d: &mut DeviceHandle, ch: &str, lo: Dynamic, hi: Dynamic| -> RResult<()> {
                 h.borrow_mut().limit(*d, ch, &lo, &hi)
             },
         );
     }
 
-    // Motion primitives, one registration per (name, arity) across every kind.
+    // Motion primitives, one registration per (name, arity) across every
+    // kind, its parameters named after the first kind's.
     let mut seen: Vec<(&str, usize)> = Vec::new();
     for k in kinds {
         for p in k.spec().primitives {
@@ -192,19 +373,35 @@ pub fn register_api<B: Backend + 'static>(
                 continue;
             }
             seen.push((p.name, p.args.len()));
-            let mut types = vec![TypeId::of::<DeviceHandle>()];
-            types.extend(std::iter::repeat_n(TypeId::of::<Dynamic>(), p.args.len()));
+            let mut params = vec!["dev: Device".to_string()];
+            params.extend(p.args.iter().map(|a| format!("{a}: float")));
+            params.push("float".into());
+            let mut doc = Vec::new();
+            for other in kinds {
+                let s = other.spec();
+                if let Some(q) = s
+                    .primitives
+                    .iter()
+                    .find(|q| q.name == p.name && q.args.len() == p.args.len())
+                {
+                    let what = q.doc.trim_end_matches('.');
+                    doc.push(if q.tracking.is_empty() {
+                        format!("{}.{}({}): {what}.", s.kind, q.name, q.args.join(", "))
+                    } else {
+                        format!(
+                            "{}.{}({}): {what}. Returns how far the measured state ended from its reference{}.",
+                            s.kind,
+                            q.name,
+                            q.args.join(", "),
+                            tracking_note(s, q)
+                        )
+                    });
+                }
+            }
             let h = host.clone();
             let name = p.name;
-            engine.register_raw_fn(name, types, move |_ctx, args| -> RResult<Dynamic> {
-                let d = *args[0].read_lock::<DeviceHandle>().ok_or_else(|| {
-                    Box::new(EvalAltResult::ErrorRuntime(
-                        "not a device".into(),
-                        Position::NONE,
-                    ))
-                })?;
-                let rest: Vec<Dynamic> = args[1..].iter().map(|a| (**a).clone()).collect();
-                h.borrow_mut().primitive(d, name, &rest)
+            register_primitive(engine, name, &params, &doc, move |d, rest| {
+                h.borrow_mut().primitive(d, name, rest)
             });
         }
     }
@@ -215,10 +412,24 @@ pub fn register_api<B: Backend + 'static>(
         let f = move |name: &str, default: Dynamic, opts: Map| -> RResult<Dynamic> {
             declare_param(&h, name, default, opts)
         };
-        engine.register_fn("param", f);
-        let h = host.clone();
-        engine.register_fn(
+        documented(
             "param",
+            &["name: String", "default: ?", "options: map", "?"],
+            &[
+                "A protocol parameter: its value for this session, the default unless `--set name=value` gives one.",
+                "Options: #{ min, max, unit, doc }; the default and every --set must lie within min .. max.",
+                "A whole-number default makes a whole-number parameter.",
+            ],
+        )
+        .register_into_engine(engine, f);
+        let h = host.clone();
+        documented(
+            "param",
+            &["name: String", "default: ?", "?"],
+            &["A protocol parameter without a range: its value for this session, the default unless `--set name=value` gives one."],
+        )
+        .register_into_engine(
+            engine,
             move |name: &str, default: Dynamic| -> RResult<Dynamic> {
                 declare_param(&h, name, default, Map::new())
             },
@@ -228,8 +439,16 @@ pub fn register_api<B: Backend + 'static>(
     // phase(name, body)
     {
         let h = host.clone();
-        engine.register_fn(
+        documented(
             "phase",
+            &["name: String", "body: Fn", "?"],
+            &[
+                "A named phase: runs `body` (a closure, `|| { ... }`), recording when it begins and ends and how (ok, error, stopped).",
+                "Returns what the body returns.",
+            ],
+        )
+        .register_into_engine(
+            engine,
             move |ctx: NativeCallContext, name: &str, body: FnPtr| -> RResult<Dynamic> {
                 h.borrow_mut().check_stop()?;
                 h.borrow_mut().send(Command::Event(EventKind::PhaseBegin {
@@ -255,7 +474,12 @@ pub fn register_api<B: Backend + 'static>(
     // wait(secs)
     {
         let h = host.clone();
-        engine.register_fn("wait", move |secs: Dynamic| -> RResult<()> {
+        documented(
+            "wait",
+            &["secs: float", "()"],
+            &["Let `secs` seconds of session time pass (script time: a pause holds it still)."],
+        )
+        .register_into_engine(engine, move |secs: Dynamic| -> RResult<()> {
             h.borrow().not_in_condition("wait()")?;
             let Some(s) = number(&secs).filter(|s| s.is_finite() && *s >= 0.0) else {
                 return err(format!(
@@ -276,8 +500,16 @@ pub fn register_api<B: Backend + 'static>(
     // wait_until(condition, timeout) -> bool
     {
         let h = host.clone();
-        engine.register_fn(
+        documented(
             "wait_until",
+            &["condition: Fn", "timeout: float", "bool"],
+            &[
+                "Wait until `condition` (a closure returning true or false) holds, at most `timeout` seconds: true if it held in time.",
+                "The condition is evaluated at the script rate (100 Hz) and may not wait or move.",
+            ],
+        )
+        .register_into_engine(
+            engine,
             move |ctx: NativeCallContext, cond: FnPtr, timeout: Dynamic| -> RResult<bool> {
                 h.borrow().not_in_condition("wait_until()")?;
                 let Some(s) = number(&timeout).filter(|s| s.is_finite() && *s >= 0.0) else {
@@ -336,7 +568,12 @@ pub fn register_api<B: Backend + 'static>(
     }
 
     {
-        engine.register_fn("fmt", |x: Dynamic, decimals: i64| -> RResult<String> {
+        documented(
+            "fmt",
+            &["x: float", "decimals: int", "String"],
+            &["`x` as text with `decimals` decimals (0 to 9): `fmt(3.14159, 1)` is \"3.1\"."],
+        )
+        .register_into_engine(engine, |x: Dynamic, decimals: i64| -> RResult<String> {
             let Some(v) = number(&x) else {
                 return err(format!(
                     "fmt(x, decimals): x must be a number, got {}",
@@ -347,9 +584,19 @@ pub fn register_api<B: Backend + 'static>(
             Ok(format!("{v:.d$}"))
         });
         let h = host.clone();
-        engine.register_fn("now", move || -> f64 { h.borrow().snap.script_t });
+        documented(
+            "now",
+            &["float"],
+            &["Session time, s (script time: a pause holds it still)."],
+        )
+        .register_into_engine(engine, move || -> f64 { h.borrow().snap.script_t });
         let h = host.clone();
-        engine.register_fn("log", move |msg: Dynamic| -> RResult<()> {
+        documented(
+            "log",
+            &["message: ?", "()"],
+            &["Record a line in the session's events (events.jsonl); shown in the monitor's event log and the report."],
+        )
+        .register_into_engine(engine, move |msg: Dynamic| -> RResult<()> {
             let msg = msg.to_string();
             let mut b = h.borrow_mut();
             b.text_budget("log", &msg)?;
@@ -357,7 +604,12 @@ pub fn register_api<B: Backend + 'static>(
             Ok(())
         });
         let h = host.clone();
-        engine.register_fn("mark", move |label: Dynamic| -> RResult<()> {
+        documented(
+            "mark",
+            &["label: ?", "()"],
+            &["Record a mark: a labelled moment, drawn on the session page's plots."],
+        )
+        .register_into_engine(engine, move |label: Dynamic| -> RResult<()> {
             let label = label.to_string();
             let mut b = h.borrow_mut();
             b.text_budget("mark", &label)?;
@@ -365,7 +617,23 @@ pub fn register_api<B: Backend + 'static>(
             Ok(())
         });
         let h = host.clone();
-        engine.register_fn("activity", move |name: &str| -> RResult<()> {
+        let accepted = format!(
+            "Accepted: {}.",
+            Activity::ALL
+                .iter()
+                .map(|(_, n)| *n)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        documented(
+            "activity",
+            &["name: String", "()"],
+            &[
+                "What the patient is asked to do now; drives the simulated patient, and is recorded on hardware.",
+                &accepted,
+            ],
+        )
+        .register_into_engine(engine, move |name: &str| -> RResult<()> {
             let Some(a) = Activity::parse(name) else {
                 return err(format!(
                     "activity(\"{name}\"): unknown activity; accepted: {}",
@@ -381,7 +649,12 @@ pub fn register_api<B: Backend + 'static>(
             Ok(())
         });
         let h = host.clone();
-        engine.register_fn("abort", move |reason: Dynamic| -> RResult<()> {
+        documented(
+            "abort",
+            &["reason: ?", "()"],
+            &["End the session with a protective stop, outcome `aborted`, recording the reason; it cannot be caught."],
+        )
+        .register_into_engine(engine, move |reason: Dynamic| -> RResult<()> {
             let mut b = h.borrow_mut();
             let reason = reason.to_string();
             b.send(Command::Event(EventKind::Abort {
@@ -394,6 +667,68 @@ pub fn register_api<B: Backend + 'static>(
                 Position::NONE,
             )))
         });
+    }
+}
+
+/// What a primitive's tracking error is measured on, for its documentation.
+fn tracking_note(s: &crate::spec::DeviceSpec, p: &crate::spec::PrimitiveSpec) -> String {
+    if p.tracking.is_empty() {
+        return String::new();
+    }
+    let unit = s
+        .channel_index(p.tracking[0].1)
+        .map_or("", |i| s.telemetry_column(i).1);
+    format!(
+        " ({}, {unit}; on target within {} {unit})",
+        p.tracking
+            .iter()
+            .map(|(r, m)| format!("{r} - {m}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        p.tolerance
+    )
+}
+
+/// Register a motion primitive `name` of `params.len() - 2` arguments (the
+/// device first, the return type last) as a typed function of that arity,
+/// with its documentation; `f` gets the device and the arguments.
+fn register_primitive(
+    engine: &mut Engine,
+    name: &str,
+    params: &[String],
+    doc: &[String],
+    f: impl Fn(DeviceHandle, &[Dynamic]) -> RResult<Dynamic> + 'static,
+) {
+    let params: Vec<&str> = params.iter().map(String::as_str).collect();
+    let lines: Vec<&str> = doc.iter().map(String::as_str).collect();
+    let reg = documented(name, &params, &lines);
+    match params.len().saturating_sub(2) {
+        0 => {
+            reg.register_into_engine(engine, move |d: &mut DeviceHandle| f(*d, &[]));
+        }
+        1 => {
+            reg.register_into_engine(engine, move |d: &mut DeviceHandle, a: Dynamic| f(*d, &[a]));
+        }
+        2 => {
+            reg.register_into_engine(
+                engine,
+                move |d: &mut DeviceHandle, a: Dynamic, b: Dynamic| f(*d, &[a, b]),
+            );
+        }
+        3 => {
+            reg.register_into_engine(
+                engine,
+                move |d: &mut DeviceHandle, a: Dynamic, b: Dynamic, c: Dynamic| f(*d, &[a, b, c]),
+            );
+        }
+        _ => {
+            reg.register_into_engine(
+                engine,
+                move |d: &mut DeviceHandle, a: Dynamic, b: Dynamic, c: Dynamic, e: Dynamic| {
+                    f(*d, &[a, b, c, e])
+                },
+            );
+        }
     }
 }
 

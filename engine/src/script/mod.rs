@@ -18,6 +18,7 @@
 //! | `host` | [`Host`]: the state the script functions share and the checks on each request |
 //! | `api` | the sandboxed engine and the script API registered on it |
 //! | `scan` | the static scan of a protocol for literal devices and parameters |
+//! | [`reference`] | the API read off its registration: editor definitions and the Markdown reference |
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -29,6 +30,7 @@ use crate::supervisor::StopCause;
 
 mod api;
 mod host;
+pub mod reference;
 mod scan;
 
 pub use api::{build_engine, register_api, sandboxed_engine};

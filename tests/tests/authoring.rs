@@ -1,0 +1,278 @@
+//! Authoring protocols end to end: the editor definitions and the Markdown
+//! reference of `thera api`, read off the engine's own registration.
+
+#![allow(clippy::unwrap_used)]
+
+use thera_engine::device::DeviceKind;
+use thera_engine::script::reference;
+use thera_tests::*;
+
+thera_tests::binary_helpers!();
+
+fn kinds() -> Vec<&'static dyn DeviceKind> {
+    thera_devices::DEVICES.iter().map(|d| d.0).collect()
+}
+
+/// `docs/api.md` is what `thera api --markdown` writes; `THERA_BLESS=1`
+/// rewrites it.
+#[test]
+fn docs_api_md_is_what_thera_api_markdown_writes() {
+    let o = run(&["api", "--markdown"]);
+    assert!(o.status.success());
+    let written = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(written, reference::markdown(&kinds()));
+    let path = root().join("docs/api.md");
+    if std::env::var_os("THERA_BLESS").is_some() {
+        std::fs::write(&path, &written).unwrap();
+    }
+    let kept = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        kept == written,
+        "docs/api.md is out of date with the script API: run `cargo run -p thera -- api --markdown > docs/api.md` (or THERA_BLESS=1 cargo test -p thera --test authoring)"
+    );
+}
+
+/// One declaration of a definition file: `fn [get|set] NAME(PARAMS) [-> TYPE];`,
+/// `op OP(TYPES) -> TYPE;`, `module NAME;` — the grammar of the files Rhai
+/// writes (its own built-in ones are held to it as well).
+fn parse_declaration(line: &str) -> Result<(), String> {
+    fn ident(s: &str) -> bool {
+        !s.is_empty()
+            && s.chars()
+                .all(|c| c.is_alphanumeric() || c == '_' || c == '$')
+            && !s.starts_with(|c: char| c.is_ascii_digit())
+    }
+    fn ty(s: &str) -> bool {
+        let s = s.trim();
+        if s == "?" || s == "()" || s == "..." {
+            return true;
+        }
+        if let Some(inner) = s.strip_prefix("&mut ") {
+            return ty(inner);
+        }
+        match s.split_once('<') {
+            Some((head, rest)) => {
+                ident(head) && rest.ends_with('>') && rest[..rest.len() - 1].split(',').all(ty)
+            }
+            None => ident(s),
+        }
+    }
+    fn param(p: &str) -> bool {
+        let p = p.trim().trim_start_matches("...");
+        match p.split_once(':') {
+            Some((name, t)) => ident(name.trim()) && ty(t),
+            None => ty(p),
+        }
+    }
+    let l = line.trim();
+    let Some(body) = l.strip_suffix(';') else {
+        return Err("no closing `;`".into());
+    };
+    if let Some(name) = body.strip_prefix("module ") {
+        return if ident(name.trim()) {
+            Ok(())
+        } else {
+            Err("module name".into())
+        };
+    }
+    let (head, rest) = if let Some(r) = body.strip_prefix("fn ") {
+        let r = r
+            .strip_prefix("get ")
+            .or_else(|| r.strip_prefix("set "))
+            .unwrap_or(r);
+        let (name, rest) = r.split_once('(').ok_or("no `(`")?;
+        if !ident(name.trim()) {
+            return Err(format!("function name `{name}`"));
+        }
+        ("fn", rest)
+    } else if let Some(r) = body.strip_prefix("op ") {
+        let (_, rest) = r.split_once('(').ok_or("no `(`")?;
+        ("op", rest)
+    } else {
+        return Err("not fn, op or module".into());
+    };
+    // The parameters end at the `)` that closes the `(`.
+    let mut depth = 1;
+    let close = rest
+        .char_indices()
+        .find(|&(_, c)| {
+            depth += match c {
+                '(' => 1,
+                ')' => -1,
+                _ => 0,
+            };
+            depth == 0
+        })
+        .map(|(i, _)| i)
+        .ok_or("no `)`")?;
+    let (params, ret) = (&rest[..close], &rest[close + 1..]);
+    if !params.trim().is_empty() && !params.split(',').all(param) {
+        return Err(format!("{head} parameters `{params}`"));
+    }
+    let ret = ret.trim();
+    if !ret.is_empty() {
+        let t = ret.strip_prefix("->").ok_or("not `-> type`")?.trim();
+        if !ty(t) {
+            return Err(format!("return type `{t}`"));
+        }
+    }
+    Ok(())
+}
+
+/// Every line of a definition file: a comment, blank, or a declaration
+/// that parses; (declaration, the doc comment just above it).
+fn parse_file(name: &str, text: &str) -> Vec<(String, Vec<String>)> {
+    let mut out = Vec::new();
+    let mut doc = Vec::new();
+    let mut in_block = false;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if in_block {
+            in_block = !l.ends_with("*/");
+            continue;
+        }
+        if l.starts_with("/**") {
+            in_block = !l.ends_with("*/");
+            continue;
+        }
+        if let Some(d) = l.strip_prefix("///") {
+            doc.push(d.trim().to_string());
+            continue;
+        }
+        if l.is_empty() || l.starts_with("//") {
+            if l.is_empty() {
+                doc.clear();
+            }
+            continue;
+        }
+        if let Err(e) = parse_declaration(l) {
+            panic!("{name}:{}: does not parse ({e}): {l}", i + 1);
+        }
+        out.push((l.to_string(), std::mem::take(&mut doc)));
+    }
+    out
+}
+
+/// `thera api --definitions DIR` writes definition files that parse (Rhai's
+/// own built-in files by the same grammar), and every function and property
+/// the engine registers is declared in them, with its documentation: the
+/// device handle's every telemetry channel, parameter (unit, range,
+/// default), mode, and each motion primitive with its named parameters.
+#[test]
+fn the_editor_definitions_declare_every_registered_function_with_its_doc() {
+    let dir = scratch("definitions");
+    let o = run(&["api", "--definitions", &dir.display().to_string()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "__builtin-operators__.d.rhai",
+            "__builtin__.d.rhai",
+            "__static__.d.rhai"
+        ]
+    );
+    let mut decls = Vec::new();
+    for n in &names {
+        let text = std::fs::read_to_string(dir.join(n)).unwrap();
+        assert!(text.starts_with("module static;"), "{n}");
+        decls.extend(parse_file(n, &text));
+    }
+    let fns = reference::functions(&kinds());
+    assert!(fns.len() > 40, "{}", fns.len());
+    for f in &fns {
+        let head = match f.accessor {
+            "get" => format!("fn get {}(", f.name),
+            "set" => format!("fn set {}(", f.name),
+            "index get" => "fn index$get$(".to_string(),
+            "index set" => "fn index$set$(".to_string(),
+            _ => format!("fn {}(", f.name),
+        };
+        let sig = format!("{head}{})", f.params.join(", "));
+        let found = decls
+            .iter()
+            .find(|(d, _)| d.starts_with(&sig))
+            .unwrap_or_else(|| panic!("`{sig}` is not declared"));
+        assert!(!f.doc.is_empty(), "{sig} has no documentation");
+        assert_eq!(found.1, f.doc, "{sig}: its documentation");
+    }
+    // The device kinds in full: each channel, parameter, mode, primitive.
+    let doc_of = |accessor: &str, name: &str| -> String {
+        fns.iter()
+            .filter(|f| f.accessor == accessor && f.name == name)
+            .flat_map(|f| f.doc.clone())
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    for k in kinds() {
+        let s = k.spec();
+        for i in 0..s.telemetry_len() {
+            let (name, unit, _) = s.telemetry_column(i);
+            let d = doc_of("get", name);
+            assert!(
+                d.contains(&format!("{}: ", s.kind)) && d.contains(unit),
+                "{name}: {d}"
+            );
+        }
+        for p in s.params {
+            let d = doc_of("get", p.name);
+            let want = format!(
+                "{}: parameter, {}, {} to {}, default {}",
+                s.kind, p.unit, p.min, p.max, p.default
+            );
+            assert!(d.contains(&want), "{}: {d}", p.name);
+            assert!(!doc_of("set", p.name).is_empty(), "{} is settable", p.name);
+        }
+        let modes = doc_of("get", "mode");
+        for m in s.modes {
+            assert!(modes.contains(m.name), "mode {}", m.name);
+        }
+        for p in s.primitives {
+            let params: Vec<String> = std::iter::once("dev: Device".to_string())
+                .chain(p.args.iter().map(|a| format!("{a}: float")))
+                .collect();
+            assert!(
+                fns.iter().any(|f| f.name == p.name && f.params == params),
+                "{}.{}({:?})",
+                s.kind,
+                p.name,
+                params
+            );
+        }
+    }
+    // Telemetry is read-only, and its setter says so.
+    assert!(doc_of("set", "angle").starts_with("Read-only"));
+    assert!(!doc_of("set", "stiffness").starts_with("Read-only"));
+}
+
+/// The grammar check refuses what is not a declaration.
+#[test]
+fn the_definitions_grammar_refuses_what_is_not_a_declaration() {
+    for bad in [
+        "fn device(name: String) -> Device",
+        "fn (x: int);",
+        "fn f(x: );",
+        "let x = 1;",
+        "fn f(x: int) => int;",
+        "fn f(x: Vec<int);",
+        "fn f(x: int) -> Vec<;",
+        "fn f(x: int) -> ;",
+    ] {
+        assert!(parse_declaration(bad).is_err(), "{bad}");
+    }
+    for good in [
+        "fn device(name: String) -> Device;",
+        "fn get angle(this: Device) -> float;",
+        "fn call(fn_ptr: FnPtr, ...args: ?) -> ?;",
+        "op ==(int, int) -> bool;",
+        "fn contains(range: Range<int>, value: int) -> bool;",
+        "module static;",
+        "fn abort(reason: ?) -> ();",
+    ] {
+        assert!(parse_declaration(good).is_ok(), "{good}");
+    }
+}
