@@ -276,3 +276,66 @@ fn the_definitions_grammar_refuses_what_is_not_a_declaration() {
         assert!(parse_declaration(good).is_ok(), "{good}");
     }
 }
+
+/// `thera new KIND FILE` writes a starter that passes `thera check` and
+/// dry-runs clean — completed, no safety event, no clamp — with every
+/// shipped patient of its kind; it never overwrites a file.
+#[test]
+fn a_starter_of_each_kind_checks_and_dry_runs_clean_with_the_kind_s_patients() {
+    let dir = scratch("starters");
+    for k in kinds() {
+        let kind = k.spec().kind;
+        let file = dir.join(format!("{kind}.rhai"));
+        let f = file.display().to_string();
+        let o = run(&["new", kind, &f]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(&file).unwrap();
+        assert!(text.starts_with("//! Starter:"), "{kind}");
+        let o = run(&["check", &f]);
+        assert!(
+            o.status.success(),
+            "{kind}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let patients: Vec<_> = thera_tests::patients()
+            .into_iter()
+            .filter(|p| fits(&file, p))
+            .collect();
+        assert!(!patients.is_empty(), "{kind} has shipped patients");
+        for p in patients {
+            let o = run(&[
+                "dry-run",
+                &f,
+                "--patient",
+                &p.display().to_string(),
+                "--json",
+            ]);
+            let out = String::from_utf8_lossy(&o.stdout);
+            assert!(o.status.success(), "{kind} {}: {out}", p.display());
+            let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+            assert_eq!(r["outcome"]["code"], "completed", "{kind} {}", p.display());
+            assert_eq!(
+                r["safety"].as_array().map_or(0, |s| s
+                    .iter()
+                    .filter(|l| l["kind"] == "safety"
+                        || l["kind"] == "clamped"
+                        || l["kind"] == "command_clamp")
+                    .count()),
+                0,
+                "{kind} {}: {out}",
+                p.display()
+            );
+        }
+        // Never overwritten: the file stays as it was.
+        std::fs::write(&file, "// mine\n").unwrap();
+        let o = run(&["new", kind, &f]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("never overwrites"));
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "// mine\n");
+    }
+    let o = run(&["new", "elbow", &dir.join("e.rhai").display().to_string()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("starters: knee, balance, moonwalker, ankle")
+    );
+}

@@ -11,6 +11,7 @@ mod drive_sim;
 mod fault_reset;
 mod history;
 mod monitor;
+mod starter;
 mod trial;
 
 use std::collections::BTreeMap;
@@ -207,6 +208,13 @@ enum Cmd {
         /// Where to write the page [default: SESSION/report.html].
         #[arg(long, value_name = "FILE")]
         html: Option<PathBuf>,
+    },
+    /// Write a starter protocol for a device kind (knee, balance, moonwalker, ankle): a description, parameters with ranges and units, narrowed limits, phases, and comments that explain each line. It passes `thera check` and dry-runs clean with the kind's shipped patients. FILE must not exist.
+    New {
+        /// The device kind.
+        kind: String,
+        /// The protocol file to write (never overwritten).
+        file: PathBuf,
     },
     /// Replay a recording in the live monitor's views: play and pause, speed x0.5 to x32, seek by time, by phase and by event; the same charts, phases and event log as during the session.
     Replay {
@@ -908,6 +916,13 @@ fn main() -> ExitCode {
             write_page(session, &file).map(|()| ExitCode::SUCCESS)
         }
         Cmd::Replay { session, speed } => replay(session, *speed),
+        Cmd::New { kind, file } => starter::write(kind, file).map(|()| {
+            warn!(
+                "wrote {f}: a starter protocol for the {kind}; `thera check {f}` checks it, `thera dry-run {f}` runs it on the simulated {kind}",
+                f = file.display()
+            );
+            ExitCode::SUCCESS
+        }),
         Cmd::Doctor {
             probe_s,
             rate,
