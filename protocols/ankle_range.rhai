@@ -17,6 +17,9 @@ ank.max_speed = speed;
 
 fn swing(ank, axis, amp, speed) {
     let t = amp / speed;
+    // The exercise and the assessment work in the patient's own range: the
+    // envelope meant is the patient profile's, not a narrower one.
+    // thera: allow(W001)
     if axis == 0 { ank.move_to(amp, 0.0, t); ank.move_to(-amp, 0.0, 2.0 * t); ank.move_to(0.0, 0.0, t); }
     else { ank.move_to(0.0, amp, t); ank.move_to(0.0, -amp, 2.0 * t); ank.move_to(0.0, 0.0, t); }
 }

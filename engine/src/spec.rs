@@ -101,6 +101,9 @@ pub struct PrimitiveSpec {
     pub tracking: &'static [(&'static str, &'static str)],
     /// The tracking error accepted at a motion's end, in the channels' unit.
     pub tolerance: f64,
+    /// The parameter that caps the motion's speed (its ramp is slowed to
+    /// it), in the tracked channels' unit per second; None if none does.
+    pub speed_param: Option<&'static str>,
 }
 
 /// One condition of a device's safe state, on a telemetry column (a

@@ -105,6 +105,7 @@ static MOCK: DeviceSpec = DeviceSpec {
         doc: "",
         tracking: &[],
         tolerance: 0.0,
+        speed_param: None,
     }],
     stop: StopSpec {
         doc: "ramp to zero in 50 ms; safe once the speed is at most 1 deg/s and the torque at most 5 Nm for 20 ms",

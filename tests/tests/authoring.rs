@@ -291,7 +291,7 @@ fn a_starter_of_each_kind_checks_and_dry_runs_clean_with_the_kind_s_patients() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let text = std::fs::read_to_string(&file).unwrap();
         assert!(text.starts_with("//! Starter:"), "{kind}");
-        let o = run(&["check", &f]);
+        let o = run(&["check", &f, "--deny-warnings"]);
         assert!(
             o.status.success(),
             "{kind}: {}",
@@ -338,4 +338,117 @@ fn a_starter_of_each_kind_checks_and_dry_runs_clean_with_the_kind_s_patients() {
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("starters: knee, balance, moonwalker, ankle")
     );
+}
+
+/// The lint block `thera check` prints for a protocol: its stderr up to the
+/// line that counts the findings (what the dry-run says after is not the
+/// lints').
+fn lint_block(stderr: &str) -> String {
+    let mut out = String::new();
+    for line in stderr.lines() {
+        out.push_str(line);
+        out.push('\n');
+        if line.contains(" lint error(s), ") {
+            return out;
+        }
+    }
+    String::new()
+}
+
+/// Each lint has a fixture (`tests/fixtures/lint/CODE.rhai`) and its
+/// expected output (`CODE.expected`: the code, file:line:column, the source
+/// line and a caret, why and how to fix); `THERA_BLESS=1` rewrites them.
+/// `--deny-warnings` turns warnings into a failure (exit 2); an error fails
+/// without it; `// thera: allow(CODE)` on the line above silences one.
+#[test]
+fn each_lint_has_its_fixture_and_its_expected_output() {
+    let dir = root().join("tests/fixtures/lint");
+    let mut codes = Vec::new();
+    for f in list(&dir, "rhai") {
+        let code = f.file_stem().unwrap().to_string_lossy().into_owned();
+        let rel = format!("tests/fixtures/lint/{code}.rhai");
+        let o = run(&["check", &rel, "--deny-warnings"]);
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        let block = lint_block(&stderr);
+        let expected = dir.join(format!("{code}.expected"));
+        if std::env::var_os("THERA_BLESS").is_some() {
+            std::fs::write(&expected, &block).unwrap();
+        }
+        assert_eq!(
+            block,
+            std::fs::read_to_string(&expected).unwrap_or_default(),
+            "{rel}: its lint output; the whole stderr:\n{stderr}"
+        );
+        if code == "allowed" {
+            assert!(block.is_empty(), "{stderr}");
+            assert_eq!(o.status.code(), Some(0), "{stderr}");
+            continue;
+        }
+        // The fixture shows its own lint, at a place, with a caret and a fix.
+        assert!(block.contains(&format!("[{code}]: ")), "{block}");
+        assert!(block.contains(&format!("{rel}:")), "{block}");
+        assert!(
+            block.contains("^\n") && block.contains("  = help: "),
+            "{block}"
+        );
+        assert_ne!(o.status.code(), Some(0), "{rel}: denied");
+        codes.push(code);
+    }
+    let want = [
+        "E001", "W001", "W002", "W003", "W004", "W005", "W006", "W007",
+    ];
+    assert_eq!(codes, want, "a fixture for every lint");
+    // The patient's range counts: a target within the protocol's limit but
+    // beyond the stiff knee's is outside the envelope in force.
+    let dir = scratch("lint-patient");
+    let f = dir.join("p.rhai");
+    std::fs::write(
+        &f,
+        "let knee = device(\"knee\");\nknee.limit(\"angle\", 0.0, 100.0);\nknee.mode = \"position\";\nknee.move_to(90.0, 30.0);\n",
+    )
+    .unwrap();
+    let o = run(&[
+        "check",
+        &f.display().to_string(),
+        "--patient",
+        "protocols/patients/stiff_knee.toml",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("warning[W005]: knee.move_to target 90 deg lies outside the angle envelope in force here, 0 .. 80 deg (hardware -5 .. 120, patient -3 .. 80, this protocol 0 .. 100)"),
+        "{err}"
+    );
+    // Warnings fail only when denied; an error fails regardless.
+    assert_eq!(
+        run(&["check", "tests/fixtures/lint/W005.rhai"])
+            .status
+            .code(),
+        Some(0)
+    );
+    assert_ne!(
+        run(&["check", "tests/fixtures/lint/E001.rhai"])
+            .status
+            .code(),
+        Some(0)
+    );
+}
+
+/// Every shipped protocol and every starter passes `thera check
+/// --deny-warnings`, and the check prints the protocol's duration and
+/// phases from its dry-run.
+#[test]
+fn every_shipped_protocol_passes_check_with_warnings_denied() {
+    for p in protocols() {
+        let o = run(&["check", &p.display().to_string(), "--deny-warnings"]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{}: {}{}",
+            p.display(),
+            out,
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(out.contains(" s simulated, "), "{out}");
+        assert!(out.contains("\n  phase "), "the phases:\n{out}");
+    }
 }

@@ -141,6 +141,9 @@ enum Cmd {
         /// dry-run through it.
         #[arg(long)]
         rig: Option<PathBuf>,
+        /// Fail (exit 2) on any lint warning, not only on errors (for CI).
+        #[arg(long)]
+        deny_warnings: bool,
     },
     /// Serve one device of a rig as simulated CANopen nodes (CiA 402 drives, CiA 401 I/O) on a real transport, with the simulated patient behind them and faults injected, for a `thera run --rig` in another process.
     #[command(name = "drive-sim")]
@@ -567,6 +570,7 @@ fn check(
     patient: &Option<PathBuf>,
     sets: &[String],
     rig: &Option<PathBuf>,
+    deny_warnings: bool,
 ) -> Result<ExitCode> {
     let sets = parse_sets(sets)?;
     let patient = match patient {
@@ -586,17 +590,19 @@ fn check(
         o.patient = patient.clone();
         o.rig = rig.clone();
         match prepare(&o, &SimRegistry) {
-            Ok(prep) => prepared.push((o, prep.declared_params)),
+            Ok(prep) => prepared.push((o, prep)),
             Err(e) => worst = worst.max(print_session_error(&e)),
         }
     }
     if worst == 0 {
         if let Some(name) = sets
             .keys()
-            .find(|k| !prepared.iter().any(|(_, d)| d.contains(k)))
+            .find(|k| !prepared.iter().any(|(_, d)| d.declared_params.contains(k)))
         {
-            let declared: std::collections::BTreeSet<&String> =
-                prepared.iter().flat_map(|(_, d)| d.iter()).collect();
+            let declared: std::collections::BTreeSet<&String> = prepared
+                .iter()
+                .flat_map(|(_, d)| d.declared_params.iter())
+                .collect();
             let declared: Vec<&str> = declared.into_iter().map(String::as_str).collect();
             let e = SessionError::BadSet(format!(
                 "--set {name}: no protocol checked declares a parameter `{name}`; they declare: {}",
@@ -609,18 +615,35 @@ fn check(
             return Ok(ExitCode::from(print_session_error(&e)));
         }
     }
-    for (mut o, declared) in prepared {
+    for (mut o, prep) in prepared {
         let p = o.protocol_path.clone();
         let p = &p;
         // Only the parameters a protocol declares apply to it.
         o.sets = sets
             .iter()
-            .filter(|(k, _)| declared.contains(k))
+            .filter(|(k, _)| prep.declared_params.contains(k))
             .map(|(k, v)| (k.clone(), *v))
             .collect();
         o.out_root = None;
         o.version = env!("CARGO_PKG_VERSION").to_string();
-        match run_session(&o, &SimRegistry, &SessionControls::default(), None) {
+        let run = run_session(&o, &SimRegistry, &SessionControls::default(), None);
+        let duration = run.as_ref().ok().map(|r| r.report.duration_s);
+        let (errors, warnings) = print_lints(&o, &prep, duration);
+        if errors > 0 || (deny_warnings && warnings > 0) {
+            worst = worst.max(exit::REJECTED as u8);
+        }
+        if errors + warnings > 0 {
+            warn!(
+                "{}: {errors} lint error(s), {warnings} warning(s){}",
+                p.display(),
+                if deny_warnings && warnings > 0 {
+                    " (warnings denied by --deny-warnings)"
+                } else {
+                    ""
+                }
+            );
+        }
+        match run {
             Ok(r) => {
                 let out = &r.report.outcome;
                 let safety = r
@@ -638,6 +661,15 @@ fn check(
                     safety,
                     out.detail
                 );
+                for ph in &r.report.phases {
+                    say!(
+                        "  phase {:<24} {:>8.1} s  {:>8.1} s  {}",
+                        ph.name,
+                        ph.start_s,
+                        ph.duration_s,
+                        ph.status
+                    );
+                }
                 print_runtime_error(&r.report, p);
                 worst = worst.max(out.exit_code as u8);
             }
@@ -645,6 +677,60 @@ fn check(
         }
     }
     Ok(ExitCode::from(worst))
+}
+
+/// Print the lints of a prepared protocol, each with its place, source
+/// line and caret, and how to fix it; (errors, warnings).
+fn print_lints(
+    o: &SessionOptions,
+    prep: &thera_engine::prepare::Prepared,
+    duration_s: Option<f64>,
+) -> (usize, usize) {
+    use thera_engine::script::lint;
+    let mut patient_limits = Vec::new();
+    for (_, k) in &prep.devices {
+        let kind = k.spec().kind;
+        for (ch, lo, hi) in o.patient.limits(kind).unwrap_or_default() {
+            patient_limits.push((kind.to_string(), ch, lo, hi));
+        }
+    }
+    let findings = lint::lint(&lint::LintInput {
+        source: &prep.source,
+        ast: &prep.ast,
+        devices: &prep.devices,
+        patient_limits: &patient_limits,
+        sets: &o.sets,
+        duration_s,
+    });
+    let lines: Vec<&str> = prep.source.lines().collect();
+    let mut counts = (0, 0);
+    for f in &findings {
+        warn!(
+            "{}:{}:{}: {}[{}]: {}",
+            o.protocol_path.display(),
+            f.line,
+            f.column,
+            if f.error { "error" } else { "warning" },
+            f.code,
+            thera_engine::report::terminal_safe(&f.message)
+        );
+        let source_line = f.line.checked_sub(1).and_then(|i| lines.get(i)).copied();
+        print_source_caret(
+            f.line,
+            f.column,
+            &thera_engine::report::terminal_safe(source_line.unwrap_or("")),
+        );
+        warn!(
+            "  = help: {} (or `// thera: allow({})` on the line above)",
+            f.help, f.code
+        );
+        if f.error {
+            counts.0 += 1;
+        } else {
+            counts.1 += 1;
+        }
+    }
+    counts
 }
 
 fn status_line(s: &Snapshot, registry: &SimRegistry, names: &[(String, String)]) -> String {
@@ -891,7 +977,8 @@ fn main() -> ExitCode {
             patient,
             sets,
             rig,
-        } => check(protocols, patient, sets, rig),
+            deny_warnings,
+        } => check(protocols, patient, sets, rig, *deny_warnings),
         Cmd::FaultReset { rig, device, bus } => fault_reset::run(rig, device, bus.as_deref()),
         Cmd::Devices { json } => {
             let kinds = SimRegistry.kinds();

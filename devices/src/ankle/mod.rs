@@ -141,6 +141,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "ramp the reference to (dorsi, eversion) over duration (slower if max_speed requires), inside the ROM envelope; blocks until done",
         tracking: &[("ref_dorsi", "dorsi"), ("ref_eversion", "eversion")],
         tolerance: 1.0,
+        speed_param: Some("max_speed"),
     }],
     stop: StopSpec {
         doc: "the reference stops where the platform is measured, not where the motion was heading, then yields to the foot's own load at most 3 deg/s (1 deg/s per Nm): the load that tripped the stop only decays, and the foot is never pushed further",

@@ -269,6 +269,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "ramp theta_ref linearly to target over duration (slower if max_velocity requires); blocks until done",
         tracking: &[("reference", "angle")],
         tolerance: 2.0,
+        speed_param: Some("max_velocity"),
     }],
     stop: StopSpec {
         doc: "the hold mode: the velocity loop brakes the knee to rest (up to the motor torque and the torque envelope), then yields to the limb's own load at most 2 deg/s up to 15 Nm (a shank's weight) and gives way quickly beyond (10 deg/s per Nm): a seated shank is lowered slowly towards where it hangs, never dropped, and a patient pushing against the knee is not fought",

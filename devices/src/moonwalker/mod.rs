@@ -175,6 +175,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         doc: "record each pressure sensor's minimum and maximum for duration_s while the walker shifts weight (eq. 8); blocks until done",
         tracking: &[],
         tolerance: 0.0,
+        speed_param: None,
     }],
     stop: StopSpec {
         doc: "beam driven to the centre (each stick carries F_b/2, as for standing) and held there; the passive balancer keeps carrying the body weight throughout, so nothing drops. Actuator off if the beam position is not known (the safe state is then never confirmed)",

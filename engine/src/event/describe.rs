@@ -581,6 +581,7 @@ mod tests {
             doc: "",
             tracking: &[("reference", "angle")],
             tolerance: 2.0,
+            speed_param: None,
         }],
         stop: StopSpec {
             doc: "",

@@ -19,6 +19,7 @@
 //! | `api` | the sandboxed engine and the script API registered on it |
 //! | `scan` | the static scan of a protocol for literal devices and parameters |
 //! | [`reference`] | the API read off its registration: editor definitions and the Markdown reference |
+//! | [`lint`] | the lints of `thera check` (W001…, E001…) on a protocol's AST |
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -30,6 +31,7 @@ use crate::supervisor::StopCause;
 
 mod api;
 mod host;
+pub mod lint;
 pub mod reference;
 mod scan;
 
