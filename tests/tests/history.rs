@@ -26,6 +26,26 @@ fn patient(dir: &Path) -> String {
     p.display().to_string()
 }
 
+/// Three dry-runs of the stretch for `profile` into `out/sessions`, with
+/// the resistance at 4, 8 and 12 Nm; the sessions' directory.
+fn stretch_sessions(out: &Path, profile: &str) -> String {
+    let o = out.join("sessions").display().to_string();
+    for r in ["4", "8", "12"] {
+        let set = format!("resistance_nm={r}");
+        ok(&run(&[
+            "dry-run",
+            STRETCH,
+            "--patient",
+            profile,
+            "--set",
+            &set,
+            "--out",
+            &o,
+        ]));
+    }
+    o
+}
+
 fn ok(o: &std::process::Output) -> String {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8_lossy(&o.stdout).into_owned()
@@ -47,20 +67,7 @@ fn row(history: &str, name: &str) -> Vec<f64> {
 fn sessions_are_indexed_at_their_end_and_a_changed_parameter_shows_in_the_trend() {
     let out = scratch("history-trend");
     let profile = patient(&out);
-    let o = out.join("sessions").display().to_string();
-    for r in ["4", "8", "12"] {
-        let set = format!("resistance_nm={r}");
-        ok(&run(&[
-            "dry-run",
-            STRETCH,
-            "--patient",
-            &profile,
-            "--set",
-            &set,
-            "--out",
-            &o,
-        ]));
-    }
+    stretch_sessions(&out, &profile);
     let db = out.join("sessions/thera.db");
     assert!(db.exists(), "the index beside the recordings");
     let h = ok(&run(&[
@@ -213,20 +220,7 @@ fn a_patient_with_no_session_is_told_which_patients_there_are() {
 fn sessions_weeks_apart_are_drawn_against_the_calendar() {
     let out = scratch("history-calendar");
     let profile = patient(&out);
-    let o = out.join("sessions").display().to_string();
-    for r in ["4", "8", "12"] {
-        let set = format!("resistance_nm={r}");
-        ok(&run(&[
-            "dry-run",
-            STRETCH,
-            "--patient",
-            &profile,
-            "--set",
-            &set,
-            "--out",
-            &o,
-        ]));
-    }
+    let o = stretch_sessions(&out, &profile);
     let days = [
         "2026-11-02T09:00:00Z",
         "2026-11-09T09:00:00Z",

@@ -15,10 +15,9 @@
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
 
-use crate::capacity::{MAX_CHANNELS, MAX_DEVICES, MAX_NOTICES, MAX_PARAMS};
+use crate::capacity::MAX_NOTICES;
 use crate::clock::Stopwatch;
 use crate::device::Activity;
-use crate::envelope::Envelope;
 use crate::event::{
     Event, EventKind, LimitRequest, ModeChange, Origin, ParamChange, PrimitiveStart,
 };
@@ -633,32 +632,12 @@ impl ControlLoop {
 
     /// The session's state.
     pub fn snapshot(&self) -> Snapshot {
-        let blank = DeviceSnapshot {
-            telemetry: [0.0; MAX_CHANNELS],
-            params: [0.0; MAX_PARAMS],
-            mode: 0,
-            busy: false,
-            stop: None,
-            envelope: self
-                .slots
-                .first()
-                .map(|s| s.sup.envelope)
-                .unwrap_or_else(|| Envelope::hardware(&crate::spec::EMPTY_SPEC)),
-            simulated: false,
-        };
-        let mut out = Snapshot {
-            t: 0.0,
-            script_t: 0.0,
-            paused: false,
-            tick: 0,
-            applied_seq: 0,
-            stop: None,
-            all_safe: false,
-            devices: [blank; MAX_DEVICES],
-            n: 0,
-            lateness: None,
-            settings_of: (0, 0),
-        };
+        let mut out = Snapshot::idle();
+        if let Some(first) = self.slots.first() {
+            for d in &mut out.devices {
+                d.envelope = first.sup.envelope;
+            }
+        }
         self.snapshot_into(&mut out);
         out
     }

@@ -57,14 +57,18 @@ pub fn sandboxed_engine(limits: ScriptLimits) -> Engine {
 /// A registration of `name` with its parameters (`name: type`, the return
 /// type last) and its documentation, one `///` line each.
 fn documented(name: &str, params: &[&str], doc: &[&str]) -> FuncRegistration {
-    let comment = doc
-        .iter()
-        .map(|l| format!("/// {l}"))
-        .collect::<Vec<_>>()
-        .join("\n");
     FuncRegistration::new(name)
         .with_params_info(params)
-        .with_comments([comment])
+        .with_comments([doc_comment(doc)])
+}
+
+/// Documentation lines as one `///` comment, as rhai's metadata keeps it.
+fn doc_comment<S: AsRef<str>>(lines: &[S]) -> String {
+    lines
+        .iter()
+        .map(|l| format!("/// {}", l.as_ref()))
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 /// What the script API says of a device property `name` on each kind that
@@ -282,15 +286,10 @@ pub fn register_api<B: Backend + 'static>(
             props.push((name, doc, "float", settable));
         }
         for (name, doc, ty, settable) in props {
-            let lines: Vec<&str> = doc.iter().map(String::as_str).collect();
             let h = host.clone();
             FuncRegistration::new_getter(name)
                 .with_params_info(["this: Device", ty])
-                .with_comments([lines
-                    .iter()
-                    .map(|l| format!("/// {l}"))
-                    .collect::<Vec<_>>()
-                    .join("\n")])
+                .with_comments([doc_comment(&doc)])
                 .register_into_engine(engine, move |d: &mut DeviceHandle| -> RResult<Dynamic> {
                     h.borrow().get_prop(*d, name)
                 });
@@ -298,11 +297,7 @@ pub fn register_api<B: Backend + 'static>(
                 let h = host.clone();
                 let value = format!("value: {ty}");
                 let comment = if settable {
-                    lines
-                        .iter()
-                        .map(|l| format!("/// {l}"))
-                        .collect::<Vec<_>>()
-                        .join("\n")
+                    doc_comment(&doc)
                 } else {
                     format!(
                         "/// Read-only: assigning `{name}` is an error that names the parameters."

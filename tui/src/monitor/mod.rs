@@ -286,7 +286,8 @@ mod tests {
         (app, c)
     }
 
-    fn text(t: &Terminal<TestBackend>) -> String {
+    /// What a test terminal shows, line by line (the replay's tests too).
+    pub(super) fn text(t: &Terminal<TestBackend>) -> String {
         let b = t.backend().buffer();
         let mut s = String::new();
         for y in 0..b.area.height {

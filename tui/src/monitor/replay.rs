@@ -773,15 +773,7 @@ mod tests {
     fn screen(p: &Player) -> String {
         let mut t = Terminal::new(TestBackend::new(100, 32)).unwrap();
         t.draw(|f| view::render(f, &p.app)).unwrap();
-        let b = t.backend().buffer();
-        let mut s = String::new();
-        for y in 0..b.area.height {
-            for x in 0..b.area.width {
-                s.push_str(b[(x, y)].symbol());
-            }
-            s.push('\n');
-        }
-        s
+        crate::monitor::tests::text(&t)
     }
 
     #[test]
