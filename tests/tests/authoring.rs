@@ -418,6 +418,19 @@ fn each_lint_has_its_fixture_and_its_expected_output() {
         err.contains("warning[W005]: knee.move_to target 90 deg lies outside the angle envelope in force here, 0 .. 80 deg (hardware -5 .. 120, patient -3 .. 80, this protocol 0 .. 100)"),
         "{err}"
     );
+    // A name assigned again holds no value the text decides: not judged.
+    std::fs::write(
+        &f,
+        "let knee = device(\"knee\");\nknee.limit(\"angle\", 0.0, 80.0);\nknee.mode = \"position\";\nlet x = 10.0;\nlet y = 95.0;\nx = 95.0;\nknee.move_to(x, 30.0);\nknee.move_to(y, 30.0);\n",
+    )
+    .unwrap();
+    let o = run(&["check", &f.display().to_string()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.matches("warning[W005]").count(), 1, "{err}");
+    assert!(
+        err.contains(":8:14: warning[W005]: knee.move_to target 95 deg"),
+        "{err}"
+    );
     // Warnings fail only when denied; an error fails regardless.
     assert_eq!(
         run(&["check", "tests/fixtures/lint/W005.rhai"])

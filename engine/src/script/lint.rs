@@ -176,6 +176,8 @@ impl Facts {
                 }
             }
         }
+        // Names assigned again somewhere hold no one value the text decides.
+        let mut mutated: Vec<String> = Vec::new();
         ast.walk(&mut |path: &[ASTNode]| {
             match path.last() {
                 Some(ASTNode::Expr(Expr::Variable(v, _, pos))) => {
@@ -193,6 +195,9 @@ impl Facts {
                     }
                 }
                 Some(ASTNode::Stmt(Stmt::Assignment(x))) => {
+                    if let Some(v) = variable(&x.1.lhs) {
+                        mutated.push(v);
+                    }
                     if let Expr::Dot(dot, _, _) = &x.1.lhs {
                         if let (Some(var), Expr::Property(p, pos)) = (variable(&dot.lhs), &dot.rhs)
                         {
@@ -227,6 +232,9 @@ impl Facts {
             }
             true
         });
+        for v in &mutated {
+            f.consts.remove(v);
+        }
         f.calls.sort_by_key(|c| c.pos);
         f.sets.sort_by_key(|s| s.pos);
         f
