@@ -62,6 +62,20 @@ fn documented(name: &str, params: &[&str], doc: &[&str]) -> FuncRegistration {
         .with_comments([doc_comment(doc)])
 }
 
+/// One documentation line a device kind: `knee: hold, transparent, …`.
+fn per_kind(
+    kinds: &[&'static dyn DeviceKind],
+    names: impl Fn(&crate::spec::DeviceSpec) -> Vec<&'static str>,
+) -> Vec<String> {
+    kinds
+        .iter()
+        .map(|k| {
+            let s = k.spec();
+            format!("{}: {}", s.kind, names(s).join(", "))
+        })
+        .collect()
+}
+
 /// Documentation lines as one `///` comment, as rhai's metadata keeps it.
 fn doc_comment<S: AsRef<str>>(lines: &[S]) -> String {
     lines
@@ -253,24 +267,11 @@ pub fn register_api<B: Backend + 'static>(
         }
         names.sort_unstable();
         names.dedup();
-        let modes: Vec<String> = kinds
-            .iter()
-            .map(|k| {
-                let s = k.spec();
-                format!(
-                    "{}: {}",
-                    s.kind,
-                    s.modes
-                        .iter()
-                        .map(|m| m.name)
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })
-            .collect();
         let mut mode_doc =
             vec!["The device's mode (a string); assigning one switches to it.".to_string()];
-        mode_doc.extend(modes);
+        mode_doc.extend(per_kind(kinds, |s| {
+            s.modes.iter().map(|m| m.name).collect()
+        }));
         let special: [(&'static str, Vec<String>, &str, bool); 2] = [
             ("mode", mode_doc, "String", true),
             (
@@ -293,52 +294,35 @@ pub fn register_api<B: Backend + 'static>(
                 .register_into_engine(engine, move |d: &mut DeviceHandle| -> RResult<Dynamic> {
                     h.borrow().get_prop(*d, name)
                 });
-            {
-                let h = host.clone();
-                let value = format!("value: {ty}");
-                let comment = if settable {
-                    doc_comment(&doc)
-                } else {
-                    format!(
-                        "/// Read-only: assigning `{name}` is an error that names the parameters."
-                    )
-                };
-                FuncRegistration::new_setter(name)
-                    .with_params_info(["this: Device", value.as_str(), "()"])
-                    .with_comments([comment])
-                    .register_into_engine(
-                        engine,
-                        move |d: &mut DeviceHandle, v: Dynamic| -> RResult<()> {
-                            h.borrow_mut().set_prop(*d, name, v)
-                        },
-                    );
-            }
+            let h = host.clone();
+            let value = format!("value: {ty}");
+            let comment = if settable {
+                doc_comment(&doc)
+            } else {
+                format!("/// Read-only: assigning `{name}` is an error that names the parameters.")
+            };
+            FuncRegistration::new_setter(name)
+                .with_params_info(["this: Device", value.as_str(), "()"])
+                .with_comments([comment])
+                .register_into_engine(
+                    engine,
+                    move |d: &mut DeviceHandle, v: Dynamic| -> RResult<()> {
+                        h.borrow_mut().set_prop(*d, name, v)
+                    },
+                );
         }
     }
 
     // limit(channel, min, max)
     {
         let h = host.clone();
-        let channels: Vec<String> = kinds
-            .iter()
-            .map(|k| {
-                let s = k.spec();
-                format!(
-                    "{}: {}",
-                    s.kind,
-                    s.limits
-                        .iter()
-                        .map(|l| l.channel)
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })
-            .collect();
         let mut doc = vec![
             "Narrow the envelope of a limited channel to min .. max for this protocol: within the hardware's and the patient's, never wider.".to_string(),
             "The channels that have a limit:".to_string(),
         ];
-        doc.extend(channels);
+        doc.extend(per_kind(kinds, |s| {
+            s.limits.iter().map(|l| l.channel).collect()
+        }));
         let lines: Vec<&str> = doc.iter().map(String::as_str).collect();
         documented(
             "limit",

@@ -240,6 +240,11 @@ impl Facts {
         f
     }
 
+    /// Whether the name `var` is bound to the session's device `device`.
+    fn is_device(&self, var: &str, device: &str) -> bool {
+        self.devices.get(var).map(String::as_str) == Some(device)
+    }
+
     /// The value of `e`: a literal, or a name bound to one (or to a
     /// parameter, its value for this session).
     fn value(&self, e: &Expr) -> Option<f64> {
@@ -277,11 +282,11 @@ fn in_force(
         range = (range.0.max(a), range.1.min(b));
     }
     let mut protocol = None;
-    for c in facts.calls.iter().filter(|c| {
-        c.name == "limit"
-            && c.pos < pos
-            && facts.devices.get(&c.var).map(String::as_str) == Some(device)
-    }) {
+    for c in facts
+        .calls
+        .iter()
+        .filter(|c| c.name == "limit" && c.pos < pos && facts.is_device(&c.var, device))
+    {
         let ch = match c.args.first() {
             Some(Expr::StringConstant(s, _)) => s.as_str(),
             _ => continue,
@@ -480,7 +485,7 @@ pub fn lint(input: &LintInput) -> Vec<Finding> {
                 !facts.calls.iter().any(|l| {
                     l.name == "limit"
                         && l.pos < c.pos
-                        && facts.devices.get(&l.var).map(String::as_str) == Some(device)
+                        && facts.is_device(&l.var, device)
                         && matches!(l.args.first(), Some(Expr::StringConstant(s, _)) if s.as_str() == *m)
                 })
             })
@@ -516,9 +521,6 @@ pub fn lint(input: &LintInput) -> Vec<Finding> {
             let Some(Some(target)) = targets.get(k) else {
                 continue;
             };
-            if literal(&c.args[k]).is_none() && variable(&c.args[k]).is_none() {
-                continue;
-            }
             if let Some(env) = in_force(&facts, input, device, spec, measured, c.pos) {
                 if *target < env.range.0 || *target > env.range.1 {
                     let unit = spec
@@ -570,9 +572,7 @@ pub fn lint(input: &LintInput) -> Vec<Finding> {
                         .sets
                         .iter()
                         .rfind(|s| {
-                            s.prop == name
-                                && s.pos < c.pos
-                                && facts.devices.get(&s.var).map(String::as_str) == Some(device)
+                            s.prop == name && s.pos < c.pos && facts.is_device(&s.var, device)
                         })
                         .and_then(|s| facts.value(&s.value));
                     let default = spec

@@ -320,6 +320,13 @@ pub struct Player {
     playing: bool,
     /// Index into [`SPEEDS`].
     speed: usize,
+    /// What the tape has fed the model so far.
+    fed: Fed,
+}
+
+/// How far a tape has been fed to the model, and the state its events set.
+#[derive(Debug, Clone)]
+struct Fed {
     /// The next row and event to feed.
     next_row: usize,
     next_event: usize,
@@ -334,6 +341,21 @@ pub struct Player {
     reached: Vec<bool>,
 }
 
+impl Fed {
+    /// Nothing fed yet: the devices as the session started them.
+    fn start(tape: &Tape) -> Fed {
+        Fed {
+            next_row: 0,
+            next_event: 0,
+            devices: tape.start.clone(),
+            paused_since: None,
+            paused_total: 0.0,
+            stop: None,
+            reached: vec![false; tape.start.len()],
+        }
+    }
+}
+
 impl Player {
     /// A player at the tape's start, playing at `speed` (one of [`SPEEDS`];
     /// the nearest is taken).
@@ -343,20 +365,13 @@ impl Player {
             .enumerate()
             .min_by(|a, b| (a.1 - speed).abs().total_cmp(&(b.1 - speed).abs()))
             .map_or(1, |(i, _)| i);
-        let app = tape.app();
         let mut p = Player {
-            devices: tape.start.clone(),
-            reached: vec![false; tape.start.len()],
-            app,
+            app: tape.app(),
+            fed: Fed::start(&tape),
             tape,
             at_s: 0.0,
             playing: true,
             speed,
-            next_row: 0,
-            next_event: 0,
-            paused_since: None,
-            paused_total: 0.0,
-            stop: None,
         };
         p.feed_to(0.0);
         p
@@ -397,13 +412,7 @@ impl Player {
         let t = t.clamp(0.0, self.tape.end_s);
         if t < self.at_s {
             self.app = self.tape.app();
-            self.devices = self.tape.start.clone();
-            self.reached = vec![false; self.devices.len()];
-            self.next_row = 0;
-            self.next_event = 0;
-            self.paused_since = None;
-            self.paused_total = 0.0;
-            self.stop = None;
+            self.fed = Fed::start(&self.tape);
         }
         self.feed_to(t);
     }
@@ -411,8 +420,6 @@ impl Player {
     /// Carry out a key's action; true when the replay is to end.
     pub fn handle(&mut self, a: Action) -> bool {
         let at = self.at_s;
-        // A place a seek leaves is not the place a seek back finds again.
-        const EPS: f64 = 1e-6;
         match a {
             Action::TogglePlay => {
                 if !self.playing && at >= self.tape.end_s {
@@ -424,30 +431,10 @@ impl Player {
             Action::Slower => self.speed = self.speed.saturating_sub(1),
             Action::Forward => self.seek(at + STEP_S),
             Action::Back => self.seek(at - STEP_S),
-            Action::NextPhase => {
-                let next = self.times_of(true).find(|t| *t > at + EPS);
-                if let Some(t) = next {
-                    self.seek(t);
-                }
-            }
-            Action::PrevPhase => {
-                let before = self.times_of(true).filter(|t| *t < at - EPS).last();
-                if let Some(t) = before {
-                    self.seek(t);
-                }
-            }
-            Action::NextEvent => {
-                let next = self.times_of(false).find(|t| *t > at + EPS);
-                if let Some(t) = next {
-                    self.seek(t);
-                }
-            }
-            Action::PrevEvent => {
-                let before = self.times_of(false).filter(|t| *t < at - EPS).last();
-                if let Some(t) = before {
-                    self.seek(t);
-                }
-            }
+            Action::NextPhase => self.seek_mark(true, true),
+            Action::PrevPhase => self.seek_mark(true, false),
+            Action::NextEvent => self.seek_mark(false, true),
+            Action::PrevEvent => self.seek_mark(false, false),
             Action::Start => self.seek(0.0),
             Action::End => self.seek(self.tape.end_s),
             Action::ToggleHelp => self.app.help = !self.app.help,
@@ -457,27 +444,40 @@ impl Player {
         false
     }
 
-    /// The times of the recorded events, in order: only phases' starts
-    /// when `phases`.
-    fn times_of(&self, phases: bool) -> impl Iterator<Item = f64> + '_ {
-        self.tape
+    /// Go to the next recorded event after the place (`forward`), or the
+    /// last one before it; only phases' starts when `phases`. Nothing there:
+    /// the place stays.
+    fn seek_mark(&mut self, phases: bool, forward: bool) {
+        // A place a seek leaves is not the place a seek back finds again.
+        const EPS: f64 = 1e-6;
+        let at = self.at_s;
+        let mut times = self
+            .tape
             .events
             .iter()
-            .filter(move |e| !phases || e["type"] == "phase_begin")
-            .filter_map(|e| e["t"].as_f64())
+            .filter(|e| !phases || e["type"] == "phase_begin")
+            .filter_map(|e| e["t"].as_f64());
+        let to = if forward {
+            times.find(|t| *t > at + EPS)
+        } else {
+            times.rfind(|t| *t < at - EPS)
+        };
+        if let Some(t) = to {
+            self.seek(t);
+        }
     }
 
     /// Feed the model every event and row up to `t`, in recorded order
     /// (an event before a row of the same time).
     fn feed_to(&mut self, t: f64) {
         loop {
-            let te = (self.next_event < self.tape.events.len())
-                .then(|| self.tape.event_t(self.next_event))
+            let te = (self.fed.next_event < self.tape.events.len())
+                .then(|| self.tape.event_t(self.fed.next_event))
                 .filter(|te| *te <= t);
             let tr = self
                 .tape
                 .times
-                .get(self.next_row)
+                .get(self.fed.next_row)
                 .copied()
                 .filter(|tr| *tr <= t);
             match (te, tr) {
@@ -487,12 +487,12 @@ impl Player {
                     let last = self
                         .tape
                         .times
-                        .get(self.next_row + 1)
+                        .get(self.fed.next_row + 1)
                         .is_none_or(|next| *next > t);
                     if tr >= t - HISTORY_S || last {
-                        self.feed_row(self.next_row);
+                        self.feed_row(self.fed.next_row);
                     }
-                    self.next_row += 1;
+                    self.fed.next_row += 1;
                 }
                 (None, None) => break,
             }
@@ -503,8 +503,8 @@ impl Player {
 
     /// Feed the next event: the devices' state, then the model.
     fn feed_event(&mut self) {
-        let e = &self.tape.events[self.next_event];
-        self.next_event += 1;
+        let e = &self.tape.events[self.fed.next_event];
+        self.fed.next_event += 1;
         let t = e["t"].as_f64().unwrap_or(0.0);
         let device = self
             .tape
@@ -516,30 +516,30 @@ impl Player {
         match (e["type"].as_str().unwrap_or(""), device, spec) {
             ("param", Some(d), Some(spec)) => {
                 if let Some(i) = spec.params.iter().position(|p| e["param"] == p.name) {
-                    self.devices[d].params[i] = number(&e["new"]);
+                    self.fed.devices[d].params[i] = number(&e["new"]);
                 }
             }
             ("mode", Some(d), Some(spec)) => {
                 if let Some(i) = spec.modes.iter().position(|m| e["mode"] == m.name) {
-                    self.devices[d].mode = i;
+                    self.fed.devices[d].mode = i;
                 }
             }
             ("limit", Some(d), Some(spec)) => {
                 if let Some(i) = spec.limits.iter().position(|l| e["channel"] == l.channel) {
-                    self.devices[d].limits[i] =
+                    self.fed.devices[d].limits[i] =
                         (number(&e["applied"][0]), number(&e["applied"][1]));
                 }
             }
-            ("pause", _, _) => self.paused_since = self.paused_since.or(Some(t)),
+            ("pause", _, _) => self.fed.paused_since = self.fed.paused_since.or(Some(t)),
             ("resume", _, _) => {
-                if let Some(a) = self.paused_since.take() {
-                    self.paused_total += t - a;
+                if let Some(a) = self.fed.paused_since.take() {
+                    self.fed.paused_total += t - a;
                 }
             }
-            ("stop_begin", _, _) if self.stop.is_none() => {
-                self.stop = Some(str_of(&e["cause"]));
+            ("stop_begin", _, _) if self.fed.stop.is_none() => {
+                self.fed.stop = Some(str_of(&e["cause"]));
             }
-            ("stop_reached", Some(d), _) => self.reached[d] = true,
+            ("stop_reached", Some(d), _) => self.fed.reached[d] = true,
             ("session_end", _, _) => self.app.on_end(format!(
                 "{} — {}",
                 str_of(&e["outcome"]),
@@ -555,6 +555,7 @@ impl Player {
         let t = self.tape.times[i];
         let row = &self.tape.cells[i * self.tape.width..(i + 1) * self.tape.width];
         let devices = self
+            .fed
             .devices
             .iter()
             .zip(&self.tape.columns)
@@ -566,13 +567,13 @@ impl Player {
                 ..d.clone()
             })
             .collect();
-        let paused_now = self.paused_since.map_or(0.0, |a| (t - a).max(0.0));
+        let paused_now = self.fed.paused_since.map_or(0.0, |a| (t - a).max(0.0));
         self.app.on_shown(Shown {
             t,
-            script_t: t - self.paused_total - paused_now,
-            paused: self.paused_since.is_some(),
-            stop: self.stop.clone(),
-            all_safe: !self.reached.is_empty() && self.reached.iter().all(|r| *r),
+            script_t: t - self.fed.paused_total - paused_now,
+            paused: self.fed.paused_since.is_some(),
+            stop: self.fed.stop.clone(),
+            all_safe: !self.fed.reached.is_empty() && self.fed.reached.iter().all(|r| *r),
             lateness: None,
             devices,
         });
