@@ -12,6 +12,7 @@
 //! session give (p50, p99, p99.9, max, overruns) and what the live
 //! monitor's header shows.
 
+use crate::math;
 use serde::Serialize;
 
 /// Decades the logarithmic buckets span: 1 µs to 100 ms.
@@ -38,7 +39,7 @@ pub fn upper_edge_ns(i: usize) -> Option<u64> {
 /// 1 µs × 10^(k/10), ns, rounded: the k-th logarithmic edge (k = 0 is 1 µs,
 /// k = 50 is 100 ms).
 fn edge_ns(k: usize) -> u64 {
-    (1000.0 * 10f64.powf(k as f64 / PER_DECADE as f64)).round() as u64
+    (1000.0 * math::powf(10f64, k as f64 / PER_DECADE as f64)).round() as u64
 }
 
 /// The bucket a lateness of `ns` falls in.
@@ -51,7 +52,7 @@ fn bucket(ns: u64) -> usize {
     }
     // The logarithm's guess, then the edges themselves decide (rounding
     // must not move a value across an edge).
-    let mut k = ((ns as f64 / 1000.0).log10() * PER_DECADE as f64).floor() as usize;
+    let mut k = (math::log10(ns as f64 / 1000.0) * PER_DECADE as f64).floor() as usize;
     k = k.min(DECADES * PER_DECADE - 1);
     while k > 0 && ns < edge_ns(k) {
         k -= 1;
@@ -252,7 +253,7 @@ mod tests {
             let (lo, hi) = (lower_edge_ns(i), upper_edge_ns(i).unwrap());
             assert!(hi > lo, "{i}");
             assert!(
-                (hi as f64 / lo as f64 - 10f64.powf(0.1)).abs() < 1e-3,
+                (hi as f64 / lo as f64 - math::powf(10f64, 0.1)).abs() < 1e-3,
                 "{i}"
             );
         }

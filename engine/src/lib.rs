@@ -28,6 +28,7 @@
 //! | [`trial`] | virtual trials: a protocol dry-run across a population of simulated patients, and its report |
 //! | [`rig`] | rig files: the plant of each session device (simulated, or CANopen drives with their scaling) |
 //! | [`rng`] | deterministic random numbers for simulated bodies |
+//! | [`math`] | the transcendental functions (pure Rust `libm`): the same bits on every host |
 //! | [`sha256`] | the SHA-256 of a protocol source, recorded in the manifest |
 
 pub mod capacity;
@@ -40,6 +41,7 @@ pub mod envelope;
 pub mod error;
 pub mod event;
 pub mod latency;
+pub mod math;
 pub mod outcome;
 pub mod patient;
 pub mod prepare;

@@ -6,6 +6,7 @@
 //! sensor draws noise on every control tick. The same seed gives the same
 //! stream on every run, which dry-run determinism (contract 3) relies on.
 
+use crate::math;
 use std::sync::OnceLock;
 
 /// Number of ziggurat layers.
@@ -17,7 +18,7 @@ const AREA: f64 = 9.912_563_035_262_17e-3;
 
 /// Unnormalised standard normal density, exp(−x²/2).
 fn density(x: f64) -> f64 {
-    (-0.5 * x * x).exp()
+    math::exp(-0.5 * x * x)
 }
 
 /// Layer edges x[0..=LAYERS] and the density at each, built once.
@@ -37,7 +38,7 @@ fn ziggurat() -> &'static Ziggurat {
         x[0] = AREA / density(TAIL);
         x[1] = TAIL;
         for i in 1..LAYERS - 1 {
-            x[i + 1] = (-2.0 * (AREA / x[i] + density(x[i])).ln()).sqrt();
+            x[i + 1] = (-2.0 * math::ln(AREA / x[i] + density(x[i]))).sqrt();
         }
         x[LAYERS] = 0.0;
         let mut f = [0.0; LAYERS + 1];
@@ -121,8 +122,8 @@ impl Rng {
             if i == 0 {
                 // The tail beyond R (Marsaglia 1964).
                 loop {
-                    let a = -(self.uniform().max(f64::MIN_POSITIVE)).ln() / TAIL;
-                    let b = -(self.uniform().max(f64::MIN_POSITIVE)).ln();
+                    let a = -math::ln(self.uniform().max(f64::MIN_POSITIVE)) / TAIL;
+                    let b = -math::ln(self.uniform().max(f64::MIN_POSITIVE));
                     if 2.0 * b > a * a {
                         return if u < 0.0 { -(TAIL + a) } else { TAIL + a };
                     }

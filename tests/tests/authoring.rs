@@ -190,15 +190,29 @@ fn the_editor_definitions_declare_every_registered_function_with_its_doc() {
             "set" => format!("fn set {}(", f.name),
             "index get" => "fn index$get$(".to_string(),
             "index set" => "fn index$set$(".to_string(),
+            // An operator (`**`) is declared by its operand types.
+            _ if !f.name.starts_with(|c: char| c.is_alphabetic()) => format!("op {}(", f.name),
             _ => format!("fn {}(", f.name),
         };
-        let sig = format!("{head}{})", f.params.join(", "));
+        let params: Vec<&str> = if head.starts_with("op ") {
+            f.params
+                .iter()
+                .map(|p| p.rsplit(": ").next().unwrap_or(p))
+                .collect()
+        } else {
+            f.params.iter().map(String::as_str).collect()
+        };
+        let sig = format!("{head}{})", params.join(", "));
         let found = decls
             .iter()
             .find(|(d, _)| d.starts_with(&sig))
             .unwrap_or_else(|| panic!("`{sig}` is not declared"));
         assert!(!f.doc.is_empty(), "{sig} has no documentation");
-        assert_eq!(found.1, f.doc, "{sig}: its documentation");
+        // Rhai writes no comments above an operator's declaration; its
+        // documentation is in docs/api.md (the test above).
+        if !head.starts_with("op ") {
+            assert_eq!(found.1, f.doc, "{sig}: its documentation");
+        }
     }
     // The device kinds in full: each channel, parameter, mode, primitive.
     let doc_of = |accessor: &str, name: &str| -> String {

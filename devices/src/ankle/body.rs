@@ -17,6 +17,7 @@
 //!   about both ankle axes, with noise.
 
 use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::math;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
@@ -172,8 +173,8 @@ impl AnkleBody {
         let a = p.end_moment_nm;
         let s = p.end_width_deg;
         // Riener & Edrich structure: resists beyond each end, e-fold every s deg.
-        let uaj = a * ((p.plantar_end_deg - th[0]) / s).clamp(-50.0, 50.0).exp()
-            - a * ((th[0] - p.dorsi_end_deg) / s).clamp(-50.0, 50.0).exp();
+        let uaj = a * math::exp(((p.plantar_end_deg - th[0]) / s).clamp(-50.0, 50.0))
+            - a * math::exp(((th[0] - p.dorsi_end_deg) / s).clamp(-50.0, 50.0));
         let k = p.stj_stop_nm_per_deg;
         let stj = if th[1] < p.inversion_end_deg {
             k * (p.inversion_end_deg - th[1])
@@ -240,7 +241,7 @@ impl Plant for AnkleBody {
         let inertia = [0.01, 0.005];
         let pass = self.passive(self.theta);
         let vol = if self.activity == Activity::Standing {
-            self.prm.strength_nm * (std::f64::consts::TAU * 0.2 * self.t).sin()
+            self.prm.strength_nm * math::sin(std::f64::consts::TAU * 0.2 * self.t)
         } else {
             0.0
         };

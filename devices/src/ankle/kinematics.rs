@@ -38,6 +38,7 @@
 //! D-H product. Each is tested against a slower reference run to rounding.
 
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
+use thera_engine::math;
 
 /// A Denavit–Hartenberg link: T = Rz(θ) Tz(d) Tx(a) Rx(α).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,8 +56,8 @@ pub struct DhLink {
 impl DhLink {
     /// The homogeneous transform for joint variable `q` (θ = θ° + q).
     pub fn transform(&self, q: f64) -> Matrix4<f64> {
-        let (st, ct) = (self.theta0 + q).sin_cos();
-        let (sa, ca) = self.alpha.sin_cos();
+        let (st, ct) = math::sin_cos(self.theta0 + q);
+        let (sa, ca) = math::sin_cos(self.alpha);
         Matrix4::new(
             ct,
             -st * ca,
@@ -116,8 +117,8 @@ fn dh_to_line(f: &Frame, p: Vector3<f64>, w: Vector3<f64>) -> (DhLink, Frame) {
             f.x
         }
     };
-    let theta0 = f.z.dot(&f.x.cross(&x)).atan2(f.x.dot(&x));
-    let alpha = x.dot(&z.cross(&w)).atan2(z.dot(&w));
+    let theta0 = math::atan2(f.z.dot(&f.x.cross(&x)), f.x.dot(&x));
+    let alpha = math::atan2(x.dot(&z.cross(&w)), z.dot(&w));
     (
         DhLink {
             a,
@@ -162,13 +163,18 @@ impl Default for FootAxes {
 impl FootAxes {
     /// UAJ direction, pointing laterally (positive rotation = dorsiflexion).
     pub fn uaj(&self) -> Vector3<f64> {
-        Vector3::new(-self.uaj_rotation.tan(), -1.0, -self.uaj_incline.tan()).normalize()
+        Vector3::new(
+            -math::tan(self.uaj_rotation),
+            -1.0,
+            -math::tan(self.uaj_incline),
+        )
+        .normalize()
     }
 
     /// STJ direction, pointing posterior-inferior-lateral (positive rotation = eversion).
     pub fn stj(&self) -> Vector3<f64> {
-        let (si, ci) = self.stj_incline.sin_cos();
-        let (sd, cd) = self.stj_deviation.sin_cos();
+        let (si, ci) = math::sin_cos(self.stj_incline);
+        let (sd, cd) = math::sin_cos(self.stj_deviation);
         -Vector3::new(ci * cd, ci * sd, si)
     }
 }
@@ -285,7 +291,7 @@ impl Foot {
 
     /// T_1^4 of eq. (1): the STJ rotation by `ie` about frame 3's z.
     pub fn transform(&self, dp: f64, ie: f64) -> Matrix4<f64> {
-        let (s, c) = ie.sin_cos();
+        let (s, c) = math::sin_cos(ie);
         let rz = Matrix4::new(
             c, -s, 0.0, 0.0, //
             s, c, 0.0, 0.0, //
@@ -299,8 +305,8 @@ impl Foot {
     /// orientation at (`dp`, `ie`), rad: eq. (1) as rotations about the two
     /// axis lines (see the type's doc).
     pub fn pose(&self, dp: f64, ie: f64) -> (Vector3<f64>, Matrix3<f64>) {
-        let ru = self.uaj.rotation(dp.sin_cos());
-        let rs = self.stj.rotation(ie.sin_cos());
+        let ru = self.uaj.rotation(math::sin_cos(dp));
+        let rs = self.stj.rotation(math::sin_cos(ie));
         let (a, b) = (self.uaj.point, self.stj.point);
         let p = a + ru * (b - a + rs * (self.sole0 - b));
         (p, ru * rs)
@@ -351,7 +357,7 @@ impl Foot {
         // The last ie evaluated and its v: dp is read off them once, at the end.
         let mut last = None;
         for _ in 0..30 {
-            let (s, c) = ie.sin_cos();
+            let (s, c) = math::sin_cos(ie);
             let v = k * Vector3::new(1.0, c, s);
             let d1 = k * Vector3::new(0.0, -s, c);
             let d2 = k * Vector3::new(0.0, -c, -s);
@@ -382,18 +388,18 @@ impl Foot {
                 // of the order of the step squared, as ie's): dp = atan2(v₂, v₁)
                 // changes by (v₁ v₂′ − v₂ v₁′)/h² per radian of ie.
                 let slope = (v.y * d1.z - v.z * d1.y) / (h * h);
-                return (v.z.atan2(v.y) + slope * step, ie);
+                return (math::atan2(v.z, v.y) + slope * step, ie);
             }
         }
-        last.map_or(guess, |(v, ie)| (v.z.atan2(v.y), ie))
+        last.map_or(guess, |(v, ie)| (math::atan2(v.z, v.y), ie))
     }
 }
 
 /// Roll, pitch, yaw of `r` (R = Rz(yaw) Ry(pitch) Rx(roll)), rad.
 pub fn rpy(r: &Matrix3<f64>) -> (f64, f64, f64) {
-    let pitch = (-r[(2, 0)]).clamp(-1.0, 1.0).asin();
-    let roll = r[(2, 1)].atan2(r[(2, 2)]);
-    let yaw = r[(1, 0)].atan2(r[(0, 0)]);
+    let pitch = math::asin((-r[(2, 0)]).clamp(-1.0, 1.0));
+    let roll = math::atan2(r[(2, 1)], r[(2, 2)]);
+    let yaw = math::atan2(r[(1, 0)], r[(0, 0)]);
     (roll, pitch, yaw)
 }
 
@@ -503,7 +509,11 @@ impl Forward {
 fn gibbs_per_exponential(gx: f64, gy: f64) -> f64 {
     let s = gx * gx + gy * gy;
     let t = s.sqrt();
-    let ratio = if t > 1e-8 { t / (2.0 * t.atan()) } else { 0.5 };
+    let ratio = if t > 1e-8 {
+        t / (2.0 * math::atan(t))
+    } else {
+        0.5
+    };
     ratio * (1.0 + s) / 2.0
 }
 
@@ -526,8 +536,8 @@ pub struct Tilt {
 impl Tilt {
     /// The tilt by `phi` about the axis at angle `alpha`, rad.
     pub fn from_angles(alpha: f64, phi: f64) -> Tilt {
-        let (ky, kx) = alpha.sin_cos();
-        let (sin, cos) = phi.sin_cos();
+        let (ky, kx) = math::sin_cos(alpha);
+        let (sin, cos) = math::sin_cos(phi);
         Tilt { kx, ky, sin, cos }
     }
 
@@ -578,12 +588,12 @@ impl Tilt {
 
     /// α, rad.
     pub fn alpha(&self) -> f64 {
-        self.ky.atan2(self.kx)
+        math::atan2(self.ky, self.kx)
     }
 
     /// φ, rad.
     pub fn phi(&self) -> f64 {
-        self.sin.atan2(self.cos)
+        math::atan2(self.sin, self.cos)
     }
 
     /// R of eq. (2).
@@ -609,7 +619,7 @@ impl Tilt {
 
     /// The top platform's orientation: this tilt, then the yaw axis by `yaw` rad.
     pub fn with_yaw(&self, yaw: f64) -> Matrix3<f64> {
-        let (s, c) = yaw.sin_cos();
+        let (s, c) = math::sin_cos(yaw);
         let rz = Matrix3::new(
             c, -s, 0.0, //
             s, c, 0.0, //
@@ -825,7 +835,7 @@ impl Tripod {
             rt.column(0).dot(&r.column(0)),
             rt.column(1).dot(&r.column(0)),
         );
-        (tilt, m10.atan2(m00))
+        (tilt, math::atan2(m10, m00))
     }
 
     /// The tripod pose that gives the sole orientation `r` at height `z`
@@ -863,7 +873,7 @@ mod tests {
     #[test]
     fn the_written_out_leg_directions_are_those_of_0_120_and_240_degrees() {
         for (i, (c, s)) in LEG_DIRECTIONS.iter().enumerate() {
-            let (si, ci) = leg_angle(i).sin_cos();
+            let (si, ci) = math::sin_cos(leg_angle(i));
             assert!((c - ci).abs() < 1e-15 && (s - si).abs() < 1e-15, "leg {i}");
         }
     }
@@ -936,7 +946,7 @@ mod tests {
                 let (xc, yc) = t.centre(a, phi);
                 let o = Vector3::new(xc, yc, t.z0);
                 for i in 0..3 {
-                    let (s, c) = leg_angle(i).sin_cos();
+                    let (s, c) = math::sin_cos(leg_angle(i));
                     let tangent = Vector3::new(-s, c, 0.0);
                     let (_, ai) = t.joints(i);
                     assert!(((r * ai + o).dot(&tangent)).abs() < 1e-12, "leg {i}");
@@ -992,14 +1002,16 @@ mod tests {
         for a in [0.0_f64, 0.7, 2.0, -2.4] {
             for phi in [0.0, 0.2, 0.5] {
                 for z in [0.26, 0.30, 0.34] {
-                    let k = Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0));
+                    let k = Unit::new_normalize(Vector3::new(math::cos(a), math::sin(a), 0.0));
                     let rot = Rotation3::from_axis_angle(&k, phi);
                     let (xc, yc) = t.centre(a, phi);
                     let legs = t.legs(a, phi, z);
                     for (i, l) in legs.iter().enumerate() {
                         let ang = i as f64 * std::f64::consts::TAU / 3.0;
-                        let b = Vector3::new(t.base_r * ang.cos(), t.base_r * ang.sin(), 0.0);
-                        let ai = Vector3::new(t.plat_r * ang.cos(), t.plat_r * ang.sin(), 0.0);
+                        let b =
+                            Vector3::new(t.base_r * math::cos(ang), t.base_r * math::sin(ang), 0.0);
+                        let ai =
+                            Vector3::new(t.plat_r * math::cos(ang), t.plat_r * math::sin(ang), 0.0);
                         let world = rot * ai + Vector3::new(xc, yc, z);
                         assert!(((world - b).norm() - l).abs() < 1e-12);
                     }
@@ -1036,7 +1048,7 @@ mod tests {
 
     /// Leg lengths at the tilt (α, φ) as eq. (2) writes it, with sines and cosines.
     fn legs_by_angles(t: &Tripod, u: f64, v: f64, z: f64) -> Vector3<f64> {
-        Vector3::from(t.legs(v.atan2(u), u.hypot(v), z))
+        Vector3::from(t.legs(math::atan2(v, u), math::hypot(u, v), z))
     }
 
     #[test]
@@ -1054,7 +1066,7 @@ mod tests {
                     let back = Tilt::from_gibbs(gx, gy);
                     assert!((back.rotation() - tilt.rotation()).norm() < 1e-15);
                     let (l, j) = t.legs_and_jacobian(gx, gy, z);
-                    let (u, v) = (phi * alpha.cos(), phi * alpha.sin());
+                    let (u, v) = (phi * math::cos(alpha), phi * math::sin(alpha));
                     assert!((l - legs_by_angles(&t, u, v, z)).norm() < 1e-15);
                     let fd = Matrix3::from_columns(&[
                         (legs(gx + h, gy, z) - legs(gx - h, gy, z)) / (2.0 * h),

@@ -26,6 +26,7 @@
 //! gives eq. (9); b ∈ (0, 1] is eqs. (6)–(8).
 
 use crate::G;
+use thera_engine::math;
 
 /// The pendulum model the controller uses.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,13 +63,13 @@ impl Lipm {
 
     /// F_min of eq. (7), N.
     pub fn f_min(&self, xcom: f64, ramp_s: f64) -> f64 {
-        let a = (-self.omega() * ramp_s).exp();
+        let a = math::exp(-self.omega() * ramp_s);
         self.k_force(xcom, ramp_s) / (1.0 - a)
     }
 
     /// F_max of eq. (8), N.
     pub fn f_max(&self, xcom: f64, ramp_s: f64) -> f64 {
-        let a = (-self.omega() * ramp_s).exp();
+        let a = math::exp(-self.omega() * ramp_s);
         self.k_force(xcom, ramp_s) / (a * a - 2.0 * a + 1.0)
     }
 
@@ -76,12 +77,12 @@ impl Lipm {
     /// logarithm has no real value (|F_c| ≤ F_min).
     pub fn t_c(&self, xcom: f64, ramp_s: f64, f_c: f64) -> Option<f64> {
         let w = self.omega();
-        let a = (-w * ramp_s).exp();
+        let a = math::exp(-w * ramp_s);
         let den = 1.0 - a - self.k_force(xcom, ramp_s) / f_c.abs();
         if den <= 0.0 {
             return None;
         }
-        let t = ((a - a * a) / den).ln() / w;
+        let t = math::ln((a - a * a) / den) / w;
         t.is_finite().then_some(t)
     }
 }

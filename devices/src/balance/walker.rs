@@ -49,6 +49,7 @@
 
 use crate::end_stop::EndStops;
 use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::math;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
@@ -288,7 +289,7 @@ impl Walker {
             return 0.0;
         }
         let w = std::f64::consts::TAU * self.prm.stride_hz;
-        let (s, c) = (w * (t - self.walk_t0)).sin_cos();
+        let (s, c) = math::sin_cos(w * (t - self.walk_t0));
         self.prm.sway_m * (s + c * w / self.omega())
     }
 
@@ -378,7 +379,7 @@ impl Plant for Walker {
             if let Some((t0, amp)) = self.pulse {
                 let s = self.t - t0;
                 if s < PULSE_S {
-                    f_pert = amp * (std::f64::consts::PI * s / PULSE_S).sin();
+                    f_pert = amp * math::sin(std::f64::consts::PI * s / PULSE_S);
                 } else {
                     self.pulse = None;
                 }

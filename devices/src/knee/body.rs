@@ -31,6 +31,7 @@
 //! 2 cm that shortens the slider.
 
 use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::math;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
@@ -209,7 +210,7 @@ fn bump(phase: f64, c: f64, w: f64) -> (f64, f64) {
     // Wrap the phase distance so the curve is periodic.
     let mut d = phase - c;
     d -= d.round();
-    let b = (-(d * d) / (2.0 * w * w)).exp();
+    let b = math::exp(-(d * d) / (2.0 * w * w));
     (b, -b * d / (w * w))
 }
 
@@ -222,7 +223,8 @@ impl KneeBody {
     /// The leg from explicit values.
     pub fn new(prm: KneeBodyParams, seed: u64) -> KneeBody {
         let theta = prm.initial_deg.to_radians();
-        let end_ratio = ((prm.extension_end_deg - prm.flexion_end_deg) / prm.end_width_deg).exp();
+        let end_ratio =
+            math::exp((prm.extension_end_deg - prm.flexion_end_deg) / prm.end_width_deg);
         let js = prm.mass_kg * (prm.com_m.powi(2) + prm.gyration_m.powi(2));
         let mut body = KneeBody {
             end_ratio,
@@ -264,7 +266,7 @@ impl KneeBody {
     /// With e = exp((θ_e − θ)/s), the flexion-end term exp((θ − θ_f)/s) is
     /// exp((θ_e − θ_f)/s)/e: one exponential per call.
     pub fn passive_moment(&self, theta_deg: f64) -> f64 {
-        self.passive_from_exp(self.end_exponent(theta_deg).exp())
+        self.passive_from_exp(math::exp(self.end_exponent(theta_deg)))
     }
 
     /// (θ_e − θ)/s, bounded so that its exponential stays finite, for θ in deg.
@@ -282,7 +284,7 @@ impl KneeBody {
     /// shank hangs at 90° of flexion; standing, it hangs at full extension;
     /// between the two while the patient stands up or sits down.
     pub fn gravity_moment(&self, theta: f64) -> f64 {
-        self.gravity_of(theta.cos(), theta.sin())
+        self.gravity_of(math::cos(theta), math::sin(theta))
     }
 
     /// Gravity moment at the current angle, from the carried cos θ / sin θ.
@@ -483,8 +485,8 @@ mod tests {
         let p = params();
         for i in -20..=160 {
             let th = i as f64;
-            let two = p.end_moment_nm * ((p.extension_end_deg - th) / p.end_width_deg).exp()
-                - p.end_moment_nm * ((th - p.flexion_end_deg) / p.end_width_deg).exp();
+            let two = p.end_moment_nm * math::exp((p.extension_end_deg - th) / p.end_width_deg)
+                - p.end_moment_nm * math::exp((th - p.flexion_end_deg) / p.end_width_deg);
             let want = two.clamp(-500.0, 500.0);
             assert!(
                 (b.passive_moment(th) - want).abs() < 1e-9 * (1.0 + want.abs()),

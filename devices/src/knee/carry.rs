@@ -12,6 +12,8 @@
 //! Cheaper than the library calls on a control tick, which is one long
 //! chain of dependent arithmetic.
 
+use thera_engine::math;
+
 /// Largest step, in the function's argument, advanced by series (5 rad/s
 /// of a joint angle at 1 kHz).
 pub const MAX_STEP: f64 = 0.005;
@@ -30,7 +32,7 @@ pub struct CarriedTrig {
 impl CarriedTrig {
     /// Start at `x` (computed directly).
     pub fn new(x: f64) -> CarriedTrig {
-        let (sin, cos) = x.sin_cos();
+        let (sin, cos) = math::sin_cos(x);
         CarriedTrig {
             x,
             cos,
@@ -51,7 +53,7 @@ impl CarriedTrig {
         // False for a NaN step too: then the library computes it.
         let small = d.abs() < MAX_STEP;
         if !small || self.age >= REFRESH_TICKS {
-            let (sin, cos) = x.sin_cos();
+            let (sin, cos) = math::sin_cos(x);
             (self.cos, self.sin, self.age) = (cos, sin, 0);
             return (cos, sin);
         }
@@ -79,7 +81,7 @@ impl CarriedExp {
     pub fn new(x: f64) -> CarriedExp {
         CarriedExp {
             x,
-            exp: x.exp(),
+            exp: math::exp(x),
             age: 0,
         }
     }
@@ -95,7 +97,7 @@ impl CarriedExp {
         self.age += 1;
         let small = d.abs() < MAX_STEP;
         if !small || self.age >= REFRESH_TICKS || !self.exp.is_normal() {
-            self.exp = x.exp();
+            self.exp = math::exp(x);
             self.age = 0;
             return self.exp;
         }
@@ -118,7 +120,7 @@ mod tests {
     /// series range, over many refresh periods.
     fn steps() -> impl Iterator<Item = f64> {
         (0..50_000)
-            .map(|k| 0.019 * (k as f64 * 0.001).sin() + if k % 9973 == 0 { 0.05 } else { 0.0 })
+            .map(|k| 0.019 * math::sin(k as f64 * 0.001) + if k % 9973 == 0 { 0.05 } else { 0.0 })
     }
 
     #[test]
@@ -129,7 +131,9 @@ mod tests {
         for d in steps() {
             x += d;
             let (cos, sin) = c.at(x);
-            worst = worst.max((cos - x.cos()).abs()).max((sin - x.sin()).abs());
+            worst = worst
+                .max((cos - math::cos(x)).abs())
+                .max((sin - math::sin(x)).abs());
         }
         assert!(worst < 1e-13, "{worst}");
         // An unchanged argument returns the same values.
@@ -144,7 +148,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         for d in steps() {
             x += d;
-            let direct = x.exp();
+            let direct = math::exp(x);
             worst = worst.max(((e.at(x) - direct) / direct).abs());
         }
         assert!(worst < 1e-13, "{worst}");
@@ -157,12 +161,12 @@ mod tests {
         assert!(cos.is_nan() && sin.is_nan());
         // And recover at the next finite argument.
         let (cos, sin) = c.at(0.2);
-        assert_eq!((cos, sin), (0.2f64.cos(), 0.2f64.sin()));
+        assert_eq!((cos, sin), (math::cos(0.2f64), math::sin(0.2f64)));
         let mut e = CarriedExp::new(0.0);
         assert!(e.at(f64::NAN).is_nan());
-        assert_eq!(e.at(1.0), 1.0f64.exp());
+        assert_eq!(e.at(1.0), math::exp(1.0f64));
         // An overflowed value is not carried (infinity times anything stays so).
         let mut e = CarriedExp::new(710.0);
-        assert_eq!(e.at(709.99), 709.99f64.exp());
+        assert_eq!(e.at(709.99), math::exp(709.99f64));
     }
 }

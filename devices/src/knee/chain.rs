@@ -11,6 +11,7 @@
 //! check that its determinant is C(q2), the first factor.
 
 use nalgebra::Matrix3;
+use thera_engine::math;
 
 /// Link offset x_H of Fig. 6, m. Not printed in the paper: a value that keeps
 /// the third factor's zero at q5 ≈ 36° with q4 = 0.25 m, consistent with the
@@ -26,10 +27,10 @@ pub const WARN_MARGIN: f64 = 0.25;
 /// The angular block Jw1 of J(O) in R2 (first three columns, upper rows).
 pub fn jw1(q2: f64) -> Matrix3<f64> {
     Matrix3::new(
-        q2.cos(),
+        math::cos(q2),
         0.0,
         0.0, //
-        -q2.sin(),
+        -math::sin(q2),
         0.0,
         -1.0, //
         0.0,
@@ -41,8 +42,8 @@ pub fn jw1(q2: f64) -> Matrix3<f64> {
 /// det J(O) and the distance from singularity, sharing one sine/cosine of
 /// each angle.
 pub fn evaluate(q2: f64, q4: f64, q5: f64) -> (f64, f64) {
-    let (s5, c5) = q5.sin_cos();
-    evaluate_trig(q2.cos(), q4, (c5, s5))
+    let (s5, c5) = math::sin_cos(q5);
+    evaluate_trig(math::cos(q2), q4, (c5, s5))
 }
 
 /// [`evaluate`] from cos q2 and (cos q5, sin q5), which the controller
@@ -75,7 +76,7 @@ mod tests {
     #[test]
     fn jw1_determinant_is_cos_q2() {
         for q2 in [-1.2, -0.3, 0.0, 0.4, 1.0] {
-            assert!((jw1(q2).determinant() - q2.cos()).abs() < 1e-12);
+            assert!((jw1(q2).determinant() - math::cos(q2)).abs() < 1e-12);
         }
     }
 
@@ -87,7 +88,7 @@ mod tests {
         assert!(det_j(std::f64::consts::FRAC_PI_2, 0.25, 0.0).abs() < 1e-12);
         assert!(det_j(-std::f64::consts::FRAC_PI_2, 0.25, 0.0).abs() < 1e-12);
         // third factor: solve −q4 S(q5) + x_H C(q5) + x_B = 0 for q5 by bisection
-        let f = |q5: f64| -Q4_NOMINAL * q5.sin() + X_H * q5.cos() + X_B;
+        let f = |q5: f64| -Q4_NOMINAL * math::sin(q5) + X_H * math::cos(q5) + X_B;
         let (mut a, mut b) = (0.0_f64, 1.5_f64);
         for _ in 0..80 {
             let m = 0.5 * (a + b);

@@ -683,6 +683,7 @@ mod tests {
     use crate::knee::SPEC;
     use thera_engine::device::Notices;
     use thera_engine::envelope::Envelope;
+    use thera_engine::math;
 
     fn tick(c: &mut KneeController, t: f64, sensors: &[f64; 5], stop: Option<f64>) -> f64 {
         tick_tel(c, t, sensors, stop).0
@@ -793,7 +794,7 @@ mod tests {
         // 0-0.25 s and 0.75-1.25 s, extension in between and after.
         let mut peak = 0.0_f64;
         for _ in 0..1500 {
-            let w = 40.0 * std::f64::consts::TAU * (std::f64::consts::TAU * t).cos();
+            let w = 40.0 * std::f64::consts::TAU * math::cos(std::f64::consts::TAU * t);
             angle += w * 1e-3;
             let s = [angle, 0.0, 0.0, 0.25, 0.0];
             tick(&mut c, t, &s, None);
@@ -819,9 +820,9 @@ mod tests {
         for k in 0..5000 {
             let x = k as f64 * 1e-3;
             // q2 and q5 swept slowly (series steps) with a few jumps (direct).
-            let q2 = 25.0 * (0.7 * x).sin() + if k % 1000 == 0 { 3.0 } else { 0.0 };
-            let q5 = 30.0 * (0.3 * x).sin();
-            let q4 = 0.25 - 0.01 * x.sin();
+            let q2 = 25.0 * math::sin(0.7 * x) + if k % 1000 == 0 { 3.0 } else { 0.0 };
+            let q5 = 30.0 * math::sin(0.3 * x);
+            let q4 = 0.25 - 0.01 * math::sin(x);
             let (_, tel) = tick_tel(&mut c, x, &[10.0, 0.0, q2, q4, q5], None);
             let (q2r, q5r) = (q2.to_radians(), q5.to_radians());
             let det = chain::det_j(q2r, q4, q5r);

@@ -2,6 +2,8 @@
 //! pure functions: the force-sharing beam, eqs. (1)–(7), and the foot
 //! pressure chain, eqs. (8)–(14).
 
+use thera_engine::math;
+
 /// Normalised pressure p̂ = (p − p_min)/(p_max − p_min), eq. (8), limited to
 /// [0, 1] (a reading outside the calibrated range is clipped). A sensor whose
 /// calibrated range is empty reads 0.
@@ -93,13 +95,13 @@ pub fn stick_forces(eps: f64, f_b: f64) -> (f64, f64) {
 /// The actuator force for static equilibrium, F_a = −F_b sin θ, eq. (4),
 /// with θ the beam's tilt.
 pub fn actuator_force(f_b: f64, tilt: f64) -> f64 {
-    -f_b * tilt.sin()
+    -f_b * math::sin(tilt)
 }
 
 /// Mechanical work of a full shift across a beam tilted by θ: W = F_b Δh
 /// with Δh = 2l sin θ, eq. (7).
 pub fn shift_work(f_b: f64, half_length: f64, tilt: f64) -> f64 {
-    f_b * 2.0 * half_length * tilt.sin()
+    f_b * 2.0 * half_length * math::sin(tilt)
 }
 
 #[cfg(test)]
@@ -189,7 +191,7 @@ mod tests {
         assert_eq!(theta_d(1.0, -7.0, 7.0), 7.0);
         assert_eq!(theta_d(0.0, -7.0, 7.0), 0.0);
         // eq. (7): a 0.3 m beam tilted to bridge a 17 cm step: W = F_b × 0.17 m.
-        let tilt = (0.17_f64 / 0.3).asin();
+        let tilt = math::asin(0.17_f64 / 0.3);
         assert!((shift_work(200.0, 0.15, tilt) - 34.0).abs() < 1e-9);
         assert!((actuator_force(200.0, tilt) + 200.0 * 0.17 / 0.3).abs() < 1e-9);
     }

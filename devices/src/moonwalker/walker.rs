@@ -30,6 +30,7 @@
 //!   F_b sin θ; mechanical end stops at ±152 mm.
 
 use thera_engine::device::{Activity, Plant, SenseStatus};
+use thera_engine::math;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
@@ -241,7 +242,7 @@ impl Walker {
             return ([Some(0.5); 2], [0.0; 2], [0.0; 2]);
         }
         if !self.activity.is_walking() {
-            let shift = 0.45 * (std::f64::consts::TAU * 0.25 * self.t).sin();
+            let shift = 0.45 * math::sin(std::f64::consts::TAU * 0.25 * self.t);
             return ([Some(0.5); 2], [0.5 - shift, 0.5 + shift], [0.0; 2]);
         }
         let cycle = 120.0 / self.prm.cadence_spm;
@@ -274,8 +275,8 @@ impl Walker {
                 share[lead] = k;
                 share[1 - lead] = 1.0 - k;
             }
-            (Some(s), None) => share[0] = 1.0 + 0.1 * (std::f64::consts::TAU * s).cos(),
-            (None, Some(s)) => share[1] = 1.0 + 0.1 * (std::f64::consts::TAU * s).cos(),
+            (Some(s), None) => share[0] = 1.0 + 0.1 * math::cos(std::f64::consts::TAU * s),
+            (None, Some(s)) => share[1] = 1.0 + 0.1 * math::cos(std::f64::consts::TAU * s),
             (None, None) => {}
         }
         (stance, share, swing)
@@ -295,7 +296,7 @@ impl Walker {
 
     /// Heel share of a foot's load at `s` through its stance.
     fn heel(s: f64) -> f64 {
-        1.0 / (1.0 + ((s - 0.35) / 0.06).exp())
+        1.0 / (1.0 + math::exp((s - 0.35) / 0.06))
     }
 }
 
@@ -335,7 +336,7 @@ impl Plant for Walker {
                 // An unloaded sensor (a foot in swing) reads its offset: the
                 // saturating response is 0 there, without its exponential.
                 let response = if f > 0.0 {
-                    1.0 - (-f / FSR_SAT_N).exp()
+                    1.0 - math::exp(-f / FSR_SAT_N)
                 } else {
                     0.0
                 };
@@ -344,9 +345,8 @@ impl Plant for Walker {
                     + self.prm.fsr_noise_v * self.rng.gauss();
             }
         }
-        let tilt = ((self.feet[1] - self.feet[0]) / (2.0 * HALF_BEAM_M))
-            .clamp(-0.9, 0.9)
-            .asin();
+        let tilt =
+            math::asin(((self.feet[1] - self.feet[0]) / (2.0 * HALF_BEAM_M)).clamp(-0.9, 0.9));
         out[6] = self.x + 1e-5 * self.rng.gauss();
         out[7] = tilt + 0.002 * self.rng.gauss();
         out[8] = self.prm.support_n + 1.0 * self.rng.gauss();
@@ -391,7 +391,7 @@ impl Plant for Walker {
                 let u = swing[side];
                 let from = self.swing_from[side];
                 let to = self.swing_to[side];
-                from + (to - from) * smooth(u) + CLEARANCE * (std::f64::consts::PI * u).sin()
+                from + (to - from) * smooth(u) + CLEARANCE * math::sin(std::f64::consts::PI * u)
             };
         }
         // The beam.

@@ -11,6 +11,7 @@
 //! its output is the same byte for byte on every machine, and it adds nothing
 //! to the build.
 
+use crate::math;
 use std::fmt::Write as _;
 
 /// Width of a plot, px (the page scales it to its column).
@@ -152,7 +153,7 @@ pub fn escape(s: &str) -> String {
 /// A step of 1, 2 or 5 × 10ⁿ giving about `n` intervals over `span`.
 fn nice_step(span: f64, n: f64) -> f64 {
     let raw = (span / n).max(1e-12);
-    let mag = 10f64.powf(raw.log10().floor());
+    let mag = math::powf(10f64, math::log10(raw).floor());
     let f = raw / mag;
     let nice = if f <= 1.0 {
         1.0
@@ -171,7 +172,7 @@ fn tick_label(v: f64, step: f64) -> String {
     let decimals = if step >= 1.0 {
         0
     } else {
-        (-step.log10().floor()) as usize
+        (-math::log10(step).floor()) as usize
     };
     let v = if v.abs() < step * 1e-6 { 0.0 } else { v };
     format!("{v:.decimals$}")
@@ -637,7 +638,7 @@ mod tests {
             let v = if k % 50_000 == 25_000 {
                 99.0
             } else {
-                (t * 0.1).sin()
+                math::sin(t * 0.1)
             };
             d.add(t, v);
         }
@@ -657,7 +658,7 @@ mod tests {
     fn a_plot_names_its_channel_shades_its_envelope_and_marks_its_events() {
         let mut d = Decimated::new((0.0, 10.0), columns());
         for k in 0..=1000 {
-            d.add(k as f64 * 0.01, 50.0 + 40.0 * (k as f64 * 0.01).sin());
+            d.add(k as f64 * 0.01, 50.0 + 40.0 * math::sin(k as f64 * 0.01));
         }
         let p = Plot {
             channel: "knee.angle".into(),

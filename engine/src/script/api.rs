@@ -51,7 +51,85 @@ pub fn sandboxed_engine(limits: ScriptLimits) -> Engine {
     engine.set_max_array_size(limits.max_array);
     engine.set_max_map_size(limits.max_map);
     engine.set_max_operations(0);
+    register_math(&mut engine);
     engine
+}
+
+/// Rhai's floating-point functions (`sin` … `log`) in place of its
+/// standard package's, which call the host's C library: computed by
+/// [`crate::math`], so that a protocol's arithmetic gives the same bits on
+/// every host, as the devices' does. Same names, parameters and meaning
+/// (`atan(y, x)` the angle of (x, y), `log(x)` base 10); registered
+/// functions take precedence over the package's.
+fn register_math(engine: &mut Engine) {
+    use crate::math;
+    type Unary = (&'static str, &'static str, fn(f64) -> f64);
+    type Binary = (
+        &'static str,
+        [&'static str; 3],
+        &'static str,
+        fn(f64, f64) -> f64,
+    );
+    let unary: [Unary; 15] = [
+        ("sin", "Sine of `x`, radians.", math::sin),
+        ("cos", "Cosine of `x`, radians.", math::cos),
+        ("tan", "Tangent of `x`, radians.", math::tan),
+        ("sinh", "Hyperbolic sine of `x`.", math::sinh),
+        ("cosh", "Hyperbolic cosine of `x`.", math::cosh),
+        ("tanh", "Hyperbolic tangent of `x`.", math::tanh),
+        ("asin", "Arcsine of `x`, radians.", math::asin),
+        ("acos", "Arccosine of `x`, radians.", math::acos),
+        ("atan", "Arctangent of `x`, radians.", math::atan),
+        ("asinh", "Inverse hyperbolic sine of `x`.", math::asinh),
+        ("acosh", "Inverse hyperbolic cosine of `x`.", math::acosh),
+        ("atanh", "Inverse hyperbolic tangent of `x`.", math::atanh),
+        ("exp", "e to the power `x`.", math::exp),
+        ("ln", "Natural logarithm of `x`.", math::ln),
+        ("log", "Logarithm of `x` to base 10.", math::log10),
+    ];
+    const SAME: &str = "Computed in pure Rust (libm): the same bits on every host.";
+    for (name, doc, f) in unary {
+        documented(name, &["x: float", "float"], &[doc, SAME]).register_into_engine(engine, f);
+    }
+    let binary: [Binary; 3] = [
+        (
+            "atan",
+            ["y: float", "x: float", "float"],
+            "The angle of the point (`x`, `y`), radians in -PI ..= PI.",
+            math::atan2,
+        ),
+        (
+            "hypot",
+            ["x: float", "y: float", "float"],
+            "The length of (`x`, `y`).",
+            math::hypot,
+        ),
+        (
+            "log",
+            ["x: float", "base: float", "float"],
+            "Logarithm of `x` to `base`.",
+            |x, base| math::ln(x) / math::ln(base),
+        ),
+    ];
+    for (name, params, doc, f) in binary {
+        documented(name, &params, &[doc, SAME]).register_into_engine(engine, f);
+    }
+    // `**` with a float exponent: Rhai's built-in operator calls `powf`.
+    // An operator can be registered only when built-in operators are not
+    // taken first ("fast operators").
+    engine.set_fast_operators(false);
+    documented(
+        "**",
+        &["x: float", "y: float", "float"],
+        &["`x` to the power `y`.", SAME],
+    )
+    .register_into_engine(engine, math::powf);
+    documented(
+        "**",
+        &["x: int", "y: float", "float"],
+        &["`x` to the power `y`.", SAME],
+    )
+    .register_into_engine(engine, |x: i64, y: f64| math::powf(x as f64, y));
 }
 
 /// A registration of `name` with its parameters (`name: type`, the return
@@ -797,5 +875,59 @@ fn declare_param<B: Backend>(
         Ok(Dynamic::from(value as i64))
     } else {
         Ok(Dynamic::from(value))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math;
+
+    /// A protocol's float functions and `**` give `crate::math`'s bits, in
+    /// call and method form: over 2,000 arguments (the host's C library
+    /// differs from them in the last bit for about one in seven here, so
+    /// Rhai's own package would fail this).
+    #[test]
+    fn scripts_compute_with_the_pinned_math() {
+        let engine = sandboxed_engine(ScriptLimits::default());
+        let xs: Vec<f64> = (0..2048)
+            .map(|i| (f64::from(i) / 2048.0 - 0.5) * 3.0)
+            .collect();
+        let script = "let out = []; for x in xs { out.push([sin(x), x.cos(), tan(x), atan(x, 0.7), \
+                      exp(x), ln(x + 2.0), log(x + 2.0), asin(x / 3.0), (x + 2.0) ** 0.3, 10 ** x]); } out";
+        let mut scope = rhai::Scope::new();
+        scope.push(
+            "xs",
+            xs.iter()
+                .map(|&x| Dynamic::from(x))
+                .collect::<rhai::Array>(),
+        );
+        let out: rhai::Array = engine.eval_with_scope(&mut scope, script).unwrap();
+        let mut wrong = 0;
+        for (x, row) in xs.iter().zip(out) {
+            let row: Vec<f64> = row.into_typed_array().unwrap();
+            let want = [
+                math::sin(*x),
+                math::cos(*x),
+                math::tan(*x),
+                math::atan2(*x, 0.7),
+                math::exp(*x),
+                math::ln(x + 2.0),
+                math::log10(x + 2.0),
+                math::asin(x / 3.0),
+                math::powf(x + 2.0, 0.3),
+                math::powf(10.0, *x),
+            ];
+            wrong += row
+                .iter()
+                .zip(want)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+        }
+        assert_eq!(wrong, 0, "results not bit for bit crate::math's");
+        let mut a: f64 = engine.eval("let a = 2.0; a **= 0.5; a").unwrap();
+        assert_eq!(a.to_bits(), math::powf(2.0, 0.5).to_bits());
+        a = engine.eval("log(8.0, 2.0)").unwrap();
+        assert_eq!(a.to_bits(), (math::ln(8.0) / math::ln(2.0)).to_bits());
     }
 }

@@ -99,7 +99,7 @@ pub struct ApiFn {
 }
 
 /// Every function Thera registers (not Rhai's standard library), in the
-/// order of name, then parameter count.
+/// order of name, then parameter count, then parameters.
 pub fn functions(kinds: &[&'static dyn DeviceKind]) -> Vec<ApiFn> {
     let engine = api_engine(kinds);
     let meta: Value =
@@ -152,13 +152,23 @@ pub fn functions(kinds: &[&'static dyn DeviceKind]) -> Vec<ApiFn> {
             }
         })
         .collect();
+    // The parameters last: two functions of one name and arity (`log(x)`,
+    // `log(message)`) come in a fixed order.
     out.sort_by(|a, b| {
-        (a.accessor.is_empty(), &a.name, a.params.len(), a.accessor).cmp(&(
-            b.accessor.is_empty(),
-            &b.name,
-            b.params.len(),
-            b.accessor,
-        ))
+        (
+            a.accessor.is_empty(),
+            &a.name,
+            a.params.len(),
+            a.accessor,
+            &a.params,
+        )
+            .cmp(&(
+                b.accessor.is_empty(),
+                &b.name,
+                b.params.len(),
+                b.accessor,
+                &b.params,
+            ))
     });
     out
 }

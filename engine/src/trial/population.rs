@@ -36,6 +36,7 @@
 //! that the stream, and with it every patient, never changes under a
 //! dependency update.
 
+use crate::math;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -273,8 +274,14 @@ impl Dist {
                 min,
                 max,
             } => {
-                let ln = |v: f64| if v > 0.0 { v.ln() } else { f64::NEG_INFINITY };
-                let mu = median.ln();
+                let ln = |v: f64| {
+                    if v > 0.0 {
+                        math::ln(v)
+                    } else {
+                        f64::NEG_INFINITY
+                    }
+                };
+                let mu = math::ln(*median);
                 Some((
                     z(*min, mu, *sigma, &ln).unwrap_or(f64::NEG_INFINITY),
                     z(*max, mu, *sigma, &ln).unwrap_or(f64::INFINITY),
@@ -315,7 +322,7 @@ impl Dist {
                 // Rounding at the far end of a tail stays inside the bounds.
                 let z = z.clamp(lo, hi);
                 match self {
-                    Dist::Lognormal { .. } => (mu + s * z).exp(),
+                    Dist::Lognormal { .. } => math::exp(mu + s * z),
                     _ => mu + s * z,
                 }
             }
@@ -641,7 +648,7 @@ fn erfc(x: f64) -> f64 {
                         + t * (0.278_868_07
                             + t * (-1.135_203_98
                                 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let r = t * poly.exp();
+    let r = t * math::exp(poly);
     if x >= 0.0 {
         r
     } else {
@@ -687,14 +694,14 @@ pub fn normal_quantile(p: f64) -> f64 {
             / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
     };
     if p < LOW {
-        tail((-2.0 * p.ln()).sqrt())
+        tail((-2.0 * math::ln(p)).sqrt())
     } else if p <= 1.0 - LOW {
         let q = p - 0.5;
         let r = q * q;
         (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
             / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     } else {
-        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+        -tail((-2.0 * math::ln(1.0 - p)).sqrt())
     }
 }
 
@@ -803,7 +810,7 @@ rho = 0.5
         assert!((normal as f64 / n as f64 - 0.5).abs() < 0.03, "{normal}");
         // A Gaussian copula of rho: Spearman's rho is (6/π)·asin(rho/2).
         let rs = spearman(&mass, &col("knee.body.com_m")).unwrap();
-        let expected = 6.0 / std::f64::consts::PI * (0.25f64).asin();
+        let expected = 6.0 / std::f64::consts::PI * math::asin(0.25f64);
         assert!((rs - expected).abs() < 0.04, "{rs} against {expected}");
     }
 

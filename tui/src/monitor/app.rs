@@ -9,6 +9,7 @@
 //! same views draw it.
 
 use std::collections::VecDeque;
+use thera_engine::math;
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use serde_json::Value;
@@ -391,7 +392,7 @@ impl App {
         if raw <= 0.0 || !raw.is_finite() {
             return 0.0;
         }
-        let mag = 10f64.powf(raw.log10().floor());
+        let mag = math::powf(10f64, math::log10(raw).floor());
         (raw / mag).round().max(1.0) * mag
     }
 
