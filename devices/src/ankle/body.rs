@@ -21,7 +21,7 @@ use thera_engine::math;
 use thera_engine::patient::{PatientError, PatientProfile};
 use thera_engine::rng::Rng;
 
-use super::kinematics::{Foot, FootAxes, Tilt, Tripod};
+use super::kinematics::{top_rotation, Foot, FootAxes, Tripod};
 use super::LEG_SPEED;
 
 /// Leg servo lag, s.
@@ -229,7 +229,7 @@ impl Plant for AnkleBody {
         if let Some(solved) = self.tripod.forward_gibbs(self.legs, guess) {
             self.pose = solved.pose;
         }
-        let r = Tilt::from_gibbs(self.pose[0], self.pose[1]).with_yaw(self.yaw.to_radians());
+        let r = top_rotation(self.pose[0], self.pose[1], self.yaw.to_radians());
         let guess = (
             (2.0 * self.plat[0] - self.plat_prev[0]).to_radians(),
             (2.0 * self.plat[1] - self.plat_prev[1]).to_radians(),

@@ -11,7 +11,7 @@
 
 use thera_engine::device::{Controller, Metric, SummaryItem, TickIo};
 
-use super::kinematics::{workspace, Foot, FootAxes, Forward, Tilt, Tripod};
+use super::kinematics::{top_rotation, workspace, Foot, FootAxes, Forward, Tripod};
 use super::LEG_SPEED;
 use super::{ch, mode, p, STROKE, TARGET_MARGIN};
 
@@ -124,7 +124,7 @@ impl AnkleController {
             }
         }
         let [gx, gy, _] = self.solved.pose;
-        let r = Tilt::from_gibbs(gx, gy).with_yaw(yaw.to_radians());
+        let r = top_rotation(gx, gy, yaw.to_radians());
         let guess = (self.angles[0].to_radians(), self.angles[1].to_radians());
         let (dp, ie) = self.foot.angles_for(&r, guess);
         // Non-finite sensors make non-finite angles: the supervisor sees them.

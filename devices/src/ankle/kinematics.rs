@@ -484,6 +484,13 @@ pub struct TripodPose {
     pub yaw: f64,
 }
 
+/// The leg vectors of eq. (3) at a pose and their lengths (see
+/// `Tripod::evaluate`).
+struct LegEval {
+    vectors: [Vector3<f64>; 3],
+    lengths: Vector3<f64>,
+}
+
 /// A solved tripod pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Forward {
@@ -619,14 +626,40 @@ impl Tilt {
 
     /// The top platform's orientation: this tilt, then the yaw axis by `yaw` rad.
     pub fn with_yaw(&self, yaw: f64) -> Matrix3<f64> {
-        let (s, c) = math::sin_cos(yaw);
-        let rz = Matrix3::new(
-            c, -s, 0.0, //
-            s, c, 0.0, //
-            0.0, 0.0, 1.0,
-        );
-        self.rotation() * rz
+        then_yaw(self.rotation(), yaw)
     }
+}
+
+/// `r` followed by the yaw axis's rotation by `yaw` rad about its z:
+/// r Rz(yaw), whose third column is r's and whose first two turn in their
+/// plane (twelve products, not a full 3 × 3 product's 27).
+fn then_yaw(r: Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
+    let (s, c) = math::sin_cos(yaw);
+    let (x, y) = (r.column(0).into_owned(), r.column(1).into_owned());
+    Matrix3::from_columns(&[x * c + y * s, y * c - x * s, r.column(2).into_owned()])
+}
+
+/// The top platform's orientation at the tilt whose Gibbs vector is
+/// (`gx`, `gy`) (see [`Tilt::from_gibbs`]) and the yaw axis at `yaw` rad:
+/// eq. (2) in Cayley's form, R = ((1 − |g|²) I + 2 g gᵀ + 2 [g]×)/(1 + |g|²),
+/// read off g without the tilt's axis and angle (no square root), then the
+/// yaw. The same as `Tilt::from_gibbs(gx, gy).with_yaw(yaw)` (tested to
+/// 1e-15); the controller and the simulated foot call it every tick.
+pub fn top_rotation(gx: f64, gy: f64, yaw: f64) -> Matrix3<f64> {
+    let (xx, yy, xy) = (gx * gx, gy * gy, gx * gy);
+    let d = 1.0 / (1.0 + xx + yy);
+    let r = Matrix3::new(
+        (1.0 + xx - yy) * d,
+        2.0 * xy * d,
+        2.0 * gy * d, //
+        2.0 * xy * d,
+        (1.0 - xx + yy) * d,
+        -2.0 * gx * d, //
+        -2.0 * gy * d,
+        2.0 * gx * d,
+        (1.0 - xx - yy) * d,
+    );
+    then_yaw(r, yaw)
 }
 
 impl Tripod {
@@ -681,16 +714,39 @@ impl Tripod {
     /// the tilt's Gibbs vector, in closed form (derived at
     /// `Tripod::jacobian_of`).
     pub fn legs_and_jacobian(&self, gx: f64, gy: f64, z: f64) -> (Vector3<f64>, Matrix3<f64>) {
-        let tilt = Tilt::from_gibbs(gx, gy);
-        let legs = self.leg_vectors(&tilt, z);
-        (
-            Vector3::from(legs.map(|l| l.norm())),
-            self.jacobian_of(gx, gy, z, &legs),
-        )
+        let e = self.evaluate(gx, gy, z);
+        (e.lengths, self.jacobian_of(gx, gy, z, &e))
+    }
+
+    /// The leg vectors L_i = R A_i − B_i + O_p of eq. (3) and their lengths
+    /// at the Gibbs vector (g_x, g_y) and height `z`, with R in Cayley's form
+    /// (see `Tripod::jacobian_of`) read off g directly: no square root, no
+    /// division but one, and only the two columns of R that the platform
+    /// joints, in its plane, meet. The same map as [`Tripod::legs_of`] of
+    /// [`Tilt::from_gibbs`] (tested to 1e-15), which the solvers call two to
+    /// four times a tick.
+    fn evaluate(&self, gx: f64, gy: f64, z: f64) -> LegEval {
+        let (xx, yy, xy) = (gx * gx, gy * gy, gx * gy);
+        let d = 1.0 / (1.0 + xx + yy);
+        // r R e_x and r R e_y.
+        let rd = self.plat_r * d;
+        let c0 = Vector3::new(rd * (1.0 + xx - yy), rd * 2.0 * xy, -rd * 2.0 * gy);
+        let c1 = Vector3::new(rd * 2.0 * xy, rd * (1.0 - xx + yy), rd * 2.0 * gx);
+        // Eqs. (4)-(5): x_c = r (g_x² − g_y²)/(1 + |g|²), y_c = −2 r g_x g_y/(1 + |g|²).
+        let o = Vector3::new(rd * (xx - yy), -rd * 2.0 * xy, z);
+        let vectors = std::array::from_fn(|i| {
+            let (c, s) = LEG_DIRECTIONS[i];
+            c0 * c + c1 * s - Vector3::new(self.base_r * c, self.base_r * s, 0.0) + o
+        });
+        LegEval {
+            lengths: Vector3::from(vectors.map(|l: Vector3<f64>| l.norm())),
+            vectors,
+        }
     }
 
     /// The derivatives of the leg lengths by (g_x, g_y, z) at the Gibbs
-    /// vector g, given the leg vectors L_i = R A_i − B_i + O_p there.
+    /// vector g, given the leg vectors L_i = R A_i − B_i + O_p there and
+    /// their lengths.
     ///
     /// With the Gibbs vector, R = ((1 − |g|²) I + 2 g gᵀ + 2 [g]×)/(1 + |g|²)
     /// (eq. 2 in Cayley's form), and ∂R/∂g_k = [ω_k]× R with
@@ -699,7 +755,7 @@ impl Tripod {
     /// y_c = −2 r g_x g_y/(1 + |g|²), differentiated directly. Each leg's row
     /// is (those terms)/l_i, and ∂l_i/∂z = L_iz/l_i. Rational throughout: no
     /// trigonometry, no series near φ = 0.
-    fn jacobian_of(&self, gx: f64, gy: f64, z: f64, legs: &[Vector3<f64>; 3]) -> Matrix3<f64> {
+    fn jacobian_of(&self, gx: f64, gy: f64, z: f64, e: &LegEval) -> Matrix3<f64> {
         let s = gx * gx + gy * gy;
         let d = 1.0 / (1.0 + s);
         let omega = [
@@ -720,16 +776,16 @@ impl Tripod {
             -2.0 * self.plat_r * gx * gy * d,
         );
         let mut j = Matrix3::zeros();
-        for (i, l) in legs.iter().enumerate() {
+        for (i, l) in e.vectors.iter().enumerate() {
             let (b, _) = self.joints(i);
             // R A_i = L_i + B_i − O_p.
             let ra = Vector3::new(l.x + b.x - xc, l.y + b.y - yc, l.z - z);
             let c = ra.cross(l);
-            let n = l.norm();
+            let per_length = 1.0 / e.lengths[i];
             for k in 0..2 {
-                j[(i, k)] = (omega[k].dot(&c) + l.x * dxc[k] + l.y * dyc[k]) / n;
+                j[(i, k)] = (omega[k].dot(&c) + l.x * dxc[k] + l.y * dyc[k]) * per_length;
             }
-            j[(i, 2)] = l.z / n;
+            j[(i, 2)] = l.z * per_length;
         }
         j
     }
@@ -778,10 +834,10 @@ impl Tripod {
         // The last Jacobian evaluated here (the one returned).
         let mut last = None;
         for _ in 0..40 {
-            let vectors = self.leg_vectors(&Tilt::from_gibbs(q.x, q.y), q.z);
-            let r = Vector3::from(vectors.map(|l| l.norm())) - target;
+            let e = self.evaluate(q.x, q.y, q.z);
+            let r = e.lengths - target;
             if r.norm() < 1e-12 {
-                let jacobian = last.unwrap_or_else(|| self.jacobian_of(q.x, q.y, q.z, &vectors));
+                let jacobian = last.unwrap_or_else(|| self.jacobian_of(q.x, q.y, q.z, &e));
                 return Some(Forward {
                     pose: q.into(),
                     jacobian,
@@ -790,7 +846,7 @@ impl Tripod {
             let j = match first.take() {
                 Some(j) => j,
                 None => {
-                    let j = self.jacobian_of(q.x, q.y, q.z, &vectors);
+                    let j = self.jacobian_of(q.x, q.y, q.z, &e);
                     last = Some(j);
                     j
                 }
@@ -810,7 +866,7 @@ impl Tripod {
                 return None;
             }
         }
-        let l = Vector3::from(self.legs_of(&Tilt::from_gibbs(q.x, q.y), q.z));
+        let l = self.evaluate(q.x, q.y, q.z).lengths;
         ((l - target).norm() < 1e-9).then(|| Forward {
             pose: q.into(),
             jacobian: last.unwrap_or_else(|| self.legs_and_jacobian(q.x, q.y, q.z).1),
@@ -1043,6 +1099,22 @@ mod tests {
                 }
             }
             assert!((foot.neutral_sole_point() - foot.sole_point(0.0, 0.0)).norm() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn the_cayley_form_of_the_top_platform_is_the_tilt_then_the_yaw() {
+        for phi in [0.0, 1e-9, 0.01, 0.3, 0.7] {
+            for alpha in [0.0, 0.4, 1.9, -2.6] {
+                for yaw in [0.0, 0.2, -0.7] {
+                    let tilt = Tilt::from_angles(alpha, phi);
+                    let [gx, gy] = tilt.gibbs();
+                    let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
+                    let full = tilt.rotation() * rz.matrix();
+                    assert!((top_rotation(gx, gy, yaw) - full).norm() < 1e-15);
+                    assert!((tilt.with_yaw(yaw) - full).norm() < 1e-15);
+                }
+            }
         }
     }
 
