@@ -191,6 +191,8 @@ pub const NEWTON_LAST_STEP: f64 = 1e-7;
 #[derive(Debug, Clone, Copy)]
 struct AxisLine {
     point: Vector3<f64>,
+    /// The unit direction w.
+    dir: Vector3<f64>,
     terms: [Matrix3<f64>; 3],
 }
 
@@ -201,6 +203,7 @@ impl AxisLine {
         let p0 = w * w.transpose();
         AxisLine {
             point,
+            dir: w,
             terms: [p0, Matrix3::identity() - p0, w.cross_matrix()],
         }
     }
@@ -240,9 +243,10 @@ pub struct Foot {
     stj: AxisLine,
     /// P_f in the shank frame in the neutral posture.
     sole0: Vector3<f64>,
-    /// `terms_ij` = UAJ term i × STJ term j: the sole rotation is
-    /// Σ x_i y_j terms_ij with x = (1, cos θ_dp, sin θ_dp), y = (1, cos θ_ie, sin θ_ie).
-    terms: [[Matrix3<f64>; 3]; 3],
+    /// For [`Foot::fit_matrix`]: u · w and p = u × w, u and w the unit
+    /// directions of the UAJ and the STJ.
+    u_dot_w: f64,
+    u_cross_w: Vector3<f64>,
 }
 
 impl Foot {
@@ -268,7 +272,6 @@ impl Foot {
         let (uaj, stj) = (line(&t2), line(&t3));
         let sole0 = Vector3::new(0.0, 0.0, -axes.ankle_height);
         let t3_inv = t3.try_inverse().unwrap_or_else(Matrix4::identity);
-        let terms = std::array::from_fn(|i| std::array::from_fn(|j| uaj.terms[i] * stj.terms[j]));
         Foot {
             axes,
             l1,
@@ -280,7 +283,8 @@ impl Foot {
             uaj,
             stj,
             sole0,
-            terms,
+            u_dot_w: uaj.dir.dot(&stj.dir),
+            u_cross_w: uaj.dir.cross(&stj.dir),
         }
     }
 
@@ -339,11 +343,49 @@ impl Foot {
         rpy(&self.sole_rotation(dp, ie))
     }
 
+    /// K of [`Foot::angles_for`]: K_ij = ⟨U_i S_j, r⟩ (the Frobenius
+    /// product), U_i the Rodrigues terms of the UAJ (U₀ = u uᵀ, U₁ = I − U₀,
+    /// U₂ = [u]×) and S_j those of the STJ (of w), so that the sole rotation
+    /// is Σ x_i y_j U_i S_j. Read off the terms' structure rather than nine
+    /// products of 3 × 3 matrices: with ⟨[x]×, r⟩ = x · ω,
+    /// ω = (r₂₁ − r₁₂, r₀₂ − r₂₀, r₁₀ − r₀₁), p = u × w and
+    /// [u]×[w]× = w uᵀ − (u · w) I,
+    /// K₀₀ = (u · w) uᵀ r w, K₀₁ = uᵀ r u − K₀₀, K₀₂ = uᵀ r p,
+    /// K₁₀ = wᵀ r w − K₀₀, K₁₁ = tr r − uᵀ r u − wᵀ r w + K₀₀, K₁₂ = w · ω − K₀₂,
+    /// K₂₀ = pᵀ r w, K₂₁ = u · ω − K₂₀, K₂₂ = wᵀ r u − (u · w) tr r
+    /// (tested against the nine products to 1e-15).
+    fn fit_matrix(&self, r: &Matrix3<f64>) -> Matrix3<f64> {
+        let (u, w, p) = (&self.uaj.dir, &self.stj.dir, &self.u_cross_w);
+        let rt_u = r.tr_mul(u);
+        let (r_w, r_u) = (r * w, r * u);
+        let omega = Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        );
+        let trace = r.trace();
+        let (uru, wrw) = (rt_u.dot(u), w.dot(&r_w));
+        let k00 = self.u_dot_w * rt_u.dot(w);
+        let k02 = rt_u.dot(p);
+        let k20 = p.dot(&r_w);
+        Matrix3::new(
+            k00,
+            uru - k00,
+            k02, //
+            wrw - k00,
+            trace - uru - wrw + k00,
+            w.dot(&omega) - k02, //
+            k20,
+            u.dot(&omega) - k20,
+            w.dot(&r_u) - self.u_dot_w * trace,
+        )
+    }
+
     /// The ankle angles (dp, ie) whose sole orientation is closest to `r` —
     /// the least rotation angle θ between the two — searched from `guess`, rad.
     ///
     /// With x = (1, cos dp, sin dp) and y = (1, cos ie, sin ie), tr(R(dp, ie)ᵀ r)
-    /// = xᵀ K y with K_ij = ⟨terms_ij, r⟩, and the trace is 1 + 2 cos θ:
+    /// = xᵀ K y with K_ij = ⟨U_i S_j, r⟩ ([`Foot::fit_matrix`]), and the trace is 1 + 2 cos θ:
     /// the closest orientation maximises it. For a given ie the best dp is
     /// closed-form (v = K y: dp = atan2(v₂, v₁), trace v₀ + |(v₁, v₂)|), which
     /// leaves a one-dimensional Newton search in ie with exact derivatives,
@@ -352,7 +394,7 @@ impl Foot {
     /// orientation the foot cannot take exactly, as a measured platform with
     /// sensor noise): the maximum is found all the same.
     pub fn angles_for(&self, r: &Matrix3<f64>, guess: (f64, f64)) -> (f64, f64) {
-        let k = Matrix3::from_fn(|i, j| self.terms[i][j].dot(r));
+        let k = self.fit_matrix(r);
         let mut ie = guess.1;
         // The last ie evaluated and its v: dp is read off them once, at the end.
         let mut last = None;
@@ -360,7 +402,8 @@ impl Foot {
             let (s, c) = math::sin_cos(ie);
             let v = k * Vector3::new(1.0, c, s);
             let d1 = k * Vector3::new(0.0, -s, c);
-            let d2 = k * Vector3::new(0.0, -c, -s);
+            // K (0, −c, −s) = K e₀ − v.
+            let d2 = k.column(0) - v;
             let h = (v.y * v.y + v.z * v.z).sqrt();
             if h.is_nan() || h <= 1e-9 {
                 // No best dp for this ie (or non-finite input): keep what we have.
@@ -1114,6 +1157,28 @@ mod tests {
                     assert!((top_rotation(gx, gy, yaw) - full).norm() < 1e-15);
                     assert!((tilt.with_yaw(yaw) - full).norm() < 1e-15);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_fit_matrix_is_the_frobenius_products_of_the_rodrigues_terms() {
+        let mut rng = thera_engine::rng::Rng::new(9);
+        for axes in [
+            FootAxes::default(),
+            FootAxes {
+                stj_incline: 0.5,
+                uaj_rotation: 0.3,
+                ..FootAxes::default()
+            },
+        ] {
+            let foot = Foot::new(axes);
+            for _ in 0..50 {
+                let axis = Unit::new_normalize(Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()));
+                let r = Rotation3::from_axis_angle(&axis, 2.0 * rng.uniform()).into_inner();
+                let products =
+                    Matrix3::from_fn(|i, j| (foot.uaj.terms[i] * foot.stj.terms[j]).dot(&r));
+                assert!((foot.fit_matrix(&r) - products).norm() < 1e-15);
             }
         }
     }
