@@ -107,7 +107,8 @@ impl AnkleController {
         let (sole, r) = self.foot.pose(dp, ie);
         let z = self.tripod.z0 + sole.z - self.foot.neutral_sole_point().z;
         let (tilt, yaw) = Tripod::tilt_for(&r);
-        (self.tripod.legs_of(&tilt, z), yaw.to_degrees())
+        let [gx, gy] = tilt.gibbs();
+        (self.tripod.legs_at(gx, gy, z), yaw.to_degrees())
     }
 
     /// Estimate the ankle angles from the sensors; fill the measurement channels.

@@ -753,6 +753,12 @@ impl Tripod {
         self.leg_vectors(tilt, z).map(|l| l.norm())
     }
 
+    /// Leg lengths of eq. (3) at the tilt whose Gibbs vector is (g_x, g_y)
+    /// and height `z`, m (as [`Tripod::legs_of`], by `Tripod::evaluate`).
+    pub fn legs_at(&self, gx: f64, gy: f64, z: f64) -> [f64; 3] {
+        self.evaluate(gx, gy, z).lengths.into()
+    }
+
     /// Leg lengths of eq. (3) and their derivatives by (g_x, g_y, z), g
     /// the tilt's Gibbs vector, in closed form (derived at
     /// `Tripod::jacobian_of`).
@@ -1205,6 +1211,7 @@ mod tests {
                     let (l, j) = t.legs_and_jacobian(gx, gy, z);
                     let (u, v) = (phi * math::cos(alpha), phi * math::sin(alpha));
                     assert!((l - legs_by_angles(&t, u, v, z)).norm() < 1e-15);
+                    assert_eq!(Vector3::from(t.legs_at(gx, gy, z)), l);
                     let fd = Matrix3::from_columns(&[
                         (legs(gx + h, gy, z) - legs(gx - h, gy, z)) / (2.0 * h),
                         (legs(gx, gy + h, z) - legs(gx, gy - h, z)) / (2.0 * h),
