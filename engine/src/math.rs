@@ -12,9 +12,10 @@
 //! multiply-adds are correctly rounded wherever they run): the same inputs
 //! give the same bits on every machine. Clippy's `disallowed-methods`
 //! (`clippy.toml`) refuses the standard methods everywhere in the workspace;
-//! scripts' math functions come here too (see `script::api`). It is also
-//! faster than the host's on this hot path (the ankle's kinematics call it
-//! about ten times a tick): about 7.5 ns a `sin_cos` against 12–14 ns.
+//! scripts' math functions and `**` come here too (see `script::api`). It
+//! also costs less than the host's on the ankle's kinematics, which call it
+//! about ten times a tick: that dry-run took 6 % fewer instructions with it
+//! (cachegrind, 716 M against 674 M).
 //!
 //! `sqrt`, `abs`, `floor`, `round`, `powi` and the arithmetic operators stay
 //! the standard ones: they compile to instructions or to code inside the
