@@ -5,6 +5,11 @@
 //! status line; Space/Esc in the monitor, Ctrl-C, SIGTERM, SIGHUP or SIGQUIT is a protective
 //! stop.
 
+// The argument structs' doc comments are clap's help texts, written as the
+// terminal shows them: their brackets are option syntax (`PORT[@SERIAL_RATE]`,
+// `[default: ...]`), not links to items.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 mod catalog;
 mod doctor;
 mod drive_sim;

@@ -385,7 +385,7 @@ impl Foot {
     /// the least rotation angle θ between the two — searched from `guess`, rad.
     ///
     /// With x = (1, cos dp, sin dp) and y = (1, cos ie, sin ie), tr(R(dp, ie)ᵀ r)
-    /// = xᵀ K y with K_ij = ⟨U_i S_j, r⟩ ([`Foot::fit_matrix`]), and the trace is 1 + 2 cos θ:
+    /// = xᵀ K y with K_ij = ⟨U_i S_j, r⟩ (`Foot::fit_matrix`), and the trace is 1 + 2 cos θ:
     /// the closest orientation maximises it. For a given ie the best dp is
     /// closed-form (v = K y: dp = atan2(v₂, v₁), trace v₀ + |(v₁, v₂)|), which
     /// leaves a one-dimensional Newton search in ie with exact derivatives,
@@ -684,7 +684,7 @@ fn then_yaw(r: Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
 
 /// The top platform's orientation at the tilt whose Gibbs vector is
 /// (`gx`, `gy`) (see [`Tilt::from_gibbs`]) and the yaw axis at `yaw` rad:
-/// eq. (2) in Cayley's form, R = ((1 − |g|²) I + 2 g gᵀ + 2 [g]×)/(1 + |g|²),
+/// eq. (2) in Cayley's form, R = ((1 − |g|²) I + 2 g gᵀ + 2 \[g\]×)/(1 + |g|²),
 /// read off g without the tilt's axis and angle (no square root), then the
 /// yaw. The same as `Tilt::from_gibbs(gx, gy).with_yaw(yaw)` (tested to
 /// 1e-15); the controller and the simulated foot call it every tick.

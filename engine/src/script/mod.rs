@@ -18,7 +18,7 @@
 //! | `host` | [`Host`]: the state the script functions share and the checks on each request |
 //! | `api` | the sandboxed engine and the script API registered on it |
 //! | `scan` | the static scan of a protocol for literal devices and parameters |
-//! | [`reference`] | the API read off its registration: editor definitions and the Markdown reference |
+//! | [`reference`](mod@reference) | the API read off its registration: editor definitions and the Markdown reference |
 //! | [`lint`] | the lints of `thera check` (W001…, E001…) on a protocol's AST |
 
 use std::sync::atomic::AtomicBool;
