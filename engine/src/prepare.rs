@@ -44,7 +44,8 @@ pub struct SessionOptions {
     pub max_duration_s: f64,
     /// Script rate, Hz (conditions are evaluated at this rate).
     pub script_rate_hz: f64,
-    /// Control rate, Hz.
+    /// Control rate, Hz, of a protocol that uses no device: a session with
+    /// devices runs at their kinds' rate (see `session::session_rate`).
     pub control_rate_hz: f64,
     /// Sandbox limits.
     pub limits: ScriptLimits,

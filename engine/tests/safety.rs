@@ -20,7 +20,7 @@ use thera_engine::rows::{RecordMsg, RowPool};
 use thera_engine::spec::*;
 use thera_engine::supervisor::{Fault, StopCause};
 
-static MOCK: DeviceSpec = DeviceSpec {
+const MOCK_SPEC: DeviceSpec = DeviceSpec {
     kind: "mock",
     doc: "test device",
     control_rate_hz: 1000.0,
@@ -127,12 +127,21 @@ static MOCK: DeviceSpec = DeviceSpec {
 
 /// The mock's script-side checks; `panics` makes `check_mode` panic, as a
 /// bug in a device kind would, on the script thread.
+static MOCK: DeviceSpec = MOCK_SPEC;
+/// The mock at half the rate, as another kind.
+static MOCK_500: DeviceSpec = DeviceSpec {
+    kind: "mock500",
+    control_rate_hz: 500.0,
+    ..MOCK_SPEC
+};
+
 struct MockKind {
     panics: bool,
+    spec: &'static DeviceSpec,
 }
 impl DeviceKind for MockKind {
     fn spec(&self) -> &'static DeviceSpec {
-        &MOCK
+        self.spec
     }
     fn check_mode(&self, _mode: usize, _telemetry: &[f64]) -> Result<(), DeviceError> {
         assert!(!self.panics, "a bug in a device kind's mode check");
@@ -152,8 +161,18 @@ impl DeviceKind for MockKind {
         0.0
     }
 }
-static MOCK_KIND: MockKind = MockKind { panics: false };
-static PANICKY_KIND: MockKind = MockKind { panics: true };
+static MOCK_KIND: MockKind = MockKind {
+    panics: false,
+    spec: &MOCK,
+};
+static PANICKY_KIND: MockKind = MockKind {
+    panics: true,
+    spec: &MOCK,
+};
+static MOCK_500_KIND: MockKind = MockKind {
+    panics: false,
+    spec: &MOCK_500,
+};
 
 /// angle, speed, load, stale, fault
 type Readings = (f64, f64, f64, bool, bool);
@@ -1094,22 +1113,52 @@ impl thera_engine::device::Registry for MockRegistry {
     fn build_simulated(
         &self,
         _kind: &str,
-        _patient: &thera_engine::patient::PatientProfile,
-        _seed: u64,
+        patient: &thera_engine::patient::PatientProfile,
+        seed: u64,
     ) -> Result<thera_engine::device::DeviceParts, DeviceError> {
-        let s = Script::default();
-        *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
-        Ok(thera_engine::device::DeviceParts {
-            kind: self.0,
-            controller: Box::new(MockCtl {
-                want: 5.0,
-                stubborn: false,
-                at_stop: None,
-                nan_effort_at: None,
-            }),
-            plant: Box::new(MockPlant { s, seq: 0 }),
-        })
+        mock_parts(self.0, patient, seed)
     }
+}
+
+/// The mock at 1 kHz and at 500 Hz, as two kinds.
+struct TwoRates;
+impl thera_engine::device::Registry for TwoRates {
+    fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
+        vec![&MOCK_KIND, &MOCK_500_KIND]
+    }
+    fn build_simulated(
+        &self,
+        kind: &str,
+        patient: &thera_engine::patient::PatientProfile,
+        seed: u64,
+    ) -> Result<thera_engine::device::DeviceParts, DeviceError> {
+        let k = if kind == "mock500" {
+            &MOCK_500_KIND
+        } else {
+            &MOCK_KIND
+        };
+        mock_parts(k, patient, seed)
+    }
+}
+
+/// A mock device of `kind`, its plant at 45 deg.
+fn mock_parts(
+    kind: &'static MockKind,
+    _patient: &thera_engine::patient::PatientProfile,
+    _seed: u64,
+) -> Result<thera_engine::device::DeviceParts, DeviceError> {
+    let s = Script::default();
+    *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+    Ok(thera_engine::device::DeviceParts {
+        kind,
+        controller: Box::new(MockCtl {
+            want: 5.0,
+            stubborn: false,
+            at_stop: None,
+            nan_effort_at: None,
+        }),
+        plant: Box::new(MockPlant { s, seq: 0 }),
+    })
 }
 
 /// Contract 5 in a dry-run: a panic on the script thread (here a device
@@ -1330,4 +1379,66 @@ fn a_recorder_that_falls_behind_in_real_time_stops_the_session() {
         );
         drop(rx);
     }
+}
+
+/// Contract 2: a session runs its devices at their kind's control rate,
+/// one loop at the fastest of them; the manifest, the tick count and the
+/// telemetry rows (100 Hz either way) say so.
+#[test]
+fn a_session_ticks_at_its_devices_control_rate() {
+    let dir = std::env::temp_dir().join(format!("thera-rates-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |name: &str, src: &str| {
+        let path = dir.join(format!("{name}.rhai"));
+        std::fs::write(&path, src).unwrap();
+        let mut o = thera_engine::prepare::SessionOptions::new(&path);
+        o.out_root = Some(dir.join(name));
+        let r = thera_engine::session::run_session(
+            &o,
+            &TwoRates,
+            &thera_engine::session::SessionControls::default(),
+            None,
+        )
+        .unwrap();
+        assert_eq!(r.report.outcome.code, "completed", "{name}");
+        let rec = r.recording.unwrap();
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap())
+                .unwrap();
+        let rows = std::fs::read_to_string(rec.join("telemetry.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .filter(|l| {
+                l.split(',')
+                    .next()
+                    .and_then(|t| t.parse::<f64>().ok())
+                    .is_some_and(|t| t < 2.0)
+            })
+            .count();
+        (m, rows)
+    };
+    let (m, rows) = run("slow", "let m = device(\"mock500\");\nwait(2.0);\n");
+    assert_eq!(m["devices"][0]["control_rate_hz"], 500.0, "{m}");
+    let ticks = m["stats"]["ticks"].as_u64().unwrap();
+    assert!(
+        (1000..1100).contains(&ticks),
+        "2 s (and the stop's settling) at 500 Hz: {ticks} ticks"
+    );
+    assert_eq!(rows, 200, "100 Hz rows over the first 2 s");
+    let (m, rows) = run(
+        "both",
+        "let a = device(\"mock500\");\nlet b = device(\"mock\");\nwait(2.0);\n",
+    );
+    for d in 0..2 {
+        assert_eq!(m["devices"][d]["control_rate_hz"], 1000.0, "{m}");
+    }
+    let ticks = m["stats"]["ticks"].as_u64().unwrap();
+    assert!(
+        (2000..2200).contains(&ticks),
+        "the faster rate: {ticks} ticks"
+    );
+    assert_eq!(rows, 200);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -187,6 +187,21 @@ fn control_output(c: &ControlLoop) -> ControlOutput {
     }
 }
 
+/// The rate the session's control loop ticks at, Hz: contract 2 runs every
+/// device at its kind's control rate ([`DeviceSpec::control_rate_hz`]), and
+/// one loop ticks for all of them, so at the fastest of their rates (a kind
+/// that declares a slower one is then controlled more often than it asks,
+/// with the tick's own dt). `without_devices` for a protocol that uses none.
+///
+/// [`DeviceSpec::control_rate_hz`]: crate::spec::DeviceSpec::control_rate_hz
+pub fn session_rate(devices: &[(String, &'static dyn DeviceKind)], without_devices: f64) -> f64 {
+    devices
+        .iter()
+        .map(|(_, k)| k.spec().control_rate_hz)
+        .reduce(f64::max)
+        .unwrap_or(without_devices)
+}
+
 /// One device as the session sets it up, before its slot in the loop.
 struct DeviceSetup {
     /// Its name in the protocol.
@@ -351,6 +366,11 @@ pub fn run_session(
         None
     };
     let prepared = prepare_source(opts, registry, source)?;
+    let rate = session_rate(&prepared.devices, opts.control_rate_hz);
+    let opts = &SessionOptions {
+        control_rate_hz: rate,
+        ..opts.clone()
+    };
     // Time the session goes on recording after the stop, until every
     // device is measured at rest (the longest of their documented maxima).
     let settle_s = prepared
