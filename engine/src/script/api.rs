@@ -884,9 +884,9 @@ mod tests {
     use crate::math;
 
     /// A protocol's float functions and `**` give `crate::math`'s bits, in
-    /// call and method form: over 2,000 arguments (the host's C library
-    /// differs from them in the last bit for about one in seven here, so
-    /// Rhai's own package would fail this).
+    /// call and method form, for 2,048 arguments each (Rhai's own package,
+    /// through the host's C library, differed in 1,844 of these 20,480
+    /// results on the machine this was written on).
     #[test]
     fn scripts_compute_with_the_pinned_math() {
         let engine = sandboxed_engine(ScriptLimits::default());
