@@ -1104,61 +1104,41 @@ fn pause_stops_script_time_and_is_recorded() {
     assert!(!c.snapshot().paused);
 }
 
-/// A registry with one mock kind (`PANICKY_KIND` makes its mode check panic).
-struct MockRegistry(&'static MockKind);
-impl thera_engine::device::Registry for MockRegistry {
+/// A registry of mock kinds (`PANICKY_KIND` makes its mode check panic;
+/// `MOCK_500_KIND` is the mock at 500 Hz, as another kind). Each device is
+/// built with its plant at 45 deg.
+struct MockRegistry<'a>(&'a [&'static MockKind]);
+impl thera_engine::device::Registry for MockRegistry<'_> {
     fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![self.0]
-    }
-    fn build_simulated(
-        &self,
-        _kind: &str,
-        patient: &thera_engine::patient::PatientProfile,
-        seed: u64,
-    ) -> Result<thera_engine::device::DeviceParts, DeviceError> {
-        mock_parts(self.0, patient, seed)
-    }
-}
-
-/// The mock at 1 kHz and at 500 Hz, as two kinds.
-struct TwoRates;
-impl thera_engine::device::Registry for TwoRates {
-    fn kinds(&self) -> Vec<&'static dyn DeviceKind> {
-        vec![&MOCK_KIND, &MOCK_500_KIND]
+        self.0
+            .iter()
+            .map(|&k| k as &'static dyn DeviceKind)
+            .collect()
     }
     fn build_simulated(
         &self,
         kind: &str,
-        patient: &thera_engine::patient::PatientProfile,
-        seed: u64,
+        _patient: &thera_engine::patient::PatientProfile,
+        _seed: u64,
     ) -> Result<thera_engine::device::DeviceParts, DeviceError> {
-        let k = if kind == "mock500" {
-            &MOCK_500_KIND
-        } else {
-            &MOCK_KIND
-        };
-        mock_parts(k, patient, seed)
+        let kind = *self
+            .0
+            .iter()
+            .find(|k| k.spec.kind == kind)
+            .ok_or_else(|| DeviceError::Refused(format!("no mock kind {kind}")))?;
+        let s = Script::default();
+        *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
+        Ok(thera_engine::device::DeviceParts {
+            kind,
+            controller: Box::new(MockCtl {
+                want: 5.0,
+                stubborn: false,
+                at_stop: None,
+                nan_effort_at: None,
+            }),
+            plant: Box::new(MockPlant { s, seq: 0 }),
+        })
     }
-}
-
-/// A mock device of `kind`, its plant at 45 deg.
-fn mock_parts(
-    kind: &'static MockKind,
-    _patient: &thera_engine::patient::PatientProfile,
-    _seed: u64,
-) -> Result<thera_engine::device::DeviceParts, DeviceError> {
-    let s = Script::default();
-    *s.angle.lock().unwrap() = (45.0, 0.0, 0.0, false, false);
-    Ok(thera_engine::device::DeviceParts {
-        kind,
-        controller: Box::new(MockCtl {
-            want: 5.0,
-            stubborn: false,
-            at_stop: None,
-            nan_effort_at: None,
-        }),
-        plant: Box::new(MockPlant { s, seq: 0 }),
-    })
 }
 
 /// Contract 5 in a dry-run: a panic on the script thread (here a device
@@ -1178,7 +1158,7 @@ fn a_panic_on_the_dry_run_script_thread_ends_in_a_recorded_stop() {
     o.out_root = Some(dir.join("sessions"));
     let r = thera_engine::session::run_session(
         &o,
-        &MockRegistry(&PANICKY_KIND),
+        &MockRegistry(&[&PANICKY_KIND]),
         &thera_engine::session::SessionControls::default(),
         None,
     )
@@ -1224,8 +1204,8 @@ fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
     o.out_root = Some(dir.join("sessions"));
     let controls = thera_engine::session::SessionControls::default();
     controls.request_stop(thera_engine::session::EXTERNAL_MONITOR_LOST);
-    let r =
-        thera_engine::session::run_session(&o, &MockRegistry(&MOCK_KIND), &controls, None).unwrap();
+    let r = thera_engine::session::run_session(&o, &MockRegistry(&[&MOCK_KIND]), &controls, None)
+        .unwrap();
     assert_eq!(r.report.outcome.code, "lost_thread");
     assert_eq!(
         r.report.outcome.exit_code,
@@ -1247,7 +1227,7 @@ fn dry_run_mock(name: &str, src: &str) -> (thera_engine::report::Report, Vec<ser
     o.out_root = Some(dir.join("sessions"));
     let r = thera_engine::session::run_session(
         &o,
-        &MockRegistry(&MOCK_KIND),
+        &MockRegistry(&[&MOCK_KIND]),
         &thera_engine::session::SessionControls::default(),
         None,
     )
@@ -1396,7 +1376,7 @@ fn a_session_ticks_at_its_devices_control_rate() {
         o.out_root = Some(dir.join(name));
         let r = thera_engine::session::run_session(
             &o,
-            &TwoRates,
+            &MockRegistry(&[&MOCK_KIND, &MOCK_500_KIND]),
             &thera_engine::session::SessionControls::default(),
             None,
         )
