@@ -32,6 +32,17 @@ const YAW_SPEED: f64 = 200.0;
 const K_INTERFACE: f64 = 5.0;
 /// Interface damping, Nm·s/deg.
 const D_INTERFACE: f64 = 0.02;
+/// Longest step the servos and the foot are integrated in, s: the foot on
+/// its strap rings at up to about 40 Hz (5 Nm/deg on 0.005 kg·m²), and a
+/// millisecond resolves that whatever the control rate.
+const STEP_S: f64 = 1e-3;
+
+/// The steps of at most [`STEP_S`] a tick of `dt` is integrated in (one at
+/// 1 kHz, two at the ankle's 500 Hz).
+fn substeps(dt: f64) -> usize {
+    // A hair below an exact multiple (2 ms / 1 ms) counts as that multiple.
+    ((dt / STEP_S) * (1.0 - 1e-9)).ceil().max(1.0) as usize
+}
 
 /// Patient-specific values (`[ankle.body]`).
 #[derive(Debug, Clone)]
@@ -214,14 +225,21 @@ impl Plant for AnkleBody {
     }
 
     fn actuate(&mut self, command: &[f64], dt: f64) {
+        // The servos and the foot move in steps of at most `STEP_S`,
+        // whatever the control rate; the platform's kinematics is solved once
+        // a tick, its angles taken linearly between the tick's two poses.
+        let n = substeps(dt);
+        let h = dt / n as f64;
         // Leg and yaw servos.
-        let k = dt / (LAG_S + dt);
-        for (l, c) in self.legs.iter_mut().zip(&command[..3]) {
-            let step = (k * (c - *l)).clamp(-LEG_SPEED * dt, LEG_SPEED * dt);
-            *l += step;
+        let k = h / (LAG_S + h);
+        for _ in 0..n {
+            for (l, c) in self.legs.iter_mut().zip(&command[..3]) {
+                let step = (k * (c - *l)).clamp(-LEG_SPEED * h, LEG_SPEED * h);
+                *l += step;
+            }
+            let ystep = (k * (command[3] - self.yaw)).clamp(-YAW_SPEED * h, YAW_SPEED * h);
+            self.yaw += ystep;
         }
-        let ystep = (k * (command[3] - self.yaw)).clamp(-YAW_SPEED * dt, YAW_SPEED * dt);
-        self.yaw += ystep;
         // The platform's ankle angles.
         // The legs move smoothly: start from the pose extrapolated a tick.
         let guess = std::array::from_fn(|k| 2.0 * self.pose[k] - self.pose_prev[k]);
@@ -239,24 +257,32 @@ impl Plant for AnkleBody {
         self.plat = [dp.to_degrees(), ie.to_degrees()];
         // The foot, strapped to the platform.
         let inertia = [0.01, 0.005];
-        let pass = self.passive(self.theta);
-        let vol = if self.activity == Activity::Standing {
-            self.prm.strength_nm * math::sin(std::f64::consts::TAU * 0.2 * self.t)
-        } else {
-            0.0
-        };
-        for a in 0..2 {
-            let wp = (self.plat[a] - self.plat_prev[a]) / dt;
-            let tau =
-                K_INTERFACE * (self.plat[a] - self.theta[a]) + D_INTERFACE * (wp - self.omega[a]);
-            self.torque[a] = tau;
-            let drive = tau + pass[a] - 0.02 * self.omega[a] + if a == 0 { vol } else { 0.0 };
-            // Angles in deg: θ̈ [deg/s²] = τ / J × 180/π.
-            let acc = drive / inertia[a] * (180.0 / std::f64::consts::PI);
-            self.omega[a] += acc * dt;
-            self.theta[a] += self.omega[a] * dt;
+        let wp = [0, 1].map(|a| (self.plat[a] - self.plat_prev[a]) / dt);
+        for j in 1..=n {
+            let plat: [f64; 2] = if j == n {
+                self.plat
+            } else {
+                let s = j as f64 / n as f64;
+                [0, 1].map(|a| self.plat_prev[a] + (self.plat[a] - self.plat_prev[a]) * s)
+            };
+            let pass = self.passive(self.theta);
+            let vol = if self.activity == Activity::Standing {
+                self.prm.strength_nm * math::sin(std::f64::consts::TAU * 0.2 * self.t)
+            } else {
+                0.0
+            };
+            for a in 0..2 {
+                let tau =
+                    K_INTERFACE * (plat[a] - self.theta[a]) + D_INTERFACE * (wp[a] - self.omega[a]);
+                self.torque[a] = tau;
+                let drive = tau + pass[a] - 0.02 * self.omega[a] + if a == 0 { vol } else { 0.0 };
+                // Angles in deg: θ̈ [deg/s²] = τ / J × 180/π.
+                let acc = drive / inertia[a] * (180.0 / std::f64::consts::PI);
+                self.omega[a] += acc * h;
+                self.theta[a] += self.omega[a] * h;
+            }
+            self.t += h;
         }
-        self.t += dt;
     }
 
     fn set_activity(&mut self, activity: Activity) {
@@ -272,6 +298,50 @@ impl Plant for AnkleBody {
 mod tests {
     use super::*;
     use crate::ankle::controller::AnkleController;
+
+    /// The foot driven by the legs and yaw for `target` (deg) for `secs`,
+    /// ticks of `dt`: its angle and the sensed torque about the UAJ every
+    /// 2 ms.
+    fn trajectory(target: [f64; 2], dt: f64, secs: f64) -> Vec<(f64, f64)> {
+        let axes = FootAxes::default();
+        let prm = AnkleParams {
+            torque_noise_nm: 0.0,
+            ..AnkleParams::from_profile(&PatientProfile::default_patient()).unwrap()
+        };
+        let mut b = AnkleBody::new(prm, axes, 1);
+        let (legs, yaw) = AnkleController::new(axes).command_for(target);
+        let cmd = [legs[0], legs[1], legs[2], yaw];
+        let every = (2e-3 / dt).round() as usize;
+        (0..(secs / dt).round() as usize)
+            .filter_map(|k| {
+                b.actuate(&cmd, dt);
+                ((k + 1) % every == 0).then(|| (b.angles()[0], b.torque[0]))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn at_500_hz_the_foot_moves_as_it_does_integrated_at_1_khz() {
+        // The servos and the foot are integrated in 1 ms steps whatever the
+        // control rate: ticks of 2 ms give the foot its 1 ms motion, the
+        // strap's ringing included, with the platform's kinematics solved
+        // once a tick. Here, over a fast move into the dorsiflexion end:
+        // within 0.001 deg and 0.07 Nm of the 1 kHz run; integrated in 2 ms
+        // steps instead, 0.13 deg and 0.28 Nm.
+        assert_eq!(
+            (substeps(1e-3), substeps(2e-3), substeps(2.5e-3)),
+            (1, 2, 3)
+        );
+        let fine = trajectory([25.0, 10.0], 1e-3, 0.5);
+        let coarse = trajectory([25.0, 10.0], 2e-3, 0.5);
+        assert_eq!(fine.len(), coarse.len());
+        let (mut angle, mut torque): (f64, f64) = (0.0, 0.0);
+        for ((a1, t1), (a2, t2)) in fine.iter().zip(&coarse) {
+            angle = angle.max((a1 - a2).abs());
+            torque = torque.max((t1 - t2).abs());
+        }
+        assert!(angle < 0.01 && torque < 0.15, "{angle} deg, {torque} Nm");
+    }
 
     #[test]
     fn platform_follows_leg_commands_and_carries_the_foot() {
