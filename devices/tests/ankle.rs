@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{assert_stop_within_bound, rig, run_until_stop, set_mode, NanAfter};
+use common::{assert_stop_within_bound, rig, run_until_stop, set_mode, ticks, NanAfter};
 use thera_devices::ankle::body::{AnkleBody, AnkleParams};
 use thera_devices::ankle::controller::AnkleController;
 use thera_devices::ankle::kinematics::FootAxes;
@@ -29,7 +29,7 @@ fn ctl() -> Box<AnkleController> {
 }
 
 fn run(c: &mut ControlLoop, secs: f64) {
-    for _ in 0..(secs * 1000.0) as usize {
+    for _ in 0..ticks(&ANKLE, secs) {
         c.tick();
     }
 }
@@ -87,7 +87,7 @@ fn compliant_mode_follows_the_patients_effort() {
     set_mode(&mut c, mode::COMPLIANT);
     let mut lo: f64 = 0.0;
     let mut hi: f64 = 0.0;
-    for _ in 0..8000 {
+    for _ in 0..ticks(&ANKLE, 8.0) {
         c.tick();
         let (a, _) = angles(&c);
         lo = lo.min(a);
@@ -142,7 +142,7 @@ fn ankle_torque_breach_stops() {
 #[test]
 fn ankle_non_finite_leg_sensor_stops() {
     // Leg 2's encoder turns NaN after 0.3 s.
-    let plant = NanAfter::new(foot(), 1, 300);
+    let plant = NanAfter::new(foot(), 1, ticks(&ANKLE, 0.3) as u32);
     let (mut c, rx) = rig(&ANKLE, ctl(), Box::new(plant));
     set_mode(&mut c, mode::POSITION);
     move_to(&mut c, 10.0, 0.0, 2.0);
@@ -260,7 +260,7 @@ fn sprained_foot() -> AnkleBody {
 fn peak_load(c: &mut ControlLoop, secs: f64) -> (f64, f64) {
     let mut peak: f64 = 0.0;
     let mut last = 0.0;
-    for _ in 0..(secs * 1000.0) as usize {
+    for _ in 0..ticks(&ANKLE, secs) {
         c.tick();
         last = c.snapshot().devices[0].telemetry[ch::TORQUE_DP];
         peak = peak.max(last.abs());
@@ -346,7 +346,7 @@ fn compliant_mode_near_an_end_range_backs_away_from_it() {
         set_mode(&mut c, mode::COMPLIANT);
         let (mut peak, _) = peak_load(&mut c, 0.0);
         let mut deepest: f64 = 0.0;
-        for _ in 0..5000 {
+        for _ in 0..ticks(&ANKLE, 5.0) {
             c.tick();
             let (dp, _) = angles(&c);
             deepest = if end > 0.0 {

@@ -92,7 +92,14 @@ pub const TARGET_MARGIN: f64 = 1.0;
 pub static SPEC: DeviceSpec = DeviceSpec {
     kind: "ankle",
     doc: "ankle rehabilitation platform: tripod (pitch, roll, z) with a yaw axis (seed 004, Syrseloudis & Emiris)",
-    control_rate_hz: 1000.0,
+    // 500 Hz, a 2 ms cycle (the paper sets no rate). Its four drives share
+    // one CAN bus: at 1 kHz their PDOs and SYNC took 66-80 % of 1 Mbit/s
+    // (nominal .. with the most stuff bits, `cargo bench --bench canopen`),
+    // past the headroom a bus needs for SDO, EMCY and retransmissions; at
+    // 500 Hz they take half that. The motion it controls is slow (references
+    // at most 120 deg/s, the velocity estimate filtered at 20 Hz), and the
+    // simulated foot is still integrated in 1 ms steps (`body.rs`).
+    control_rate_hz: 500.0,
     modes: &[
         ModeSpec { name: "position", doc: "track the (dorsi, eversion) reference by leg-length control; move_to ramps it" },
         ModeSpec { name: "compliant", doc: "low-impedance following of the foot: the reference moves the way the foot pushes, admittance deg/s per Nm of the foot's effort (active range assessment); a relaxed foot is not moved" },

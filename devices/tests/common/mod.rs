@@ -10,7 +10,8 @@ use thera_engine::envelope::Envelope;
 use thera_engine::event::{EventKind, ModeChange, Origin};
 use thera_engine::rows::{RecordMsg, RowPool};
 
-/// One device of `kind` in a virtual-time control loop at 1 kHz.
+/// One device of `kind` in a virtual-time control loop at its kind's
+/// control rate, telemetry rows at 100 Hz.
 pub fn rig(
     kind: &'static dyn DeviceKind,
     ctl: Box<dyn Controller>,
@@ -19,15 +20,21 @@ pub fn rig(
     let spec = kind.spec();
     let (tx, rx) = unbounded();
     let slot = Slot::new(spec.kind.into(), kind, ctl, plant, Envelope::hardware(spec));
+    let rate = spec.control_rate_hz;
     let c = ControlLoop::new(
         vec![slot],
-        1000.0,
-        10,
+        rate,
+        (rate / 100.0).round() as u64,
         (tx, RowPool::new(spec.telemetry_len(), 25, 2)),
         true,
         3600.0,
     );
     (c, rx)
+}
+
+/// The ticks `secs` seconds take at `kind`'s control rate.
+pub fn ticks(kind: &'static dyn DeviceKind, secs: f64) -> usize {
+    (secs * kind.spec().control_rate_hz).round() as usize
 }
 
 /// The events recorded so far.
