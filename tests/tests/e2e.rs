@@ -876,6 +876,19 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
         (1, &[], "Usage"),
         (
             1,
+            &[
+                "drive-sim",
+                "--rig",
+                "rigs/sim-canopen.toml",
+                "--device",
+                "ankle",
+                "--rate",
+                "0",
+            ],
+            "expected a control rate in Hz from 1 to 10000",
+        ),
+        (
+            1,
             &["check", "no-such-protocol.rhai"],
             "no-such-protocol.rhai",
         ),

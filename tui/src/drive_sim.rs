@@ -52,6 +52,16 @@ pub fn parse_fault(s: &str) -> Result<(u8, Fault), String> {
     Ok((node, fault))
 }
 
+/// `--rate HZ`: a control rate from 1 Hz to 10 kHz, said so when it is not.
+pub fn parse_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(hz) if (1.0..=10_000.0).contains(&hz) => Ok(hz),
+        _ => Err(format!(
+            "`{s}`: expected a control rate in Hz from 1 to 10000, e.g. 1000"
+        )),
+    }
+}
+
 /// A CANopen device of a rig, with its kind's map and builder.
 pub struct RigDevice<'a> {
     /// Its description in the rig.
@@ -110,6 +120,8 @@ pub struct Request<'a> {
     pub patient: Option<&'a Path>,
     /// The body's seed.
     pub seed: u64,
+    /// The session's control rate, Hz; the kind's own when none.
+    pub rate: Option<f64>,
     /// Faults to inject, by node.
     pub faults: &'a [(u8, Fault)],
     /// Do not ask for real-time scheduling.
@@ -144,7 +156,9 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
     let body = build(&patient, r.seed)
         .map_err(|e| anyhow::anyhow!("{e}"))?
         .plant;
-    let dt = 1.0 / kind.spec().control_rate_hz;
+    // A session ticks at the fastest rate of its devices, so a kind with a
+    // slower one is driven faster than its own when it shares a session.
+    let dt = 1.0 / r.rate.unwrap_or(kind.spec().control_rate_hz);
     let mut bus = SimulatedBus::new(map, &scaling, body, dt, dev.heartbeat_ms, r.faults)
         .map_err(|e| anyhow::anyhow!("{}: {e}", r.rig.display()))?;
     let mut adapter = SlcanAdapter::pty().context("cannot open a pseudo-terminal")?;

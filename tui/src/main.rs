@@ -168,6 +168,9 @@ enum Cmd {
         /// Seed of the simulated patient: a session's --seed plus the device's place among its devices (0 for the first).
         #[arg(long, default_value_t = 1, value_parser = parse_seed)]
         seed: u64,
+        /// The session's control rate, Hz (its SYNC rate: each SYNC moves the body 1/rate s): the fastest rate of the protocol's devices (`thera devices`); the served kind's own rate when not given.
+        #[arg(long, value_name = "HZ", value_parser = drive_sim::parse_rate)]
+        rate: Option<f64>,
         /// A fault to inject, NODE:FAULT (repeatable): heartbeat-stop@T, emcy@T:CODE, fault@T[:CODE], freeze-encoder@T, refuse-enable, drop=SHARE (T in s of SYNCs served).
         #[arg(long = "fault", value_name = "NODE:FAULT", value_parser = drive_sim::parse_fault)]
         faults: Vec<(u8, thera_canopen::drive_sim::Fault)>,
@@ -962,6 +965,7 @@ fn main() -> ExitCode {
             bus,
             patient,
             seed,
+            rate,
             faults,
             no_rt,
             until_signal,
@@ -971,6 +975,7 @@ fn main() -> ExitCode {
             bus,
             patient: patient.as_deref(),
             seed: *seed,
+            rate: *rate,
             faults,
             no_rt: *no_rt,
             until_signal: *until_signal,
