@@ -1,8 +1,8 @@
 //! Virtual trials' speed (`cargo bench -p thera --bench trial`), in one run:
 //!
 //! 1. each device's dry-run speed in its shipped protocol (default
-//!    patient), simulated seconds per wall second, the median of five runs
-//!    (target at least 2,000×);
+//!    patient), simulated seconds per wall second, the median of seven
+//!    rounds, the protocols taking turns (target at least 2,000×);
 //! 2. 1,000 patients of `protocols/populations/stiff_knees.toml` through a
 //!    10-minute knee protocol (`benches/trial/knee_10min.rhai`) on every
 //!    core: wall time (target under 60 s) and patients per second
@@ -53,37 +53,43 @@ fn trial(population: &Population, n: u64, jobs: usize) -> f64 {
 
 /// Runs of each protocol for its dry-run speed: the median is quoted, with
 /// the slowest and fastest, because a shared machine's other load moves
-/// single runs by a third.
-const SPEED_RUNS: usize = 5;
+/// single runs by a third. The protocols take turns, round after round, so
+/// that a burst of that load falls on every device's runs alike.
+const SPEED_RUNS: usize = 7;
 
 fn device_speeds() {
     println!(
-        "dry-run speed of each device in its shipped protocol (default patient), median of {SPEED_RUNS} runs (slowest .. fastest):"
+        "dry-run speed of each device in its shipped protocol (default patient), median of {SPEED_RUNS} interleaved rounds (slowest .. fastest):"
     );
-    for (device, protocol) in [
+    let protocols = [
         ("knee", "knee_progressive_stretch.rhai"),
         ("knee", "knee_flexion_assist.rhai"),
         ("balance", "balance_beam_walking.rhai"),
         ("moonwalker", "moonwalker_supported_walking.rhai"),
         ("ankle", "ankle_range.rhai"),
-    ] {
-        let opts = SessionOptions::new(root().join("protocols").join(protocol));
-        let mut speeds = Vec::new();
-        let mut simulated = 0.0;
-        for _ in 0..SPEED_RUNS {
+    ];
+    let mut speeds = vec![Vec::new(); protocols.len()];
+    let mut simulated = vec![0.0; protocols.len()];
+    for _ in 0..SPEED_RUNS {
+        for (k, (_, protocol)) in protocols.iter().enumerate() {
+            let opts = SessionOptions::new(root().join("protocols").join(protocol));
             let watch = Stopwatch::start();
             let r = run_session(&opts, &SimRegistry, &SessionControls::default(), None)
                 .expect("the dry-run");
             let wall = watch.elapsed_s();
-            simulated = r.report.duration_s;
-            speeds.push(simulated / wall);
+            simulated[k] = r.report.duration_s;
+            speeds[k].push(simulated[k] / wall);
         }
-        speeds.sort_by(f64::total_cmp);
+    }
+    for (k, (device, protocol)) in protocols.iter().enumerate() {
+        let v = &mut speeds[k];
+        v.sort_by(f64::total_cmp);
         println!(
-            "  {device:<11} {protocol:<36} {simulated:>7.1} s simulated: {:>6.0}x real time ({:.0} .. {:.0}; target at least 2000x)",
-            speeds[SPEED_RUNS / 2],
-            speeds[0],
-            speeds[SPEED_RUNS - 1]
+            "  {device:<11} {protocol:<36} {:>7.1} s simulated: {:>6.0}x real time ({:.0} .. {:.0}; target at least 2000x)",
+            simulated[k],
+            v[SPEED_RUNS / 2],
+            v[0],
+            v[SPEED_RUNS - 1]
         );
     }
 }
