@@ -1,7 +1,7 @@
 //! Virtual trials' speed (`cargo bench -p thera --bench trial`), in one run:
 //!
 //! 1. each device's dry-run speed in its shipped protocol (default
-//!    patient), simulated seconds per wall second, the median of seven
+//!    patient), simulated seconds per wall second, the median of 21
 //!    rounds, the protocols taking turns (target at least 2,000×);
 //! 2. 1,000 patients of `protocols/populations/stiff_knees.toml` through a
 //!    10-minute knee protocol (`benches/trial/knee_10min.rhai`) on every
@@ -55,7 +55,7 @@ fn trial(population: &Population, n: u64, jobs: usize) -> f64 {
 /// the slowest and fastest, because a shared machine's other load moves
 /// single runs by a third. The protocols take turns, round after round, so
 /// that a burst of that load falls on every device's runs alike.
-const SPEED_RUNS: usize = 7;
+const SPEED_RUNS: usize = 21;
 
 fn device_speeds() {
     println!(
