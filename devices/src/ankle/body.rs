@@ -15,6 +15,9 @@
 //!   therapist asks for active motion; seated the foot is relaxed.
 //! - The force/torque sensor under the platform reports the interface torque
 //!   about both ankle axes, with noise.
+//! - The servos and the foot are integrated in steps of at most 1 ms
+//!   whatever the control rate (two a tick at the ankle's 500 Hz); the
+//!   platform's kinematics is solved once a tick.
 
 use thera_engine::device::{Activity, Plant, SenseStatus};
 use thera_engine::math;

@@ -95,8 +95,8 @@ pub static SPEC: DeviceSpec = DeviceSpec {
     // 500 Hz, a 2 ms cycle (the paper sets no rate). Its four drives share
     // one CAN bus: at 1 kHz their PDOs and SYNC took 66-80 % of 1 Mbit/s
     // (nominal .. with the most stuff bits, `cargo bench --bench canopen`),
-    // past the headroom a bus needs for SDO, EMCY and retransmissions; at
-    // 500 Hz they take half that. The motion it controls is slow (references
+    // leaving little room for SDO transfers, EMCY and retransmissions; at
+    // 500 Hz they take 34-41 %. The motion it controls is slow (references
     // at most 120 deg/s, the velocity estimate filtered at 20 Hz), and the
     // simulated foot is still integrated in 1 ms steps (`body.rs`).
     control_rate_hz: 500.0,
