@@ -885,7 +885,7 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
                 "--rate",
                 "0",
             ],
-            "expected a control rate in Hz from 1 to 10000",
+            "a rate of 10 to 10000 Hz is accepted",
         ),
         (
             1,

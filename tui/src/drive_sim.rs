@@ -52,16 +52,6 @@ pub fn parse_fault(s: &str) -> Result<(u8, Fault), String> {
     Ok((node, fault))
 }
 
-/// `--rate HZ`: a control rate from 1 Hz to 10 kHz, said so when it is not.
-pub fn parse_rate(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(hz) if (1.0..=10_000.0).contains(&hz) => Ok(hz),
-        _ => Err(format!(
-            "`{s}`: expected a control rate in Hz from 1 to 10000, e.g. 1000"
-        )),
-    }
-}
-
 /// A CANopen device of a rig, with its kind's map and builder.
 pub struct RigDevice<'a> {
     /// Its description in the rig.

@@ -169,7 +169,7 @@ enum Cmd {
         #[arg(long, default_value_t = 1, value_parser = parse_seed)]
         seed: u64,
         /// The session's control rate, Hz (its SYNC rate: each SYNC moves the body 1/rate s): the fastest rate of the protocol's devices (`thera devices`); the served kind's own rate when not given.
-        #[arg(long, value_name = "HZ", value_parser = drive_sim::parse_rate)]
+        #[arg(long, value_name = "HZ", allow_negative_numbers = true, value_parser = parse_rate)]
         rate: Option<f64>,
         /// A fault to inject, NODE:FAULT (repeatable): heartbeat-stop@T, emcy@T:CODE, fault@T[:CODE], freeze-encoder@T, refuse-enable, drop=SHARE (T in s of SYNCs served).
         #[arg(long = "fault", value_name = "NODE:FAULT", value_parser = drive_sim::parse_fault)]
@@ -312,7 +312,7 @@ fn parse_probe_s(s: &str) -> Result<f64, String> {
     }
 }
 
-/// `--rate`: 10 to 10000 Hz.
+/// `--rate` (`doctor`'s probe, `drive-sim`'s SYNC): 10 to 10000 Hz.
 fn parse_rate(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if (10.0..=10_000.0).contains(&v) => Ok(v),
