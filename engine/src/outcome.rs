@@ -1,8 +1,15 @@
 //! How a session ended: its outcome code, the words for it and the
 //! process exit code it maps to (documented in `thera --help`).
+//!
+//! The outcome is one answer (contract 9): the stop's cause, unless a
+//! device's protective stop did not reach its measured safe state within
+//! its bound — then the session is `stop_not_safe` (exit 9) whatever began
+//! the stop, decided from each device's latched stop as the supervisor
+//! measured it, never from the time the session waited.
 
 use serde::Serialize;
 
+use crate::control::DeviceEnd;
 use crate::spec::SessionDevices;
 use crate::supervisor::StopCause;
 
@@ -11,7 +18,7 @@ use crate::supervisor::StopCause;
 pub struct Outcome {
     /// `completed`, `safety_stop`, `aborted`, `script_error`, `script_limit`,
     /// `operator_stop`, `signal_stop`, `session_time_limit`, `lost_thread`,
-    /// `recording_failed`.
+    /// `recording_failed`, `stop_not_safe`.
     pub code: &'static str,
     /// In words.
     pub detail: String,
@@ -40,10 +47,58 @@ pub mod exit {
     /// A session thread was lost (the monitor, the script, or the recorder,
     /// which ends when it cannot write).
     pub const LOST: i32 = 8;
+    /// A device's protective stop did not reach its measured safe state
+    /// within its bound, whatever began the stop (the protocol's end too).
+    pub const STOP_NOT_SAFE: i32 = 9;
+}
+
+/// The first device whose protective stop did not reach a measured safe
+/// state within its bound, in words; none when every device's did. A device
+/// with no stop latched at the end has not been brought to its safe state
+/// either (every way out latches one on every device).
+pub fn late_stop(devices: &[DeviceEnd]) -> Option<String> {
+    devices.iter().find_map(|d| {
+        let bound = d.spec.stop.bound_s;
+        match d.stop {
+            None => Some(format!("{}: no protective stop was made", d.name)),
+            Some(st) => match st.reached_after {
+                None => Some(format!(
+                    "{}: safe state not measured within {bound} s of the stop",
+                    d.name
+                )),
+                Some(after) if st.bound_exceeded => Some(format!(
+                    "{}: safe state measured {after:.3} s after the stop, past its {bound} s bound",
+                    d.name
+                )),
+                Some(_) => None,
+            },
+        }
+    })
 }
 
 impl Outcome {
-    /// The outcome for the session's (first) stop cause.
+    /// The outcome of a session whose (first) stop cause was `stop` and
+    /// whose devices ended as `devices` measured them: `stop_not_safe` when
+    /// one of them was not measured safe in time ([`late_stop`]), the
+    /// stop's cause in its detail; the cause's own outcome otherwise.
+    pub fn of_session(
+        stop: StopCause,
+        layout: &SessionDevices,
+        detail: &str,
+        devices: &[DeviceEnd],
+    ) -> Outcome {
+        let by_cause = Outcome::from_end(stop, layout, detail);
+        match late_stop(devices) {
+            None => by_cause,
+            Some(late) => Outcome {
+                code: "stop_not_safe",
+                detail: format!("{late}; the stop began: {}", by_cause.detail),
+                exit_code: exit::STOP_NOT_SAFE,
+            },
+        }
+    }
+
+    /// The outcome for the session's (first) stop cause alone.
     pub fn from_end(stop: StopCause, layout: &SessionDevices, detail: &str) -> Outcome {
         let text = layout.cause_text(&stop);
         let with = |d: &str| {

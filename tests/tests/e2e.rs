@@ -828,7 +828,7 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
         .skip(1)
         .filter_map(|l| l.split_whitespace().next()?.parse().ok())
         .collect();
-    assert_eq!(rows, (0..=8).collect::<Vec<_>>(), "{help}");
+    assert_eq!(rows, (0..=9).collect::<Vec<_>>(), "{help}");
     let stretch = "protocols/knee_progressive_stretch.rhai";
     let cases: &[(i32, &[&str], &str)] = &[
         (
@@ -939,6 +939,16 @@ fn every_row_of_the_exit_code_table_is_the_code_exited_with() {
                 "30",
             ],
             "session_time_limit",
+        ),
+        (
+            9,
+            &[
+                "dry-run",
+                "tests/fixtures/good/beam_end_mid_walk.rhai",
+                "--patient",
+                "protocols/patients/unsteady_walker.toml",
+            ],
+            "stop_not_safe",
         ),
     ];
     let out = scratch("exit-table");

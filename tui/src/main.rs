@@ -83,7 +83,10 @@ const EXIT_CODES: &str = "Exit codes:
   6  stopped by the operator or a signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT)
   7  the session reached its maximum length (--max-duration)
   8  a session thread was lost: the monitor, the script, or the recorder (it could not
-     write the recording: a full disk, a file size limit; or, in real time, fell behind)";
+     write the recording: a full disk, a file size limit; or, in real time, fell behind)
+  9  stop not safe in time: a device's protective stop did not reach its measured safe
+     state within its bound, whatever began the stop (the protocol's end included);
+     `check` and the pre-flight of `run` refuse such a protocol";
 
 #[derive(Parser)]
 #[command(
@@ -146,6 +149,13 @@ enum Cmd {
         /// dry-run through it.
         #[arg(long)]
         rig: Option<PathBuf>,
+        /// Seed of the simulated patient (0 ..= 18446744073709551615), as
+        /// `run` would take it: check judges the session its pre-flight would.
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = parse_seed)]
+        seed: u64,
+        /// Maximum session length, s (a positive number), as `run` would take it.
+        #[arg(long, default_value_t = 14_400.0, allow_negative_numbers = true, value_parser = parse_duration)]
+        max_duration: f64,
         /// Fail (exit 2) on any lint warning, not only on errors (for CI).
         #[arg(long)]
         deny_warnings: bool,
@@ -578,6 +588,7 @@ fn check(
     patient: &Option<PathBuf>,
     sets: &[String],
     rig: &Option<PathBuf>,
+    (seed, max_duration_s): (u64, f64),
     deny_warnings: bool,
 ) -> Result<ExitCode> {
     let sets = parse_sets(sets)?;
@@ -597,6 +608,8 @@ fn check(
         let mut o = SessionOptions::new(p);
         o.patient = patient.clone();
         o.rig = rig.clone();
+        o.seed = seed;
+        o.max_duration_s = max_duration_s;
         match prepare(&o, &SimRegistry) {
             Ok(prep) => prepared.push((o, prep)),
             Err(e) => worst = worst.max(print_session_error(&e)),
@@ -987,8 +1000,17 @@ fn main() -> ExitCode {
             patient,
             sets,
             rig,
+            seed,
+            max_duration,
             deny_warnings,
-        } => check(protocols, patient, sets, rig, *deny_warnings),
+        } => check(
+            protocols,
+            patient,
+            sets,
+            rig,
+            (*seed, *max_duration),
+            *deny_warnings,
+        ),
         Cmd::FaultReset { rig, device, bus } => fault_reset::run(rig, device, bus.as_deref()),
         Cmd::Devices { json } => {
             let kinds = SimRegistry.kinds();

@@ -150,12 +150,13 @@ impl DeviceReport {
 
 impl Verdict {
     /// Within every limit unless a limit was breached (`breach`, the first
-    /// one in words) or a stop missed its bound (`overrun`); the closest
-    /// limit is named otherwise.
+    /// one in words) or a stop was not measured safe within its bound
+    /// (`late`, see [`late_stop`](crate::outcome::late_stop)), each finding
+    /// named; the closest limit is named otherwise.
     pub(super) fn of(
         devices: &[DeviceReport],
         breach: Option<String>,
-        overrun: Option<String>,
+        late: Option<String>,
     ) -> Verdict {
         let closest = devices
             .iter()
@@ -163,12 +164,16 @@ impl Verdict {
             .max_by(|a, b| a.1.used_pct.total_cmp(&b.1.used_pct))
             .map(|(d, l)| format!("closest: {}.{} {}", d.name, l.channel, l.text()))
             .unwrap_or_else(|| "no limited channel was measured".into());
-        match (breach, overrun) {
+        match (breach, late) {
             (None, None) => Verdict {
                 within_limits: true,
                 text: format!("WITHIN LIMITS for this patient; {closest}"),
             },
-            (Some(b), _) => Verdict {
+            (Some(b), Some(o)) => Verdict {
+                within_limits: false,
+                text: format!("LIMIT BREACHED: {b}; STOP NOT SAFE IN TIME: {o}"),
+            },
+            (Some(b), None) => Verdict {
                 within_limits: false,
                 text: format!("LIMIT BREACHED: {b}"),
             },

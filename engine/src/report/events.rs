@@ -100,8 +100,6 @@ pub(super) struct EventsRead {
     pub(super) script_error: Option<(usize, usize, String)>,
     /// The first limit breach (or other fault) in words.
     pub(super) breach: Option<String>,
-    /// The first stop that missed its bound, in words.
-    pub(super) overrun: Option<String>,
     /// The first fault the supervisor found.
     pub(super) first_fault: Option<FaultLine>,
 }
@@ -118,7 +116,6 @@ impl EventsRead {
         let mut command_clamps: Vec<Run<(usize, usize)>> = Vec::new();
         let mut plan_clamps: Vec<Run<String>> = Vec::new();
         let mut breach = None;
-        let mut overrun = None;
         let mut motions: Vec<Run<(usize, usize)>> = Vec::new();
         for e in events {
             match &e.kind {
@@ -184,9 +181,9 @@ impl EventsRead {
                         code: fault.code(),
                         requirement: fault.requirement(),
                     });
-                    if matches!(fault, Fault::StopBoundExceeded { .. }) {
-                        overrun.get_or_insert(text.clone());
-                    } else {
+                    // A stop that missed its bound is the verdict's other
+                    // finding, decided from the devices' measured stops.
+                    if !matches!(fault, Fault::StopBoundExceeded { .. }) {
                         breach.get_or_insert(text.clone());
                     }
                     safety.push(SafetyLine {
@@ -233,7 +230,6 @@ impl EventsRead {
             log,
             script_error,
             breach,
-            overrun,
             first_fault,
         }
     }

@@ -173,9 +173,11 @@ impl Report {
             log,
             script_error,
             breach,
-            overrun,
             first_fault,
         } = EventsRead::from(layout, events);
+        // The stop's finding from the devices' stops as the supervisor
+        // measured them: the very test the outcome is decided by.
+        let late = crate::outcome::late_stop(&devices);
         let devices: Vec<DeviceReport> = devices
             .into_iter()
             .map(DeviceReport::from_end)
@@ -186,7 +188,7 @@ impl Report {
                 d
             })
             .collect();
-        let verdict = Verdict::of(&devices, breach, overrun);
+        let verdict = Verdict::of(&devices, breach, late);
         Report {
             verdict,
             protocol: opts.protocol_path.display().to_string(),
@@ -454,7 +456,7 @@ mod tests {
         let r = EventsRead::from(&layout(), &events);
         assert!(r.safety.is_empty(), "{:?}", r.safety);
         assert_eq!(r.log.len(), 1, "the pause is in the log: {:?}", r.log);
-        assert_eq!((r.breach, r.overrun), (None, None));
+        assert_eq!(r.breach, None);
         // An operator's stop is one.
         let events = [ev(
             5.0,
@@ -521,8 +523,22 @@ mod tests {
             "{}",
             d.final_state
         );
-        let v = Verdict::of(&[d], None, Some("arm: not safe in time".into()));
+        let v = Verdict::of(
+            std::slice::from_ref(&d),
+            None,
+            Some("arm: not safe in time".into()),
+        );
         assert!(!v.within_limits && v.text.starts_with("STOP NOT SAFE IN TIME"));
+        // Both findings are named, the breach first.
+        let v = Verdict::of(
+            &[d],
+            Some("arm: torque left its envelope".into()),
+            Some("arm: not safe in time".into()),
+        );
+        assert_eq!(
+            v.text,
+            "LIMIT BREACHED: arm: torque left its envelope; STOP NOT SAFE IN TIME: arm: not safe in time"
+        );
         // A fault recorded is a breach.
         let events = [ev(
             2.0,

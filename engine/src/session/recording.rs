@@ -163,7 +163,7 @@ impl Recording {
     ) -> (Outcome, RecorderStats) {
         let stop = control.stop.unwrap_or(StopCause::Completed);
         let layout = &self.layout;
-        let mut outcome = Outcome::from_end(stop, layout, detail);
+        let mut outcome = Outcome::of_session(stop, layout, detail, &control.summaries);
         let _ = self.tx.send(RecordMsg::Event(Event {
             t: control.t_end,
             kind: EventKind::SessionEnd {
