@@ -331,13 +331,17 @@ pub fn patient_envelope(
                 crate::spec::DeviceSpec::names(spec.limits, |l| l.channel)
             )));
         };
-        let a = env.narrow(i, lo, hi).map_err(|e| {
+        let refused = |why: String| {
             SessionError::Setup(format!(
-                "patient profile {}: [{}.limits] {ch}: {e}",
+                "patient profile {}: [{}.limits] {ch}: {why}",
                 patient.origin(),
                 spec.kind
             ))
-        })?;
+        };
+        let a = env.narrow(i, lo, hi).map_err(|e| refused(e.to_string()))?;
+        if let Some(why) = spec.window_excludes_safe_state(i, a.0, a.1) {
+            return Err(refused(why));
+        }
         applied.push(PatientNarrowing {
             limit: i,
             requested: (lo, hi),

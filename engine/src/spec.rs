@@ -217,6 +217,45 @@ impl DeviceSpec {
             (a.name, a.unit, 3)
         }
     }
+    /// The value limit `limit`'s channel takes in the device's safe state,
+    /// where the kind alone decides it, with why: 0 for a speed (a stop
+    /// ends at rest) and for a channel with a rest condition (the balance's
+    /// interaction force, the MoonWalker's centred cart). None for a
+    /// position a stop holds wherever it is measured, and for a load that
+    /// the body or a passive part carries at rest (the knee's interaction
+    /// torque under gravity, the MoonWalker's balancer force): there the
+    /// measured value decides.
+    pub fn safe_state_value(&self, limit: usize) -> Option<(f64, &'static str)> {
+        let l = self.limits.get(limit)?;
+        if self.stop.rest.iter().any(|r| r.channel == l.channel) {
+            return Some((0.0, "its rest condition"));
+        }
+        match l.kind {
+            LimitKind::Speed => Some((0.0, "a stop ends at rest")),
+            LimitKind::Position | LimitKind::Load => None,
+        }
+    }
+
+    /// Why a window `min .. max` on limit `limit` cannot be in force: it
+    /// excludes the value the channel takes in the device's safe state
+    /// ([`DeviceSpec::safe_state_value`]), so a protective stop would either
+    /// breach it or have to move the device into it — and a stop never
+    /// moves a device towards anything (contract 4). None when it may be.
+    pub fn window_excludes_safe_state(&self, limit: usize, min: f64, max: f64) -> Option<String> {
+        let (v, why) = self.safe_state_value(limit)?;
+        if (min..=max).contains(&v) {
+            return None;
+        }
+        let l = &self.limits[limit];
+        let unit = self
+            .channel_index(l.channel)
+            .map_or("", |i| self.telemetry_column(i).1);
+        Some(format!(
+            "the window {min} .. {max} {unit} excludes {} = {v} {unit}, where the {}'s safe state puts it ({why}); a window must contain it",
+            l.channel, self.kind
+        ))
+    }
+
     /// Comma-separated list of names, for error messages.
     pub fn names<T>(items: &[T], name: impl Fn(&T) -> &'static str) -> String {
         items.iter().map(name).collect::<Vec<_>>().join(", ")

@@ -409,7 +409,7 @@ fn each_lint_has_its_fixture_and_its_expected_output() {
         codes.push(code);
     }
     let want = [
-        "E001", "W001", "W002", "W003", "W004", "W005", "W006", "W007",
+        "E001", "E002", "W001", "W002", "W003", "W004", "W005", "W006", "W007",
     ];
     assert_eq!(codes, want, "a fixture for every lint");
     // The patient's range counts: a target within the protocol's limit but

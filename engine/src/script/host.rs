@@ -357,14 +357,39 @@ impl<B: Backend> Host<B> {
                 "{name}.limit(\"{channel}\", min, max): min and max must be numbers"
             ));
         };
-        match self.envelopes[h.index].narrow(li, lo, hi) {
-            Ok(_) => {}
-            Err(e) => {
-                return err(format!(
-                    "{name}.limit(\"{channel}\", {lo}, {hi}) refused: {e}"
-                ))
+        let refused = |why: String| {
+            err(format!(
+                "{name}.limit(\"{channel}\", {lo}, {hi}) refused: {why}"
+            ))
+        };
+        // The window that would be in force is checked before it is: it
+        // must hold the device's safe state and where the device is
+        // measured now, or the protective stop would breach it at once, or
+        // have to move the device into it.
+        let mut narrowed = self.envelopes[h.index];
+        let (min, max) = match narrowed.narrow(li, lo, hi) {
+            Ok(w) => w,
+            Err(e) => return refused(e.to_string()),
+        };
+        if let Some(why) = spec.window_excludes_safe_state(li, min, max) {
+            return refused(why);
+        }
+        // Where the device is can only be judged once it was measured: before
+        // the loop's first tick (a dry-run's script before its first
+        // blocking call) the snapshot holds no measurement, and the
+        // supervisor judges the first one against the window in force.
+        let measured = self.snap.tick > 0;
+        if let Some(ch) = spec.channel_index(channel).filter(|_| measured) {
+            let now = self.snap.devices[h.index].telemetry[ch];
+            if !(min..=max).contains(&now) {
+                let (_, unit, decimals) = spec.telemetry_column(ch);
+                return refused(format!(
+                    "{name}.{channel} is {now:.prec$} {unit} now, outside the window {min} .. {max} {unit}; a protective stop holds a device where it is measured, so a window must contain it: bring the device into the window first, then narrow",
+                    prec = decimals as usize
+                ));
             }
         }
+        self.envelopes[h.index] = narrowed;
         self.send_applied(Command::Limit(LimitRequest {
             device: h.index,
             limit: li,

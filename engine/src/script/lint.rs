@@ -5,6 +5,7 @@
 //! | code | what |
 //! |------|------|
 //! | E001 | a parameter's default outside its own `min` .. `max` (an error) |
+//! | E002 | a `limit()` window that excludes the device's safe state (an error: `limit()` refuses it) |
 //! | W001 | a motion on a channel whose limit the protocol never narrows before it |
 //! | W002 | a `wait_until` without a timeout, or with one longer than the protocol's own duration |
 //! | W003 | a parameter declared but never used |
@@ -363,6 +364,39 @@ pub fn lint(input: &LintInput) -> Vec<Finding> {
                     "make the default a value the parameter accepts, or widen min/max".into(),
                 );
             }
+        }
+    }
+
+    // E002: a window without the device's safe state in it.
+    for c in facts.calls.iter().filter(|c| c.name == "limit") {
+        let Some((device, spec)) = spec_of(&c.var) else {
+            continue;
+        };
+        let Some(Expr::StringConstant(channel, _)) = c.args.first() else {
+            continue;
+        };
+        let (Some(li), Some(a), Some(b)) = (
+            spec.limit_index(channel),
+            c.args.get(1).and_then(|e| facts.value(e)),
+            c.args.get(2).and_then(|e| facts.value(e)),
+        ) else {
+            continue;
+        };
+        let Some(before) = in_force(&facts, input, device, spec, channel, c.pos) else {
+            continue;
+        };
+        let (lo, hi) = (before.range.0.max(a), before.range.1.min(b));
+        if lo >= hi {
+            continue;
+        }
+        if let Some(why) = spec.window_excludes_safe_state(li, lo, hi) {
+            push(
+                "E002",
+                true,
+                c.pos,
+                format!("{}.limit(\"{channel}\", …): {why}", c.var),
+                "a stop must be able to reach the safe state inside the window: widen it to contain that value".into(),
+            );
         }
     }
 
