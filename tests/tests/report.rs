@@ -147,6 +147,33 @@ fn a_stopped_session_s_page_marks_its_safety_events() {
     assert!(text.contains("first fault: SAFE-"), "the cause");
 }
 
+/// A protocol that completed ends in its stop: the page lists that stop,
+/// the safe state reached and the plant's end as the session's end, not as
+/// safety events, and marks them so in the plots.
+#[test]
+fn a_completed_session_s_page_lists_its_end_as_the_end_not_as_safety() {
+    let page = scratch("page-end").join("page.html");
+    let page_s = page.display().to_string();
+    let (o, out) = dry_run(
+        "page-end-rec",
+        &["tests/fixtures/good/short_hold.rhai", "--html", &page_s],
+    );
+    assert_eq!(o.status.code(), Some(0));
+    let session = only_session(&out);
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert_parses(&page);
+    let ev = events(&session);
+    let stop = ev.iter().find(|e| e["type"] == "stop_begin").unwrap();
+    assert_eq!(stop["cause"], "completed");
+    let t = stop["t"].as_f64().unwrap();
+    let end_row = format!("<tr><td>{t:.3}</td><td>end</td><td>knee: protective stop (completed)");
+    assert!(text.contains(&end_row), "{end_row} in the events table");
+    assert!(text.contains("<td>end</td><td>knee: safe state reached"));
+    assert!(!text.contains("<td>safety</td>"), "no safety event");
+    let (_, svg) = plots(&text).into_iter().next().unwrap();
+    assert!(svg.contains(r#"class="m-end""#) && !svg.contains(r#"class="m-safety""#));
+}
+
 /// A script's texts with terminal control characters: the page shows them
 /// escaped as the text report does, and stays valid HTML (HTML allows no
 /// control character, not even as a reference).

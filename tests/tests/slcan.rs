@@ -263,13 +263,23 @@ fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
     let mut faulted = false;
     for k in 0..5 {
         let (code, out, text) = run_on(&pty, &format!("fault-1-{k}"));
-        assert_eq!(code, Some(3), "{text}");
+        assert!(matches!(code, Some(3 | 9)), "{text}");
         let ev = events(&only_session(&out));
         assert!(
             ev.iter().any(|e| e["type"] == "safety"),
             "a safety stop: {text}"
         );
         if text.contains("plant fault 17168: drive over-temperature") {
+            // The faulted drive's power stage is off: the knee's stop is
+            // not measured safe within its bound (the shank comes to rest
+            // on its own, about 2 s later), and the session says so —
+            // stop_not_safe, exit 9, both findings in the verdict.
+            assert_eq!(code, Some(9), "{text}");
+            assert!(
+                text.contains("LIMIT BREACHED: knee: plant fault 17168")
+                    && text.contains("; STOP NOT SAFE IN TIME: knee: safe state measured"),
+                "{text}"
+            );
             faulted = true;
             break;
         }

@@ -354,13 +354,13 @@ impl Controller for AnkleController {
             item("ROM reached, dorsi/plantar", rom(self.rom[0])),
             item("ROM reached, eversion/inversion", rom(self.rom[1])),
             item(
-                "peak torques",
+                "peak torques measured",
                 format!(
                     "{:.1} Nm about the UAJ, {:.1} Nm about the STJ",
                     self.peak_torque[0], self.peak_torque[1]
                 ),
             ),
-            item("max leg speed", format!("{:.3} m/s", self.peak_leg_speed)),
+            item("max leg speed commanded", format!("{:.3} m/s", self.peak_leg_speed)),
             item(
                 "least singularity margin",
                 format!("{:.3}", if self.least_sing.is_finite() { self.least_sing } else { 1.0 }),

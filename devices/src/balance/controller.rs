@@ -510,7 +510,13 @@ impl Controller for BalanceController {
         } else {
             force
         };
-        let force = force + brake;
+        // Together within the drive's limit and the force room, as the
+        // protective stop's: what is commanded is what is applied (the
+        // supervisor's clamp is the guard, not the plan), and the peak
+        // force reported is a force the drive was asked for.
+        let (f_lo, f_hi) = force_room(io.envelope);
+        let m = io.envelope.actuator_max(0);
+        let force = (force + brake).clamp(f_lo.max(-m), f_hi.min(m));
         self.force_ref = force;
         self.all.peak_force = self.all.peak_force.max(force.abs());
         if io.params[p::EVALUATE] >= 0.5 {
@@ -613,7 +619,7 @@ impl Controller for BalanceController {
         out.push(item("XCoM after (|mean| +- SD)", row(&after)));
         out.push(item("refused", row(&|c| c.refused.to_string())));
         out.push(item(
-            "peak force",
+            "peak force commanded",
             row(&|c| format!("{:.1} N", c.peak_force)),
         ));
         out.push(item(

@@ -654,11 +654,17 @@ impl Controller for KneeController {
         vec![
             item("ROM reached", rom),
             item(
-                "peak interaction torque",
+                "peak interaction torque measured",
                 format!("{:.2} Nm", self.peak_torque),
             ),
-            item("peak motor torque", format!("{:.2} Nm", self.peak_motor)),
-            item("peak velocity", format!("{:.1} deg/s", self.peak_velocity)),
+            item(
+                "peak motor torque commanded",
+                format!("{:.2} Nm", self.peak_motor),
+            ),
+            item(
+                "peak velocity measured",
+                format!("{:.1} deg/s", self.peak_velocity),
+            ),
             item("flexion assists triggered", format!("{}", self.assists)),
             item(
                 "least singularity margin",

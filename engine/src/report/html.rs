@@ -69,6 +69,7 @@ svg.timeline rect { stroke: #8a939e; stroke-width: 0.5; }
 .m-mark { stroke: #2e7d32; stroke-width: 1; stroke-dasharray: 2 2; }
 .m-safety { stroke: #c62828; stroke-width: 1.4; }
 .m-clamp { stroke: #ef6c00; stroke-width: 1; stroke-dasharray: 3 1; }
+.m-end { stroke: #546e7a; stroke-width: 1; stroke-dasharray: 1 2; }
 .m-operator { stroke: #6a1b9a; stroke-width: 1.2; stroke-dasharray: 1 1; }
 .offscale { font-size: 9px; fill: #c0392b; }
 .legend span { display: inline-block; margin-right: 4mm; font-size: 9pt; }
@@ -111,16 +112,24 @@ fn num(v: &Value) -> String {
 }
 
 /// An event that the plots mark: its kind, and the device it belongs to
-/// (None: the whole session's), in words.
-fn marked(e: &Value) -> Option<(MarkKind, Option<String>, String)> {
+/// (None: the whole session's), in words. In a session whose stop began
+/// at the protocol's end (`normal_end`), the stop, the safe state reached
+/// and the plants' end are that end, not safety events; a stop that missed
+/// its bound is one still (a `safety` event).
+fn marked(e: &Value, normal_end: bool) -> Option<(MarkKind, Option<String>, String)> {
     let device = e["device"].as_str().map(str::to_string);
     let by = e["by"].as_str().unwrap_or("");
     let d = device.clone().unwrap_or_default();
+    let stop = if normal_end {
+        MarkKind::End
+    } else {
+        MarkKind::Safety
+    };
     let (kind, text) = match e["type"].as_str()? {
         "mark" => (MarkKind::Mark, format!("mark: {}", str_of(&e["label"]))),
         "safety" => (MarkKind::Safety, format!("{d}: {}", str_of(&e["message"]))),
         "stop_begin" => (
-            MarkKind::Safety,
+            stop,
             format!(
                 "{d}: protective stop ({}): {}",
                 str_of(&e["cause"]),
@@ -128,14 +137,14 @@ fn marked(e: &Value) -> Option<(MarkKind, Option<String>, String)> {
             ),
         ),
         "stop_reached" => (
-            MarkKind::Safety,
+            stop,
             format!(
                 "{d}: safe state reached {} s after the stop (bound {} s)",
                 num(&e["after_s"]),
                 num(&e["bound_s"])
             ),
         ),
-        "plant_end" => (MarkKind::Safety, format!("{d}: {}", str_of(&e["message"]))),
+        "plant_end" => (stop, format!("{d}: {}", str_of(&e["message"]))),
         "notice" => (MarkKind::Safety, format!("{d}: {}", str_of(&e["message"]))),
         "abort" => (MarkKind::Safety, format!("abort: {}", str_of(&e["reason"]))),
         "script_error" => (
@@ -398,10 +407,16 @@ pub fn session_page(
     }
 
     // Each device: plots, then its summary.
+    let normal_end = rec
+        .events
+        .iter()
+        .any(|e| e["type"] == "stop_begin" && e["cause"] == "completed");
     let marks: Vec<(f64, MarkKind, Option<String>, String)> = rec
         .events
         .iter()
-        .filter_map(|e| marked(e).map(|(k, d, t)| (e["t"].as_f64().unwrap_or(0.0), k, d, t)))
+        .filter_map(|e| {
+            marked(e, normal_end).map(|(k, d, t)| (e["t"].as_f64().unwrap_or(0.0), k, d, t))
+        })
         .collect();
     // Each device's monitor channels that the telemetry holds: (column,
     // channel), or None for a kind this build does not know.
@@ -628,6 +643,7 @@ pub fn session_page(
                 MarkKind::Safety => "safety",
                 MarkKind::Clamp => "clamp",
                 MarkKind::Operator => "operator",
+                MarkKind::End => "end",
             };
             row(&mut s, &[format!("{t:.3}"), kind.to_string(), escape(text)]);
         }

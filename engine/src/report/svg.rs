@@ -90,6 +90,9 @@ pub enum MarkKind {
     Clamp,
     /// An operator's change (parameter, pause).
     Operator,
+    /// The normal end of a protocol that completed: its stop, the safe
+    /// state reached, the plants' end (not a safety event).
+    End,
 }
 
 impl MarkKind {
@@ -100,6 +103,7 @@ impl MarkKind {
             MarkKind::Safety => "m-safety",
             MarkKind::Clamp => "m-clamp",
             MarkKind::Operator => "m-operator",
+            MarkKind::End => "m-end",
         }
     }
 }
