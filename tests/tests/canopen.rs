@@ -114,9 +114,8 @@ fn success_share(rows: &[Vec<f64>], header: &[String]) -> f64 {
 }
 
 /// Events that follow from the path a walker takes rather than from the
-/// protocol: clamps, and the controller's notices of it (an intervention
-/// cut short by the virtual end stop).
-const PATH_EVENTS: &[&str] = &["command_clamp", "clamped", "notice"];
+/// protocol.
+const PATH_EVENTS: &[&str] = &["command_clamp", "clamped"];
 
 /// The time of the first row at which the balance's interventions part (a
 /// trigger crossed a tick apart), if they do.
