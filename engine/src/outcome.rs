@@ -117,7 +117,7 @@ impl Outcome {
             StopCause::SessionTimeLimit => ("session_time_limit", exit::TIME_LIMIT, text.clone()),
             StopCause::Operator => ("operator_stop", exit::STOPPED, text.clone()),
             StopCause::Signal(_) => ("signal_stop", exit::STOPPED, text.clone()),
-            StopCause::MonitorLost | StopCause::ScriptLost => {
+            StopCause::MonitorLost | StopCause::ScriptLost | StopCause::ControlLost => {
                 ("lost_thread", exit::LOST, with(detail))
             }
             StopCause::RecorderLost | StopCause::RecorderBehind => {

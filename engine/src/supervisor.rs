@@ -151,6 +151,10 @@ pub enum StopCause {
     MonitorLost,
     /// The script thread died or its channel closed.
     ScriptLost,
+    /// The real-time control thread panicked: the stop runs on it once the
+    /// panic is caught (or, if it cannot, the drives' own reaction to the
+    /// master's loss holds them).
+    ControlLost,
     /// The recorder could not write the recording (a full disk, a file
     /// size limit, an I/O error) and ended.
     RecorderLost,
@@ -174,6 +178,7 @@ impl StopCause {
             StopCause::Signal(_) => "signal",
             StopCause::MonitorLost => "monitor_lost",
             StopCause::ScriptLost => "script_lost",
+            StopCause::ControlLost => "control_lost",
             StopCause::RecorderLost => "recorder_lost",
             StopCause::RecorderBehind => "recorder_behind",
         }

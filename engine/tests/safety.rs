@@ -138,6 +138,9 @@ static MOCK_500: DeviceSpec = DeviceSpec {
 struct MockKind {
     panics: bool,
     spec: &'static DeviceSpec,
+    /// Its controller panics in `update` from this session time on, s
+    /// (a bug on the control thread), and in its stop too if `.1`.
+    ctl_panics: Option<(f64, bool)>,
 }
 impl DeviceKind for MockKind {
     fn spec(&self) -> &'static DeviceSpec {
@@ -164,14 +167,29 @@ impl DeviceKind for MockKind {
 static MOCK_KIND: MockKind = MockKind {
     panics: false,
     spec: &MOCK,
+    ctl_panics: None,
 };
 static PANICKY_KIND: MockKind = MockKind {
     panics: true,
     spec: &MOCK,
+    ctl_panics: None,
 };
 static MOCK_500_KIND: MockKind = MockKind {
     panics: false,
     spec: &MOCK_500,
+    ctl_panics: None,
+};
+/// The mock whose controller panics on the control thread at 0.3 s.
+static TICK_PANIC_KIND: MockKind = MockKind {
+    panics: false,
+    spec: &MOCK,
+    ctl_panics: Some((0.3, false)),
+};
+/// The mock whose controller panics at 0.3 s, and again in its stop.
+static STOP_PANIC_KIND: MockKind = MockKind {
+    panics: false,
+    spec: &MOCK,
+    ctl_panics: Some((0.3, true)),
 };
 
 /// angle, speed, load, stale, fault
@@ -225,6 +243,7 @@ struct MockCtl {
     stubborn: bool,
     at_stop: Option<f64>,
     nan_effort_at: Option<f64>,
+    panics: Option<(f64, bool)>,
 }
 impl Controller for MockCtl {
     fn set_mode(&mut self, _: usize, _: &[f64]) {}
@@ -233,6 +252,9 @@ impl Controller for MockCtl {
         false
     }
     fn update(&mut self, io: &mut TickIo<'_>) {
+        if let Some((at, _)) = self.panics {
+            assert!(io.t < at, "a bug in the controller's update");
+        }
         io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
         io.telemetry[3] = match self.nan_effort_at {
             Some(at) if io.t >= at => f64::NAN,
@@ -241,6 +263,9 @@ impl Controller for MockCtl {
         io.command[0] = self.want;
     }
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64) {
+        if let Some((_, in_stop)) = self.panics {
+            assert!(!in_stop, "a bug in the controller's stop");
+        }
         io.telemetry[..3].copy_from_slice(&io.sensors[..3]);
         io.telemetry[3] = 0.0;
         if self.stubborn {
@@ -273,6 +298,7 @@ fn rig(n: usize, want: f64, stubborn: bool) -> (ControlLoop, Vec<Script>, Receiv
                 stubborn,
                 at_stop: None,
                 nan_effort_at: None,
+                panics: None,
             }),
             Box::new(MockPlant {
                 s: s.clone(),
@@ -414,6 +440,7 @@ fn non_finite_telemetry_in_an_unlimited_channel_stops_in_that_tick() {
             stubborn: false,
             at_stop: None,
             nan_effort_at: Some(0.0105),
+            panics: None,
         },
         10.0,
     );
@@ -850,6 +877,7 @@ fn session_time_limit_starts_the_stop() {
             stubborn: false,
             at_stop: None,
             nan_effort_at: None,
+            panics: None,
         },
         0.5,
     );
@@ -940,6 +968,7 @@ fn a_slow_dry_run_hands_rows_over_within_the_flush_period() {
                 stubborn: false,
                 at_stop: None,
                 nan_effort_at: None,
+                panics: None,
             }),
             Box::new(SlowPlant {
                 inner: MockPlant { s, seq: 0 },
@@ -1135,6 +1164,7 @@ impl thera_engine::device::Registry for MockRegistry<'_> {
                 stubborn: false,
                 at_stop: None,
                 nan_effort_at: None,
+                panics: kind.ctl_panics,
             }),
             plant: Box::new(MockPlant { s, seq: 0 }),
         })
@@ -1213,6 +1243,126 @@ fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
     );
     let text = std::fs::read_to_string(r.recording.unwrap().join("events.jsonl")).unwrap();
     assert!(text.contains("\"cause\":\"monitor_lost\""), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A real-time session on `kind` (its controller panics on the control
+/// thread at 0.3 s): the report and the events.
+fn realtime_panic(
+    kind: &'static MockKind,
+    name: &str,
+) -> (
+    thera_engine::report::Report,
+    Vec<serde_json::Value>,
+    serde_json::Value,
+) {
+    let dir = std::env::temp_dir().join(format!("thera-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("hold.rhai");
+    std::fs::write(&path, "let m = device(\"mock\");\nwait(2.0);\n").unwrap();
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    o.clock = thera_engine::clock::ClockKind::Realtime;
+    o.realtime_scheduling = false;
+    let r = thera_engine::session::run_session(
+        &o,
+        &MockRegistry(&[kind]),
+        &thera_engine::session::SessionControls::default(),
+        None,
+    )
+    .expect("the session ends with an outcome, not a set-up error");
+    let rec = r.recording.clone().expect("recorded");
+    let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
+    let ev = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap()).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    (r.report, ev, m)
+}
+
+/// Contract 5 in real time: a panic on the control thread (a controller's
+/// bug) is caught at its tick, and the thread, alive, runs every device's
+/// protective stop, reached and recorded; the outcome is a lost thread
+/// (exit 8) with the panic in the manifest — not "nothing ran".
+#[test]
+fn a_panic_on_the_control_thread_ends_in_a_recorded_stop_as_a_lost_thread() {
+    let (r, ev, m) = realtime_panic(&TICK_PANIC_KIND, "control-panic");
+    assert_eq!(r.outcome.code, "lost_thread");
+    assert_eq!(r.outcome.exit_code, thera_engine::outcome::exit::LOST);
+    let detail = m["outcome"]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("the control thread panicked: a bug in the controller's update"),
+        "{detail}"
+    );
+    let begin = ev
+        .iter()
+        .find(|e| e["type"] == "stop_begin")
+        .expect("a stop");
+    assert_eq!(begin["cause"], "control_lost");
+    assert!(begin["t"].as_f64().unwrap() >= 0.3 - 1e-9);
+    assert!(ev.iter().any(|e| e["type"] == "stop_reached"), "reached");
+    assert_eq!(ev.last().unwrap()["type"], "session_end");
+}
+
+/// A stop that panics too cannot run on the control thread: the plants are
+/// left to their own reaction to the master's loss, and the outcome says
+/// the stop was not measured safe, with both panics — never a completion.
+#[test]
+fn a_stop_that_panics_too_is_a_stop_not_safe_with_both_panics() {
+    let (r, _ev, m) = realtime_panic(&STOP_PANIC_KIND, "stop-panic");
+    assert_eq!(r.outcome.code, "stop_not_safe");
+    assert_eq!(
+        r.outcome.exit_code,
+        thera_engine::outcome::exit::STOP_NOT_SAFE
+    );
+    let detail = m["outcome"]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("a bug in the controller's update")
+            && detail.contains("the protective stop failed too (a bug in the controller's stop)")
+            && detail.contains("their own reaction to the master's loss"),
+        "{detail}"
+    );
+    assert!(
+        r.verdict.text.contains("STOP NOT SAFE IN TIME"),
+        "{}",
+        r.verdict.text
+    );
+}
+
+/// In a dry-run the loop runs on the script thread: a stop that panics too
+/// leaves a recording whose outcome says the stop was not measured safe and
+/// why — never "nothing ran" with the manifest left unfinished.
+#[test]
+fn a_dry_run_whose_stop_panics_too_is_recorded_as_a_stop_not_safe() {
+    let dir = std::env::temp_dir().join(format!("thera-stop-panic-dry-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("hold.rhai");
+    std::fs::write(&path, "let m = device(\"mock\");\nwait(2.0);\n").unwrap();
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    let r = thera_engine::session::run_session(
+        &o,
+        &MockRegistry(&[&STOP_PANIC_KIND]),
+        &thera_engine::session::SessionControls::default(),
+        None,
+    )
+    .expect("an outcome, not a set-up error");
+    assert_eq!(r.report.outcome.code, "stop_not_safe");
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(r.recording.unwrap().join("manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(m["outcome"]["code"], "stop_not_safe");
+    let detail = m["outcome"]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("the protective stop panicked too"),
+        "{detail}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1324,6 +1474,7 @@ fn a_recorder_that_falls_behind_in_real_time_stops_the_session() {
                 stubborn: false,
                 at_stop: None,
                 nan_effort_at: None,
+                panics: None,
             }),
             Box::new(MockPlant { s: st, seq: 0 }),
             Envelope::hardware(&MOCK),

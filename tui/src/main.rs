@@ -82,8 +82,10 @@ const EXIT_CODES: &str = "Exit codes:
   5  script error or sandbox limit during the session
   6  stopped by the operator or a signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT)
   7  the session reached its maximum length (--max-duration)
-  8  a session thread was lost: the monitor, the script, or the recorder (it could not
-     write the recording: a full disk, a file size limit; or, in real time, fell behind)
+  8  a session thread was lost: the monitor, the script, the control thread (a panic,
+     caught: its protective stop ran on it, the panic is in the manifest), or the recorder
+     (it could not write the recording: a full disk, a file size limit; or, in real time,
+     fell behind)
   9  stop not safe in time: a device's protective stop did not reach its measured safe
      state within its bound, whatever began the stop (the protocol's end included);
      `check` and the pre-flight of `run` refuse such a protocol";

@@ -384,6 +384,7 @@ impl SessionDevices {
             },
             StopCause::MonitorLost => "the monitor stopped responding".into(),
             StopCause::ScriptLost => "the script thread stopped responding".into(),
+            StopCause::ControlLost => "a session thread failed".into(),
             StopCause::RecorderLost => "the recording could not be written".into(),
             StopCause::RecorderBehind => {
                 "the recording fell behind (the disk did not keep up with the telemetry)".into()

@@ -167,6 +167,9 @@ struct ControlOutput {
     /// The control loop's wake-up lateness (real time).
     lateness: Option<crate::latency::Summary>,
     realtime: Option<RealtimeReport>,
+    /// Why the control thread failed (a panic caught on it), if it did:
+    /// the session is then a lost thread whatever stop was latched.
+    failure: Option<String>,
 }
 
 /// The control side's account of a loop that has ended (the real-time
@@ -184,6 +187,7 @@ fn control_output(c: &ControlLoop) -> ControlOutput {
         worst_lateness_s: 0.0,
         lateness: None,
         realtime: None,
+        failure: None,
     }
 }
 
@@ -470,9 +474,14 @@ pub fn run_session(
             settle_s,
         });
         match script.join() {
-            Ok(Ok((out, mut control))) => {
-                control.finish_plants();
-                (out, control_output(&control))
+            Ok(Ok((out, mut control, failure))) => {
+                // The plants' end only after a stop that ran.
+                if failure.is_none() {
+                    control.finish_plants();
+                }
+                let mut control_out = control_output(&control);
+                control_out.failure = failure;
+                (out, control_out)
             }
             Ok(Err(e)) => return Err(SessionError::Setup(e)),
             Err(_) => {

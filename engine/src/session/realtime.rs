@@ -54,6 +54,15 @@ impl Backend for RealtimeBackend {
     }
 }
 
+/// A panic's message, as `panic!` gave it.
+fn panic_text(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".into())
+}
+
 /// Publish `s` on a latest-value channel: replace what the reader has not taken.
 fn publish(tx: &Sender<Snapshot>, rx: &Receiver<Snapshot>, s: Snapshot) {
     if tx.try_send(s).is_err() {
@@ -121,36 +130,75 @@ pub(super) fn run_realtime(
                 controls_ctl.wake_on_stop(std::thread::current());
                 let mut script_gone = false;
                 let mut n: u64 = 0;
+                // A panic on this thread (a bug in a controller, a plant or
+                // the loop) is caught at its tick: the thread lives on and
+                // runs every device's protective stop; if the stop panics
+                // too, the plants are left to their own reaction to a lost
+                // master (a drive's 0x6007) and the outcome says so.
+                let mut failure: Option<String> = None;
+                let mut stop_failed = false;
                 loop {
-                    if !script_gone && !control.apply_pending(&cmd_rx) {
-                        script_gone = true;
-                        control.latch_all(StopCause::ScriptLost);
-                    }
-                    // Operator requests (the monitor); a closed channel is fine.
-                    control.apply_pending(&controls_ctl.operator_rx);
-                    if controls_ctl.stop.load(Ordering::SeqCst) && control.stop_cause().is_none() {
-                        control.latch_all(controls_ctl.stop_cause());
-                    }
-                    control.tick();
-                    n += 1;
-                    if n % ticks_per_script == 0 {
-                        let mut s = control.snapshot();
-                        s.lateness = Some(clock.lateness().live(clock.overruns()));
-                        publish(&snap_tx, &snap_rx_ctl, s);
-                        if let Some(o) = &observer {
-                            publish(&o.snapshots.0, &o.snapshots.1, s);
+                    let ticked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        if !script_gone && !control.apply_pending(&cmd_rx) {
+                            script_gone = true;
+                            control.latch_all(StopCause::ScriptLost);
                         }
-                    }
-                    // Once the script is gone: until every device is measured
-                    // at rest, or the longest a stop is recorded has passed.
-                    if script_gone && control.stop_over(settle_s) {
-                        break;
+                        // Operator requests (the monitor); a closed channel is fine.
+                        control.apply_pending(&controls_ctl.operator_rx);
+                        if controls_ctl.stop.load(Ordering::SeqCst)
+                            && control.stop_cause().is_none()
+                        {
+                            control.latch_all(controls_ctl.stop_cause());
+                        }
+                        control.tick();
+                        n += 1;
+                        if n % ticks_per_script == 0 {
+                            let mut s = control.snapshot();
+                            s.lateness = Some(clock.lateness().live(clock.overruns()));
+                            publish(&snap_tx, &snap_rx_ctl, s);
+                            if let Some(o) = &observer {
+                                publish(&o.snapshots.0, &o.snapshots.1, s);
+                            }
+                        }
+                        // Once the script is gone: until every device is measured
+                        // at rest, or the longest a stop is recorded has passed.
+                        script_gone && control.stop_over(settle_s)
+                    }));
+                    match ticked {
+                        Ok(true) => break,
+                        Ok(false) => {}
+                        Err(panic) => {
+                            let what = panic_text(panic.as_ref());
+                            if let Some(first) = failure.take() {
+                                failure = Some(format!(
+                                    "{first}; the protective stop failed too ({what}): the plants were left to their own reaction to the master's loss"
+                                ));
+                                stop_failed = true;
+                                break;
+                            }
+                            failure = Some(format!("the control thread panicked: {what}"));
+                            // Every device's stop, whatever was latched before.
+                            control.latch_all(StopCause::ControlLost);
+                        }
                     }
                     clock.wait_next_or(&controls_ctl.stop);
                     control.note_wake_lateness(clock.last_lateness_ns());
                 }
-                control.finish_plants();
+                // The plants' end (a drive's orderly shut-down) only after a
+                // stop that ran: after a second panic it could panic again.
+                if !stop_failed
+                    && std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        control.finish_plants()
+                    }))
+                    .is_err()
+                {
+                    failure = Some(format!(
+                        "{}the plants' end panicked",
+                        failure.map_or(String::new(), |f| format!("{f}; "))
+                    ));
+                }
                 let mut out = control_output(&control);
+                out.failure = failure;
                 out.overruns = clock.overruns();
                 out.worst_lateness_s = clock.worst_lateness_s();
                 out.lateness = Some(clock.lateness().summary(clock.overruns()));

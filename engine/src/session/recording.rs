@@ -161,7 +161,12 @@ impl Recording {
         detail: &str,
         params: &[ProtocolParam],
     ) -> (Outcome, RecorderStats) {
-        let stop = control.stop.unwrap_or(StopCause::Completed);
+        // A control thread that failed is the session's end, with its
+        // panic, whatever stop had been latched before it.
+        let (stop, detail) = match &control.failure {
+            Some(why) => (StopCause::ControlLost, why.as_str()),
+            None => (control.stop.unwrap_or(StopCause::Completed), detail),
+        };
         let layout = &self.layout;
         let mut outcome = Outcome::of_session(stop, layout, detail, &control.summaries);
         let _ = self.tx.send(RecordMsg::Event(Event {

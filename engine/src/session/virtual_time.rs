@@ -69,9 +69,11 @@ pub(super) struct VirtualStart {
     pub settle_s: f64,
 }
 
-/// The virtual-time script thread's result: the script's end and the loop it
-/// stepped, or why there is no session to account for.
-pub(super) type VirtualEnd = Result<(ScriptOutput, ControlLoop), String>;
+/// The virtual-time script thread's result: the script's end, the loop it
+/// stepped, and why that loop failed if it did (its protective stop
+/// panicked: the plants were left as they were); or why there is no
+/// session to account for.
+pub(super) type VirtualEnd = Result<(ScriptOutput, ControlLoop, Option<String>), String>;
 
 /// Start the script thread of a virtual-time session: it compiles the
 /// protocol, waits for the [`VirtualStart`] (none comes if the set-up
@@ -132,10 +134,11 @@ pub(super) fn spawn_virtual_script(
                         }
                     }));
                     if settled.is_err() {
-                        return Err(
-                            "the simulated session failed and could not complete its stop"
-                                .to_string(),
-                        );
+                        // The recording says so: the plants were left as
+                        // they were (in virtual time nothing moves on).
+                        let why = "the script thread panicked, and the protective stop panicked too: the plants were left as they were".to_string();
+                        control.flush_rows();
+                        return Ok((ScriptOutput::panicked(), control, Some(why)));
                     }
                     ScriptOutput::panicked()
                 }
@@ -143,7 +146,7 @@ pub(super) fn spawn_virtual_script(
             // The last rows go to the recorder now, to be written while this
             // thread ends and the session is wound up.
             control.flush_rows();
-            Ok((out, control))
+            Ok((out, control, None))
         })?;
     Ok((start_tx, thread))
 }

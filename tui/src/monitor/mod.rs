@@ -120,17 +120,31 @@ fn keyboard_ready(timeout: Duration) -> Result<bool> {
     Ok(n > 0 && fd.revents & libc::POLLIN != 0)
 }
 
+/// Install the panic hook of the monitor's thread (the calling one): a
+/// panic there stops the session as the monitor lost (a lost thread, exit
+/// 8: not an operator's stop), then ratatui's hook restores the terminal
+/// and the panic is told. A panic on another thread leaves the screen to
+/// the monitor (restoring the terminal there would take the stop key's raw
+/// mode from the operator mid-session): that thread's own end is recorded
+/// by the session (the control thread's in the manifest, the script's and
+/// the recorder's as their outcomes).
+fn stop_on_monitor_panic(controls: &SessionControls) {
+    let previous = std::panic::take_hook();
+    let c = controls.clone();
+    let monitor = std::thread::current().id();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().id() == monitor {
+            c.request_stop(EXTERNAL_MONITOR_LOST);
+            previous(info);
+        }
+    }));
+}
+
 /// Run the monitor until the operator quits a stopped session (or a signal
 /// has ended it). The terminal is restored on every way out.
 pub fn run(mut app: App, controls: &SessionControls, feeds: &Feeds) -> Result<()> {
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
-    // ratatui's hook restores the terminal on a panic; ours first stops the session.
-    let previous = std::panic::take_hook();
-    let c = controls.clone();
-    std::panic::set_hook(Box::new(move |info| {
-        c.request_stop(EXTERNAL_OPERATOR);
-        previous(info);
-    }));
+    stop_on_monitor_panic(controls);
     let result = (|| -> Result<()> {
         loop {
             drain(&mut app, feeds);
@@ -478,5 +492,25 @@ mod tests {
         assert!((App::step(0.05, 2.0) - 0.04).abs() < 1e-12);
         assert!((App::step(0.0, 250.0) - 5.0).abs() < 1e-12);
         assert!((App::step(10.0, 250.0) - 5.0).abs() < 1e-12);
+    }
+
+    /// A panic on the monitor's thread stops the session as the monitor
+    /// lost (exit 8), not as an operator's stop; one on another thread does
+    /// not claim the monitor was lost.
+    #[test]
+    fn a_panic_of_the_monitor_stops_the_session_as_the_monitor_lost() {
+        use std::sync::atomic::Ordering;
+        use thera_engine::session::{SessionControls, EXTERNAL_MONITOR_LOST};
+        let controls = SessionControls::default();
+        super::stop_on_monitor_panic(&controls);
+        let elsewhere = std::thread::spawn(|| panic!("another thread"));
+        assert!(elsewhere.join().is_err());
+        assert!(!controls.stop.load(Ordering::SeqCst), "not the monitor's");
+        let caught = std::panic::catch_unwind(|| panic!("the monitor"));
+        // The default hook back, for the other tests of this binary.
+        let _ = std::panic::take_hook();
+        assert!(caught.is_err());
+        assert!(controls.stop.load(Ordering::SeqCst));
+        assert_eq!(controls.cause.load(Ordering::SeqCst), EXTERNAL_MONITOR_LOST);
     }
 }
