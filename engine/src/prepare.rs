@@ -250,6 +250,9 @@ pub(crate) fn prepare_source(
             }
         }
     }
+    for (_, k) in &devices {
+        crate::capacity::check_device(k.spec(), None).map_err(SessionError::Setup)?;
+    }
     if devices.len() > MAX_DEVICES {
         return Err(SessionError::Setup(format!(
             "the protocol uses {} devices; a session holds at most {MAX_DEVICES}",

@@ -9,7 +9,7 @@
 //! | SAFE-003 | a speed outside the envelope starts the protective stop in that tick |
 //! | SAFE-004 | a measured force/torque outside the envelope starts the protective stop in that tick |
 //! | SAFE-005 | a non-finite sensor value starts the protective stop in that tick |
-//! | SAFE-006 | a stale sensor (no new sample for `STALE_TICKS` ticks) starts the protective stop |
+//! | SAFE-006 | a stale sensor (no new sample for [`STALE_S`], counted in the session's ticks) starts the protective stop |
 //! | SAFE-007 | a fault reported by the plant starts the protective stop in that tick |
 //! | SAFE-008 | a non-finite actuator command is replaced by zero and starts the protective stop |
 //! | SAFE-009 | a protective stop is latched for the session: nothing resumes motion |
@@ -28,8 +28,20 @@ use crate::device::SenseStatus;
 use crate::envelope::{Envelope, NarrowError};
 use crate::spec::{DeviceSpec, LimitKind, StopSpec};
 
-/// Ticks without a new sensor sample after which a sensor is stale (10 ms at 1 kHz).
-pub const STALE_TICKS: u32 = 10;
+/// How long a sensor may go without a new sample before it is stale, s:
+/// the same promise at every control rate (ten ticks at 1 kHz, five at
+/// 500 Hz, twenty at 2 kHz; see [`stale_ticks`]).
+pub const STALE_S: f64 = 0.010;
+
+/// Most ticks the stale bound spans, at the fastest control rate a session
+/// may run (10 kHz).
+pub const MAX_STALE_TICKS: usize = 100;
+
+/// The ticks without a new sample after which a sensor is stale at control
+/// period `dt`, s: [`STALE_S`] in whole ticks, rounded up (at least one).
+pub fn stale_ticks(dt: f64) -> u32 {
+    ((STALE_S / dt - 1e-9).ceil().max(1.0) as u32).min(MAX_STALE_TICKS as u32)
+}
 
 /// What the supervisor found wrong. Matched on by kind, never by text.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -197,6 +209,10 @@ pub struct Supervisor {
     pub envelope: Envelope,
     last_seq: Option<u64>,
     same_seq: u32,
+    /// The control period, s, and the stale bound in its ticks
+    /// ([`Supervisor::set_period`]; 1 kHz until told).
+    period: f64,
+    stale_after: u32,
     clamping: [bool; MAX_ACTUATORS],
     stop: Option<StopState>,
     /// (telemetry column, largest magnitude) of every rest condition of the
@@ -359,6 +375,8 @@ impl Supervisor {
             envelope,
             last_seq: None,
             same_seq: 0,
+            period: 1e-3,
+            stale_after: stale_ticks(1e-3),
             clamping: [false; MAX_ACTUATORS],
             stop: None,
             rest,
@@ -366,6 +384,14 @@ impl Supervisor {
             seen: [(f64::INFINITY, f64::NEG_INFINITY); MAX_LIMITS],
             closest: [None; MAX_LIMITS],
         }
+    }
+
+    /// The session's control period, s: the stale bound and the stop's
+    /// tolerances for the tick quantisation are derived from it, so that
+    /// they promise the same in seconds at every rate.
+    pub fn set_period(&mut self, dt: f64) {
+        self.period = dt;
+        self.stale_after = stale_ticks(dt);
     }
 
     /// Narrow limit `i` of the envelope in force (SAFE-011, see
@@ -428,7 +454,7 @@ impl Supervisor {
     }
 
     /// The plant's fault, else the first non-finite value, else the count
-    /// of ticks without a new sample (a fault once it reaches `STALE_TICKS`).
+    /// of ticks without a new sample (a fault once they span [`STALE_S`]).
     #[cold]
     fn sensor_fault(&mut self, sensors: &[f64], status: SenseStatus) -> Option<Fault> {
         if let Some(f) = status.fault {
@@ -442,7 +468,7 @@ impl Supervisor {
         }
         if self.last_seq == Some(status.sample_seq) {
             self.same_seq += 1;
-            if self.same_seq >= STALE_TICKS {
+            if self.same_seq >= self.stale_after {
                 return Some(Fault::StaleSensor {
                     ticks: self.same_seq,
                     wake_late_max_us: None,
@@ -576,6 +602,7 @@ impl Supervisor {
             bound_s, settle_s, ..
         } = self.spec.stop;
         let at_rest = self.at_rest(telemetry);
+        let dt = self.period;
         let Some(s) = self.stop.as_mut() else {
             return StopProgress::NotStopped;
         };
@@ -586,7 +613,7 @@ impl Supervisor {
         if at_rest {
             let start = *s.resting_since.get_or_insert(since);
             // Half a control period of tolerance for the tick quantisation.
-            if since - start + 0.5e-3 >= settle_s {
+            if since - start + 0.5 * dt >= settle_s {
                 s.reached_after = Some(start);
                 s.resting_since = None;
                 return StopProgress::ReachedNow(start);
@@ -595,7 +622,7 @@ impl Supervisor {
             s.resting_since = None;
         }
         // One control period and a half of tolerance for the quantisation.
-        let late = s.resting_since.unwrap_or(since) > bound_s + 1.5e-3;
+        let late = s.resting_since.unwrap_or(since) > bound_s + 1.5 * dt;
         if late && !s.bound_exceeded {
             s.bound_exceeded = true;
             return StopProgress::BoundExceededNow;

@@ -179,6 +179,17 @@ static MOCK_500_KIND: MockKind = MockKind {
     spec: &MOCK_500,
     ctl_panics: None,
 };
+/// The mock with more limits than the engine's arrays hold.
+static MOCK_MANY_LIMITS: DeviceSpec = DeviceSpec {
+    kind: "mockwide",
+    limits: &[MOCK_SPEC.limits[0]; thera_engine::capacity::MAX_LIMITS + 1],
+    ..MOCK_SPEC
+};
+static MANY_LIMITS_KIND: MockKind = MockKind {
+    panics: false,
+    spec: &MOCK_MANY_LIMITS,
+    ctl_panics: None,
+};
 /// The mock whose controller panics on the control thread at 0.3 s.
 static TICK_PANIC_KIND: MockKind = MockKind {
     panics: false,
@@ -471,7 +482,7 @@ fn safe_006_stale_sensor_stops() {
     let (mut c, s, _rx) = rig(1, 0.0, false);
     c.tick();
     s[0].angle.lock().unwrap().3 = true;
-    for _ in 0..thera_engine::supervisor::STALE_TICKS - 1 {
+    for _ in 0..thera_engine::supervisor::stale_ticks(1e-3) - 1 {
         c.tick();
         assert!(c.stop_cause().is_none());
     }
@@ -523,7 +534,7 @@ fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
         let (mut c, s, rx) = rig(1, 0.0, false);
         c.tick();
         s[0].angle.lock().unwrap().3 = true;
-        for k in 0..thera_engine::supervisor::STALE_TICKS {
+        for k in 0..thera_engine::supervisor::stale_ticks(1e-3) {
             if let Some(ns) = late_ns {
                 // One late wake-up among on-time ones.
                 c.note_wake_lateness(if k == 4 { ns } else { 1_000 });
@@ -534,7 +545,7 @@ fn safe_006_a_stale_sensor_says_how_late_the_loop_woke_meanwhile() {
         assert_eq!(
             f,
             Fault::StaleSensor {
-                ticks: thera_engine::supervisor::STALE_TICKS,
+                ticks: thera_engine::supervisor::stale_ticks(1e-3),
                 wake_late_max_us: late_us,
             }
         );
@@ -1331,6 +1342,35 @@ fn a_stop_that_panics_too_is_a_stop_not_safe_with_both_panics() {
         "{}",
         r.verdict.text
     );
+}
+
+/// A device kind over one of the engine's capacities is refused before
+/// anything moves, with the numbers — not cut short on the control path,
+/// where the supervisor would check only the limits that fit.
+#[test]
+fn a_device_over_a_capacity_is_refused_before_anything_moves() {
+    let dir = std::env::temp_dir().join(format!("thera-capacity-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("wide.rhai");
+    std::fs::write(&path, "let m = device(\"mockwide\");\nwait(1.0);\n").unwrap();
+    let mut o = thera_engine::prepare::SessionOptions::new(&path);
+    o.out_root = Some(dir.join("sessions"));
+    let e = thera_engine::session::run_session(
+        &o,
+        &MockRegistry(&[&MANY_LIMITS_KIND]),
+        &thera_engine::session::SessionControls::default(),
+        None,
+    )
+    .err()
+    .expect("refused");
+    assert!(
+        e.to_string()
+            .contains("device kind `mockwide` does not fit the engine: 13 limits, where the engine holds 12 (MAX_LIMITS)"),
+        "{e}"
+    );
+    assert!(!dir.join("sessions").exists(), "nothing recorded");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// In a dry-run the loop runs on the script thread: a stop that panics too

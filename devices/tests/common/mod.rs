@@ -17,10 +17,20 @@ pub fn rig(
     ctl: Box<dyn Controller>,
     plant: Box<dyn Plant>,
 ) -> (ControlLoop, Receiver<RecordMsg>) {
+    rig_at(kind, ctl, plant, kind.spec().control_rate_hz)
+}
+
+/// One device of `kind` in a virtual-time control loop at `rate` Hz
+/// (another kind's, in a session shared with it), telemetry rows at 100 Hz.
+pub fn rig_at(
+    kind: &'static dyn DeviceKind,
+    ctl: Box<dyn Controller>,
+    plant: Box<dyn Plant>,
+    rate: f64,
+) -> (ControlLoop, Receiver<RecordMsg>) {
     let spec = kind.spec();
     let (tx, rx) = unbounded();
     let slot = Slot::new(spec.kind.into(), kind, ctl, plant, Envelope::hardware(spec));
-    let rate = spec.control_rate_hz;
     let c = ControlLoop::new(
         vec![slot],
         rate,

@@ -96,10 +96,12 @@ pub struct ControlLoop {
     recorder_gone: bool,
     /// In real time, something could not be handed to the recorder.
     recorder_behind: bool,
-    /// The control thread's wake-up lateness over the last
-    /// [`STALE_TICKS`](crate::supervisor::STALE_TICKS) ticks, ns, and how
-    /// many were noted (real time; none in virtual time).
-    wake_late_ns: [u64; crate::supervisor::STALE_TICKS as usize],
+    /// The control thread's wake-up lateness over the ticks of the stale
+    /// bound ([`stale_ticks`](crate::supervisor::stale_ticks), the first
+    /// `stale_ticks` entries), ns, and how many were noted (real time; none
+    /// in virtual time).
+    wake_late_ns: [u64; crate::supervisor::MAX_STALE_TICKS],
+    stale_ticks: usize,
     wake_late_noted: u64,
 }
 
@@ -114,7 +116,7 @@ impl ControlLoop {
     /// when none is free, rather than drop anything; in real time it never
     /// waits nor allocates, and counts what it could not hand over.
     pub fn new(
-        slots: Vec<Slot>,
+        mut slots: Vec<Slot>,
         rate_hz: f64,
         telemetry_every: u64,
         (sink, pool): (Sender<RecordMsg>, RowPool),
@@ -122,6 +124,9 @@ impl ControlLoop {
         max_duration_s: f64,
     ) -> ControlLoop {
         let handover_rows = RowPool::rows_for(rate_hz / telemetry_every.max(1) as f64, BLOCK_S);
+        for s in &mut slots {
+            s.sup.set_period(1.0 / rate_hz);
+        }
         ControlLoop {
             slots,
             tick: 0,
@@ -145,7 +150,8 @@ impl ControlLoop {
             settings_gen: 0,
             recorder_gone: false,
             recorder_behind: false,
-            wake_late_ns: [0; crate::supervisor::STALE_TICKS as usize],
+            wake_late_ns: [0; crate::supervisor::MAX_STALE_TICKS],
+            stale_ticks: crate::supervisor::stale_ticks(1.0 / rate_hz) as usize,
             wake_late_noted: 0,
         }
     }
@@ -296,14 +302,14 @@ impl ControlLoop {
     /// Note how late the control thread woke for the coming tick, ns (the
     /// real-time backend, after each wait).
     pub fn note_wake_lateness(&mut self, ns: u64) {
-        let n = self.wake_late_ns.len() as u64;
+        let n = self.stale_ticks as u64;
         self.wake_late_ns[(self.wake_late_noted % n) as usize] = ns;
         self.wake_late_noted += 1;
     }
 
     /// The latest wake-up over the last ticks noted, µs (none if none was).
     fn wake_late_max_us(&self) -> Option<f64> {
-        let n = (self.wake_late_noted as usize).min(self.wake_late_ns.len());
+        let n = (self.wake_late_noted as usize).min(self.stale_ticks);
         (n > 0).then(|| self.wake_late_ns[..n].iter().copied().max().unwrap_or(0) as f64 / 1000.0)
     }
 

@@ -259,6 +259,8 @@ fn set_up_devices(
             device: name.clone(),
             source,
         })?;
+        crate::capacity::check_device(kind.spec(), Some(parts.plant.sensor_names().len()))
+            .map_err(SessionError::Setup)?;
         let frame_log = match backend {
             Some(Backend::Canopen(c)) if !virtual_bus(c) => Some(format!("{name}.candump.log")),
             _ => None,
