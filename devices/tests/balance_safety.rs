@@ -118,13 +118,26 @@ fn balance_excursion_past_the_envelope_stops_safely() {
         !c.all_safe(),
         "the device still holds the walker: not at rest"
     );
-    assert!(events(&rx).iter().any(|e| matches!(
+    let ev = events(&rx);
+    assert!(ev.iter().any(|e| matches!(
         e,
         EventKind::Safety {
             fault: Fault::StopBoundExceeded { .. },
             ..
         }
     )));
+    // The stop commands within the drive's limit: what it asks is what is
+    // applied, never cut by the supervisor's clamp.
+    let begun = ev
+        .iter()
+        .position(|e| matches!(e, EventKind::StopBegin { .. }))
+        .expect("the stop began");
+    assert!(
+        !ev[begun..]
+            .iter()
+            .any(|e| matches!(e, EventKind::CommandClamp { .. })),
+        "{ev:?}"
+    );
 }
 
 #[test]

@@ -396,6 +396,15 @@ pub fn force_room(envelope: &Envelope) -> (f64, f64) {
     (0.9 * lo.min(0.0), 0.9 * hi.max(0.0))
 }
 
+/// The range a command may take, N: the force room within the drive's
+/// limit, so that what is commanded is what is applied (the supervisor's
+/// clamp is the guard, not the plan).
+fn command_room(envelope: &Envelope) -> (f64, f64) {
+    let (lo, hi) = force_room(envelope);
+    let m = envelope.actuator_max(0);
+    (lo.max(-m), hi.min(m))
+}
+
 /// The virtual end stops' force, N (0 away from them): where the pelvis,
 /// moving outwards, is predicted to overrun the envelope less its margin
 /// (x + v²/(2a)), a spring on the predicted overrun plus a damper on the
@@ -510,13 +519,10 @@ impl Controller for BalanceController {
         } else {
             force
         };
-        // Together within the drive's limit and the force room, as the
-        // protective stop's: what is commanded is what is applied (the
-        // supervisor's clamp is the guard, not the plan), and the peak
-        // force reported is a force the drive was asked for.
-        let (f_lo, f_hi) = force_room(io.envelope);
-        let m = io.envelope.actuator_max(0);
-        let force = (force + brake).clamp(f_lo.max(-m), f_hi.min(m));
+        // Together within the command's room, as the protective stop's:
+        // the peak force reported is a force the drive was asked for.
+        let (lo, hi) = command_room(io.envelope);
+        let force = (force + brake).clamp(lo, hi);
         self.force_ref = force;
         self.all.peak_force = self.all.peak_force.max(force.abs());
         if io.params[p::EVALUATE] >= 0.5 {
@@ -543,9 +549,9 @@ impl Controller for BalanceController {
         self.state_code = 0.0;
         self.force_ref = ramp;
         // The fading force and the end stops' together stay within the
-        // force room.
-        let (f_lo, f_hi) = force_room(io.envelope);
-        io.command[0] = (ramp + end_stop_force(io, true)).clamp(f_lo, f_hi);
+        // command's room.
+        let (lo, hi) = command_room(io.envelope);
+        io.command[0] = (ramp + end_stop_force(io, true)).clamp(lo, hi);
         self.publish(io.telemetry);
     }
 
