@@ -359,6 +359,20 @@ fn interrupt(signal: i32) {
     );
     let m = manifest(&s);
     assert_eq!(m["outcome"]["code"], "signal_stop");
+    assert_eq!(m["outcome"]["exit_code"], 6);
+    // One answer (as tests/tests/verdicts.rs checks for the dry-run's
+    // outcomes): the stop was measured safe in time, so the verdict is
+    // about the limits alone; the outcome line, the report and the page's
+    // badge say signal_stop.
+    assert!(so.starts_with("verdict    WITHIN LIMITS"), "{so}");
+    assert!(so.contains("outcome    signal_stop — "), "{so}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["outcome"]["code"], "signal_stop");
+    let o = run(&["report", &s.display().to_string()]);
+    assert!(o.status.success(), "{:?}", out_str(&o));
+    let page = std::fs::read_to_string(s.join("report.html")).unwrap();
+    assert!(page.contains(r#"<span class="outcome bad">signal_stop</span>"#));
     // Every wake-up of the control loop is in its lateness histogram (one
     // fewer than its ticks: it does not wait after the last), which the
     // report sums up in a line.
