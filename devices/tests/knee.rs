@@ -364,3 +364,34 @@ fn the_end_range_resistance_is_the_body_s_moment_at_the_angle_held() {
 /// The band of angles that count as one end of the range, deg (the
 /// controller's own, by its documentation).
 const END_BAND: f64 = 0.5;
+
+/// The virtual end stops of the torque modes are shaped: a healthy knee
+/// walking in assist mode under a protocol's ±20 Nm torque window swings
+/// its shank into extension at about 300 deg/s, and the brake that catches
+/// it ramps (1 Nm a millisecond) within four fifths of the window — where
+/// it stepped the motor from −17 to +30 Nm in one tick and the interaction
+/// torque breached the window (24.7 Nm) a second into the walk.
+#[test]
+fn the_end_stop_brake_ramps_within_the_torque_window() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocols/patients");
+    let patient = PatientProfile::load(&dir.join("healthy_knee.toml")).expect("knee profile");
+    let (mut c, rx) = knee(&patient, Activity::Walking);
+    let torque = SPEC.limit_index("torque").expect("torque limit");
+    c.apply(
+        2,
+        Command::Limit(LimitRequest {
+            device: 0,
+            limit: torque,
+            requested: (-20.0, 20.0),
+            by: thera_engine::event::Origin::Script,
+        }),
+    );
+    set_mode(&mut c, mode::ASSIST);
+    let mut fastest: f64 = 0.0;
+    for _ in 0..common::ticks(&KNEE, 20.0) {
+        c.tick();
+        fastest = fastest.max(tel(&c)[ch::VELOCITY].abs());
+        assert!(c.stop_cause().is_none(), "t = {}: {:?}", c.t(), events(&rx));
+    }
+    assert!(fastest > 250.0, "the shank swung fast: {fastest} deg/s");
+}

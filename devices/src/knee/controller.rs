@@ -81,6 +81,15 @@ const END_MARGIN_DEG: f64 = 2.0;
 const END_BRAKE_STIFFNESS: f64 = 2.0;
 /// Virtual end stops of the torque modes: braking torque per deg/s, Nm·s/deg.
 const END_BRAKE_DAMPING: f64 = 0.1;
+/// Virtual end stops of the torque modes: the share of the interaction
+/// torque envelope on the braking side their torque may ask for (as the
+/// hold carries at most four fifths of it): the brake loads the shank, and
+/// must not breach the limit it protects another.
+const END_BRAKE_ENVELOPE_SHARE: f64 = 0.8;
+/// Virtual end stops of the torque modes: how fast their torque may change,
+/// Nm/s (1 Nm a millisecond): a brake that engages is a ramp, never a step
+/// (a step of 28 Nm in one tick breached a ±20 Nm envelope).
+const END_BRAKE_SLEW: f64 = 1000.0;
 /// Hold: yielding speed per Nm of interaction torque, deg/s per Nm (the
 /// yield saturates at [`YIELD_SPEED`] from 4 Nm of load on).
 pub const YIELD_ADMITTANCE: f64 = 0.5;
@@ -160,6 +169,8 @@ pub struct KneeController {
     assist_release: Option<(f64, f64)>,
     tau_ref: f64,
     assists: u32,
+    /// The virtual end stops' torque last tick, Nm (its slew is limited).
+    end_brake: f64,
     last_command: f64,
     stopping: bool,
     /// A tick has run: the first one's velocity loop takes over the load
@@ -209,6 +220,7 @@ impl KneeController {
             q5_trig: CarriedTrig::new(0.0),
             vel_integral: 0.0,
             torque_integral: 0.0,
+            end_brake: 0.0,
             omega_last: 0.0,
             disp_flex: 0.0,
             trigger_prev: false,
@@ -299,8 +311,23 @@ impl KneeController {
     /// the angle envelope, could no longer stop [`END_MARGIN_DEG`] short of
     /// it at [`END_DECEL`], within ±`limit` Nm. Without them a limb left
     /// free runs into the supervisor's range at full speed, and on to the
-    /// mechanical end stops before any stop can brake it.
-    fn end_stop_brake(&self, io: &TickIo<'_>, limit: f64) -> f64 {
+    /// mechanical end stops before any stop can brake it. Shaped: within
+    /// [`END_BRAKE_ENVELOPE_SHARE`] of the interaction torque envelope on
+    /// the side it brakes, and changing by at most [`END_BRAKE_SLEW`].
+    fn end_stop_brake(&mut self, io: &TickIo<'_>, limit: f64) -> f64 {
+        let wanted = self.end_stop_torque(io, limit);
+        let (lo, hi) = io.envelope.limit(limit::TORQUE);
+        let wanted = wanted.clamp(
+            END_BRAKE_ENVELOPE_SHARE * lo.min(0.0),
+            END_BRAKE_ENVELOPE_SHARE * hi.max(0.0),
+        );
+        let step = END_BRAKE_SLEW * io.dt;
+        self.end_brake = wanted.clamp(self.end_brake - step, self.end_brake + step);
+        self.end_brake
+    }
+
+    /// The virtual end stops' torque before it is shaped, Nm.
+    fn end_stop_torque(&self, io: &TickIo<'_>, limit: f64) -> f64 {
         let angle = io.sensors[sensor::ANGLE];
         let v = self.velocity;
         let (lo, hi) = io.envelope.limit(limit::ANGLE);
