@@ -1257,43 +1257,60 @@ fn a_lost_monitor_stops_the_session_as_a_lost_thread() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A real-time session on `kind` (its controller panics on the control
-/// thread at 0.3 s): the report and the events.
-fn realtime_panic(
+/// A recorded session of `src` on the mock kind `kind`, in virtual time or
+/// (`realtime`) on the wall clock without real-time scheduling, in a fresh
+/// scratch directory named after `name`: the result, and of its recording
+/// the report, the events and the manifest (the directory removed after).
+fn mock_session(
     kind: &'static MockKind,
     name: &str,
-) -> (
-    thera_engine::report::Report,
-    Vec<serde_json::Value>,
-    serde_json::Value,
-) {
+    src: &str,
+    realtime: bool,
+) -> Result<
+    (
+        thera_engine::report::Report,
+        Vec<serde_json::Value>,
+        serde_json::Value,
+    ),
+    thera_engine::error::SessionError,
+> {
     let dir = std::env::temp_dir().join(format!("thera-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("hold.rhai");
-    std::fs::write(&path, "let m = device(\"mock\");\nwait(2.0);\n").unwrap();
+    let path = dir.join(format!("{name}.rhai"));
+    std::fs::write(&path, src).unwrap();
     let mut o = thera_engine::prepare::SessionOptions::new(&path);
     o.out_root = Some(dir.join("sessions"));
-    o.clock = thera_engine::clock::ClockKind::Realtime;
-    o.realtime_scheduling = false;
-    let r = thera_engine::session::run_session(
+    if realtime {
+        o.clock = thera_engine::clock::ClockKind::Realtime;
+        o.realtime_scheduling = false;
+    }
+    let run = thera_engine::session::run_session(
         &o,
         &MockRegistry(&[kind]),
         &thera_engine::session::SessionControls::default(),
         None,
-    )
-    .expect("the session ends with an outcome, not a set-up error");
-    let rec = r.recording.clone().expect("recorded");
-    let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
-    let ev = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap()).unwrap();
+    );
+    let out = run.map(|r| {
+        let rec = r.recording.clone().expect("recorded");
+        let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
+        let ev = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let m = serde_json::from_str(&std::fs::read_to_string(rec.join("manifest.json")).unwrap())
+            .unwrap();
+        (r.report, ev, m)
+    });
+    if out.is_err() {
+        assert!(!dir.join("sessions").exists(), "nothing recorded");
+    }
     let _ = std::fs::remove_dir_all(&dir);
-    (r.report, ev, m)
+    out
 }
+
+/// Holds for 2 s (the mock's controllers panic at 0.3 s).
+const HOLD_2S: &str = "let m = device(\"mock\");\nwait(2.0);\n";
 
 /// Contract 5 in real time: a panic on the control thread (a controller's
 /// bug) is caught at its tick, and the thread, alive, runs every device's
@@ -1301,7 +1318,8 @@ fn realtime_panic(
 /// (exit 8) with the panic in the manifest — not "nothing ran".
 #[test]
 fn a_panic_on_the_control_thread_ends_in_a_recorded_stop_as_a_lost_thread() {
-    let (r, ev, m) = realtime_panic(&TICK_PANIC_KIND, "control-panic");
+    let (r, ev, m) = mock_session(&TICK_PANIC_KIND, "control-panic", HOLD_2S, true)
+        .expect("the session ends with an outcome, not a set-up error");
     assert_eq!(r.outcome.code, "lost_thread");
     assert_eq!(r.outcome.exit_code, thera_engine::outcome::exit::LOST);
     let detail = m["outcome"]["detail"].as_str().unwrap();
@@ -1324,7 +1342,8 @@ fn a_panic_on_the_control_thread_ends_in_a_recorded_stop_as_a_lost_thread() {
 /// the stop was not measured safe, with both panics — never a completion.
 #[test]
 fn a_stop_that_panics_too_is_a_stop_not_safe_with_both_panics() {
-    let (r, _ev, m) = realtime_panic(&STOP_PANIC_KIND, "stop-panic");
+    let (r, _ev, m) = mock_session(&STOP_PANIC_KIND, "stop-panic", HOLD_2S, true)
+        .expect("the session ends with an outcome, not a set-up error");
     assert_eq!(r.outcome.code, "stop_not_safe");
     assert_eq!(
         r.outcome.exit_code,
@@ -1349,28 +1368,15 @@ fn a_stop_that_panics_too_is_a_stop_not_safe_with_both_panics() {
 /// where the supervisor would check only the limits that fit.
 #[test]
 fn a_device_over_a_capacity_is_refused_before_anything_moves() {
-    let dir = std::env::temp_dir().join(format!("thera-capacity-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("wide.rhai");
-    std::fs::write(&path, "let m = device(\"mockwide\");\nwait(1.0);\n").unwrap();
-    let mut o = thera_engine::prepare::SessionOptions::new(&path);
-    o.out_root = Some(dir.join("sessions"));
-    let e = thera_engine::session::run_session(
-        &o,
-        &MockRegistry(&[&MANY_LIMITS_KIND]),
-        &thera_engine::session::SessionControls::default(),
-        None,
-    )
-    .err()
-    .expect("refused");
+    let src = "let m = device(\"mockwide\");\nwait(1.0);\n";
+    let Err(e) = mock_session(&MANY_LIMITS_KIND, "capacity", src, false) else {
+        panic!("refused, nothing recorded");
+    };
     assert!(
         e.to_string()
             .contains("device kind `mockwide` does not fit the engine: 13 limits, where the engine holds 12 (MAX_LIMITS)"),
         "{e}"
     );
-    assert!(!dir.join("sessions").exists(), "nothing recorded");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// In a dry-run the loop runs on the script thread: a stop that panics too
@@ -1378,58 +1384,21 @@ fn a_device_over_a_capacity_is_refused_before_anything_moves() {
 /// why — never "nothing ran" with the manifest left unfinished.
 #[test]
 fn a_dry_run_whose_stop_panics_too_is_recorded_as_a_stop_not_safe() {
-    let dir = std::env::temp_dir().join(format!("thera-stop-panic-dry-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("hold.rhai");
-    std::fs::write(&path, "let m = device(\"mock\");\nwait(2.0);\n").unwrap();
-    let mut o = thera_engine::prepare::SessionOptions::new(&path);
-    o.out_root = Some(dir.join("sessions"));
-    let r = thera_engine::session::run_session(
-        &o,
-        &MockRegistry(&[&STOP_PANIC_KIND]),
-        &thera_engine::session::SessionControls::default(),
-        None,
-    )
-    .expect("an outcome, not a set-up error");
-    assert_eq!(r.report.outcome.code, "stop_not_safe");
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(r.recording.unwrap().join("manifest.json")).unwrap(),
-    )
-    .unwrap();
+    let (r, _ev, m) = mock_session(&STOP_PANIC_KIND, "stop-panic-dry", HOLD_2S, false)
+        .expect("an outcome, not a set-up error");
+    assert_eq!(r.outcome.code, "stop_not_safe");
     assert_eq!(m["outcome"]["code"], "stop_not_safe");
     let detail = m["outcome"]["detail"].as_str().unwrap();
     assert!(
         detail.contains("the protective stop panicked too"),
         "{detail}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Dry-run `src` on the mock; returns the report and the events.
 fn dry_run_mock(name: &str, src: &str) -> (thera_engine::report::Report, Vec<serde_json::Value>) {
-    let dir = std::env::temp_dir().join(format!("thera-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(format!("{name}.rhai"));
-    std::fs::write(&path, src).unwrap();
-    let mut o = thera_engine::prepare::SessionOptions::new(&path);
-    o.out_root = Some(dir.join("sessions"));
-    let r = thera_engine::session::run_session(
-        &o,
-        &MockRegistry(&[&MOCK_KIND]),
-        &thera_engine::session::SessionControls::default(),
-        None,
-    )
-    .unwrap();
-    let rec = r.recording.clone().unwrap();
-    let text = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
-    let ev = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let _ = std::fs::remove_dir_all(&dir);
-    (r.report, ev)
+    let (r, ev, _) = mock_session(&MOCK_KIND, name, src, false).unwrap();
+    (r, ev)
 }
 
 /// Conditions evaluated natively (`|| m.angle > lim`) and by Rhai (the same
