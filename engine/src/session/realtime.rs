@@ -177,7 +177,9 @@ pub(super) fn run_realtime(
                                 break;
                             }
                             failure = Some(format!("the control thread panicked: {what}"));
-                            // Every device's stop, whatever was latched before.
+                            // Every device's stop (one latched before goes
+                            // on: the first cause wins); the outcome is the
+                            // lost thread's all the same.
                             control.latch_all(StopCause::ControlLost);
                         }
                     }
