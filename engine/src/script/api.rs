@@ -396,6 +396,7 @@ pub fn register_api<B: Backend + 'static>(
         let h = host.clone();
         let mut doc = vec![
             "Narrow the envelope of a limited channel to min .. max for this protocol: within the hardware's and the patient's, never wider.".to_string(),
+            "The window must hold the device's safe state (0 for a speed, and for a channel with a rest condition) and, once the device was measured, where it is now: a stop never moves a device into a window, so such a window is refused here.".to_string(),
             "The channels that have a limit:".to_string(),
         ];
         doc.extend(per_kind(kinds, |s| {
