@@ -368,7 +368,7 @@ const END_BAND: f64 = 0.5;
 /// The virtual end stops of the torque modes are shaped: a healthy knee
 /// walking in assist mode under a protocol's ±20 Nm torque window swings
 /// its shank into extension at about 300 deg/s, and the brake that catches
-/// it ramps (1 Nm a millisecond) within four fifths of the window — where
+/// it ramps (2 Nm a millisecond) within four fifths of the window — where
 /// it stepped the motor from −17 to +30 Nm in one tick and the interaction
 /// torque breached the window (24.7 Nm) a second into the walk.
 #[test]

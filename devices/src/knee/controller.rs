@@ -87,9 +87,13 @@ const END_BRAKE_DAMPING: f64 = 0.1;
 /// must not breach the limit it protects another.
 const END_BRAKE_ENVELOPE_SHARE: f64 = 0.8;
 /// Virtual end stops of the torque modes: how fast their torque may change,
-/// Nm/s (1 Nm a millisecond): a brake that engages is a ramp, never a step
-/// (a step of 28 Nm in one tick breached a ±20 Nm envelope).
-const END_BRAKE_SLEW: f64 = 1000.0;
+/// Nm/s (2 Nm a millisecond: 0 to 16 Nm in 8 ms): a brake that engages is
+/// a ramp, never a step (a step of 28 Nm in one tick breached a ±20 Nm
+/// envelope). Not slower: the brake must still stop a 300 deg/s shank
+/// short of the edge, and follow the knee alike through a bus's quantised
+/// torque (the CANopen path's angle stays within 0.1 deg of the simulated
+/// one's).
+const END_BRAKE_SLEW: f64 = 2000.0;
 /// Hold: yielding speed per Nm of interaction torque, deg/s per Nm (the
 /// yield saturates at [`YIELD_SPEED`] from 4 Nm of load on).
 pub const YIELD_ADMITTANCE: f64 = 0.5;
