@@ -204,6 +204,53 @@ pub fn transition(state: State, cmd: Command) -> State {
 /// Object index of the abort connection option code.
 pub const ABORT_CONNECTION: u16 = 0x6007;
 
+/// Object index of the quick stop option code.
+pub const QUICK_STOP_OPTION: u16 = 0x605A;
+
+/// The quick stop option code (0x605A, INTEGER16): what a drive does on the
+/// Quick stop command (the controlword's, or 0x6007's on a lost master).
+/// Codes 1 to 4 slow down (on the slow-down ramp, the quick stop ramp, the
+/// current limit, the voltage limit) and then go to Switch on disabled, the
+/// power stage off; 5 to 8 slow down the same ways and stay in Quick stop
+/// active, holding; 0 disables the drive function at once. The profile's
+/// default is 2: a drive whose 0x605A was never written releases its axis
+/// after a quick stop. Negative codes are manufacturer-specific.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum QuickStopOption {
+    /// 2: the quick stop ramp, then Switch on disabled (power stage off).
+    RampThenRelease,
+    /// 6: the quick stop ramp, then stay in Quick stop active (holding).
+    RampThenHold,
+}
+
+impl QuickStopOption {
+    /// The value written to 0x605A.
+    pub fn code(self) -> i16 {
+        match self {
+            QuickStopOption::RampThenRelease => 2,
+            QuickStopOption::RampThenHold => 6,
+        }
+    }
+
+    /// Whether a drive with 0x605A = `code` stays in Quick stop active
+    /// once stopped (5 to 8), rather than going on to Switch on disabled.
+    pub fn stays(code: i16) -> bool {
+        (5..=8).contains(&code)
+    }
+
+    /// Its meaning in the profile.
+    pub fn name(self) -> &'static str {
+        match self {
+            QuickStopOption::RampThenRelease => {
+                "slow down on the quick stop ramp, then Switch on disabled"
+            }
+            QuickStopOption::RampThenHold => {
+                "slow down on the quick stop ramp and stay in Quick stop active"
+            }
+        }
+    }
+}
+
 /// The abort connection option code (0x6007, INTEGER16): what a drive does
 /// on its own when its connection to the master is lost — a heartbeat
 /// event of its heartbeat consumer (0x1016), among others. Negative codes

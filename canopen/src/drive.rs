@@ -66,6 +66,8 @@ pub mod obj {
     /// Abort connection option code: what the drive does when the
     /// heartbeat it consumes is lost.
     pub const ABORT_CONNECTION: u16 = crate::cia402::ABORT_CONNECTION;
+    /// Quick stop option code (0x605A).
+    pub const QUICK_STOP_OPTION: u16 = crate::cia402::QUICK_STOP_OPTION;
     /// Auxiliary inputs (manufacturer specific): sub 1 … 8, raw INTEGER32
     /// values of the sensors wired to the drive (an analog input's ADC
     /// reading, an auxiliary encoder's count).
@@ -285,6 +287,19 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
     od.insert(
         obj::ERROR_CODE,
         Object::Var(var("Error code", Unsigned16, ReadOnly, 0).mappable()),
+    );
+    // The profile's default, 2: after a quick stop, Switch on disabled.
+    od.insert(
+        obj::QUICK_STOP_OPTION,
+        Object::Var(
+            var(
+                "Quick stop option code",
+                Integer16,
+                ReadWrite,
+                i64::from(cia402::QuickStopOption::RampThenRelease.code()),
+            )
+            .limited(0, 8),
+        ),
     );
     // The profile's default: a lost connection is a fault.
     od.insert(
@@ -562,10 +577,28 @@ impl DriveNode {
         self.refuse_enable = refuse;
     }
 
+    /// Quick stop active lasts as 0x605A says: codes 5 to 8 stay in it,
+    /// holding; the others end the quick stop (at once here: the simulated
+    /// drive's ramps take no time) in Switch on disabled, the power stage
+    /// off.
+    fn end_quick_stop(&mut self) {
+        if self.power != PowerState::QuickStopActive {
+            return;
+        }
+        let code = self
+            .od
+            .get_number(Address::new(obj::QUICK_STOP_OPTION, 0))
+            .unwrap_or(i64::from(cia402::QuickStopOption::RampThenRelease.code()));
+        if !cia402::QuickStopOption::stays(code as i16) {
+            self.power = PowerState::SwitchOnDisabled;
+        }
+    }
+
     fn show_state(&mut self) {
         if self.profile != Profile::Drive {
             return;
         }
+        self.end_quick_stop();
         let sw = self.power.statusword() | cia402::SW_REMOTE;
         self.od
             .set_number(Address::new(obj::STATUSWORD, 0), i64::from(sw));
@@ -1009,16 +1042,41 @@ mod tests {
     #[test]
     fn a_drive_that_watches_the_master_stops_on_its_own_when_its_heartbeat_is_lost() {
         let master = NmtState::Operational.heartbeat(127);
-        for (option, after) in [
+        // A quick stop ends as 0x605A says: the profile's default (2)
+        // releases the axis, 6 holds it.
+        let (release, hold) = (
+            cia402::QuickStopOption::RampThenRelease,
+            cia402::QuickStopOption::RampThenHold,
+        );
+        for (option, quick_stop, after) in [
             (
                 cia402::AbortOption::DisableVoltage,
+                hold,
                 PowerState::SwitchOnDisabled,
             ),
-            (cia402::AbortOption::QuickStop, PowerState::QuickStopActive),
-            (cia402::AbortOption::Fault, PowerState::Fault),
-            (cia402::AbortOption::NoAction, PowerState::OperationEnabled),
+            (
+                cia402::AbortOption::QuickStop,
+                hold,
+                PowerState::QuickStopActive,
+            ),
+            (
+                cia402::AbortOption::QuickStop,
+                release,
+                PowerState::SwitchOnDisabled,
+            ),
+            (cia402::AbortOption::Fault, hold, PowerState::Fault),
+            (
+                cia402::AbortOption::NoAction,
+                hold,
+                PowerState::OperationEnabled,
+            ),
         ] {
             let mut d = enabled(5);
+            sdo_write(
+                &mut d,
+                Address::new(obj::QUICK_STOP_OPTION, 0),
+                &quick_stop.code().to_le_bytes(),
+            );
             // Not watched: the master's silence changes nothing.
             assert!(d.elapse(1_000_000).is_empty());
             sdo_write(

@@ -316,21 +316,28 @@ impl<T: Transport> Master<T> {
 
     /// Make `node` watch the master: its heartbeat consumer (0x1016 sub 1)
     /// on the heartbeat of node id `master` with `consumer_ms`, and, for a
-    /// drive, what it does when that heartbeat is lost (0x6007); each read
-    /// back. A drive so set stops on its own when the master dies.
+    /// drive, what a quick stop does (0x605A) and what it does when that
+    /// heartbeat is lost (0x6007); each read back. A drive so set stops on
+    /// its own when the master dies, and a quick stop, the master's or its
+    /// own, ends as 0x605A says rather than as the drive's default.
     pub fn watch_master(
         &mut self,
         node: u8,
         master: u8,
         consumer_ms: u16,
-        option: Option<cia402::AbortOption>,
+        option: Option<(cia402::QuickStopOption, cia402::AbortOption)>,
     ) -> Result<(), MasterError> {
         // What to do first, then the watch that does it.
-        if let Some(o) = option {
+        if let Some((quick_stop, abort)) = option {
+            self.write_verified(
+                node,
+                Address::new(cia402::QUICK_STOP_OPTION, 0),
+                &quick_stop.code().to_le_bytes(),
+            )?;
             self.write_verified(
                 node,
                 Address::new(cia402::ABORT_CONNECTION, 0),
-                &o.code().to_le_bytes(),
+                &abort.code().to_le_bytes(),
             )?;
         }
         let entry = u32::from(master) << 16 | u32::from(consumer_ms);

@@ -18,7 +18,7 @@ mod plant;
 mod scaling;
 mod sim_bus;
 
-use thera_canopen::cia402::AbortOption;
+use thera_canopen::cia402::{AbortOption, QuickStopOption};
 use thera_canopen::serial::SlcanHost;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
 use thera_engine::rig::{CanopenDevice, Transport};
@@ -143,13 +143,28 @@ impl SafeEnd {
         }
     }
 
+    /// What a quick stop does on each drive (0x605A), written and read
+    /// back at bring-up: a held device's drives stay in Quick stop active,
+    /// holding, whatever their own default (CiA 402's is 2: the power
+    /// stage off after the ramp); a released device's end in Switch on
+    /// disabled.
+    pub fn quick_stop_option(self) -> QuickStopOption {
+        match self {
+            SafeEnd::Released => QuickStopOption::RampThenRelease,
+            SafeEnd::Held => QuickStopOption::RampThenHold,
+        }
+    }
+
     /// What a drive does when the master is lost, for `thera devices`.
     pub fn without_master_doc(self) -> String {
         format!(
             "each drive watches the master's heartbeat (0x1016: the bus's master_node, every heartbeat_ms) and, \
-             {CONSUMER_FACTOR} heartbeat times without it, does on its own what 0x6007 = {} says: {} — {}",
+             {CONSUMER_FACTOR} heartbeat times without it, does on its own what 0x6007 = {} says: {}, \
+             a quick stop being what 0x605A = {} says ({}) — {}",
             self.abort_option().code(),
             self.abort_option().name(),
+            self.quick_stop_option().code(),
+            self.quick_stop_option().name(),
             match self {
                 SafeEnd::Released => "Switch on disabled, power stage off, axes free",
                 SafeEnd::Held => "Quick stop active, each drive holding on its own ramp",

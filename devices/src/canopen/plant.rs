@@ -420,7 +420,7 @@ impl CanopenPlant {
                     l.node,
                     master_node,
                     consumer_ms(heartbeat_ms),
-                    Some(map.end.abort_option()),
+                    Some((map.end.quick_stop_option(), map.end.abort_option())),
                 )
                 .map_err(refused)?;
             let (name, axis, d) = scaling.drives[k];
