@@ -598,6 +598,8 @@ impl DriveNode {
         if self.profile != Profile::Drive {
             return;
         }
+        // Every transition is shown through here: a quick stop goes on as
+        // 0x605A says before its state is published.
         self.end_quick_stop();
         let sw = self.power.statusword() | cia402::SW_REMOTE;
         self.od
