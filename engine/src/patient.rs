@@ -97,7 +97,7 @@ impl PatientProfile {
             text.parse()
                 .map_err(|e: toml::de::Error| PatientError::Parse {
                     path: p.clone(),
-                    message: e.to_string(),
+                    message: crate::error::toml_error(text, &e),
                 })?;
         let get_str = |k: &str| -> Result<Option<String>, PatientError> {
             match table.get(k) {

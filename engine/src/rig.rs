@@ -43,6 +43,16 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use thiserror::Error;
 
+/// The heartbeat consumer times, in producer times: the master gives up on
+/// a node, and a drive on the master, after two and a half heartbeat
+/// periods without one.
+pub const CONSUMER_FACTOR: f64 = 2.5;
+
+/// The longest producer heartbeat time a rig may give, ms: its consumer
+/// time ([`CONSUMER_FACTOR`] of it) must fit 0x1016's 16 bits of ms, or it
+/// would be cut short (a node watched for less than it was promised).
+pub const MAX_HEARTBEAT_MS: i64 = (u16::MAX as f64 / CONSUMER_FACTOR) as i64;
+
 /// A rig file that cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 #[error("{path}: {message}")]
@@ -283,7 +293,7 @@ impl Rig {
             message,
         };
         let file: RigFile =
-            toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+            toml::from_str(text).map_err(|e| err(crate::error::toml_error(text, &e)))?;
         let mut buses = BTreeMap::new();
         for (name, b) in &file.buses {
             let key = format!("buses.{name}");
@@ -295,7 +305,7 @@ impl Rig {
             }
             let bitrate = match b.bitrate {
                 None => 1_000_000,
-                Some(v) if BITRATES.contains(&(v as u32)) && v > 0 => v as u32,
+                Some(v) if u32::try_from(v).is_ok_and(|b| BITRATES.contains(&b)) => v as u32,
                 Some(v) => {
                     return Err(err(format!(
                         "{key}.bitrate = {v}: accepted are {}",
@@ -353,11 +363,13 @@ impl Rig {
                             }
                         )));
                     };
-                    let heartbeat = |key: &str, v: i64| match v {
-                        1..=65_535 => Ok(v as u16),
+                    let heartbeat = |key: &str, v: i64| {
+                        match v {
+                        1..=MAX_HEARTBEAT_MS => Ok(v as u16),
                         v => Err(format!(
-                            "{key}.heartbeat_ms = {v}: 1 to 65535 ms is accepted"
+                            "{key}.heartbeat_ms = {v}: 1 to {MAX_HEARTBEAT_MS} ms is accepted (each node is watched for {CONSUMER_FACTOR} heartbeat times, which a consumer heartbeat time, 0x1016, holds in 16 bits of ms)"
                         )),
+                    }
                     };
                     let heartbeat_ms =
                         heartbeat(&key, d.heartbeat_ms.unwrap_or(100)).map_err(err)?;
@@ -699,6 +711,21 @@ backend = "simulated"
         assert!(e.message.contains("no device kind `balance`"), "{e}");
     }
 
+    /// A file that is not TOML is told on one line, with its place: the
+    /// parser's snippet spanned several, which the terminal showed as
+    /// `\x0a` escapes.
+    #[test]
+    fn a_rig_that_is_not_toml_is_told_on_one_line_with_its_place() {
+        let e = parse(&GOOD.replacen("sign = -1", "sign = ", 1)).unwrap_err();
+        assert!(!e.message.contains('\n'), "{}", e.message);
+        assert!(
+            e.message.starts_with("line 13, column 8: ")
+                && e.message.contains("string values must be quoted"),
+            "{}",
+            e.message
+        );
+    }
+
     #[test]
     fn every_kind_of_bad_rig_is_refused_with_its_key() {
         for (change, says) in [
@@ -733,7 +760,18 @@ backend = "simulated"
             ),
             (
                 ("sign = -1", "sign = -1\nheartbeat_ms = 0"),
-                "devices.knee.drives.motor.heartbeat_ms = 0: 1 to 65535 ms",
+                "devices.knee.drives.motor.heartbeat_ms = 0: 1 to 26214 ms",
+            ),
+            // Its consumer time, 2.5 times it, would not fit 16 bits: it
+            // was cut to 65535 ms, the node watched for less than promised.
+            (
+                ("sign = -1", "sign = -1\nheartbeat_ms = 30000"),
+                "devices.knee.drives.motor.heartbeat_ms = 30000: 1 to 26214 ms is accepted (each node is watched for 2.5 heartbeat times",
+            ),
+            // 2^32 + 1 Mbit/s wrapped to 1 Mbit/s in 32 bits, and ran.
+            (
+                ("serial_baud = 115200", "serial_baud = 115200\nbitrate = 4295967296"),
+                "buses.main.bitrate = 4295967296: accepted are",
             ),
             (
                 ("scale = 0.001", "scale = 0"),

@@ -173,10 +173,9 @@ impl SafeEnd {
     }
 }
 
-/// The heartbeat consumer times, in producer times: the master gives up on
-/// a drive, and a drive on the master, after two and a half heartbeat
-/// periods without one.
-pub const CONSUMER_FACTOR: f64 = 2.5;
+/// The heartbeat consumer times, in producer times (the rig's, which
+/// refuses a heartbeat time whose consumer time would not fit 16 bits).
+pub use thera_engine::rig::CONSUMER_FACTOR;
 
 /// A device kind on CANopen.
 #[derive(Debug, Clone, Copy)]

@@ -308,7 +308,9 @@ pub struct CanopenPlant {
     heartbeat_ticks: u64,
 }
 
-/// The consumer time for a producer time of `heartbeat_ms`, ms.
+/// The consumer time for a producer time of `heartbeat_ms`, ms (the rig
+/// refuses a heartbeat time past `MAX_HEARTBEAT_MS`, so the bound never
+/// cuts one short).
 fn consumer_ms(heartbeat_ms: u16) -> u16 {
     (CONSUMER_FACTOR * f64::from(heartbeat_ms))
         .ceil()

@@ -428,7 +428,8 @@ impl Population {
             path: path.display().to_string(),
             message,
         };
-        let f: File = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
+        let f: File =
+            toml::from_str(text).map_err(|e| invalid(crate::error::toml_error(text, &e)))?;
         if f.size == 0 {
             return Err(invalid(
                 "size = 0: a population of 1 patient or more is accepted".into(),
