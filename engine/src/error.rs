@@ -81,36 +81,3 @@ pub(crate) fn source_line(source: &str, line: usize) -> String {
     }
     source.lines().nth(line - 1).unwrap_or("").to_string()
 }
-
-/// A TOML file's parse or type error on one line, as `line L, column C:
-/// message`: the parser's own rendering spans several lines (a snippet and
-/// a caret), which a terminal-safe message would print as `\x0a` escapes.
-pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
-    let message = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
-    match e.span() {
-        Some(span) => {
-            let before = &text[..span.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let column = before
-                .rfind('\n')
-                .map_or(before, |i| &before[i + 1..])
-                .chars()
-                .count()
-                + 1;
-            format!("line {line}, column {column}: {message}")
-        }
-        None => message,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn a_toml_error_is_told_on_one_line_with_its_place() {
-        let text = "a = 1\nbus = \n";
-        let e = text.parse::<toml::Table>().unwrap_err();
-        let told = super::toml_error(text, &e);
-        assert!(!told.contains('\n'), "{told}");
-        assert!(told.starts_with("line 2, column 7: "), "{told}");
-    }
-}

@@ -97,7 +97,7 @@ impl PatientProfile {
             text.parse()
                 .map_err(|e: toml::de::Error| PatientError::Parse {
                     path: p.clone(),
-                    message: crate::error::toml_error(text, &e),
+                    message: toml_error(text, &e),
                 })?;
         let get_str = |k: &str| -> Result<Option<String>, PatientError> {
             match table.get(k) {
@@ -284,5 +284,39 @@ impl PatientProfile {
     /// session checks each name and range against the device kind.
     pub fn params(&self, kind: &str) -> Result<Vec<(String, f64)>, PatientError> {
         self.entries(kind, "params", "a number")
+    }
+}
+
+/// A TOML file's parse or type error (a profile's, a rig's, a
+/// population's) on one line, as `line L, column C: message`: the parser's
+/// own rendering spans several lines (a snippet and a caret), which a
+/// terminal-safe message would print as `\x0a` escapes.
+pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
+    match e.span() {
+        Some(span) => {
+            let before = text.get(..span.start).unwrap_or(text);
+            let line = before.matches('\n').count() + 1;
+            let column = before
+                .rfind('\n')
+                .map_or(before, |i| &before[i + 1..])
+                .chars()
+                .count()
+                + 1;
+            format!("line {line}, column {column}: {message}")
+        }
+        None => message,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_toml_error_is_told_on_one_line_with_its_place() {
+        let text = "a = 1\nbus = \n";
+        let e = text.parse::<toml::Table>().unwrap_err();
+        let told = super::toml_error(text, &e);
+        assert!(!told.contains('\n'), "{told}");
+        assert!(told.starts_with("line 2, column 7: "), "{told}");
     }
 }

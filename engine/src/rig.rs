@@ -293,7 +293,7 @@ impl Rig {
             message,
         };
         let file: RigFile =
-            toml::from_str(text).map_err(|e| err(crate::error::toml_error(text, &e)))?;
+            toml::from_str(text).map_err(|e| err(crate::patient::toml_error(text, &e)))?;
         let mut buses = BTreeMap::new();
         for (name, b) in &file.buses {
             let key = format!("buses.{name}");

@@ -600,6 +600,11 @@ impl Controller for KneeController {
             // At rest the motor carries what the sensor reads.
             self.vel_integral = measured;
         }
+        if !matches!(self.mode, mode::ASSIST | mode::TRANSPARENT) {
+            // The end stops act in the torque modes only: one entered
+            // later ramps its brake from nothing, not from a stale torque.
+            self.end_brake = 0.0;
+        }
         let cmd = match self.mode {
             mode::HOLD => self.hold(io),
             mode::POSITION => self.position(io),
@@ -641,6 +646,7 @@ impl Controller for KneeController {
             self.stopping = true;
             self.vel_integral = self.last_command;
         }
+        self.end_brake = 0.0;
         let cmd = self.hold(io);
         self.finish_tick(io, cmd);
     }

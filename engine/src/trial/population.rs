@@ -429,7 +429,7 @@ impl Population {
             message,
         };
         let f: File =
-            toml::from_str(text).map_err(|e| invalid(crate::error::toml_error(text, &e)))?;
+            toml::from_str(text).map_err(|e| invalid(crate::patient::toml_error(text, &e)))?;
         if f.size == 0 {
             return Err(invalid(
                 "size = 0: a population of 1 patient or more is accepted".into(),
