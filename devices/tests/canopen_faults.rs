@@ -141,12 +141,50 @@ fn without_a_fault_the_knee_moves_through_the_bus() {
     assert_eq!(cause, None);
     let a = c.snapshot().devices[0].telemetry[0];
     assert!(a > 30.0, "the knee moved to its target: {a} deg");
-    // At the end the drive is shut down, as its statusword says.
+    // At the end the drive is shut down, as its statusword says, onto its
+    // brake, which holds the shank as measured.
     c.finish_plants();
-    let end = plant_end(&events(&rx));
-    assert_eq!(
-        end,
-        Some((true, "node 2 Ready to switch on; nodes stopped".into()))
+    let (reached, what) = plant_end(&events(&rx)).unwrap();
+    assert!(reached, "{what}");
+    assert!(
+        what.starts_with("node 2 Ready to switch on, motor held by its brake: moved 0.")
+            && what.ends_with(" deg in 0.1 s; nodes stopped"),
+        "{what}"
+    );
+}
+
+/// A brake is claimed from what was measured after the handover, not from
+/// the rig's word: a rig that declares a brake the drive does not have (the
+/// simulated drive modelling none) ends with its shank falling, and the
+/// end says the brake did not hold, with how far the knee moved.
+#[test]
+fn a_brake_that_does_not_hold_at_the_end_is_told_from_what_was_measured() {
+    let (_, _, names, dev) = knee_bus(&[]).unwrap();
+    let mut bare = dev.clone();
+    bare.drives.get_mut("motor").unwrap().hold = thera_engine::rig::Hold::None;
+    let body = KneeBody::from_profile(&PatientProfile::default_patient(), 1).unwrap();
+    let bus = SimulatedBus::new(
+        &knee::CANOPEN,
+        &Scaling::new(&knee::CANOPEN, &bare).unwrap(),
+        Box::new(body),
+        0.001,
+        dev.heartbeat_ms,
+        &[],
+    )
+    .unwrap();
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let plant =
+        CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names).unwrap();
+    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(plant));
+    let (cause, _, _) = run(&mut c, &rx, 3.0);
+    assert_eq!(cause, None);
+    c.finish_plants();
+    let (reached, what) = plant_end(&events(&rx)).unwrap();
+    assert!(!reached, "{what}");
+    assert!(
+        what.contains("motor (node 2) not held by its brake: moved ")
+            && what.contains(" deg within 0.1 s of the handover (at most 2 deg)"),
+        "{what}"
     );
 }
 
@@ -193,13 +231,17 @@ fn a_lost_heartbeat_an_emergency_and_the_fault_bit_each_stop_the_session() {
             "{fault:?}: recorded"
         );
         assert!(stop_measured(&ev), "{fault:?}: the stop was measured");
-        // A drive in Fault does not take the end state, and the session's
-        // end says so from its statusword rather than assuming it.
+        // A drive in Fault cannot take Ready to switch on: the session's
+        // end says so from its statusword rather than assuming it — its
+        // power stage off, as released, and the brake measured holding.
         if let Injected::FaultBit { .. } = fault {
             c.finish_plants();
             let (reached, what) = plant_end(&events(&rx)).unwrap();
-            assert!(!reached, "{what}");
-            assert!(what.contains("node 2 Fault"), "{what}");
+            assert!(reached, "{what}");
+            assert!(
+                what.starts_with("node 2 in Fault (statusword 0x0208): power stage off, released, motor held by its brake"),
+                "{what}"
+            );
         }
     }
 }
@@ -447,11 +489,23 @@ fn on_shared(
     kind: &str,
     faults: &[(u8, Injected)],
 ) -> (Shared, Result<Loop, DeviceError>, &'static Map) {
+    on_shared_with(kind, faults, |_| {})
+}
+
+/// The same with the rig's description of the device changed by `edit`.
+fn on_shared_with(
+    kind: &str,
+    faults: &[(u8, Injected)],
+    edit: impl FnOnce(&mut CanopenDevice),
+) -> (Shared, Result<Loop, DeviceError>, &'static Map) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
     let rig_file = Rig::load(&path).expect("the shipped rig");
     let Backend::Canopen(dev) = &rig_file.devices[kind] else {
         panic!("the {kind} is on CANopen in the shipped rig")
     };
+    let mut dev = dev.clone();
+    edit(&mut dev);
+    let dev = &dev;
     let (k, build, map) = DEVICES
         .iter()
         .find(|(k, _, _)| k.spec().kind == kind)
@@ -564,7 +618,9 @@ fn a_drive_s_own_heartbeat_time_is_set_and_watched() {
 
 /// The orderly end turns off a drive's watch on the master only once the
 /// drive is read back in its end state: a drive in Fault at the end keeps
-/// it, so that it still acts by itself when the heartbeat stops.
+/// it, so that it still acts by itself when the heartbeat stops (its power
+/// stage is off, as a released end asks: the end is reached, the brake
+/// watched holding).
 #[test]
 fn the_orderly_end_turns_off_the_watch_only_of_a_drive_seen_in_its_end_state() {
     let watching = |shared: &Shared| -> Vec<Option<u8>> {
@@ -584,7 +640,85 @@ fn the_orderly_end_turns_off_the_watch_only_of_a_drive_seen_in_its_end_state() {
         assert_eq!(watching(&shared), vec![Some(127)], "{faults:?}");
         c.finish_plants();
         let (reached, what) = plant_end(&events(&rx)).unwrap();
-        assert_eq!(reached, after.is_none(), "{what}");
+        // Released either way (a drive in Fault has its power stage off),
+        // its brake measured holding.
+        assert!(reached, "{what}");
+        assert!(what.contains("motor held by its brake"), "{what}");
         assert_eq!(watching(&shared), vec![after], "{faults:?}: {what}");
     }
+}
+
+/// Thera dies mid-motion (the knee ramping 40 deg in 2 s): once the drive
+/// notices the master's loss and takes its abort option, the simulated
+/// body's motion is measured against what the rig's hold promises — a
+/// brake keeps the shank within 2 deg, dynamic braking (kt = 0.06 Nm/A,
+/// R = 1.2 ohm: 30 Nm·s/rad at the joint) lets it sink no faster than 30
+/// deg/s once the speed it had when the drive let go is damped away (in
+/// 0.2 s), and with none it falls. Without the simulated holds every case
+/// would fall alike; without the body moving while no SYNC comes, none
+/// would move at all.
+#[test]
+fn a_master_lost_mid_motion_leaves_the_knee_as_its_hold_promises() {
+    use thera_engine::rig::Hold;
+    let dynamic = Hold::DynamicBraking {
+        motor_damping_nms: 0.06 * 0.06 / 1.2,
+    };
+    let mut seen = Vec::new();
+    for hold in [Hold::Brake, dynamic, Hold::None] {
+        let (shared, started, _) = on_shared_with("knee", &[], |d| {
+            d.drives.get_mut("motor").unwrap().hold = hold;
+        });
+        let (mut c, _rx) = started.unwrap_or_else(|e| panic!("{hold:?}: {e}"));
+        set_mode(&mut c, mode::POSITION);
+        c.tick();
+        let a0 = c.snapshot().devices[0].telemetry[0];
+        c.apply(
+            1,
+            Command::Primitive(PrimitiveStart {
+                device: 0,
+                primitive: 0,
+                args: [a0 + 40.0, 2.0, 0.0, 0.0],
+                n: 2,
+            }),
+        );
+        for _ in 0..1000 {
+            c.tick();
+        }
+        let speed = c.snapshot().devices[0].telemetry[1];
+        assert!(speed > 10.0, "{hold:?}: mid-motion at {speed} deg/s");
+        assert!(c.stop_cause().is_none(), "{hold:?}");
+        shared.dead.store(true, Ordering::SeqCst);
+        drop(c);
+        let mut bus = shared.bus.lock().unwrap();
+        let mut waited = 0;
+        while bus.nodes().next().unwrap().heartbeat_lost().is_none() {
+            bus.idle(std::time::Duration::from_millis(1));
+            waited += 1;
+            assert!(waited < 400, "{hold:?}: the drive never noticed");
+        }
+        bus.mark();
+        for _ in 0..1000 {
+            bus.idle(std::time::Duration::from_millis(1));
+        }
+        let m = bus.motion().unwrap().clone();
+        let (_, _, moved, _) = m.drives[0];
+        // The speed it had when the drive let go damped away, how fast it
+        // then sinks.
+        bus.mark();
+        for _ in 0..800 {
+            bus.idle(std::time::Duration::from_millis(1));
+        }
+        let later = bus.motion().unwrap().clone();
+        let fastest = later.drives[0].3;
+        seen.push(format!("{hold:?}: {}", m.describe()));
+        match hold {
+            Hold::Brake => assert!(moved < 2.0, "{}", m.describe()),
+            Hold::DynamicBraking { .. } => {
+                assert!(fastest < 30.0, "{}", later.describe());
+                assert!(moved > 2.0, "damped, not held: {}", m.describe());
+            }
+            _ => assert!(moved > 20.0 && m.drives[0].3 > 60.0, "{}", m.describe()),
+        }
+    }
+    eprintln!("{}", seen.join("\n"));
 }

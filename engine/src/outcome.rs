@@ -55,7 +55,9 @@ pub mod exit {
 /// The first device whose protective stop did not reach a measured safe
 /// state within its bound, in words; none when every device's did. A device
 /// with no stop latched at the end has not been brought to its safe state
-/// either (every way out latches one on every device).
+/// either (every way out latches one on every device). Nor has a device
+/// whose plant did not leave its actuators in their end state as measured
+/// (a drive not read back in it, a brake that did not hold).
 pub fn late_stop(devices: &[DeviceEnd]) -> Option<String> {
     devices.iter().find_map(|d| {
         let bound = d.spec.stop.bound_s;
@@ -70,7 +72,13 @@ pub fn late_stop(devices: &[DeviceEnd]) -> Option<String> {
                     "{}: safe state measured {after:.3} s after the stop, past its {bound} s bound",
                     d.name
                 )),
-                Some(_) => None,
+                Some(_) => match &d.plant_end {
+                    Some(end) if !end.reached => Some(format!(
+                        "{}: its drives' end state not as asked: {}",
+                        d.name, end.what
+                    )),
+                    _ => None,
+                },
             },
         }
     })

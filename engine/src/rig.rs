@@ -22,6 +22,7 @@
 //! gear_ratio = 100.0
 //! sign = 1
 //! rated_torque_nm = 0.4
+//! hold = "brake"                     # or "dynamic_braking", "drive", "none"
 //! [devices.knee.inputs.torque_nm]
 //! node = 2
 //! input = 1
@@ -34,6 +35,9 @@
 //! master's), a bus
 //! named but not described, and a scaling that is zero, negative or not
 //! finite are each an error that names the key and says what is accepted.
+//! Each drive declares how its load is held when no controller runs
+//! ([`Hold`]); a gravity-loaded device on a real bus with a drive that
+//! declares none is refused where the device is built.
 //! Which drives and inputs a kind needs is the kind's own (its CANopen map,
 //! checked when the device is built).
 
@@ -106,6 +110,9 @@ struct DriveFile {
     zero_deg: Option<f64>,
     zero_m: Option<f64>,
     heartbeat_ms: Option<i64>,
+    hold: Option<String>,
+    torque_constant_nm_per_a: Option<f64>,
+    terminal_resistance_ohm: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -220,6 +227,96 @@ pub struct Drive {
     /// Its producer heartbeat time, ms (the device's unless the drive's
     /// section gives its own).
     pub heartbeat_ms: u16,
+    /// How its load is held when no controller runs (`hold`).
+    pub hold: Hold,
+}
+
+/// How a drive's load is held when no controller runs — the session
+/// ended, or the master lost (Thera killed, its host hung, the cable
+/// pulled) — as the rig declares it per drive (`hold = "…"`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Hold {
+    /// `brake`: a holding brake that the drive's brake control closes
+    /// whenever its power stage is off (Shutdown, Disable voltage, a
+    /// fault): the axis holds where it was.
+    Brake,
+    /// `dynamic_braking`: with the power stage off the drive shorts the
+    /// motor's windings — a damping torque −k·ω, k = kt²/R at the motor
+    /// (`torque_constant_nm_per_a`, `terminal_resistance_ohm`): the load
+    /// moves, but no faster than its weight against that damping.
+    DynamicBraking {
+        /// k at the motor, Nm·s/rad.
+        motor_damping_nms: f64,
+    },
+    /// `drive`: the drive holds on its own — a quick stop to standstill
+    /// that stays in Quick stop active (0x605A = 6), taken on the master's
+    /// loss too (0x6007 = 3).
+    Drive,
+    /// `none` (also when the rig says nothing): nothing holds the load
+    /// without a controller.
+    None,
+}
+
+impl Hold {
+    /// Its spelling in a rig file.
+    pub fn key(self) -> &'static str {
+        match self {
+            Hold::Brake => "brake",
+            Hold::DynamicBraking { .. } => "dynamic_braking",
+            Hold::Drive => "drive",
+            Hold::None => "none",
+        }
+    }
+
+    /// It keeps a load where it is without a controller (a brake, or the
+    /// drive's own hold); dynamic braking only slows it, none lets it go.
+    pub fn holds(self) -> bool {
+        matches!(self, Hold::Brake | Hold::Drive)
+    }
+
+    /// What it does, for `thera devices --rig`.
+    pub fn doc(self) -> String {
+        match self {
+            Hold::Brake => "holding brake: closed by the drive whenever its power stage is off".into(),
+            Hold::DynamicBraking { motor_damping_nms } => format!(
+                "dynamic braking: windings shorted with the power stage off, a damping torque of {motor_damping_nms:.4} Nm·s/rad at the motor (kt²/R); the load is slowed, not held"
+            ),
+            Hold::Drive => "drive-side hold: a quick stop to standstill that stays in Quick stop active (0x605A = 6), taken on the master's loss too (0x6007 = 3)".into(),
+            Hold::None => "none: nothing holds the load without a controller".into(),
+        }
+    }
+}
+
+/// The holds a rig accepts, as spelled.
+const HOLDS: &str = "\"brake\", \"dynamic_braking\" (with torque_constant_nm_per_a and terminal_resistance_ohm), \"drive\" and \"none\"";
+
+fn parse_hold(k: &str, f: &DriveFile) -> Result<Hold, String> {
+    let motor = (f.torque_constant_nm_per_a, f.terminal_resistance_ohm);
+    let hold = match f.hold.as_deref() {
+        None | Some("none") => Hold::None,
+        Some("brake") => Hold::Brake,
+        Some("drive") => Hold::Drive,
+        Some("dynamic_braking") => {
+            let (Some(kt), Some(r)) = motor else {
+                return Err(format!(
+                    "{k}.hold = \"dynamic_braking\": the damping is the motor's, kt²/R: give torque_constant_nm_per_a and terminal_resistance_ohm"
+                ));
+            };
+            let kt = positive(&format!("{k}.torque_constant_nm_per_a"), kt)?;
+            let r = positive(&format!("{k}.terminal_resistance_ohm"), r)?;
+            return Ok(Hold::DynamicBraking {
+                motor_damping_nms: kt * kt / r,
+            });
+        }
+        Some(h) => return Err(format!("{k}.hold = \"{h}\": accepted are {HOLDS}")),
+    };
+    if motor.0.is_some() || motor.1.is_some() {
+        return Err(format!(
+            "{k}: torque_constant_nm_per_a and terminal_resistance_ohm give a dynamic braking's damping; this drive's hold is \"{}\"",
+            hold.key()
+        ));
+    }
+    Ok(hold)
 }
 
 /// A sensor read from an input of a node: SI value = scale × raw + offset.
@@ -419,6 +516,7 @@ impl Rig {
                                     None => heartbeat_ms,
                                     Some(v) => heartbeat(&k, v)?,
                                 },
+                                hold: parse_hold(&k, f)?,
                             })
                         })()
                         .map_err(err)?;
@@ -690,6 +788,20 @@ backend = "simulated"
             panic!("canopen")
         };
         assert_eq!(k2.drives["motor"].heartbeat_ms, 40);
+        assert_eq!(k.drives["motor"].hold, Hold::None, "unless the rig says");
+        let braked = parse(&GOOD.replacen(
+            "sign = -1",
+            "sign = -1\nhold = \"dynamic_braking\"\ntorque_constant_nm_per_a = 0.06\nterminal_resistance_ohm = 1.2",
+            1,
+        ))
+        .unwrap();
+        let Backend::Canopen(k3) = &braked.devices["knee"] else {
+            panic!("canopen")
+        };
+        let Hold::DynamicBraking { motor_damping_nms } = k3.drives["motor"].hold else {
+            panic!("{:?}", k3.drives["motor"].hold)
+        };
+        assert!((motor_damping_nms - 0.003).abs() < 1e-12, "kt²/R");
         assert_eq!(
             k.bus.transport,
             Transport::Slcan {
@@ -772,6 +884,22 @@ backend = "simulated"
             (
                 ("serial_baud = 115200", "serial_baud = 115200\nbitrate = 4295967296"),
                 "buses.main.bitrate = 4295967296: accepted are",
+            ),
+            (
+                ("sign = -1", "sign = -1\nhold = \"clamp\""),
+                "devices.knee.drives.motor.hold = \"clamp\": accepted are \"brake\", \"dynamic_braking\"",
+            ),
+            (
+                ("sign = -1", "sign = -1\nhold = \"dynamic_braking\""),
+                "devices.knee.drives.motor.hold = \"dynamic_braking\": the damping is the motor's, kt²/R: give torque_constant_nm_per_a and terminal_resistance_ohm",
+            ),
+            (
+                ("sign = -1", "sign = -1\nhold = \"dynamic_braking\"\ntorque_constant_nm_per_a = 0.05\nterminal_resistance_ohm = 0"),
+                "devices.knee.drives.motor.terminal_resistance_ohm = 0: a positive finite number",
+            ),
+            (
+                ("sign = -1", "sign = -1\nhold = \"brake\"\ntorque_constant_nm_per_a = 0.05"),
+                "devices.knee.drives.motor: torque_constant_nm_per_a and terminal_resistance_ohm give a dynamic braking's damping; this drive's hold is \"brake\"",
             ),
             (
                 ("scale = 0.001", "scale = 0"),

@@ -170,8 +170,23 @@ fn frame_log(what: &str, session: &Path, m: &serde_json::Value) -> Vec<LogLine> 
     );
     let syncs = lines.iter().filter(|l| l.frame.id() == 0x080).count() as u64;
     let ticks = m["stats"]["ticks"].as_u64().unwrap();
-    assert_eq!(syncs, ticks + 1, "{what}: one SYNC a tick and the last one");
+    assert_eq!(
+        syncs,
+        ticks + 1 + handover_syncs(m),
+        "{what}: one SYNC a tick, the last one, and those of the hold's handover"
+    );
     lines
+}
+
+/// The SYNCs of a session's end that watch the drives handed over to a
+/// hold that keeps their load (in the shipped rig, the knee's brake and the
+/// ankle's drive-side holds): 0.1 s of the device's rate.
+pub fn handover_syncs(m: &serde_json::Value) -> u64 {
+    let d = &m["devices"][0];
+    match d["kind"].as_str() {
+        Some("knee" | "ankle") => (0.1 * d["control_rate_hz"].as_f64().unwrap()).ceil() as u64,
+        _ => 0,
+    }
 }
 
 /// Compare a simulated run and a CANopen run of one protocol and patient
@@ -315,6 +330,8 @@ fn a_rig_that_does_not_fit_is_refused_before_anything_moves() {
     let good = std::fs::read_to_string(root().join(RIG)).unwrap();
     const KNEE: &str = "protocols/knee_progressive_stretch.rhai";
     const ANKLE: &str = "protocols/ankle_range.rhai";
+    // The knee's protocol on the rig without the knee's brake.
+    const KNEE_NO_HOLD: &str = "knee without its hold";
     for (change, says, protocol) in [
         (
             ("[devices.knee.drives.motor]", "[devices.knee.drives.elbow]"),
@@ -350,6 +367,16 @@ fn a_rig_that_does_not_fit_is_refused_before_anything_moves() {
             "inputs.q9_deg: no such input",
             KNEE,
         ),
+        // A gravity-loaded device on a real bus whose drive declares no
+        // hold: with Thera gone nothing would keep the shank from falling.
+        (
+            (
+                "transport = \"loopback\"\nbitrate = 1000000\n",
+                "transport = \"slcan:/dev/null\"\nserial_baud = 115200\n",
+            ),
+            "drives.motor.hold = \"none\" on bus knee (a real bus): the shank and foot hang on the knee's drive",
+            KNEE_NO_HOLD,
+        ),
         (
             ("zero_m = 0.22", "zero_deg = 0.22"),
             "drives.leg1.zero_deg: `leg1` is a linear axis, in m; its zero is zero_m",
@@ -361,8 +388,13 @@ fn a_rig_that_does_not_fit_is_refused_before_anything_moves() {
             ANKLE,
         ),
     ] {
-        let text = good.replacen(change.0, change.1, 1);
-        assert_ne!(text, good, "{change:?}");
+        let (protocol, base) = if protocol == KNEE_NO_HOLD {
+            (KNEE, good.replacen("hold = \"brake\"\n", "", 1))
+        } else {
+            (protocol, good.clone())
+        };
+        let text = base.replacen(change.0, change.1, 1);
+        assert_ne!(text, base, "{change:?}");
         let path = dir.join("rig.toml");
         std::fs::write(&path, &text).unwrap();
         let (o, out) = dry_run("bad-rig", &[protocol, "--rig", path.to_str().unwrap()]);

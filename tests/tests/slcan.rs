@@ -30,6 +30,11 @@ impl Drop for Reaped {
 /// `thera drive-sim` serving the knee of the rig on a pseudo-terminal,
 /// with `extra` options: the process and the path of its pty.
 fn drive_sim(extra: &[&str]) -> (Reaped, String) {
+    drive_sim_of(RIG, extra)
+}
+
+/// The same for the knee of the rig file `rig`.
+fn drive_sim_of(rig: &str, extra: &[&str]) -> (Reaped, String) {
     use std::io::BufRead;
     use std::process::Stdio;
     let mut sim = Reaped(
@@ -37,7 +42,7 @@ fn drive_sim(extra: &[&str]) -> (Reaped, String) {
             .args([
                 "drive-sim",
                 "--rig",
-                RIG,
+                rig,
                 "--device",
                 "knee",
                 "--bus",
@@ -65,9 +70,14 @@ fn drive_sim(extra: &[&str]) -> (Reaped, String) {
 /// `thera run --headless` of the short stretch on the adapter at `pty`,
 /// recording into `out`.
 fn run_command(pty: &str, out: &std::path::Path) -> std::process::Command {
+    run_command_of(RIG, pty, out)
+}
+
+/// The same on the rig file `rig`.
+fn run_command_of(rig: &str, pty: &str, out: &std::path::Path) -> std::process::Command {
     let bus = format!("slcan:{pty}");
     let mut c = thera();
-    c.args(["run", "--headless", "--rig", RIG, "--bus", bus.as_str()])
+    c.args(["run", "--headless", "--rig", rig, "--bus", bus.as_str()])
         .args(["--out", out.to_str().unwrap()])
         .args(SHORT_STRETCH);
     c
@@ -167,7 +177,8 @@ fn a_knee_run_over_slcan_on_a_pty_in_another_process_matches_the_loopback_run() 
         &log[..80.min(log.len())]
     );
     let syncs = log.lines().filter(|l| l.contains(" 080#")).count() as u64;
-    assert_eq!(syncs, m["stats"]["ticks"].as_u64().unwrap() + 1);
+    // One a tick, the last one, and 0.1 s of them watching the brake hold.
+    assert_eq!(syncs, m["stats"]["ticks"].as_u64().unwrap() + 1 + 100);
     // The loopback dry-run of the same protocol.
     let mut dargs = SHORT_STRETCH.to_vec();
     dargs.extend(["--rig", RIG]);
@@ -250,8 +261,7 @@ fn run_on(pty: &str, name: &str) -> (Option<i32>, std::path::PathBuf, String) {
 /// bring-up with the fault's code, since a session never resets a fault;
 /// `thera fault-reset`, the operator's explicit action, resets it and reads
 /// the drive back out of Fault; the session after that enables the drive
-/// again — and, the leg hanging where the unpowered drive let it fall,
-/// outside this protocol's envelope, is stopped by the supervisor at once.
+/// again, the leg where the rig's brake held it, and completes.
 #[test]
 fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -270,15 +280,31 @@ fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
             "a safety stop: {text}"
         );
         if text.contains("plant fault 17168: drive over-temperature") {
-            // The faulted drive's power stage is off: the knee's stop is
-            // not measured safe within its bound (the shank comes to rest
-            // on its own, about 2 s later), and the session says so —
-            // stop_not_safe, exit 9, both findings in the verdict.
-            assert_eq!(code, Some(9), "{text}");
+            // The faulted drive's power stage is off and the rig's brake
+            // closed: the end reads the drive in Fault (power stage off, as
+            // a release asks) and measures the brake holding. (Whether the
+            // rest is measured within the 0.3 s bound depends here on how
+            // late the TPDOs come back over the pty — 0.03 s on the
+            // loopback bus, up to 0.44 s seen on this shared host — so a
+            // late one is accepted as long as the verdict says so.)
             assert!(
-                text.contains("LIMIT BREACHED: knee: plant fault 17168")
-                    && text.contains("; STOP NOT SAFE IN TIME: knee: safe state measured"),
+                code == Some(3)
+                    || (code == Some(9)
+                        && text.contains("STOP NOT SAFE IN TIME: knee: safe state measured")),
                 "{text}"
+            );
+            assert!(
+                text.contains("LIMIT BREACHED: knee: plant fault 17168"),
+                "{text}"
+            );
+            let end = ev
+                .iter()
+                .find(|e| e["type"] == "plant_end")
+                .unwrap_or_else(|| panic!("a plant end: {text}"));
+            let what = end["message"].as_str().unwrap();
+            assert!(
+                what.starts_with("node 2 in Fault (statusword 0x0208): power stage off, released, motor held by its brake: moved "),
+                "{what}"
             );
             faulted = true;
             break;
@@ -309,11 +335,11 @@ fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
         ),
         "{said}"
     );
-    // 4. The drive enables again; the supervisor judges where the leg is.
+    // 4. The drive enables again, the leg where the brake held it when the
+    //    fault switched the power stage off: the session runs and completes.
     let (code, _, text) = run_on(&pty, "fault-3");
     assert!(!text.contains("bring-up refused"), "{text}");
-    assert_eq!(code, Some(3), "{text}");
-    assert!(text.contains("left the envelope"), "{text}");
+    assert_eq!(code, Some(0), "{text}");
     // drive-sim serves until it is told to stop.
     assert!(
         sim.0.try_wait().unwrap().is_none(),
@@ -331,17 +357,88 @@ fn a_drive_fault_is_reset_only_by_the_operator_s_command() {
 /// Thera killed mid-session (SIGKILL: no orderly end, no last frame): the
 /// simulated drive, watching the master's heartbeat as bring-up set it to,
 /// notices the silence and takes the knee's safe state on its own — Disable
-/// voltage, the power stage off (0x6007 = 2) — and a new host, opening the
-/// port the dead one left open, reads the drive back in Switch on disabled
-/// by SDO. (A run the host's stalls ended before the kill, by a stale
-/// sensor's protective stop, is tried again.)
+/// voltage, the power stage off (0x6007 = 2) — and from then on the
+/// simulated shank does what the rig's declared hold makes it do, measured
+/// by drive-sim: with the shipped rig's brake it moves less than 2 deg;
+/// with dynamic braking (kt = 0.06 Nm/A, R = 1.2 ohm) it sinks no faster
+/// than 30 deg/s; with none the run is refused before anything moves. With
+/// the brake, a new host, opening the port the dead one left open, reads
+/// the drive back in Switch on disabled by SDO. (A run the host's stalls
+/// ended before the kill, by a stale sensor's protective stop, is tried
+/// again.)
 #[test]
 fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
+    use std::process::Stdio;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("slcan-holds");
+    let shipped = std::fs::read_to_string(root().join(RIG)).unwrap();
+    let rig_with = |name: &str, hold: &str| {
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(&path, shipped.replacen("hold = \"brake\"\n", hold, 1)).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let (lost, moved) = killed_mid_session(RIG, true);
+    assert!(
+        lost.contains(
+            "node 2: the master's heartbeat (node 127) lost: EMCY 0x8130, abort connection option 2 (Disable voltage); Operation enabled -> Switch on disabled"
+        ),
+        "{lost}"
+    );
+    let (deg, _) = motion(&moved);
+    assert!(deg < 2.0, "held by the brake: {moved}");
+    let damped = rig_with(
+        "dynamic",
+        "hold = \"dynamic_braking\"\ntorque_constant_nm_per_a = 0.06\nterminal_resistance_ohm = 1.2\n",
+    );
+    let (lost, moved) = killed_mid_session(&damped, false);
+    assert!(
+        lost.contains("abort connection option 2 (Disable voltage)"),
+        "{lost}"
+    );
+    let (_, speed) = motion(&moved);
+    assert!(speed < 30.0, "damped: {moved}");
+    // With no hold, the run is refused on the real bus: nothing moves.
+    let bare = rig_with("none", "");
+    let (_sim, pty) = drive_sim_of(&bare, &[]);
+    let out = scratch("slcan-killed-none");
+    let o = run_command_of(&bare, &pty, &out)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("drives.motor.hold = \"none\" on bus knee (a real bus)"),
+        "{err}"
+    );
+}
+
+/// The degrees and degrees a second of drive-sim's line on the motion
+/// since the master's loss ("… moved at most X deg, at most Y deg/s, …").
+fn motion(line: &str) -> (f64, f64) {
+    let number_before = |unit: &str| -> f64 {
+        let at = line
+            .find(unit)
+            .unwrap_or_else(|| panic!("{unit} in {line}"));
+        line[..at]
+            .rsplit(' ')
+            .next()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("a number before {unit} in {line}"))
+    };
+    (number_before(" deg,"), number_before(" deg/s"))
+}
+
+/// Kill (SIGKILL) a knee session on `rig` mid-way through its motion,
+/// against drive-sim; once the drive has taken its abort option, wait a
+/// second of its own; `fault_reset`: then read it back with `thera
+/// fault-reset`. Drive-sim's line on the master's loss, and its line on the
+/// motion since.
+fn killed_mid_session(rig: &str, fault_reset: bool) -> (String, String) {
     use std::io::BufRead;
     use std::process::Stdio;
     use std::time::{Duration, Instant};
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let (mut sim, pty) = drive_sim(&["--until-signal"]);
+    let (mut sim, pty) = drive_sim_of(rig, &["--until-signal"]);
     let (tx, lines) = std::sync::mpsc::channel::<String>();
     let stderr = sim.0.stderr.take().unwrap();
     std::thread::spawn(move || {
@@ -369,7 +466,7 @@ fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
     for k in 0..5 {
         let out = scratch(&format!("slcan-killed-{k}"));
         let mut run = Reaped(
-            run_command(&pty, &out)
+            run_command_of(rig, &pty, &out)
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()
@@ -393,35 +490,36 @@ fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
         break;
     }
     let lost = lost.expect("no session was killed mid-way in five attempts");
-    assert!(
-        lost.contains(
-            "node 2: the master's heartbeat (node 127) lost: EMCY 0x8130, abort connection option 2 (Disable voltage); Operation enabled -> Switch on disabled"
-        ),
-        "{lost}"
-    );
-    // The next host finds the port clean and the drive where it put itself.
-    let o = thera()
-        .args([
-            "fault-reset",
-            "--rig",
-            RIG,
-            "--device",
-            "knee",
-            "--bus",
-            &bus,
-        ])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(o.status.code(), Some(0), "{said}");
-    assert!(
-        said.contains("node 2: not in Fault (Switch on disabled)"),
-        "{said}"
-    );
+    // A second without a master: the body moves as the hold lets it.
+    std::thread::sleep(Duration::from_secs(1));
+    if fault_reset {
+        // The next host finds the port clean and the drive where it put itself.
+        let o = thera()
+            .args([
+                "fault-reset",
+                "--rig",
+                rig,
+                "--device",
+                "knee",
+                "--bus",
+                &bus,
+            ])
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(o.status.code(), Some(0), "{said}");
+        assert!(
+            said.contains("node 2: not in Fault (Switch on disabled)"),
+            "{said}"
+        );
+    }
     #[allow(unsafe_code)]
     // SAFETY: kill(2) with a child's pid and a signal number.
     unsafe {
         libc::kill(sim.0.id() as i32, libc::SIGTERM);
     }
+    let moved = until("since the master's loss", Duration::from_secs(5))
+        .expect("drive-sim told the motion since the master's loss");
     assert_eq!(sim.0.wait().unwrap().code(), Some(0));
+    (lost, moved)
 }

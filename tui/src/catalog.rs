@@ -105,6 +105,92 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
     s
 }
 
+/// One drive of a rig device, as `thera devices --rig` tells it: (device,
+/// drive, node, hold, end state, without the master, refusal).
+struct DriveHold {
+    device: String,
+    drive: String,
+    node: u8,
+    hold: thera_engine::rig::Hold,
+    end: thera_devices::canopen::SafeEnd,
+    refused: Option<String>,
+}
+
+/// Every CANopen drive of `rig` with its hold.
+fn rig_holds(rig: &thera_engine::rig::Rig) -> Vec<DriveHold> {
+    use thera_engine::rig::Backend;
+    let mut out = Vec::new();
+    for (kind, b) in &rig.devices {
+        let (Backend::Canopen(dev), Some(map)) = (b, canopen_map(kind)) else {
+            continue;
+        };
+        let refused = thera_devices::canopen::check_holds(map, dev)
+            .err()
+            .map(|e| e.to_string());
+        for (name, d) in &dev.drives {
+            out.push(DriveHold {
+                device: kind.clone(),
+                drive: name.clone(),
+                node: d.node,
+                hold: d.hold,
+                end: map.end.with(d.hold),
+                refused: refused.clone(),
+            });
+        }
+    }
+    out
+}
+
+/// How each drive of `rig` holds its load without Thera, as text.
+pub fn rig_holds_text(rig: &thera_engine::rig::Rig) -> String {
+    let mut s = format!(
+        "{} ({}): how each drive's load is held
+",
+        rig.name,
+        rig.path.display()
+    );
+    let holds = rig_holds(rig);
+    if holds.is_empty() {
+        s += "  no CANopen drives: every device is simulated
+";
+    }
+    for h in &holds {
+        s += &format!(
+            "  {}.{} (node {}): hold = \"{}\": {}\n    at the session's end: {}\n    without the master: {}\n",
+            h.device,
+            h.drive,
+            h.node,
+            h.hold.key(),
+            h.hold.doc(),
+            h.end.doc(),
+            h.end.without_master_doc()
+        );
+        if let Some(r) = &h.refused {
+            s += &format!("    REFUSED on a real bus: {r}\n");
+        }
+    }
+    s
+}
+
+/// The same as JSON.
+pub fn rig_holds_json(rig: &thera_engine::rig::Rig) -> Value {
+    Value::Array(
+        rig_holds(rig)
+            .iter()
+            .map(|h| {
+                json!({
+                    "device": h.device, "drive": h.drive, "node": h.node,
+                    "hold": h.hold.key(), "hold_doc": h.hold.doc(),
+                    "end_state": h.end.doc(), "without_master": h.end.without_master_doc(),
+                    "abort_connection_option": h.end.abort_option().code(),
+                    "quick_stop_option": h.end.quick_stop_option().code(),
+                    "refused": h.refused,
+                })
+            })
+            .collect(),
+    )
+}
+
 /// A kind's CANopen map, if it has one.
 fn canopen_map(kind: &str) -> Option<&'static thera_devices::canopen::Map> {
     thera_devices::DEVICES

@@ -9,10 +9,12 @@
 //! The nodes keep the master's time: each SYNC moves the body one control
 //! period, as the loopback bus does in a dry-run, so a run against them
 //! sees the same plant whatever the wall clock does. When no frame comes
-//! for 20 ms, the nodes' timers run on the wall clock instead (the body
-//! waits): a drive watching the master's heartbeat so notices a master
-//! that died, takes its abort connection option as hardware would, and
-//! drive-sim says so on stderr. What the simulated patient does (walking,
+//! for 20 ms, the nodes' timers run on the wall clock instead, and the
+//! body moves on as the drives' targets and declared holds make it: a
+//! drive watching the master's heartbeat so notices a master that died,
+//! takes its abort connection option as hardware would, and drive-sim says
+//! so on stderr — and, when it ends, how far and how fast each axis moved
+//! from then on. What the simulated patient does (walking,
 //! standing) stays the profile's: on a real bus the session's activity
 //! calls reach no body.
 
@@ -228,12 +230,24 @@ pub fn run(r: &Request<'_>) -> Result<ExitCode> {
             if after.differs(before) {
                 let _ = writeln!(std::io::stderr(), "drive-sim: {}", after.change(before));
             }
+            // From the drive's own reaction to the master's loss on, what
+            // the axes do is measured (and told at the end).
+            if before.lost.is_none() && after.lost.is_some() && bus.motion().is_none() {
+                bus.mark();
+            }
         }
         seen = now;
         was_open |= adapter.is_open();
         if was_open && !adapter.is_open() && !r.until_signal {
             break;
         }
+    }
+    if let Some(m) = bus.motion() {
+        let _ = writeln!(
+            std::io::stderr(),
+            "drive-sim: since the master's loss: {}",
+            m.describe()
+        );
     }
     let _ = writeln!(
         std::io::stderr(),

@@ -211,6 +211,12 @@ enum Cmd {
         /// As JSON.
         #[arg(long)]
         json: bool,
+        /// Also how the devices of this rig file are held: per drive its
+        /// declared hold, its end state and what it does without the
+        /// master, and whether a gravity-loaded device is accepted on a
+        /// real bus.
+        #[arg(long, value_name = "FILE")]
+        rig: Option<PathBuf>,
     },
     /// The script API reference: as text; as Markdown (--markdown); or as Rhai definition files for an editor's language server (--definitions DIR).
     Api {
@@ -944,6 +950,32 @@ fn run(
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
 }
 
+/// `thera devices`: the catalogue, or how a rig's drives hold their loads.
+fn devices(json: bool, rig: Option<&std::path::Path>) -> anyhow::Result<ExitCode> {
+    if let Some(path) = rig {
+        let rig = Rig::load(path)?;
+        if json {
+            say!(
+                "{}",
+                serde_json::to_string_pretty(&catalog::rig_holds_json(&rig)).unwrap_or_default()
+            );
+        } else {
+            say_raw!("{}", catalog::rig_holds_text(&rig));
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let kinds = SimRegistry.kinds();
+    if json {
+        say!(
+            "{}",
+            serde_json::to_string_pretty(&catalog::devices_json(&kinds)).unwrap_or_default()
+        );
+    } else {
+        say_raw!("{}", catalog::devices_text(&kinds));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     // A file size limit (ulimit -f) must make a write fail with EFBIG, as a
     // full disk fails it with ENOSPC, instead of killing the process with
@@ -1014,19 +1046,7 @@ fn main() -> ExitCode {
             *deny_warnings,
         ),
         Cmd::FaultReset { rig, device, bus } => fault_reset::run(rig, device, bus.as_deref()),
-        Cmd::Devices { json } => {
-            let kinds = SimRegistry.kinds();
-            if *json {
-                say!(
-                    "{}",
-                    serde_json::to_string_pretty(&catalog::devices_json(&kinds))
-                        .unwrap_or_default()
-                );
-            } else {
-                say_raw!("{}", catalog::devices_text(&kinds));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        Cmd::Devices { json, rig } => devices(*json, rig.as_deref()),
         Cmd::Api {
             definitions,
             markdown,

@@ -306,6 +306,7 @@ pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
         ("yaw_cmd", Target::Position { drive: "yaw" }),
     ],
     end: SafeEnd::Held,
+    gravity_load: Some("the foot and the platform rest on the three legs' screws: released, the platform sinks under the leg's weight"),
     doc: "four CiA 402 drives in cyclic synchronous position: the three legs (ball screws; gear ratio in motor revolutions per metre, zero_m the leg's length at zero counts: with the shipped 2 mm lead and 4096 counts, 0.5 um a count) and the yaw axis (4096 counts through 50:1, 0.0018 deg a count). RPDO1 of each: target position 0x607A from its set-point, the drive's own position loop following it. TPDO1 of each: position actual 0x6064 as the leg length or yaw; the six-axis force sensor's two ankle torques on auxiliary input 1 of leg 1 (dorsi/plantar) and leg 2 (inversion/eversion), each beside its drive's position in TPDO1 (1 mNm a count), so that the four drives need nine frames a cycle. The CANopen path adds the drives' quantisation",
 };
 

@@ -207,6 +207,7 @@ pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
     ],
     actuators: &[("lateral_force", Target::Effort { drive: "lateral" })],
     end: SafeEnd::Released,
+    gravity_load: None,
     doc: "one CiA 402 drive on the lateral translation in cyclic synchronous torque. RPDO1: target torque 0x6071, the force set-point of lateral_force (the rig's gear ratio is motor revolutions per metre: with the shipped 10 mm screw, 100 rev/m and 0.4 Nm rated, 1 per mille is 0.25 N). TPDO1: position actual 0x6064 as position_m (2.4 um a count) and auxiliary input 1, the force sensor between carriage and pelvis orthosis (10 mN a count), which the controller's force loop closes on; the drive's torque estimate 0x6077 would miss the carriage's friction and inertia, which the sensor sees. The CANopen path adds the 0.25 N of the torque's resolution",
 };
 

@@ -21,7 +21,7 @@ mod sim_bus;
 use thera_canopen::cia402::{AbortOption, QuickStopOption};
 use thera_canopen::serial::SlcanHost;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
-use thera_engine::rig::{CanopenDevice, Transport};
+use thera_engine::rig::{CanopenDevice, Hold, Transport};
 
 pub use plant::{CanopenPlant, PlantBus, PlantBusSend};
 pub use scaling::Scaling;
@@ -45,6 +45,16 @@ impl Axis {
         match self {
             Axis::Rotary => "deg",
             Axis::Linear => "m",
+        }
+    }
+
+    /// The most an axis handed over to a hold that keeps its load (a
+    /// brake, the drive's own) may move while it is watched at the end, in
+    /// its unit: 2 deg, 2 mm.
+    pub fn held_within(self) -> f64 {
+        match self {
+            Axis::Rotary => 2.0,
+            Axis::Linear => 0.002,
         }
     }
 }
@@ -155,6 +165,18 @@ impl SafeEnd {
         }
     }
 
+    /// The end of a drive whose rig declares `hold`: a brake holds with
+    /// the power stage off, so the drive is released onto it (Shutdown; and
+    /// without the master, Disable voltage); a drive-side hold is a quick
+    /// stop that stays; with dynamic braking or none the device's own end.
+    pub fn with(self, hold: Hold) -> SafeEnd {
+        match hold {
+            Hold::Brake => SafeEnd::Released,
+            Hold::Drive => SafeEnd::Held,
+            Hold::DynamicBraking { .. } | Hold::None => self,
+        }
+    }
+
     /// What a drive does when the master is lost, for `thera devices`.
     pub fn without_master_doc(self) -> String {
         format!(
@@ -186,8 +208,14 @@ pub struct Map {
     pub sensors: &'static [(&'static str, Source)],
     /// Each actuator, in its order, and where it goes (one per drive).
     pub actuators: &'static [(&'static str, Target)],
-    /// The drives' state at the session's end.
+    /// The drives' state at the session's end (per drive as its rig's
+    /// hold gives it: [`SafeEnd::with`]).
     pub end: SafeEnd,
+    /// What gravity does to the device's load when nothing holds it (none:
+    /// nothing falls). A gravity-loaded device on a real bus needs a hold
+    /// declared for each drive, and one whose hold does not keep the load
+    /// where it is is lowered to its rest before it is released.
+    pub gravity_load: Option<&'static str>,
     /// The objects, PDOs and units of the mapping, and what they cost in
     /// fidelity, for `thera devices`.
     pub doc: &'static str,
@@ -201,7 +229,33 @@ pub type SimulatedPlant = Box<dyn Plant>;
 /// `map` without opening its bus: its drives, inputs, scaling and PDOs.
 pub fn check(map: &'static Map, device: &CanopenDevice) -> Result<(), DeviceError> {
     let scaling = Scaling::new(map, device)?;
+    check_holds(map, device)?;
     plant::layout(map, &scaling).map(|_| ())
+}
+
+/// A gravity-loaded device on a real bus (anything but the loopback bus's
+/// simulation) is refused when one of its drives declares no hold: with
+/// Thera gone — killed, its host hung, the cable pulled — nothing would
+/// keep the load from falling. The refusal names the key.
+pub fn check_holds(map: &Map, device: &CanopenDevice) -> Result<(), DeviceError> {
+    let (Some(load), false) = (
+        map.gravity_load,
+        device.bus.transport == Transport::Loopback,
+    ) else {
+        return Ok(());
+    };
+    for (name, _) in map.drives {
+        if let Some(d) = device.drives.get(*name) {
+            if d.hold == Hold::None {
+                return Err(DeviceError::Refused(format!(
+                    "drives.{name}.hold = \"none\" on bus {} (a real bus): {load}; \
+                     declare how the drive holds its load without Thera: \"brake\", \"dynamic_braking\" or \"drive\"",
+                    device.bus.name
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Open a real bus of a rig (`slcan:` or `socketcan:`); the loopback bus
@@ -246,6 +300,7 @@ pub fn build(
     control_rate_hz: f64,
 ) -> Result<DeviceParts, DeviceError> {
     let scaling = Scaling::new(map, device)?;
+    check_holds(map, device)?;
     let dt = 1.0 / control_rate_hz;
     let names = body.sensor_names();
     let bus: Box<dyn PlantBusSend> = match &device.bus.transport {

@@ -50,6 +50,9 @@ use super::scaling::{self, Scaling};
 use super::{Map, SafeEnd, Source, Target, CONSUMER_FACTOR};
 use thera_engine::rig::CanopenDevice;
 
+/// How long a drive handed over to a hold that keeps its load (a brake,
+/// the drive's own) is watched at the session's end, s.
+pub const HANDOVER_S: f64 = 0.1;
 /// The statusword TPDO's event timer, ms: a lost change is sent again
 /// within it.
 pub const STATUS_TIMER_MS: u16 = 20;
@@ -416,16 +419,18 @@ impl CanopenPlant {
             let (Some(k), Some((target, _))) = (l.drive, l.target) else {
                 continue;
             };
-            // Without the master, the device's safe state all the same.
+            // Without the master, the device's safe state all the same, as
+            // the drive's declared hold gives it.
+            let (name, axis, d) = scaling.drives[k];
+            let end = map.end.with(d.hold);
             master
                 .watch_master(
                     l.node,
                     master_node,
                     consumer_ms(heartbeat_ms),
-                    Some((map.end.quick_stop_option(), map.end.abort_option())),
+                    Some((end.quick_stop_option(), end.abort_option())),
                 )
                 .map_err(refused)?;
-            let (name, axis, d) = scaling.drives[k];
             let status = [Entry::new(cia402::STATUSWORD, 0, 16)];
             let cob = Direction::Transmit.default_cob_id(STATUS_TPDO, l.node);
             master
@@ -488,21 +493,21 @@ impl CanopenPlant {
                 }
             };
             master.set_mode(l.node, mode).map_err(refused)?;
-            drives.push(l.node);
+            drives.push((l.node, end));
         }
         // Each drive enabled once every node is configured, one transition
         // at a time read back from its statusword. A drive that will not
         // come up refuses the session, and the drives enabled before it
         // are left in the device's end state: no session runs to do it.
-        for (k, node) in drives.iter().enumerate() {
+        for (k, (node, _)) in drives.iter().enumerate() {
             if let Err(e) = master.enable(*node) {
-                leave(&mut master, &drives[..=k], map.end);
+                leave(&mut master, &drives[..=k]);
                 return Err(refused(e));
             }
         }
         for l in &layouts {
             if let Err(e) = master.nmt(Nmt::Start, l.node) {
-                leave(&mut master, &drives, map.end);
+                leave(&mut master, &drives);
                 return Err(refused(e));
             }
         }
@@ -541,6 +546,28 @@ impl CanopenPlant {
             master_node,
             heartbeat_ticks: ((f64::from(heartbeat_ms) / 1000.0 / dt).round() as u64).max(1),
         })
+    }
+
+    /// This cycle's TPDOs, each once, and the heartbeats and emergencies
+    /// that came with them; false when the bus is gone.
+    fn collect(&mut self) -> bool {
+        self.got.fill(false);
+        let mut waits = 0;
+        while self.got.iter().any(|g| !g) && waits < 2 {
+            match self.master.bus().recv(Duration::from_micros(500)) {
+                Ok(Some(f)) => {
+                    if let Some((k, n)) = self.take(&f) {
+                        self.got[self.tpdo_offsets[k] + n] = true;
+                    }
+                }
+                Ok(None) => waits += 1,
+                Err(_) => return false,
+            }
+        }
+        for f in self.master.take_pending() {
+            self.take(&f);
+        }
+        true
     }
 
     fn fault(&mut self, code: u16, what: &'static str) {
@@ -613,10 +640,10 @@ impl CanopenPlant {
     }
 }
 
-/// Leave `drives` in `end`'s state by their controlwords, as well as each
-/// takes it (a bring-up that failed after enabling some).
-fn leave(master: &mut Master<LoggedBus>, drives: &[u8], end: SafeEnd) {
-    for node in drives {
+/// Leave `drives` each in its end state by their controlwords, as well as
+/// each takes it (a bring-up that failed after enabling some).
+fn leave(master: &mut Master<LoggedBus>, drives: &[(u8, SafeEnd)]) {
+    for (node, end) in drives {
         let _ = master.write(
             *node,
             Address::new(cia402::CONTROLWORD, 0),
@@ -702,26 +729,9 @@ impl Plant for CanopenPlant {
             self.fault(0x8140, "the CAN bus is gone");
             return;
         }
-        // This cycle's TPDOs, each once.
-        self.got.fill(false);
-        let mut waits = 0;
-        while self.got.iter().any(|g| !g) && waits < 2 {
-            match self.master.bus().recv(Duration::from_micros(500)) {
-                Ok(Some(f)) => {
-                    if let Some((k, n)) = self.take(&f) {
-                        self.got[self.tpdo_offsets[k] + n] = true;
-                    }
-                }
-                Ok(None) => waits += 1,
-                Err(_) => {
-                    self.fault(0x8140, "the CAN bus is gone");
-                    return;
-                }
-            }
-        }
-        // Heartbeats and emergencies that came with them.
-        for f in self.master.take_pending() {
-            self.take(&f);
+        if !self.collect() {
+            self.fault(0x8140, "the CAN bus is gone");
+            return;
         }
         if self.got.iter().all(|g| *g) {
             self.seq += 1;
@@ -749,22 +759,42 @@ impl Plant for CanopenPlant {
 }
 
 impl CanopenPlant {
-    /// Leave the drives in the map's end state: the targets for it (zero
-    /// effort when released; the last command, and a positioning drive's
-    /// measured position, when held), a last SYNC, then each drive's
-    /// controlword by SDO and its statusword read back; every node then
-    /// stopped. Whether each drive reached the state is what it reported.
+    /// The end state of drive `k` of the scaling: the map's, as the
+    /// drive's declared hold gives it.
+    fn end_of(&self, k: usize) -> SafeEnd {
+        self.map.end.with(self.scaling.drives[k].2.hold)
+    }
+
+    /// Leave each drive in its end state: the targets for it (zero effort
+    /// when released; the last command, and a positioning drive's measured
+    /// position, when held), a last SYNC, then each drive's controlword by
+    /// SDO and its statusword read back; a drive handed over to a hold
+    /// that keeps its load (a brake, the drive's own) is then watched for
+    /// [`HANDOVER_S`] of SYNCs, its measured position within its axis's
+    /// [`Axis::held_within`]; every node then stopped. Whether each drive
+    /// reached the state is what it reported and what was measured.
     fn end(&mut self) -> PlantEnd {
         self.finished = true;
-        let released = self.map.end == SafeEnd::Released;
+        let drive_of = |map: &Map, scaling: &Scaling, name: &str| {
+            scaling
+                .drives
+                .iter()
+                .position(|(n, _, _)| *n == name)
+                .map(|k| map.end.with(scaling.drives[k].2.hold))
+        };
         let hold: Vec<f64> = self
             .map
             .actuators
             .iter()
             .zip(&self.last_command)
             .map(|((_, t), last)| match t {
-                Target::Effort { .. } if released => 0.0,
-                Target::Effort { .. } => *last,
+                Target::Effort { drive } => {
+                    if drive_of(self.map, &self.scaling, drive) == Some(SafeEnd::Released) {
+                        0.0
+                    } else {
+                        *last
+                    }
+                }
                 Target::Position { drive } => self
                     .map
                     .sensors
@@ -779,37 +809,96 @@ impl CanopenPlant {
             }
         }
         let _ = self.master.sync();
-        let (command, wanted) = (self.map.end.command(), self.map.end.state());
         let mut reached = true;
         let mut said = Vec::new();
-        for l in self.layouts.iter().filter(|l| !l.is_io()) {
+        // The drives handed to a hold that keeps the load: (drive, position
+        // at the handover).
+        let mut held = Vec::new();
+        for li in 0..self.layouts.len() {
+            let (node, Some(k)) = (self.layouts[li].node, self.layouts[li].drive) else {
+                continue;
+            };
+            let end = self.end_of(k);
+            let (command, wanted) = (end.command(), end.state());
             let wrote = self.master.write(
-                l.node,
+                node,
                 Address::new(cia402::CONTROLWORD, 0),
                 &command.word().to_le_bytes(),
             );
-            let state = wrote.and_then(|()| self.master.power_state(l.node));
+            let state = wrote.and_then(|()| self.master.power_state(node));
             match state {
                 Ok((_, Some(s))) if s == wanted => {
-                    said.push(format!("node {} {}", l.node, s.name()));
+                    said.push(format!("node {node} {}", s.name()));
                     // The end state is the drive's own now: its watch on
                     // the master's heartbeat, which stops with the session,
                     // is turned off. A drive not seen in it keeps the watch,
                     // and takes its abort option once the heartbeat stops.
-                    let _ = self.master.unwatch_master(l.node);
+                    let _ = self.master.unwatch_master(node);
+                    if self.scaling.drives[k].2.hold.holds() {
+                        held.push((k, self.position_of(k)));
+                    }
+                }
+                // A released drive found in Fault has its power stage off
+                // as asked: released all the same (a brake, if any, closed
+                // and watched below); it keeps its watch on the master.
+                Ok((sw, Some(PowerState::Fault))) if end == SafeEnd::Released => {
+                    said.push(format!(
+                        "node {node} in Fault (statusword {sw:#06x}): power stage off, released"
+                    ));
+                    if self.scaling.drives[k].2.hold.holds() {
+                        held.push((k, self.position_of(k)));
+                    }
                 }
                 Ok((sw, s)) => {
                     reached = false;
                     said.push(format!(
-                        "node {} {} (statusword {sw:#06x}) where {} was asked",
-                        l.node,
+                        "node {node} {} (statusword {sw:#06x}) where {} was asked",
                         s.map_or("in no state of the profile", PowerState::name),
                         wanted.name()
                     ));
                 }
                 Err(e) => {
                     reached = false;
-                    said.push(format!("node {} not read back: {e}", l.node));
+                    said.push(format!("node {node} not read back: {e}"));
+                }
+            }
+        }
+        if !held.is_empty() {
+            let cycles = (HANDOVER_S * 1e6 / self.dt_us).ceil() as usize;
+            let mut moved = vec![0.0f64; held.len()];
+            for _ in 0..cycles {
+                self.tick += 1;
+                let now_us = (self.tick as f64 * self.dt_us).round() as u64;
+                self.master.bus().set_now(now_us);
+                if self.master.sync().is_err() {
+                    break;
+                }
+                self.collect();
+                for ((k, at), m) in held.iter().zip(moved.iter_mut()) {
+                    if let (Some(p), Some(at)) = (self.position_of(*k), at) {
+                        *m = m.max((p - at).abs());
+                    }
+                }
+            }
+            for ((k, at), m) in held.iter().zip(&moved) {
+                let (name, axis, d) = self.scaling.drives[*k];
+                let within = axis.held_within();
+                let unit = axis.unit();
+                if at.is_none() {
+                    continue;
+                }
+                if *m > within {
+                    reached = false;
+                    said.push(format!(
+                        "{name} (node {}) not held by its {}: moved {m:.3} {unit} within {HANDOVER_S} s of the handover (at most {within} {unit})",
+                        d.node,
+                        d.hold.key()
+                    ));
+                } else {
+                    said.push(format!(
+                        "{name} held by its {}: moved {m:.3} {unit} in {HANDOVER_S} s",
+                        d.hold.key()
+                    ));
                 }
             }
         }
@@ -820,6 +909,17 @@ impl CanopenPlant {
             reached,
             what: format!("{}; nodes stopped", said.join(", ")),
         }
+    }
+
+    /// The measured position of drive `k` (none when no sensor is its
+    /// position).
+    fn position_of(&self, k: usize) -> Option<f64> {
+        let name = self.scaling.drives[k].0;
+        self.map
+            .sensors
+            .iter()
+            .position(|(_, s)| *s == Source::Position { drive: name })
+            .map(|s| self.sensors[s])
     }
 }
 

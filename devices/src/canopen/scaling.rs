@@ -145,6 +145,25 @@ pub fn counts(d: &Drive, axis: Axis, p: f64) -> i32 {
     round_to_i32((p - d.zero) * d.sign * counts_per_unit(d, axis))
 }
 
+/// The damping at the axis (Nm per deg/s, or N per m/s) of a damping of
+/// `motor_nms` Nm·s/rad at the motor (dynamic braking's kt²/R): the motor
+/// turns `gear_ratio × 2π / per turn` rad per unit of the axis, and its
+/// torque reaches the axis times the gear ratio (a joint) or times `2π ×`
+/// the gear ratio (a linear axis, in revolutions per metre).
+pub fn damping(d: &Drive, axis: Axis, motor_nms: f64) -> f64 {
+    let motor_rad_per_unit = d.gear_ratio * std::f64::consts::TAU / per_turn(axis);
+    let effort_per_motor_nm = match axis {
+        Axis::Rotary => d.gear_ratio,
+        Axis::Linear => std::f64::consts::TAU * d.gear_ratio,
+    };
+    motor_nms * motor_rad_per_unit * effort_per_motor_nm
+}
+
+/// The most effort the motor's rated torque gives at the axis (Nm, or N).
+pub fn rated_effort(d: &Drive, axis: Axis) -> f64 {
+    effort_per_mille(d, axis) * 1000.0
+}
+
 /// The axis's effort (Nm, or N) of `per_mille` of the motor's rated torque.
 pub fn effort(d: &Drive, axis: Axis, per_mille: i16) -> f64 {
     d.sign * effort_per_mille(d, axis) * f64::from(per_mille)
@@ -199,7 +218,21 @@ mod tests {
             zero: 10.0,
             zero_key: Some("zero_deg"),
             heartbeat_ms: 100,
+            hold: thera_engine::rig::Hold::None,
         }
+    }
+
+    #[test]
+    fn a_motor_s_damping_reaches_the_axis_through_the_gear_twice() {
+        // 0.003 Nm·s/rad at the motor through 100:1: 30 Nm·s/rad at the
+        // joint, 0.5236 Nm per deg/s.
+        let d = drive();
+        let want = 0.003 * 100.0 * 100.0 * std::f64::consts::PI / 180.0;
+        assert!((damping(&d, Axis::Rotary, 0.003) - want).abs() < 1e-12);
+        // 100 revolutions a metre: 628 rad/m at the motor, 628 N per Nm.
+        let lin = 0.003 * (std::f64::consts::TAU * 100.0).powi(2);
+        assert!((damping(&d, Axis::Linear, 0.003) - lin).abs() < 1e-9);
+        assert!((rated_effort(&d, Axis::Rotary) - 40.0).abs() < 1e-12);
     }
 
     #[test]

@@ -349,6 +349,7 @@ pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
     ],
     actuators: &[("motor_torque", Target::Effort { drive: "motor" })],
     end: SafeEnd::Released,
+    gravity_load: Some("the shank and foot hang on the knee's drive: released mid-range, a seated shank falls towards 90 deg of flexion"),
     doc: "one CiA 402 drive in cyclic synchronous torque. RPDO1: target torque 0x6071 from motor_torque (1 per mille of rated torque times the gear ratio: 0.04 Nm at the joint with the shipped rig). TPDO1: position actual 0x6064 as the knee angle (0.0009 deg a count with 4096 counts and 100:1) and auxiliary input 1, the interaction torque from the strain-gauge amplifier, chosen over the drive's torque estimate 0x6077, which holds the motor's torque and not the leg's (it misses the friction and inertia of the harmonic drive and the limb's own torque); TPDO2-3: inputs 2-4, the passive joints' encoders (q2, q4, q5). Each SYNC applies the last command and samples what it did, as the simulated backend does, so the CANopen path adds only the drive's quantisation",
 };
 

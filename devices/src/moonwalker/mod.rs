@@ -248,6 +248,7 @@ pub static CANOPEN: crate::canopen::Map = crate::canopen::Map {
     ],
     actuators: &[("beam_force", Target::Effort { drive: "beam" })],
     end: SafeEnd::Held,
+    gravity_load: None,
     doc: "the beam's CiA 402 drive (rack and pinion) in cyclic synchronous torque, and a CiA 401 analogue input module for the six foot-pressure sensors. RPDO1: target torque 0x6071 from beam_force (gear ratio in motor revolutions per metre of beam: with the shipped 80 rev/m and 0.8 Nm rated, 1 per mille is 0.40 N). Drive TPDO1: position actual 0x6064 as beam_m (3 um a count) and auxiliary input 1, the tilt sensor (10 urad a count); TPDO2: input 2, the balancer's load cell (10 mN a count). I/O node TPDO1-2: analogue inputs 0x6401 1-6 (16 bits, 0.3 mV a count over +-9.8 V), the six FSRs, heel and two forefoot zones of each foot. The CANopen path adds the 0.40 N of the force's resolution and the FSRs' 0.3 mV",
 };
 

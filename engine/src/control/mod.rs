@@ -244,8 +244,9 @@ impl ControlLoop {
                 self.emit(EventKind::PlantEnd {
                     device: i,
                     reached: end.reached,
-                    what: end.what,
+                    what: end.what.clone(),
                 });
+                self.slots[i].plant_end = Some(end);
             }
         }
     }

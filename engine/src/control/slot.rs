@@ -30,6 +30,9 @@ pub struct Slot {
     pub(super) mode: usize,
     pub(super) notices: Notices,
     pub(super) clamps: [Option<ClampEvent>; MAX_ACTUATORS],
+    /// How the plant left its actuators at the end (a plant that has an
+    /// end state of its own), once it did.
+    pub(super) plant_end: Option<crate::device::PlantEnd>,
 }
 
 impl Slot {
@@ -71,6 +74,7 @@ impl Slot {
             mode: 0,
             notices: Notices::default(),
             clamps: [None; MAX_ACTUATORS],
+            plant_end: None,
         }
     }
 
@@ -100,6 +104,7 @@ impl Slot {
             approaches: self.sup.approaches(),
             stop: self.sup.stop_state().copied(),
             telemetry: self.tel[..self.nc + self.na].to_vec(),
+            plant_end: self.plant_end.clone(),
         }
     }
 

@@ -107,4 +107,7 @@ pub struct DeviceEnd {
     pub stop: Option<StopState>,
     /// The last telemetry row (controller channels, then actuators).
     pub telemetry: Vec<f64>,
+    /// How the plant left its actuators at the end, as it measured (none
+    /// for a plant without an end state of its own: the simulated body).
+    pub plant_end: Option<crate::device::PlantEnd>,
 }

@@ -475,6 +475,7 @@ mod tests {
             summary: vec![],
             metrics: vec![],
             simulated: true,
+            plant_end: None,
             approaches: vec![(
                 0,
                 Approach {
