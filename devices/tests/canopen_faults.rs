@@ -21,7 +21,7 @@ use thera_devices::canopen::{CanopenPlant, Map, PlantBusSend, Scaling, Simulated
 use thera_devices::knee::{self, body::KneeBody, controller::KneeController, mode, KNEE};
 use thera_devices::DEVICES;
 use thera_engine::control::{Command, ControlLoop};
-use thera_engine::device::{DeviceError, Plant};
+use thera_engine::device::{DeviceError, DeviceKind, Plant};
 use thera_engine::event::{EventKind, PrimitiveStart};
 use thera_engine::patient::PatientProfile;
 use thera_engine::rig::{Backend, CanopenDevice, Rig};
@@ -721,4 +721,144 @@ fn a_master_lost_mid_motion_leaves_the_knee_as_its_hold_promises() {
         }
     }
     eprintln!("{}", seen.join("\n"));
+}
+
+/// The knee of the shipped rig on the shared loopback bus with its drive's
+/// hold set to `hold`, moved 40 deg into flexion (seated, the shank then
+/// held up against its weight), the angle envelope narrowed to `window`
+/// (none: the hardware's), then ended as a completed protocol ends: the
+/// loop run until its stop is over (the park with it), the plant's end,
+/// then a second of the simulated body after it, nothing holding it but
+/// the hold. The events, how far and how fast the shank moved in that
+/// second, and where it was at the end.
+fn ended_with(
+    hold: thera_engine::rig::Hold,
+    window: Option<(f64, f64)>,
+) -> (
+    Vec<EventKind>,
+    thera_devices::canopen::Motion,
+    f64,
+    Option<String>,
+) {
+    let (shared, started, _) = on_shared_with("knee", &[], |d| {
+        d.drives.get_mut("motor").expect("the knee's drive").hold = hold;
+    });
+    let (mut c, rx) = started.unwrap_or_else(|e| panic!("{hold:?}: {e}"));
+    set_mode(&mut c, mode::POSITION);
+    c.tick();
+    let a0 = c.snapshot().devices[0].telemetry[0];
+    c.apply(
+        1,
+        Command::Primitive(PrimitiveStart {
+            device: 0,
+            primitive: 0,
+            args: [a0 + 40.0, 2.0, 0.0, 0.0],
+            n: 2,
+        }),
+    );
+    for _ in 0..3000 {
+        c.tick();
+    }
+    if let Some(w) = window {
+        c.apply(
+            2,
+            Command::Limit(thera_engine::event::LimitRequest {
+                device: 0,
+                limit: 0,
+                requested: w,
+                by: thera_engine::event::Origin::Script,
+            }),
+        );
+    }
+    c.tick();
+    assert!(c.stop_cause().is_none(), "{hold:?}");
+    c.latch_all(StopCause::Completed);
+    let mut n = 0;
+    while !c.stop_over(KNEE.spec().stop.record_max_s()) {
+        c.tick();
+        n += 1;
+        assert!(n < 60_000, "{hold:?}: the stop never ended");
+    }
+    c.finish_plants();
+    let ev = events(&rx);
+    let ends: Vec<_> = c.slots().iter().map(|s| s.end()).collect();
+    let late = thera_engine::outcome::late_stop(&ends);
+    let at = c.snapshot().devices[0].telemetry[0];
+    drop(c);
+    let mut bus = shared.bus.lock().expect("the shared bus");
+    bus.mark();
+    for _ in 0..1000 {
+        bus.idle(std::time::Duration::from_millis(1));
+    }
+    let m = bus.motion().expect("marked").clone();
+    (ev, m, at, late)
+}
+
+/// A seated shank held 40 deg into flexion on a drive whose declared hold
+/// cannot keep it (dynamic braking, or none) is lowered under control to
+/// where it hangs before the drive is released — measured at rest (at most
+/// 4 deg/s, the motor carrying at most 1.5 Nm) — so that once let go it
+/// stays there: within 2 deg over the next second. With a brake nothing is
+/// lowered (the brake holds it where it is). Without the park the released
+/// shank falls tens of degrees (the loopback test above measures 92 deg).
+#[test]
+fn the_orderly_end_lowers_a_shank_the_hold_cannot_keep_before_it_lets_go() {
+    use thera_engine::rig::Hold;
+    let dynamic = Hold::DynamicBraking {
+        motor_damping_nms: 0.06 * 0.06 / 1.2,
+    };
+    for hold in [Hold::None, dynamic] {
+        let (ev, moved, at, late) = ended_with(hold, None);
+        let begun = ev
+            .iter()
+            .any(|e| matches!(e, EventKind::ParkBegin { device: 0, .. }));
+        let rested = ev.iter().find_map(|e| match e {
+            EventKind::ParkEnd {
+                at_rest, after_s, ..
+            } => Some((*at_rest, *after_s)),
+            _ => None,
+        });
+        assert!(begun, "{hold:?}: {ev:?}");
+        let (at_rest, after_s) = rested.unwrap_or_else(|| panic!("{hold:?}: {ev:?}"));
+        assert!(at_rest, "{hold:?}: not at rest after {after_s} s");
+        assert_eq!(late, None, "{hold:?}");
+        let (_, _, deg, _) = moved.drives[0];
+        assert!(deg < 2.0, "{hold:?}: {}", moved.describe());
+        assert!(
+            (75.0..=100.0).contains(&at),
+            "{hold:?}: the shank hangs seated near 90 deg: {at}"
+        );
+        eprintln!(
+            "{hold:?}: at rest at {at:.1} deg {after_s:.2} s into the lowering; then {}",
+            moved.describe()
+        );
+    }
+    let (ev, moved, _, late) = ended_with(Hold::Brake, None);
+    assert!(
+        !ev.iter().any(|e| matches!(e, EventKind::ParkBegin { .. })),
+        "a brake holds: {ev:?}"
+    );
+    assert_eq!(late, None);
+    assert!(moved.drives[0].2 < 2.0, "{}", moved.describe());
+}
+
+/// A park never leaves the envelope in force: with the angle window
+/// narrowed short of where the shank hangs, the knee is lowered to the
+/// window's edge and no further, is not at rest within the park's 30 s
+/// (the motor still carrying the shank), and the session says so — not
+/// lowered to its rest before it was let go: stop_not_safe.
+#[test]
+fn a_park_stays_in_the_envelope_and_says_when_it_cannot_reach_rest() {
+    let (ev, _, at, late) = ended_with(thera_engine::rig::Hold::None, Some((0.0, 70.0)));
+    let rested = ev.iter().find_map(|e| match e {
+        EventKind::ParkEnd { at_rest, .. } => Some(*at_rest),
+        _ => None,
+    });
+    assert_eq!(rested, Some(false), "{ev:?}");
+    assert!(at <= 70.0 + 0.5, "within the window: {at}");
+    let late = late.expect("not safe");
+    assert!(
+        late.contains("knee: not lowered to its rest within 30 s before it was let go"),
+        "{late}"
+    );
 }

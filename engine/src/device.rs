@@ -104,6 +104,15 @@ pub trait Plant: Send {
         let _ = (path, wait);
         Ok(())
     }
+    /// Before its end, must the device be lowered to its rest (the park,
+    /// [`crate::spec::ParkSpec`])? Some — with what gravity does to its
+    /// load — for a plant that will let the device go with nothing holding
+    /// it (a gravity-loaded joint on drives whose declared hold does not
+    /// keep it); none for one that holds it, or has nothing to let go (a
+    /// simulated body).
+    fn park_before_end(&self) -> Option<&'static str> {
+        None
+    }
     /// At the session's end, once every device is at rest: leave the
     /// actuators in their end state (on hardware, the drives' safe state in
     /// drive terms) and say, from what the plant measured, whether they
@@ -230,6 +239,15 @@ pub trait Controller: Send {
     /// the safe state is reached is not the controller's to say: the
     /// supervisor decides it from the measured state (SAFE-010).
     fn protective_stop(&mut self, io: &mut TickIo<'_>, since: f64);
+    /// One control tick of the park, `since` seconds after it began: once
+    /// the stop has reached its safe state, and only where the plant asks
+    /// for it, lower the device to its rest as its
+    /// [`crate::spec::ParkSpec`] documents. As for the stop, whether it is
+    /// at rest is the supervisor's to decide from the measured state. A
+    /// kind without a park holds its stop (the default).
+    fn park(&mut self, io: &mut TickIo<'_>, since: f64) {
+        self.protective_stop(io, since);
+    }
     /// Summary of the session for the report (called once, off the control path).
     fn summary(&self) -> Vec<SummaryItem>;
     /// The summary's numbers, always the same names in the same order for

@@ -9,7 +9,7 @@
 
 use serde::Serialize;
 
-use crate::control::DeviceEnd;
+use crate::control::{DeviceEnd, ParkState};
 use crate::spec::SessionDevices;
 use crate::supervisor::StopCause;
 
@@ -57,7 +57,8 @@ pub mod exit {
 /// with no stop latched at the end has not been brought to its safe state
 /// either (every way out latches one on every device). Nor has a device
 /// whose plant did not leave its actuators in their end state as measured
-/// (a drive not read back in it, a brake that did not hold).
+/// (a drive not read back in it, a brake that did not hold), nor one whose
+/// park did not bring it to rest within its bound before it was let go.
 pub fn late_stop(devices: &[DeviceEnd]) -> Option<String> {
     devices.iter().find_map(|d| {
         let bound = d.spec.stop.bound_s;
@@ -72,8 +73,13 @@ pub fn late_stop(devices: &[DeviceEnd]) -> Option<String> {
                     "{}: safe state measured {after:.3} s after the stop, past its {bound} s bound",
                     d.name
                 )),
-                Some(_) => match &d.plant_end {
-                    Some(end) if !end.reached => Some(format!(
+                Some(_) => match (&d.plant_end, d.park) {
+                    (_, ParkState::NotAtRest) => Some(format!(
+                        "{}: not lowered to its rest within {} s before it was let go",
+                        d.name,
+                        d.spec.stop.park.map_or(0.0, |p| p.bound_s)
+                    )),
+                    (Some(end), _) if !end.reached => Some(format!(
                         "{}: its drives' end state not as asked: {}",
                         d.name, end.what
                     )),

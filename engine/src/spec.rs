@@ -135,6 +135,31 @@ pub struct StopSpec {
     /// within the safe-state limits). A condition on an actuator is also the
     /// limit its command is held to once the bound is missed.
     pub rest: &'static [RestSpec],
+    /// How the device is lowered to its rest before its plant lets it go,
+    /// where the plant asks for it (a gravity-loaded joint on hardware
+    /// whose declared hold does not keep it): none for a device that has
+    /// nothing to lower.
+    pub park: Option<ParkSpec>,
+}
+
+/// The lowering of a device to its rest at the session's end (the park):
+/// after the protective stop has reached its safe state, and only where the
+/// plant will let the device go with nothing holding its load
+/// ([`crate::device::Plant::park_before_end`]). At rest is decided, as the
+/// safe state is, from the measured state alone: every `rest` condition
+/// holds without a break for `settle_s`, within `bound_s` of the park's
+/// start.
+#[derive(Debug, Clone, Copy)]
+pub struct ParkSpec {
+    /// What the device does, at what speed, and where it ends.
+    pub doc: &'static str,
+    /// Longest the lowering may take, s.
+    pub bound_s: f64,
+    /// How long the rest conditions must hold without a break, s.
+    pub settle_s: f64,
+    /// The measured conditions of its rest (speed near zero, the load the
+    /// device carries near zero: gravity holds the limb where it is).
+    pub rest: &'static [RestSpec],
 }
 
 impl StopSpec {
@@ -278,6 +303,7 @@ pub static EMPTY_SPEC: DeviceSpec = DeviceSpec {
         bound_s: 0.0,
         settle_s: 0.0,
         rest: &[],
+        park: None,
     },
     monitor: &[],
 };

@@ -121,6 +121,7 @@ const MOCK_SPEC: DeviceSpec = DeviceSpec {
                 max: 5.0,
             },
         ],
+        park: None,
     },
     monitor: &["angle", "load"],
 };

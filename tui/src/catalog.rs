@@ -86,6 +86,9 @@ pub fn devices_text(kinds: &[&'static dyn DeviceKind]) -> String {
             d.stop.bound_s,
             d.stop.record_max_s()
         );
+        if let Some(p) = d.stop.park {
+            s += &format!("  lowered to rest before it is let go: {}\n", p.doc);
+        }
         match canopen_map(d.kind) {
             Some(m) => {
                 s += &format!(
@@ -216,7 +219,9 @@ pub fn devices_json(kinds: &[&'static dyn DeviceKind]) -> Value {
                     "primitives": d.primitives.iter().map(|p| json!({"name": p.name, "args": p.args, "modes": p.modes})).collect::<Vec<_>>(),
                     "protective_stop": {"doc": d.stop.doc, "bound_s": d.stop.bound_s, "settle_s": d.stop.settle_s,
                         "rest": d.stop.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>(),
-                        "record_max_s": d.stop.record_max_s()},
+                        "record_max_s": d.stop.record_max_s(),
+                        "park": d.stop.park.map(|p| json!({"doc": p.doc, "bound_s": p.bound_s, "settle_s": p.settle_s,
+                            "rest": p.rest.iter().map(|r| json!({"channel": r.channel, "max": r.max})).collect::<Vec<_>>()}))},
                     "canopen": canopen_map(d.kind).map(|m| json!({"doc": m.doc, "end_state": m.end.doc(), "without_master": m.end.without_master_doc(), "abort_connection_option": m.end.abort_option().code()})),
                 })
             })

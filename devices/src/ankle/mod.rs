@@ -158,6 +158,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
             RestSpec { channel: "vel_dp", max: 5.0 },
             RestSpec { channel: "vel_ie", max: 5.0 },
         ],
+        park: None,
     },
     monitor: &["dorsi", "eversion", "torque_dp", "torque_ie"],
 };

@@ -164,6 +164,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
         // virtual end stops is not at rest, and the end stops' force must
         // not be narrowed away if the bound is missed.
         rest: &[RestSpec { channel: "force", max: 20.0 }],
+        park: None,
     },
     monitor: &["xcom", "position", "force", "lateral_force"],
 };

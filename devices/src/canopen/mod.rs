@@ -25,7 +25,7 @@ use thera_engine::rig::{CanopenDevice, Hold, Transport};
 
 pub use plant::{CanopenPlant, PlantBus, PlantBusSend};
 pub use scaling::Scaling;
-pub use sim_bus::SimulatedBus;
+pub use sim_bus::{Motion, SimulatedBus};
 
 /// What a drive's axis moves: a joint (its position in deg, its effort a
 /// torque in Nm) or a carriage (in m, a force in N).

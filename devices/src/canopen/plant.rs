@@ -753,6 +753,17 @@ impl Plant for CanopenPlant {
         self.master.bus().start(path, wait)
     }
 
+    /// A gravity-loaded device whose drive will be released with a hold
+    /// that does not keep the load (dynamic braking, or none) is lowered to
+    /// its rest first — unless a drive has faulted, which no park could
+    /// move.
+    fn park_before_end(&self) -> Option<&'static str> {
+        let load = self.map.gravity_load?;
+        let lets_go = (0..self.scaling.drives.len())
+            .any(|k| self.end_of(k) == SafeEnd::Released && !self.scaling.drives[k].2.hold.holds());
+        (lets_go && self.fault.is_none()).then_some(load)
+    }
+
     fn finish(&mut self) -> Option<PlantEnd> {
         Some(self.end())
     }

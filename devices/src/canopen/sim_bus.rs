@@ -13,7 +13,8 @@
 //! the motor's kt²/R), and with none it is free. A positioning axis (the
 //! ankle's legs) has a body that takes positions, not efforts: it stays
 //! where it is, whatever holds it. When the master is gone (a drive lost
-//! its heartbeat, and none is enabled any more), the body goes
+//! its heartbeat, or the session's end stopped every node, and none is
+//! enabled any more), the body goes
 //! on moving on the wall clock ([`SimulatedBus::idle`]), so what the axes
 //! do without Thera is measured ([`SimulatedBus::motion`]).
 
@@ -347,15 +348,16 @@ impl SimulatedBus {
     /// master has gone quiet, or is gone): each node's timers run — a
     /// drive watching the master's heartbeat takes its abort connection
     /// option once that has been silent too long — and the frames they give
-    /// are queued; once a drive has lost the master's heartbeat and none
-    /// is in Operation enabled, the body moves on, one control period for
-    /// each that passed, as the drives' holds make it.
+    /// are queued; once the master is gone (a drive lost its heartbeat, or
+    /// the session's end stopped every node) and no drive is in Operation
+    /// enabled, the body moves on, one control period for each that
+    /// passed, as the drives' holds make it.
     pub fn idle(&mut self, elapsed: Duration) {
         let us = u64::try_from(elapsed.as_micros()).unwrap_or(u64::MAX);
         // The master's SYNCs pace the body while it is there (quiet
-        // before its first tick, or between sessions); once a drive has
-        // lost its heartbeat and none is enabled any more, the axes move on
-        // the wall clock.
+        // before its first tick, say); once it is gone — a drive lost its
+        // heartbeat, or its orderly end stopped every node — and no drive
+        // is enabled any more, the axes move on the wall clock.
         let enabled = self
             .sims
             .iter_mut()
@@ -364,7 +366,11 @@ impl SimulatedBus {
             .sims
             .iter_mut()
             .any(|s| s.node().heartbeat_lost().is_some());
-        if enabled || !lost {
+        let ended = self
+            .sims
+            .iter_mut()
+            .all(|s| s.node().nmt_state() == nmt::State::Stopped);
+        if enabled || !(lost || ended) {
             self.idle_s = 0.0;
         } else {
             self.idle_s += elapsed.as_secs_f64();

@@ -38,7 +38,9 @@ use thera_engine::device::{Controller, Metric, Notice, SummaryItem, TickIo};
 
 use super::carry::CarriedTrig;
 use super::chain;
-use super::{ch, limit, mode, p, HOLD_TORQUE, VELOCITY_SATURATION, YIELD_SPEED};
+use super::{
+    ch, limit, mode, p, HOLD_TORQUE, PARK_ADMITTANCE, PARK_SPEED, VELOCITY_SATURATION, YIELD_SPEED,
+};
 
 /// Sensor indexes in the plant's output.
 pub mod sensor {
@@ -404,18 +406,27 @@ impl KneeController {
         // motor's range on its side, so that the measured load stays within
         // the envelope (it never widens it: the motor stays within the
         // envelope as well).
+        let range = self.hold_range(io);
+        self.velocity_loop(w_cmd, io.dt, range)
+    }
+
+    /// The motor's torque range in the hold (and the park): within the
+    /// interaction-torque envelope, narrowed by what the orthosis's own
+    /// inertia and friction took last tick (see [`Self::hold`]).
+    fn hold_range(&self, io: &TickIo<'_>) -> (f64, f64) {
+        let measured = io.sensors[sensor::TORQUE];
+        let (lo, hi) = io.envelope.limit(limit::TORQUE);
         let m = io.envelope.actuator_max(0);
         // A torque sensor gone non-finite (a fault, which stops the session
         // anyway) narrows nothing and must not widen the range either.
         let offset = measured - self.last_command;
         let offset = if offset.is_finite() { offset } else { 0.0 };
-        let range = (
+        (
             (HOLD_ENVELOPE_SHARE * lo - offset.min(0.0))
                 .max(-m)
                 .min(0.0),
             (HOLD_ENVELOPE_SHARE * hi - offset.max(0.0)).min(m).max(0.0),
-        );
-        self.velocity_loop(w_cmd, io.dt, range)
+        )
     }
 
     fn position(&mut self, io: &mut TickIo<'_>) -> f64 {
@@ -648,6 +659,30 @@ impl Controller for KneeController {
         }
         self.end_brake = 0.0;
         let cmd = self.hold(io);
+        self.finish_tick(io, cmd);
+    }
+
+    /// The park: the hold's velocity loop, yielding to the limb's load at
+    /// [`PARK_ADMITTANCE`] up to [`PARK_SPEED`] (so the shank is lowered
+    /// to where its load vanishes, and stops there), never out of the
+    /// angle envelope (the soft end stops of position mode), within the
+    /// hold's torque range.
+    fn park(&mut self, io: &mut TickIo<'_>, _since: f64) {
+        self.estimate(io);
+        self.ramp = None;
+        self.pending = None;
+        self.end_brake = 0.0;
+        let measured = io.sensors[sensor::TORQUE];
+        let angle = io.sensors[sensor::ANGLE];
+        let (lo, hi) = io.envelope.limit(limit::ANGLE);
+        let w_cmd = (-measured * PARK_ADMITTANCE)
+            .clamp(-PARK_SPEED, PARK_SPEED)
+            .min(END_STOP_GAIN * (hi - 0.5 - angle))
+            .max(END_STOP_GAIN * (lo + 0.5 - angle));
+        self.tau_ref = 0.0;
+        self.reference = angle;
+        let range = self.hold_range(io);
+        let cmd = self.velocity_loop(w_cmd, io.dt, range);
         self.finish_tick(io, cmd);
     }
 

@@ -137,6 +137,23 @@ pub const HOLD_TORQUE: f64 = 15.0;
 /// Fastest the hold yields to the limb's own load, deg/s.
 pub const YIELD_SPEED: f64 = 2.0;
 
+/// The park (the lowering to rest before a plant that cannot hold the
+/// shank lets it go): fastest it lowers, deg/s.
+pub const PARK_SPEED: f64 = 10.0;
+
+/// The park: lowering speed per Nm of the limb's load, deg/s per Nm (the
+/// speed saturates at [`PARK_SPEED`] from 5 Nm of load on, and falls to
+/// zero where the load vanishes: where the shank hangs).
+pub const PARK_ADMITTANCE: f64 = 2.0;
+
+/// The park's rest: the most the motor may carry, Nm (gravity and the
+/// joint hold the rest).
+pub const PARK_LOAD: f64 = 1.5;
+
+/// The park's rest: the fastest the knee may move, deg/s (the filtered
+/// velocity's noise at rest is 1.2 deg/s).
+pub const PARK_REST_SPEED: f64 = 4.0;
+
 /// Margin kept inside the angle envelope by `move_to` targets, deg.
 pub const TARGET_MARGIN: f64 = 1.0;
 
@@ -279,6 +296,15 @@ pub static SPEC: DeviceSpec = DeviceSpec {
             RestSpec { channel: "velocity", max: REST_SPEED },
             RestSpec { channel: "motor_torque", max: HOLD_TORQUE },
         ],
+        park: Some(ParkSpec {
+            doc: "where the rig's hold cannot keep the shank (dynamic braking, or none), the knee is lowered to where it hangs before the drive lets it go: the velocity loop yields to the limb's load at 2 deg/s per Nm, at most 10 deg/s, within the angle envelope, until the motor carries at most 1.5 Nm and the knee moves at most 4 deg/s for 0.5 s (seated: about 90 deg of flexion; standing: full extension); within 30 s, or the session ends stop_not_safe",
+            bound_s: 30.0,
+            settle_s: 0.5,
+            rest: &[
+                RestSpec { channel: "velocity", max: PARK_REST_SPEED },
+                RestSpec { channel: "motor_torque", max: PARK_LOAD },
+            ],
+        }),
     },
     monitor: &["angle", "torque", "velocity", "motor_torque"],
 };

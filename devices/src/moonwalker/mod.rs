@@ -185,6 +185,7 @@ pub static SPEC: DeviceSpec = DeviceSpec {
             RestSpec { channel: "x", max: 0.005 },
             RestSpec { channel: "v", max: 0.05 },
         ],
+        park: None,
     },
     monitor: &["eta", "x", "f_left", "beam_force"],
 };

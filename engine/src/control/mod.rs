@@ -11,6 +11,7 @@
 //! |------|---------------|
 //! | this module | [`Command`] and the [`ControlLoop`]: the tick, the stop, the hand-over to the recorder |
 //! | `slot` | [`Slot`]: one device in the loop |
+//! | `park` | [`ParkState`]: the lowering of a device to its rest before its plant lets it go |
 //! | `state` | [`Snapshot`] and [`DeviceEnd`]: the loop's state as seen from outside |
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
@@ -24,8 +25,11 @@ use crate::event::{
 use crate::rows::{RecordMsg, RowBlock, RowPool, BLOCK_S};
 use crate::supervisor::{ClampOutcome, Fault, StopCause, StopProgress};
 
+mod park;
 mod slot;
 mod state;
+
+pub use park::{ParkProgress, ParkState};
 
 pub use slot::Slot;
 pub use state::{DeviceEnd, DeviceSnapshot, Snapshot};
@@ -186,6 +190,10 @@ impl ControlLoop {
     /// The stop is over: every device has reached its safe state, or
     /// `max_s` seconds have passed since the stop began without it (false
     /// while running).
+    ///
+    /// A park under way (a device being lowered to its rest before its
+    /// plant lets it go) holds the end off until it is at rest or its own
+    /// bound has passed.
     pub fn stop_over(&self, max_s: f64) -> bool {
         // Every device latches in the same `latch_all`: its time is the stop's.
         let t0 = self
@@ -193,6 +201,9 @@ impl ControlLoop {
             .iter()
             .filter_map(|s| s.sup.stop_state().map(|st| st.t0))
             .fold(f64::INFINITY, f64::min);
+        if self.slots.iter().any(|s| s.park.lowering()) {
+            return false;
+        }
         self.stop.is_some() && (self.all_safe() || self.t() - t0 >= max_s)
     }
 
@@ -482,10 +493,17 @@ impl ControlLoop {
     /// The tick of a device whose protective stop is latched: the stop's
     /// command, clamp and actuation, then the stop's bookkeeping from the
     /// measured state and the command applied (SAFE-010).
+    ///
+    /// Once the safe state is reached, a device whose plant asks for it
+    /// is parked (lowered to its rest) instead: the park's command, and its
+    /// rest decided from the measured state.
     #[cold]
     fn stopping_device(&mut self, i: usize, t: f64) {
         let dt = self.dt;
         let s = &mut self.slots[i];
+        if s.park.state != ParkState::None {
+            return self.parking_device(i, t);
+        }
         let since = s.sup.stop_state().map_or(0.0, |st| t - st.t0);
         let (ctl, mut io) = s.tick_io(t, dt);
         ctl.protective_stop(&mut io, since);
@@ -500,6 +518,38 @@ impl ControlLoop {
             | StopProgress::Safe
             | StopProgress::BoundExceeded => {}
             progress => self.stop_progress_event(i, progress),
+        }
+    }
+
+    /// The tick of a device being parked (or parked): the park's command,
+    /// clamp and actuation, then its rest from the measured state.
+    #[cold]
+    fn parking_device(&mut self, i: usize, t: f64) {
+        let dt = self.dt;
+        let s = &mut self.slots[i];
+        let since = s.park.since(t);
+        let (ctl, mut io) = s.tick_io(t, dt);
+        ctl.park(&mut io, since);
+        if !self.slots[i].notices.is_empty() {
+            self.emit_notices(i);
+        }
+        self.clamp_and_actuate(i);
+        let s = &mut self.slots[i];
+        let bound_s = s.park.bound_s();
+        match s.park.progress(t, dt, &s.tel[..s.nc + s.na]) {
+            ParkProgress::Lowering => {}
+            ParkProgress::AtRestNow(after_s) => self.emit(EventKind::ParkEnd {
+                device: i,
+                at_rest: true,
+                after_s,
+                bound_s,
+            }),
+            ParkProgress::NotAtRestNow => self.emit(EventKind::ParkEnd {
+                device: i,
+                at_rest: false,
+                after_s: bound_s,
+                bound_s,
+            }),
         }
     }
 
@@ -553,12 +603,27 @@ impl ControlLoop {
     fn stop_progress_event(&mut self, i: usize, progress: StopProgress) {
         let stop = self.slots[i].spec.stop;
         match progress {
-            StopProgress::ReachedNow(after_s) => self.emit(EventKind::StopReached {
-                device: i,
-                after_s,
-                bound_s: stop.bound_s,
-                settle_s: stop.settle_s,
-            }),
+            StopProgress::ReachedNow(after_s) => {
+                self.emit(EventKind::StopReached {
+                    device: i,
+                    after_s,
+                    bound_s: stop.bound_s,
+                    settle_s: stop.settle_s,
+                });
+                // At its safe state within the bound: lowered to its rest
+                // from the next tick on, where the plant would let it go
+                // with nothing holding it.
+                let t = self.t();
+                let s = &mut self.slots[i];
+                if let (Some(why), true, false) = (
+                    s.plant.park_before_end(),
+                    s.park.exists(),
+                    s.sup.stop_state().is_some_and(|st| st.bound_exceeded),
+                ) {
+                    s.park.begin(t);
+                    self.emit(EventKind::ParkBegin { device: i, why });
+                }
+            }
             StopProgress::BoundExceededNow => {
                 self.emit(EventKind::Safety {
                     device: i,

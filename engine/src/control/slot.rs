@@ -33,6 +33,8 @@ pub struct Slot {
     /// How the plant left its actuators at the end (a plant that has an
     /// end state of its own), once it did.
     pub(super) plant_end: Option<crate::device::PlantEnd>,
+    /// Its park: the lowering to its rest before the plant lets it go.
+    pub(super) park: super::park::Park,
 }
 
 impl Slot {
@@ -75,6 +77,7 @@ impl Slot {
             notices: Notices::default(),
             clamps: [None; MAX_ACTUATORS],
             plant_end: None,
+            park: super::park::Park::new(spec),
         }
     }
 
@@ -105,6 +108,7 @@ impl Slot {
             stop: self.sup.stop_state().copied(),
             telemetry: self.tel[..self.nc + self.na].to_vec(),
             plant_end: self.plant_end.clone(),
+            park: self.park.state,
         }
     }
 

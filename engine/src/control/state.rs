@@ -110,4 +110,6 @@ pub struct DeviceEnd {
     /// How the plant left its actuators at the end, as it measured (none
     /// for a plant without an end state of its own: the simulated body).
     pub plant_end: Option<crate::device::PlantEnd>,
+    /// Its park (the lowering to its rest before its plant let it go).
+    pub park: super::park::ParkState,
 }

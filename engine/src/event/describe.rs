@@ -193,6 +193,20 @@ impl SessionDevices {
                 ("line", json!(line)),
                 ("column", json!(column)),
             ],
+            EventKind::ParkBegin { device, why } => {
+                vec![("device", json!(self.dev(*device).0)), ("why", json!(why))]
+            }
+            EventKind::ParkEnd {
+                device,
+                at_rest,
+                after_s,
+                bound_s,
+            } => vec![
+                ("device", json!(self.dev(*device).0)),
+                ("at_rest", json!(at_rest)),
+                ("after_s", json!(round6(*after_s))),
+                ("bound_s", json!(bound_s)),
+            ],
             EventKind::PlantEnd {
                 device,
                 reached,
@@ -314,6 +328,23 @@ impl SessionDevices {
                 x("column").unwrap_or(0.0),
                 s("message")
             ),
+            "park_begin" => format!(
+                "{d}: lowered to its rest before it is let go ({})",
+                s("why")
+            ),
+            "park_end" => {
+                if f.get("at_rest").and_then(Value::as_bool).unwrap_or(false) {
+                    format!(
+                        "{d}: at its rest {} s into the lowering",
+                        fixed("after_s", 3)
+                    )
+                } else {
+                    format!(
+                        "{d}: NOT AT REST within the lowering's {} s: let go where it is",
+                        x("bound_s").map_or("?".into(), |v| v.to_string())
+                    )
+                }
+            }
             "plant_end" => format!(
                 "{d}: {} {}",
                 if f.get("reached").and_then(Value::as_bool).unwrap_or(false) {
@@ -589,6 +620,7 @@ mod tests {
             bound_s: 0.3,
             settle_s: 0.2,
             rest: &[],
+            park: None,
         },
         monitor: &["angle"],
     };

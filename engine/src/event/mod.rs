@@ -258,6 +258,28 @@ pub enum EventKind {
         /// Column (1-based), 0 if unknown.
         column: usize,
     },
+    /// The device's park began: after its stop reached its safe state, it
+    /// is lowered to its rest, its plant having nothing to hold it once let
+    /// go.
+    ParkBegin {
+        /// Device index.
+        device: usize,
+        /// What gravity would do to its load, let go (the plant's words).
+        why: &'static str,
+    },
+    /// The device's park ended: at rest as measured, or not within its
+    /// bound.
+    ParkEnd {
+        /// Device index.
+        device: usize,
+        /// At rest, as measured.
+        at_rest: bool,
+        /// Seconds after the park's start at which the rest began (or the
+        /// bound, when not at rest).
+        after_s: f64,
+        /// The park's bound, s.
+        bound_s: f64,
+    },
     /// A plant's actuators were left in their end state (a device on a
     /// bus: its drives' safe state, read back).
     PlantEnd {
@@ -315,6 +337,8 @@ impl EventKind {
             EventKind::Pause { paused: false, .. } => "resume",
             EventKind::Abort { .. } => "abort",
             EventKind::ScriptError { .. } => "script_error",
+            EventKind::ParkBegin { .. } => "park_begin",
+            EventKind::ParkEnd { .. } => "park_end",
             EventKind::PlantEnd { .. } => "plant_end",
             EventKind::SessionEnd { .. } => "session_end",
         }

@@ -145,6 +145,28 @@ fn marked(e: &Value, normal_end: bool) -> Option<(MarkKind, Option<String>, Stri
             ),
         ),
         "plant_end" => (stop, format!("{d}: {}", str_of(&e["message"]))),
+        "park_begin" => (
+            stop,
+            format!("{d}: lowered to its rest ({})", str_of(&e["why"])),
+        ),
+        "park_end" => (
+            if e["at_rest"].as_bool() == Some(true) {
+                stop
+            } else {
+                MarkKind::Safety
+            },
+            if e["at_rest"].as_bool() == Some(true) {
+                format!(
+                    "{d}: at its rest {} s into the lowering",
+                    num(&e["after_s"])
+                )
+            } else {
+                format!(
+                    "{d}: not at rest within the lowering's {} s",
+                    num(&e["bound_s"])
+                )
+            },
+        ),
         "notice" => (MarkKind::Safety, format!("{d}: {}", str_of(&e["message"]))),
         "abort" => (MarkKind::Safety, format!("abort: {}", str_of(&e["reason"]))),
         "script_error" => (

@@ -374,6 +374,7 @@ mod tests {
             bound_s: 0.3,
             settle_s: 0.2,
             rest: &[],
+            park: None,
         },
         monitor: &["torque"],
     };
@@ -476,6 +477,7 @@ mod tests {
             metrics: vec![],
             simulated: true,
             plant_end: None,
+            park: crate::control::ParkState::None,
             approaches: vec![(
                 0,
                 Approach {
