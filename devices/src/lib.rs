@@ -144,8 +144,13 @@ impl Registry for SimRegistry {
         &self,
         kind: &str,
         device: &thera_engine::rig::CanopenDevice,
-    ) -> Result<(), DeviceError> {
-        canopen::check(map_of(kind)?, device)
+    ) -> Result<Option<&'static str>, DeviceError> {
+        let map = map_of(kind)?;
+        canopen::check(map, device)?;
+        Ok(canopen::park_reason(
+            map,
+            device.drives.values().map(|d| d.hold),
+        ))
     }
 }
 

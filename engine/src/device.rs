@@ -122,6 +122,45 @@ pub trait Plant: Send {
     }
 }
 
+/// The simulated body standing in for a device on a real bus in a dry-run
+/// (whose bus is checked, not opened): the body's plant, asking for the
+/// park the bus's plant would ask for, so that a dry-run of a protocol on a
+/// rig whose hold cannot keep a load lowers it at the end as the session
+/// on hardware will (and says so when it cannot).
+pub struct StandIn {
+    /// The simulated body.
+    pub plant: Box<dyn Plant>,
+    /// What the bus's plant's [`Plant::park_before_end`] says.
+    pub park: Option<&'static str>,
+}
+
+impl Plant for StandIn {
+    fn sensor_names(&self) -> &'static [&'static str] {
+        self.plant.sensor_names()
+    }
+    fn sense(&mut self, out: &mut [f64]) -> SenseStatus {
+        self.plant.sense(out)
+    }
+    fn actuate(&mut self, command: &[f64], dt: f64) {
+        self.plant.actuate(command, dt)
+    }
+    fn set_activity(&mut self, activity: Activity) {
+        self.plant.set_activity(activity)
+    }
+    fn is_simulated(&self) -> bool {
+        self.plant.is_simulated()
+    }
+    fn start_frame_log(&mut self, path: &std::path::Path, wait: bool) -> std::io::Result<()> {
+        self.plant.start_frame_log(path, wait)
+    }
+    fn park_before_end(&self) -> Option<&'static str> {
+        self.park
+    }
+    fn finish(&mut self) -> Option<PlantEnd> {
+        self.plant.finish()
+    }
+}
+
 /// How a plant's actuators were left at the session's end.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PlantEnd {
@@ -355,12 +394,14 @@ pub trait Registry: Sync {
     /// Check a rig's CANopen description of a `kind` without opening its
     /// bus: every drive and input the kind's map needs, their scaling and
     /// their PDOs (what a dry-run does for a device on a real bus, which
-    /// it then runs simulated).
+    /// it then runs simulated). Returns what its plant's
+    /// [`Plant::park_before_end`] would say on that bus, so that the
+    /// simulated stand-in parks as the real plant would ([`StandIn`]).
     fn check_canopen(
         &self,
         kind: &str,
         device: &crate::rig::CanopenDevice,
-    ) -> Result<(), DeviceError> {
+    ) -> Result<Option<&'static str>, DeviceError> {
         let _ = device;
         Err(DeviceError::Refused(format!(
             "the {kind} has no CANopen backend: run it simulated"

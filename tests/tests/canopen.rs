@@ -482,3 +482,98 @@ fn python_can_reads_a_session_s_frame_log() {
         );
     }
 }
+
+/// A dry-run of a knee protocol on a rig whose knee is on a real bus (its
+/// bus checked, the knee run simulated) parks the knee as the session on
+/// the hardware will, where the rig's hold cannot keep the shank: with
+/// dynamic braking the released knee is first lowered to its rest (the
+/// events say so, measured at rest), and the protocol completes; with a
+/// brake nothing is lowered. A protocol whose window keeps the knee from
+/// its rest is refused by `check` on that rig (stop_not_safe, exit 9), and
+/// passes on the braked one — so the pre-flight of `run` refuses it before
+/// a person is strapped in.
+#[test]
+fn a_dry_run_on_a_real_bus_parks_the_knee_as_the_hardware_will() {
+    let dir = scratch("park-rigs");
+    let good = std::fs::read_to_string(root().join(RIG)).unwrap();
+    let real = good.replacen(
+        "transport = \"loopback\"",
+        "transport = \"slcan:/dev/thera-no-such-port\"\nserial_baud = 115200",
+        1,
+    );
+    let braked = dir.join("braked.toml");
+    std::fs::write(&braked, &real).unwrap();
+    let damped = dir.join("damped.toml");
+    std::fs::write(
+        &damped,
+        real.replacen(
+            "hold = \"brake\"\n",
+            "hold = \"dynamic_braking\"\ntorque_constant_nm_per_a = 0.06\nterminal_resistance_ohm = 1.2\n",
+            1,
+        ),
+    )
+    .unwrap();
+    let proto = dir.join("window.rhai");
+    std::fs::write(
+        &proto,
+        "// Two seconds held, the knee kept between 0 and 40 deg.\nlet knee = device(\"knee\");\nknee.mode = \"position\";\nknee.limit(\"angle\", 0.0, 40.0);\nwait(2.0);\n",
+    )
+    .unwrap();
+    let short = dir.join("short.rhai");
+    std::fs::write(
+        &short,
+        "// Two seconds held.\nlet knee = device(\"knee\");\nknee.mode = \"position\";\nwait(2.0);\n",
+    )
+    .unwrap();
+    for (rig, parks) in [(&damped, true), (&braked, false)] {
+        let (o, out) = dry_run(
+            "park-dry-run",
+            &[short.to_str().unwrap(), "--rig", rig.to_str().unwrap()],
+        );
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(o.status.code(), Some(0), "{rig:?}: {text}");
+        let ev = events(&only_session(&out));
+        let begun = ev.iter().any(|e| e["type"] == "park_begin");
+        assert_eq!(begun, parks, "{rig:?}");
+        if parks {
+            let end = ev
+                .iter()
+                .find(|e| e["type"] == "park_end")
+                .expect("the park ended");
+            assert_eq!(end["at_rest"], true, "{end}");
+            assert!(
+                text.contains("knee: at its rest ") && text.contains(" s into the lowering"),
+                "{text}"
+            );
+        }
+    }
+    let check = |rig: &std::path::Path| {
+        thera()
+            .args([
+                "check",
+                proto.to_str().unwrap(),
+                "--rig",
+                rig.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap()
+    };
+    let o = check(&damped);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(9), "{said}");
+    assert!(
+        said.contains("knee: not lowered to its rest within 30 s before it was let go"),
+        "{said}"
+    );
+    let o = check(&braked);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

@@ -75,11 +75,21 @@ fn run_command(pty: &str, out: &std::path::Path) -> std::process::Command {
 
 /// The same on the rig file `rig`.
 fn run_command_of(rig: &str, pty: &str, out: &std::path::Path) -> std::process::Command {
+    run_protocol_of(rig, pty, out, &SHORT_STRETCH)
+}
+
+/// The same with the protocol (and its options) `protocol`.
+fn run_protocol_of(
+    rig: &str,
+    pty: &str,
+    out: &std::path::Path,
+    protocol: &[&str],
+) -> std::process::Command {
     let bus = format!("slcan:{pty}");
     let mut c = thera();
     c.args(["run", "--headless", "--rig", rig, "--bus", bus.as_str()])
         .args(["--out", out.to_str().unwrap()])
-        .args(SHORT_STRETCH);
+        .args(protocol);
     c
 }
 
@@ -377,7 +387,7 @@ fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
         std::fs::write(&path, shipped.replacen("hold = \"brake\"\n", hold, 1)).unwrap();
         path.to_str().unwrap().to_string()
     };
-    let (lost, moved) = killed_mid_session(RIG, true);
+    let (lost, moved) = killed_mid_session(RIG, true, &SHORT_STRETCH);
     assert!(
         lost.contains(
             "node 2: the master's heartbeat (node 127) lost: EMCY 0x8130, abort connection option 2 (Disable voltage); Operation enabled -> Switch on disabled"
@@ -385,17 +395,28 @@ fn a_killed_session_leaves_the_drive_to_take_its_safe_state_on_its_own() {
         "{lost}"
     );
     let (deg, _) = motion(&moved);
+    eprintln!("brake: {moved}");
     assert!(deg < 2.0, "held by the brake: {moved}");
     let damped = rig_with(
         "dynamic",
         "hold = \"dynamic_braking\"\ntorque_constant_nm_per_a = 0.06\nterminal_resistance_ohm = 1.2\n",
     );
-    let (lost, moved) = killed_mid_session(&damped, false);
+    // The stretch's 0 .. 30 deg window keeps a released shank from where
+    // it hangs, so on this rig its pre-flight refuses it (the knee could
+    // not be lowered to its rest at the end); a move to 60 deg, which can.
+    let moving = dir.join("move.rhai");
+    std::fs::write(
+        &moving,
+        "// A slow move into flexion.\nlet knee = device(\"knee\");\nknee.mode = \"position\";\nknee.move_to(60.0, 6.0);\nwait(2.0);\n",
+    )
+    .unwrap();
+    let (lost, moved) = killed_mid_session(&damped, false, &[moving.to_str().unwrap()]);
     assert!(
         lost.contains("abort connection option 2 (Disable voltage)"),
         "{lost}"
     );
     let (_, speed) = motion(&moved);
+    eprintln!("dynamic braking: {moved}");
     assert!(speed < 30.0, "damped: {moved}");
     // With no hold, the run is refused on the real bus: nothing moves.
     let bare = rig_with("none", "");
@@ -429,12 +450,13 @@ fn motion(line: &str) -> (f64, f64) {
     (number_before(" deg,"), number_before(" deg/s"))
 }
 
-/// Kill (SIGKILL) a knee session on `rig` mid-way through its motion,
+/// Kill (SIGKILL) a knee session of `protocol` on `rig` mid-way through
+/// its motion,
 /// against drive-sim; once the drive has taken its abort option, wait a
 /// second of its own; `fault_reset`: then read it back with `thera
 /// fault-reset`. Drive-sim's line on the master's loss, and its line on the
 /// motion since.
-fn killed_mid_session(rig: &str, fault_reset: bool) -> (String, String) {
+fn killed_mid_session(rig: &str, fault_reset: bool, protocol: &[&str]) -> (String, String) {
     use std::io::BufRead;
     use std::process::Stdio;
     use std::time::{Duration, Instant};
@@ -466,7 +488,7 @@ fn killed_mid_session(rig: &str, fault_reset: bool) -> (String, String) {
     for k in 0..5 {
         let out = scratch(&format!("slcan-killed-{k}"));
         let mut run = Reaped(
-            run_command_of(rig, &pty, &out)
+            run_protocol_of(rig, &pty, &out, protocol)
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()

@@ -233,6 +233,19 @@ pub fn check(map: &'static Map, device: &CanopenDevice) -> Result<(), DeviceErro
     plant::layout(map, &scaling).map(|_| ())
 }
 
+/// What gravity does to a device of `map` whose drives hold as `holds`
+/// say, when one of them will be released with a hold that does not keep
+/// the load (dynamic braking, or none): the device is lowered to its rest
+/// before (the park, [`thera_engine::device::Plant::park_before_end`]).
+/// None when nothing needs it: no gravity load, or every drive held.
+pub fn park_reason(map: &Map, holds: impl IntoIterator<Item = Hold>) -> Option<&'static str> {
+    let load = map.gravity_load?;
+    holds
+        .into_iter()
+        .any(|h| map.end.with(h) == SafeEnd::Released && !h.holds())
+        .then_some(load)
+}
+
 /// A gravity-loaded device on a real bus (anything but the loopback bus's
 /// simulation) is refused when one of its drives declares no hold: with
 /// Thera gone — killed, its host hung, the cable pulled — nothing would

@@ -758,10 +758,8 @@ impl Plant for CanopenPlant {
     /// its rest first — unless a drive has faulted, which no park could
     /// move.
     fn park_before_end(&self) -> Option<&'static str> {
-        let load = self.map.gravity_load?;
-        let lets_go = (0..self.scaling.drives.len())
-            .any(|k| self.end_of(k) == SafeEnd::Released && !self.scaling.drives[k].2.hold.holds());
-        (lets_go && self.fault.is_none()).then_some(load)
+        let why = super::park_reason(self.map, self.scaling.drives.iter().map(|d| d.2.hold));
+        why.filter(|_| self.fault.is_none())
     }
 
     fn finish(&mut self) -> Option<PlantEnd> {

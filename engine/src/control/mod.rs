@@ -699,6 +699,7 @@ impl ControlLoop {
         out.applied_seq = self.applied_seq;
         out.stop = self.stop;
         out.all_safe = self.all_safe();
+        out.parking = self.slots.iter().any(|s| s.park.lowering());
         out.n = self.slots.len();
     }
 

@@ -45,6 +45,9 @@ pub struct Snapshot {
     pub stop: Option<StopCause>,
     /// Every device has reached its safe state.
     pub all_safe: bool,
+    /// A device is being lowered to its rest before its plant lets it go
+    /// (the session's end waits for it).
+    pub parking: bool,
     /// Devices (first `n`).
     pub devices: [DeviceSnapshot; MAX_DEVICES],
     /// Number of devices.
@@ -78,6 +81,7 @@ impl Snapshot {
             applied_seq: 0,
             stop: None,
             all_safe: false,
+            parking: false,
             devices: [blank; MAX_DEVICES],
             n: 0,
             lateness: None,

@@ -200,7 +200,14 @@ impl EventsRead {
                     ..
                 }
                 | EventKind::StopReached { .. } => {}
+                // The lowering to rest before a drive lets go is part of
+                // the end, told in the log; one that found no rest in time
+                // is a safety finding.
+                EventKind::ParkBegin { .. } | EventKind::ParkEnd { at_rest: true, .. } => {
+                    log.push((e.t, layout.event_text(e)))
+                }
                 EventKind::StopBegin { .. }
+                | EventKind::ParkEnd { .. }
                 | EventKind::Notice { .. }
                 | EventKind::IgnoredAfterStop { .. } => safety.push(SafetyLine {
                     t: e.t,

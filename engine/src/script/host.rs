@@ -146,10 +146,11 @@ impl<B: Backend> Host<B> {
     }
 
     /// Let session time pass until the control loop reports the session safe
-    /// (after a stop), for at most `max_s` seconds.
+    /// (after a stop), for at most `max_s` seconds — and, once safe, while a
+    /// device is being lowered to its rest (its park ends by its own bound).
     pub fn settle(&mut self, max_s: f64) -> Result<(), ControlLost> {
         let t_end = self.snap.t + max_s;
-        while !self.snap.all_safe && self.snap.t < t_end {
+        while (!self.snap.all_safe && self.snap.t < t_end) || self.snap.parking {
             self.advance()?;
         }
         Ok(())
