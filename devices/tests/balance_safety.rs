@@ -264,3 +264,53 @@ fn a_heavy_walker_falling_in_the_session_is_held_short_of_the_mechanical_end_sto
         );
     }
 }
+
+/// The virtual end stops act against the envelope in force, narrowed or
+/// not, and hold a walker who leans at its edge: with the position window
+/// narrowed to ±0.15 m, the default walker walking in transparent mode
+/// drifts to the window's edge and is held inside it for 20 s. Before the
+/// stops held inside their margin (they braked only while the pelvis moved
+/// outwards, and the noisy speed kept turning), the walker crept into the
+/// edge and the session stopped at 4.2 s.
+#[test]
+fn a_walker_leaning_at_a_narrowed_edge_is_held_inside_it() {
+    let (mut c, rx) = rig(
+        &BALANCE,
+        Box::new(BalanceController::new()),
+        Box::new(walker()),
+    );
+    let position = SPEC.limit_index("position").expect("position limit");
+    c.apply(
+        1,
+        thera_engine::control::Command::Limit(thera_engine::event::LimitRequest {
+            device: 0,
+            limit: position,
+            requested: (-0.15, 0.15),
+            by: thera_engine::event::Origin::Script,
+        }),
+    );
+    c.apply(
+        2,
+        thera_engine::control::Command::Activity(thera_engine::device::Activity::Walking),
+    );
+    set_mode(&mut c, mode::TRANSPARENT);
+    let mut furthest: f64 = 0.0;
+    for _ in 0..20_000 {
+        c.tick();
+        let x = c.snapshot().devices[0].telemetry[0];
+        if x.abs() > furthest.abs() {
+            furthest = x;
+        }
+        assert!(
+            c.stop_cause().is_none(),
+            "t = {}: {:?} ({:?})",
+            c.snapshot().t,
+            c.stop_cause(),
+            events(&rx)
+        );
+    }
+    assert!(
+        furthest.abs() > 0.14,
+        "the walker did lean to the edge: {furthest} m"
+    );
+}

@@ -48,6 +48,10 @@ pub const HEAVIEST_WALKER_KG: f64 = 110.0;
 pub const END_STOP_MARGIN_M: f64 = 0.01;
 /// Stiffness of the virtual end stops, N/m of predicted overrun.
 const END_STOP_STIFFNESS: f64 = 20000.0;
+/// Stiffness of the virtual end stops' hold while running, N/m of how far
+/// the pelvis is inside the margin: the heaviest walker's pull at a 0.15 m
+/// edge (162 N) is held 4 mm into it.
+const END_STOP_HOLD_STIFFNESS: f64 = 40000.0;
 /// Damping of the virtual end stops, N per m/s of outward speed.
 const END_STOP_DAMPING: f64 = 800.0;
 
@@ -409,8 +413,10 @@ fn command_room(envelope: &Envelope) -> (f64, f64) {
 /// moving outwards, is predicted to overrun the envelope less its margin
 /// (x + v²/(2a)), a spring on the predicted overrun plus a damper on the
 /// outward speed, towards the centre, limited by the actuator and the force
-/// room. Nothing pushes a pelvis that is not moving outwards, so the stops
-/// neither bounce it back nor fight an intervention that brings it back.
+/// room. Away from the edge nothing pushes a pelvis that is not moving
+/// outwards, so the stops neither bounce it back nor fight an
+/// intervention that brings it back; while running, inside the margin a
+/// spring holds it there (the protective stop releases it).
 /// The deceleration the drive's `limit` N gives a walker of `model` at the
 /// edge `edge` m from the line, where the inverted pendulum pulls outwards
 /// with m_h g |x| / l (eq. 2), within [`END_STOP_DECEL_MIN`] ..
@@ -444,17 +450,30 @@ fn end_stop_force(io: &TickIo<'_>, stopping: bool) -> f64 {
         } else {
             end_stop_decel(&planned, limit, edge)
         };
-        // Only moving outwards. Wherever the pelvis is: a walker falling
-        // fast from the middle (pushed over by a too-strong intervention)
-        // must be braked from there, or it reaches the edge.
+        // While running, a pelvis inside the margin is held there by a
+        // spring on how far into it it is, whichever way it moves: a
+        // walker leaning at the edge is pulled outwards by its own weight
+        // (eq. 2), and a brake that let go whenever the noisy speed turned
+        // inwards let it creep into a narrowed envelope's edge.
+        let inside = x - (edge - END_STOP_MARGIN_M);
+        let hold = if stopping || inside <= 0.0 {
+            0.0
+        } else {
+            END_STOP_HOLD_STIFFNESS * inside
+        };
+        // Braking only moving outwards. Wherever the pelvis is: a walker
+        // falling fast from the middle (pushed over by a too-strong
+        // intervention) must be braked from there, or it reaches the edge.
         if v_out <= 0.0 {
-            return 0.0;
+            return hold.min(limit);
         }
         let over = x + v_out * v_out / (2.0 * decel) - (edge - END_STOP_MARGIN_M);
         if over <= 0.0 {
-            return 0.0;
+            return hold.min(limit);
         }
-        (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out).min(limit)
+        (END_STOP_STIFFNESS * over + END_STOP_DAMPING * v_out)
+            .max(hold)
+            .min(limit)
     };
     // Distances measured outwards from the centre on each side.
     let right = brake(x, v, hi, m.min(-f_lo));
