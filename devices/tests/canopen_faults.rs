@@ -430,6 +430,8 @@ fn a_bus_that_loses_frames_in_the_session_goes_on_or_stops_as_stale() {
 struct Shared {
     bus: Arc<Mutex<SimulatedBus>>,
     dead: Arc<AtomicBool>,
+    /// SYNCs the master has sent.
+    syncs: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl Shared {
@@ -437,6 +439,7 @@ impl Shared {
         Shared {
             bus: Arc::new(Mutex::new(bus)),
             dead: Arc::new(AtomicBool::new(false)),
+            syncs: Arc::new(std::sync::atomic::AtomicU64::new(0)),
         }
     }
 
@@ -463,6 +466,9 @@ impl Transport for Shared {
     fn send(&mut self, f: &Frame) -> Result<(), TransportError> {
         if self.dead.load(Ordering::SeqCst) {
             return Ok(());
+        }
+        if f.id() == thera_canopen::nmt::SYNC_ID {
+            self.syncs.fetch_add(1, Ordering::SeqCst);
         }
         self.bus.lock().expect("the shared bus").send(f)
     }
@@ -861,4 +867,80 @@ fn a_park_stays_in_the_envelope_and_says_when_it_cannot_reach_rest() {
         late.contains("knee: not lowered to its rest within 30 s before it was let go"),
         "{late}"
     );
+}
+
+/// After a protective stop on the CANopen path the drives reach their safe
+/// state within the knee's 0.3 s bound, and the bus goes quiet: the master
+/// sends SYNCs only until the safe state is measured (its settling time
+/// on), then those of the end's 0.1 s watch on the brake, and none after
+/// its end. Measured for a drive's emergency, its fault bit and its lost
+/// heartbeat: before the drives modelled the rig's brake, a faulted
+/// drive's shank fell and the SYNCs went on for the whole 2.5 s the stop
+/// is recorded.
+#[test]
+fn after_a_stop_the_drives_are_safe_within_the_bound_and_the_bus_goes_quiet() {
+    let faults = [
+        Injected::Emergency {
+            at_s: 0.5,
+            code: 0x2310,
+        },
+        Injected::FaultBit {
+            at_s: 0.5,
+            code: 0x4310,
+        },
+        Injected::HeartbeatStop { at_s: 0.5 },
+    ];
+    let stop = KNEE.spec().stop;
+    for fault in faults {
+        let (shared, started, _) = on_shared("knee", &[(2, fault)]);
+        let (mut c, rx) = started.unwrap();
+        set_mode(&mut c, mode::POSITION);
+        c.tick();
+        let a0 = c.snapshot().devices[0].telemetry[0];
+        c.apply(
+            1,
+            Command::Primitive(PrimitiveStart {
+                device: 0,
+                primitive: 0,
+                args: [a0 + 40.0, 2.0, 0.0, 0.0],
+                n: 2,
+            }),
+        );
+        while c.stop_cause().is_none() {
+            c.tick();
+            assert!(c.t() < 2.0, "{fault:?}: no stop");
+        }
+        let at_stop = shared.syncs.load(Ordering::SeqCst);
+        while !c.stop_over(stop.record_max_s()) {
+            c.tick();
+        }
+        c.finish_plants();
+        let ended = shared.syncs.load(Ordering::SeqCst);
+        let ev = events(&rx);
+        let after_s = ev
+            .iter()
+            .find_map(|e| match e {
+                EventKind::StopReached { after_s, .. } => Some(*after_s),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("{fault:?}: no safe state: {ev:?}"));
+        assert!(after_s <= stop.bound_s, "{fault:?}: safe after {after_s} s");
+        let (reached, what) = plant_end(&ev).unwrap();
+        assert!(reached, "{fault:?}: {what}");
+        // The stop's SYNCs: to the safe state and its settling time (a
+        // tick of each's quantisation), and the brake's watch.
+        let most = ((after_s + stop.settle_s) * 1000.0).ceil() as u64 + 2 + 100;
+        assert!(
+            ended - at_stop <= most,
+            "{fault:?}: {} SYNCs after the stop (at most {most})",
+            ended - at_stop
+        );
+        drop(c);
+        let quiet = shared.syncs.load(Ordering::SeqCst);
+        assert_eq!(quiet, ended, "{fault:?}: nothing after the end");
+        eprintln!(
+            "{fault:?}: safe {after_s:.3} s after the stop; {} SYNCs from the stop to the end",
+            ended - at_stop
+        );
+    }
 }
