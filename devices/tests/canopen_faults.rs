@@ -80,13 +80,8 @@ fn knee_through(
     Ok(rig(&KNEE, Box::new(KneeController::new()), Box::new(plant)))
 }
 
-/// Run to `t_end` s with the knee moving; the stop's cause, when it began,
-/// and every event.
-fn run(
-    c: &mut ControlLoop,
-    rx: &crossbeam::channel::Receiver<RecordMsg>,
-    t_end: f64,
-) -> (Option<StopCause>, Option<f64>, Vec<EventKind>) {
+/// Start the knee in position mode on a 2 s ramp 40 deg into flexion.
+fn move_into_flexion(c: &mut ControlLoop) {
     set_mode(c, mode::POSITION);
     c.tick();
     let a0 = c.snapshot().devices[0].telemetry[0];
@@ -99,6 +94,16 @@ fn run(
             n: 2,
         }),
     );
+}
+
+/// Run to `t_end` s with the knee moving; the stop's cause, when it began,
+/// and every event.
+fn run(
+    c: &mut ControlLoop,
+    rx: &crossbeam::channel::Receiver<RecordMsg>,
+    t_end: f64,
+) -> (Option<StopCause>, Option<f64>, Vec<EventKind>) {
+    move_into_flexion(c);
     let mut began = None;
     while c.t() < t_end {
         c.tick();
@@ -675,18 +680,7 @@ fn a_master_lost_mid_motion_leaves_the_knee_as_its_hold_promises() {
             d.drives.get_mut("motor").unwrap().hold = hold;
         });
         let (mut c, _rx) = started.unwrap_or_else(|e| panic!("{hold:?}: {e}"));
-        set_mode(&mut c, mode::POSITION);
-        c.tick();
-        let a0 = c.snapshot().devices[0].telemetry[0];
-        c.apply(
-            1,
-            Command::Primitive(PrimitiveStart {
-                device: 0,
-                primitive: 0,
-                args: [a0 + 40.0, 2.0, 0.0, 0.0],
-                n: 2,
-            }),
-        );
+        move_into_flexion(&mut c);
         for _ in 0..1000 {
             c.tick();
         }
@@ -750,18 +744,7 @@ fn ended_with(
         d.drives.get_mut("motor").expect("the knee's drive").hold = hold;
     });
     let (mut c, rx) = started.unwrap_or_else(|e| panic!("{hold:?}: {e}"));
-    set_mode(&mut c, mode::POSITION);
-    c.tick();
-    let a0 = c.snapshot().devices[0].telemetry[0];
-    c.apply(
-        1,
-        Command::Primitive(PrimitiveStart {
-            device: 0,
-            primitive: 0,
-            args: [a0 + 40.0, 2.0, 0.0, 0.0],
-            n: 2,
-        }),
-    );
+    move_into_flexion(&mut c);
     for _ in 0..3000 {
         c.tick();
     }
@@ -894,18 +877,7 @@ fn after_a_stop_the_drives_are_safe_within_the_bound_and_the_bus_goes_quiet() {
     for fault in faults {
         let (shared, started, _) = on_shared("knee", &[(2, fault)]);
         let (mut c, rx) = started.unwrap();
-        set_mode(&mut c, mode::POSITION);
-        c.tick();
-        let a0 = c.snapshot().devices[0].telemetry[0];
-        c.apply(
-            1,
-            Command::Primitive(PrimitiveStart {
-                device: 0,
-                primitive: 0,
-                args: [a0 + 40.0, 2.0, 0.0, 0.0],
-                n: 2,
-            }),
-        );
+        move_into_flexion(&mut c);
         while c.stop_cause().is_none() {
             c.tick();
             assert!(c.t() < 2.0, "{fault:?}: no stop");

@@ -121,7 +121,7 @@ impl SafeEnd {
     /// What it is, for `thera devices`.
     pub fn doc(self) -> &'static str {
         match self {
-            SafeEnd::Released => "zero effort, then Shutdown (controlword 0x0006): Ready to switch on, power stage off, axes free",
+            SafeEnd::Released => "zero effort, then Shutdown (controlword 0x0006): Ready to switch on, power stage off, each axis left to its declared hold (a brake closes; with none it is free)",
             SafeEnd::Held => "the last command held (a positioning drive's target at its measured position), then Quick stop (controlword 0x0002): Quick stop active, each drive holding on its own ramp",
         }
     }
@@ -188,7 +188,7 @@ impl SafeEnd {
             self.quick_stop_option().code(),
             self.quick_stop_option().name(),
             match self {
-                SafeEnd::Released => "Switch on disabled, power stage off, axes free",
+                SafeEnd::Released => "Switch on disabled, power stage off, each axis left to its declared hold",
                 SafeEnd::Held => "Quick stop active, each drive holding on its own ramp",
             }
         )

@@ -784,13 +784,6 @@ impl CanopenPlant {
     /// reached the state is what it reported and what was measured.
     fn end(&mut self) -> PlantEnd {
         self.finished = true;
-        let drive_of = |map: &Map, scaling: &Scaling, name: &str| {
-            scaling
-                .drives
-                .iter()
-                .position(|(n, _, _)| *n == name)
-                .map(|k| map.end.with(scaling.drives[k].2.hold))
-        };
         let hold: Vec<f64> = self
             .map
             .actuators
@@ -798,7 +791,8 @@ impl CanopenPlant {
             .zip(&self.last_command)
             .map(|((_, t), last)| match t {
                 Target::Effort { drive } => {
-                    if drive_of(self.map, &self.scaling, drive) == Some(SafeEnd::Released) {
+                    let k = self.scaling.drives.iter().position(|(n, _, _)| n == drive);
+                    if k.map(|k| self.end_of(k)) == Some(SafeEnd::Released) {
                         0.0
                     } else {
                         *last
