@@ -20,8 +20,7 @@ use thera_canopen::frame::Frame;
 use thera_canopen::transport::{Transport, TransportError};
 use thera_engine::device::Activity;
 
-use super::plant::PlantBus;
-use super::PlantBusSend;
+use super::bus::{PlantBus, PlantBusSend};
 
 /// Frames the channel holds: 13 s of the busiest device at 1 kHz.
 const CAPACITY: usize = 1 << 16;

@@ -9,11 +9,15 @@
 //! |------|---------------|
 //! | `mod.rs` | a kind's map, and building a device on CANopen from a rig |
 //! | `scaling.rs` | drive units ↔ the device's SI units, from the rig's numbers |
+//! | `bus.rs` | [`PlantBus`]: the transport a plant runs on |
+//! | `layout.rs` | the PDO layout of each node, from the map and the scaling |
 //! | `frame_log.rs` | the candump log of a device's bus traffic, written off the control thread |
-//! | `plant.rs` | the [`Plant`] over a bus: bring-up, cycle, stale data |
+//! | `plant.rs` | the [`Plant`] over a bus: bring-up, cycle, stale data (`plant/end.rs`: its end) |
 //! | `sim_bus.rs` | the loopback bus: simulated drive nodes with the simulated body behind them |
 
+mod bus;
 mod frame_log;
+mod layout;
 mod plant;
 mod scaling;
 mod sim_bus;
@@ -23,7 +27,8 @@ use thera_canopen::serial::SlcanHost;
 use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Plant};
 use thera_engine::rig::{CanopenDevice, Hold, Transport};
 
-pub use plant::{CanopenPlant, PlantBus, PlantBusSend};
+pub use bus::{PlantBus, PlantBusSend};
+pub use plant::CanopenPlant;
 pub use scaling::Scaling;
 pub use sim_bus::{Motion, SimulatedBus};
 
@@ -230,7 +235,7 @@ pub type SimulatedPlant = Box<dyn Plant>;
 pub fn check(map: &'static Map, device: &CanopenDevice) -> Result<(), DeviceError> {
     let scaling = Scaling::new(map, device)?;
     check_holds(map, device)?;
-    plant::layout(map, &scaling).map(|_| ())
+    layout::layout(map, &scaling).map(|_| ())
 }
 
 /// What gravity does to a device of `map` whose drives hold as `holds`

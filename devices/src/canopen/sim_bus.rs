@@ -31,7 +31,8 @@ use thera_canopen::transport::{Transport, TransportError};
 use thera_engine::device::{Activity, DeviceError};
 use thera_engine::rig::Hold;
 
-use super::plant::{layout, NodeLayout, PlantBus};
+use super::bus::PlantBus;
+use super::layout::{layout, NodeLayout};
 use super::scaling::{self, Scaling};
 use super::{Axis, Map, SimulatedPlant, Source, Target};
 
