@@ -13,6 +13,9 @@ pub const STATUSWORD: u16 = 0x6041;
 pub const MODES_OF_OPERATION: u16 = 0x6060;
 /// Object index of the modes of operation display.
 pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+/// Object index of the error code (CiA 402: the last fault's, by its
+/// CiA 301 emergency error code).
+pub const ERROR_CODE: u16 = 0x603F;
 
 /// A state of the power state machine.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

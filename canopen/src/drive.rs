@@ -33,14 +33,13 @@ pub const IO_INPUTS: u8 = 8;
 
 /// The objects of the simulated drive that carry its process data.
 pub mod obj {
-    /// Controlword.
-    pub const CONTROLWORD: u16 = 0x6040;
-    /// Statusword.
-    pub const STATUSWORD: u16 = 0x6041;
+    /// The profile's own objects, named once (in [`crate::cia402`]):
+    /// controlword, statusword, error code.
+    pub use crate::cia402::{CONTROLWORD, ERROR_CODE, STATUSWORD};
     /// Modes of operation.
-    pub const MODES: u16 = 0x6060;
+    pub const MODES: u16 = crate::cia402::MODES_OF_OPERATION;
     /// Modes of operation display.
-    pub const MODES_DISPLAY: u16 = 0x6061;
+    pub const MODES_DISPLAY: u16 = crate::cia402::MODES_OF_OPERATION_DISPLAY;
     /// Position actual value, increments.
     pub const POSITION_ACTUAL: u16 = 0x6064;
     /// Velocity actual value, increments/s.
@@ -57,8 +56,6 @@ pub mod obj {
     pub const TARGET_VELOCITY: u16 = 0x60FF;
     /// Supported drive modes.
     pub const SUPPORTED_MODES: u16 = 0x6502;
-    /// Error code (the last fault's).
-    pub const ERROR_CODE: u16 = 0x603F;
     /// Producer heartbeat time, ms.
     pub const HEARTBEAT: u16 = 0x1017;
     /// Consumer heartbeat time: sub 1 the node watched and the time, ms.

@@ -57,6 +57,18 @@ pub enum MasterError {
         /// How long, ms.
         waited_ms: u64,
     },
+    /// A value came back with another size than its type's.
+    #[error("node {node}: {address} answered {got} bytes where its type has {wanted}")]
+    Size {
+        /// The node.
+        node: u8,
+        /// The object read.
+        address: Address,
+        /// The bytes it answered.
+        got: usize,
+        /// The bytes its type has.
+        wanted: usize,
+    },
     /// The drive is in Fault: a reset is an operator's action.
     #[error("node {node}: the drive is in Fault (error code {error_code:#06x}); a fault reset is an operator's action")]
     Fault {
@@ -219,6 +231,23 @@ impl<T: Transport> Master<T> {
         self.transfer(node, c, first, &format!("SDO read of {address}"))
     }
 
+    /// Read `address` of `node` by SDO as a value of exactly `N` bytes
+    /// (its type's size): a shorter or longer answer is refused, never
+    /// padded with zeros or cut into a value.
+    pub fn read_exact<const N: usize>(
+        &mut self,
+        node: u8,
+        address: Address,
+    ) -> Result<[u8; N], MasterError> {
+        let v = self.read(node, address)?;
+        <[u8; N]>::try_from(v.as_slice()).map_err(|_| MasterError::Size {
+            node,
+            address,
+            got: v.len(),
+            wanted: N,
+        })
+    }
+
     /// Write `value` to `address` of `node` by SDO.
     pub fn write(&mut self, node: u8, address: Address, value: &[u8]) -> Result<(), MasterError> {
         let mut c = Client::new(node);
@@ -374,11 +403,9 @@ impl<T: Transport> Master<T> {
         )?;
         let mut shown = 0;
         for _ in 0..self.timing.transition_polls.max(1) {
-            shown = self
-                .read(node, Address::new(cia402::MODES_OF_OPERATION_DISPLAY, 0))?
-                .first()
-                .copied()
-                .unwrap_or(0) as i8;
+            let [b] =
+                self.read_exact::<1>(node, Address::new(cia402::MODES_OF_OPERATION_DISPLAY, 0))?;
+            shown = b as i8;
             if shown == code {
                 return Ok(());
             }
@@ -392,11 +419,7 @@ impl<T: Transport> Master<T> {
 
     /// The drive's statusword and state.
     pub fn power_state(&mut self, node: u8) -> Result<(u16, Option<PowerState>), MasterError> {
-        let v = self.read(node, Address::new(cia402::STATUSWORD, 0))?;
-        let sw = u16::from_le_bytes([
-            v.first().copied().unwrap_or(0),
-            v.get(1).copied().unwrap_or(0),
-        ]);
+        let sw = u16::from_le_bytes(self.read_exact(node, Address::new(cia402::STATUSWORD, 0))?);
         Ok((sw, PowerState::from_statusword(sw)))
     }
 
@@ -422,13 +445,12 @@ impl<T: Transport> Master<T> {
             let target = match step {
                 Enable::Done => return Ok(()),
                 Enable::Faulted => {
-                    let code = self.read(node, Address::new(0x603F, 0)).unwrap_or_default();
+                    // In Fault whatever its error code says (0 when it
+                    // cannot be read).
+                    let code = self.read_exact(node, Address::new(cia402::ERROR_CODE, 0));
                     return Err(MasterError::Fault {
                         node,
-                        error_code: u16::from_le_bytes([
-                            code.first().copied().unwrap_or(0),
-                            code.get(1).copied().unwrap_or(0),
-                        ]),
+                        error_code: code.map(u16::from_le_bytes).unwrap_or_default(),
                     });
                 }
                 Enable::Send(cmd) => {
@@ -487,11 +509,7 @@ impl<T: Transport> Master<T> {
                 })?,
             ));
         }
-        let code = self.read(node, Address::new(0x603F, 0))?;
-        let code = u16::from_le_bytes([
-            code.first().copied().unwrap_or(0),
-            code.get(1).copied().unwrap_or(0),
-        ]);
+        let code = u16::from_le_bytes(self.read_exact(node, Address::new(cia402::ERROR_CODE, 0))?);
         let cw = Address::new(cia402::CONTROLWORD, 0);
         self.write(node, cw, &0u16.to_le_bytes())?;
         self.write(node, cw, &cia402::Command::FaultReset.word().to_le_bytes())?;

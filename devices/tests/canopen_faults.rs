@@ -916,3 +916,31 @@ fn after_a_stop_the_drives_are_safe_within_the_bound_and_the_bus_goes_quiet() {
         );
     }
 }
+
+/// A drive that lacks an input object the rig names is refused at
+/// bring-up naming that object and the rig's sensor — not the PDO mapping
+/// entry that would have carried it (the message blamed 0x1a00:02) — before
+/// any PDO is configured or any drive enabled.
+#[test]
+fn a_drive_without_the_rig_s_input_object_is_refused_naming_it() {
+    let (_, mut bus, names, dev) = knee_bus(&[]).unwrap();
+    let drive = bus.nodes().next().unwrap();
+    drive.dictionary().insert(
+        0x2100,
+        thera_canopen::od::Object::Record {
+            name: "Nothing wired".into(),
+            subs: Vec::new(),
+        },
+    );
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let Err(e) = CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names)
+    else {
+        panic!("started without the input object")
+    };
+    let said = e.to_string();
+    assert!(
+        said.contains("inputs.torque_nm (node 2 input 1, object 0x2100:01): node 2: "),
+        "{said}"
+    );
+    assert!(!said.contains("0x1a00"), "{said}");
+}

@@ -103,14 +103,6 @@ fn consumer_ms(heartbeat_ms: u16) -> u16 {
         .min(f64::from(u16::MAX)) as u16
 }
 
-fn four(b: &[u8]) -> [u8; 4] {
-    let mut a = [0u8; 4];
-    for (x, y) in a.iter_mut().zip(b) {
-        *x = *y;
-    }
-    a
-}
-
 impl CanopenPlant {
     /// Bring the nodes of `device` (its heartbeat times and its bus's
     /// master id; the frame log names its bus) up on `bus` and read their
@@ -154,6 +146,31 @@ impl CanopenPlant {
         // The drives, in the order they are enabled.
         let mut drives = Vec::new();
         for (li, l) in layouts.iter().enumerate() {
+            // The state before the first cycle, read by SDO — first, so
+            // that an input the node does not have is refused naming its
+            // object and the rig's sensor, before a PDO maps it.
+            for (s, input) in &l.inputs {
+                let index = if l.is_io() {
+                    obj::ANALOGUE_INPUTS
+                } else {
+                    obj::AUX_INPUTS
+                };
+                let at = Address::new(index, *input);
+                let raw = if l.is_io() {
+                    master
+                        .read_exact::<2>(l.node, at)
+                        .map(|b| i32::from(i16::from_le_bytes(b)))
+                } else {
+                    master.read_exact::<4>(l.node, at).map(i32::from_le_bytes)
+                };
+                let raw = raw.map_err(|e| {
+                    DeviceError::Refused(format!(
+                        "inputs.{} (node {} input {input}, object {at}): {e}",
+                        map.sensors[*s].0, l.node
+                    ))
+                })?;
+                sensors[*s] = scaling::input_value(&scaling.inputs[s], raw);
+            }
             for (n, (entries, _)) in l.tpdos.iter().enumerate() {
                 let n = n as u16;
                 let cob = Direction::Transmit.default_cob_id(n, l.node);
@@ -175,26 +192,6 @@ impl CanopenPlant {
                     &node_heartbeat_ms(l).to_le_bytes(),
                 )
                 .map_err(refused)?;
-            // The state before the first cycle, read by SDO.
-            for (s, input) in &l.inputs {
-                let index = if l.is_io() {
-                    obj::ANALOGUE_INPUTS
-                } else {
-                    obj::AUX_INPUTS
-                };
-                let raw = master
-                    .read(l.node, Address::new(index, *input))
-                    .map_err(refused)?;
-                let raw = if l.is_io() {
-                    i32::from(i16::from_le_bytes([
-                        raw.first().copied().unwrap_or(0),
-                        raw.get(1).copied().unwrap_or(0),
-                    ]))
-                } else {
-                    i32::from_le_bytes(four(&raw))
-                };
-                sensors[*s] = scaling::input_value(&scaling.inputs[s], raw);
-            }
             let (Some(k), Some((target, _))) = (l.drive, l.target) else {
                 continue;
             };
@@ -237,10 +234,11 @@ impl CanopenPlant {
                     )
                     .map_err(refused)?;
             }
-            let raw = master
-                .read(l.node, Address::new(obj::POSITION_ACTUAL, 0))
-                .map_err(refused)?;
-            let counts = i32::from_le_bytes(four(&raw));
+            let counts = i32::from_le_bytes(
+                master
+                    .read_exact(l.node, Address::new(obj::POSITION_ACTUAL, 0))
+                    .map_err(refused)?,
+            );
             for (s, (_, source)) in map.sensors.iter().enumerate() {
                 if *source == (Source::Position { drive: name }) {
                     sensors[s] = scaling::position(&d, axis, counts);
