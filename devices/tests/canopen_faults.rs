@@ -944,3 +944,88 @@ fn a_drive_without_the_rig_s_input_object_is_refused_naming_it() {
     );
     assert!(!said.contains("0x1a00"), "{said}");
 }
+
+/// The frames a master sends through the shared bus, in order.
+#[derive(Clone)]
+struct Recording {
+    bus: Shared,
+    sent: Arc<Mutex<Vec<Frame>>>,
+}
+
+impl Transport for Recording {
+    fn send(&mut self, f: &Frame) -> Result<(), TransportError> {
+        self.sent.lock().expect("the log").push(*f);
+        self.bus.send(f)
+    }
+    fn recv(&mut self, t: std::time::Duration) -> Result<Option<Frame>, TransportError> {
+        self.bus.recv(t)
+    }
+}
+
+impl thera_devices::canopen::PlantBus for Recording {
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+/// A drive found in Operation enabled with a torque target (left so by a
+/// session that crashed: 200 per mille, 8 Nm at the knee) is made safe
+/// before anything is reconfigured: the first SDO writes after the boot
+/// are its target to zero and then Shutdown, read back, before any PDO's
+/// parameter is written — where the drive went on pushing through the
+/// whole PDO set-up until its target was zeroed.
+#[test]
+fn a_drive_left_enabled_is_made_safe_before_anything_is_reconfigured() {
+    use thera_canopen::master::{Master, Timing};
+    let (_, bus, names, dev) = knee_bus(&[]).unwrap();
+    let shared = Shared::new(bus);
+    {
+        let mut left = Master::new(shared.clone(), Timing::default());
+        left.boot(&[2]).unwrap();
+        left.set_mode(2, thera_canopen::cia402::Mode::CyclicTorque)
+            .unwrap();
+        left.write(2, Address::new(0x6071, 0), &200i16.to_le_bytes())
+            .unwrap();
+        left.enable(2).unwrap();
+    }
+    assert_eq!(
+        shared.drive_states(),
+        vec![(2, PowerState::OperationEnabled)],
+        "left enabled"
+    );
+    let rec = Recording {
+        bus: shared.clone(),
+        sent: Arc::new(Mutex::new(Vec::new())),
+    };
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let plant = CanopenPlant::start(
+        &knee::CANOPEN,
+        scaling,
+        Box::new(rec.clone()),
+        0.001,
+        &dev,
+        names,
+    )
+    .unwrap();
+    drop(plant);
+    // The expedited SDO downloads to node 2 after the boot: (index, value).
+    let sent = rec.sent.lock().unwrap();
+    let writes: Vec<(u16, u32)> = sent
+        .iter()
+        .filter(|f| f.id() == 0x602 && f.data().len() == 8 && f.data()[0] & 0xE3 == 0x23)
+        .map(|f| {
+            let d = f.data();
+            (
+                u16::from_le_bytes([d[1], d[2]]),
+                u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+            )
+        })
+        .collect();
+    assert_eq!(writes[0], (0x6071, 0), "target zeroed first: {writes:x?}");
+    assert_eq!(writes[1], (0x6040, 0x0006), "then Shutdown: {writes:x?}");
+    let first_pdo = writes
+        .iter()
+        .position(|(i, _)| (0x1400..0x1C00).contains(i))
+        .expect("PDOs configured");
+    assert!(first_pdo > 1, "{writes:x?}");
+}

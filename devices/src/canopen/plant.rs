@@ -142,6 +142,16 @@ impl CanopenPlant {
         let mut master = Master::new(LoggedBus::new(bus, interface), Timing::default());
         let nodes: Vec<u8> = layouts.iter().map(|l| l.node).collect();
         master.boot(&nodes).map_err(refused)?;
+        for l in &layouts {
+            if let (Some(k), Some((target, _))) = (l.drive, l.target) {
+                make_safe(
+                    &mut master,
+                    l.node,
+                    target,
+                    map.end.with(scaling.drives[k].2.hold),
+                )?;
+            }
+        }
         let mut sensors = vec![0.0; map.sensors.len()];
         // The drives, in the order they are enabled.
         let mut drives = Vec::new();
@@ -414,6 +424,50 @@ impl CanopenPlant {
             }
         }
         Some((k, n))
+    }
+}
+
+/// A drive found in Operation enabled at bring-up — left so by a session
+/// that crashed, or by another master — is made safe before anything is
+/// reconfigured: its target to nothing (zero torque; a positioning drive's
+/// target at its measured position), then its end state's controlword
+/// (`end`), read back out of Operation enabled. One that cannot be is
+/// refused. A drive in any other state is left for the enable, which
+/// walks from the state it reads (a fault is refused there, never reset).
+fn make_safe(
+    master: &mut Master<LoggedBus>,
+    node: u8,
+    target: Target,
+    end: SafeEnd,
+) -> Result<(), DeviceError> {
+    let (_, state) = master.power_state(node).map_err(refused)?;
+    if state != Some(PowerState::OperationEnabled) {
+        return Ok(());
+    }
+    match target {
+        Target::Effort { .. } => master.write(
+            node,
+            Address::new(obj::TARGET_TORQUE, 0),
+            &0i16.to_le_bytes(),
+        ),
+        Target::Position { .. } => master
+            .read_exact::<4>(node, Address::new(obj::POSITION_ACTUAL, 0))
+            .and_then(|at| master.write(node, Address::new(obj::TARGET_POSITION, 0), &at)),
+    }
+    .map_err(refused)?;
+    master
+        .write(
+            node,
+            Address::new(cia402::CONTROLWORD, 0),
+            &end.command().word().to_le_bytes(),
+        )
+        .map_err(refused)?;
+    match master.power_state(node).map_err(refused)? {
+        (_, Some(s)) if s != PowerState::OperationEnabled => Ok(()),
+        (sw, _) => Err(DeviceError::Refused(format!(
+            "node {node} was found in Operation enabled and did not leave it when told to {} (statusword {sw:#06x}): nothing was reconfigured",
+            end.state().name()
+        ))),
     }
 }
 
