@@ -381,3 +381,25 @@ fn compliant_mode_moves_the_way_the_foot_pushes() {
     let (dp, _) = angles(&c);
     assert!(dp > 2.0, "pushed into dorsiflexion, went to {dp} deg");
 }
+
+/// No stop takes its reference from the envelope: with the dorsiflexion
+/// window narrowed to 10 .. 25 deg while the foot is at 0 (a window a
+/// script's `limit()` now refuses, made here directly), the stop begins at
+/// once and the platform stays where it is measured — where the stop's
+/// reference, clamped into the window, moved the foot 11 deg at up to
+/// 136 deg/s into it.
+#[test]
+fn a_stop_never_drives_the_foot_into_a_window() {
+    let (mut c, _rx) = rig(&ANKLE, ctl(), Box::new(foot()));
+    set_mode(&mut c, mode::POSITION);
+    run(&mut c, 0.5);
+    let (before, _) = angles(&c);
+    narrow(&mut c, 0, 10.0, 25.0);
+    run(&mut c, 2.0);
+    assert!(c.stop_cause().is_some(), "stopped");
+    let (after, _) = angles(&c);
+    assert!(
+        (after - before).abs() < 1.0,
+        "the foot moved from {before} to {after} deg in the stop"
+    );
+}

@@ -10,6 +10,11 @@
 //!   the envelope in force (a channel may leave it only in the tick its
 //!   stop starts);
 //! - every actuator command is within its clamp, stopped or not;
+//! - after a stop, no reference is taken from the envelope: it starts
+//!   where the device is measured and then moves no faster than the stop
+//!   documents (the ankle's yield to the foot, 3 deg/s; the MoonWalker's
+//!   way to the centre, 0.5 m/s once the beam's own speed is braked away),
+//!   whatever window a protocol narrowed;
 //! - after a stop, no load the device applies grows beyond what it was at
 //!   the stop or the envelope's edge, whichever is larger (within 5 % and
 //!   the sensor's noise: a limb heavier than a narrowed torque limit still
@@ -136,6 +141,24 @@ fn references(kind: &str) -> &'static [(&'static str, &'static str)] {
         "knee" => &[("reference", "angle")],
         "ankle" => &[("ref_dorsi", "dorsi"), ("ref_eversion", "eversion")],
         "moonwalker" => &[("x_ref", "x")],
+        _ => &[],
+    }
+}
+
+/// The references a stop moves, with the fastest the stop documents for
+/// each, and how far from the measured value a stop's first reference may
+/// be (the controller's estimate against the recorded channel, one tick
+/// of motion).
+fn stop_references(kind: &str) -> &'static [(&'static str, &'static str, f64, f64)] {
+    use thera_devices::{ankle, moonwalker};
+    const ANKLE: f64 = ankle::controller::STOP_YIELD_SPEED;
+    const BEAM: f64 = moonwalker::controller::STOP_SPEED;
+    match kind {
+        "ankle" => &[
+            ("ref_dorsi", "dorsi", ANKLE, 1.0),
+            ("ref_eversion", "eversion", ANKLE, 1.0),
+        ],
+        "moonwalker" => &[("x_ref", "x", BEAM, 0.01)],
         _ => &[],
     }
 }
@@ -301,6 +324,12 @@ struct Checker {
     /// applied (the envelope before the tick: a change made during a tick
     /// holds from the next one).
     clamps: Vec<f64>,
+    /// Per stop reference (column, measured column, documented speed,
+    /// first tolerance): its value last tick once stopped, and the fastest
+    /// it may move (the documented speed, or the device's own speed at the
+    /// stop, if faster, for a reference that brakes it).
+    stop_refs: Vec<(usize, usize, f64, f64)>,
+    stop_ref_last: Vec<Option<(f64, f64)>>,
 }
 
 impl Checker {
@@ -320,6 +349,18 @@ impl Checker {
             refs,
             load_cap: vec![None; spec.limits.len()],
             clamps: spec.actuators.iter().map(|a| a.max).collect(),
+            stop_refs: stop_references(kind)
+                .iter()
+                .map(|(r, m, v, tol)| {
+                    (
+                        spec.channel_index(r).expect("reference channel"),
+                        spec.channel_index(m).expect("measured channel"),
+                        *v,
+                        *tol,
+                    )
+                })
+                .collect(),
+            stop_ref_last: vec![None; stop_references(kind).len()],
         }
     }
 
@@ -364,6 +405,35 @@ impl Checker {
                 );
             }
         } else {
+            let dt = c.dt();
+            for (k, &(r, m, speed, tol)) in self.stop_refs.iter().enumerate() {
+                let (v, x) = (tel[r], tel[m]);
+                match self.stop_ref_last[k] {
+                    None => {
+                        prop_assert!(
+                            (v - x).abs() <= tol,
+                            "t={t}: the stop's first {} = {v}, where {} is {x}",
+                            spec.telemetry_column(r).0,
+                            spec.telemetry_column(m).0
+                        );
+                        // Braking the device's own speed down to the stop's.
+                        let own = spec
+                            .channel_index("v")
+                            .filter(|_| spec.kind == "moonwalker")
+                            .map_or(0.0, |c| tel[c].abs());
+                        self.stop_ref_last[k] = Some((v, speed.max(own)));
+                    }
+                    Some((last, fastest)) => {
+                        prop_assert!(
+                            (v - last).abs() <= fastest * dt * 1.05 + EPS,
+                            "t={t}: {} moved {} in a tick after the stop (at most {fastest}/s)",
+                            spec.telemetry_column(r).0,
+                            v - last
+                        );
+                        self.stop_ref_last[k] = Some((v, fastest));
+                    }
+                }
+            }
             for (i, l) in spec.limits.iter().enumerate() {
                 let Some(&(_, noise)) = self.loads.iter().find(|(c, _)| *c == l.channel) else {
                     continue;
@@ -435,7 +505,7 @@ fn runner(salt: u8) -> TestRunner {
     let cases = std::env::var("THERA_PROPTEST_CASES")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(12);
+        .unwrap_or(48);
     let seed: u8 = std::env::var("THERA_PROPTEST_SEED")
         .ok()
         .and_then(|s| s.parse().ok())

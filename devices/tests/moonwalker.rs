@@ -225,3 +225,40 @@ fn moonwalker_non_finite_pressure_sensor_stops_safely() {
     ));
     assert_stop_within_bound(&mut c, &rx, 1000);
 }
+
+/// No stop takes its reference from the envelope: with the beam's window
+/// narrowed to 50 .. 100 mm while it is at the centre (a window a script's
+/// `limit()` now refuses, made here directly), the stop goes to the centre
+/// as documented and holds it there — where the stop's target, clamped
+/// into the window, drove the beam 50 mm off centre at 1 m/s and held it.
+#[test]
+fn a_stop_never_drives_the_beam_into_a_window() {
+    let w = Walker::new(params(), 1);
+    let (mut c, _rx) = rig(
+        &MOONWALKER,
+        Box::new(MoonWalkerController::new()),
+        Box::new(w),
+    );
+    set_mode(&mut c, mode::CENTER);
+    run(&mut c, 1.0);
+    let x = SPEC.limit_index("x").expect("x limit");
+    c.apply(
+        2,
+        Command::Limit(LimitRequest {
+            device: 0,
+            limit: x,
+            requested: (0.05, 0.1),
+            by: thera_engine::event::Origin::Script,
+        }),
+    );
+    let mut furthest: f64 = 0.0;
+    for _ in 0..2000 {
+        c.tick();
+        furthest = furthest.max(c.snapshot().devices[0].telemetry[ch::X].abs());
+    }
+    assert!(c.stop_cause().is_some(), "stopped");
+    assert!(
+        furthest < 0.01,
+        "the beam went {furthest} m off centre in the stop"
+    );
+}

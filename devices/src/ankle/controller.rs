@@ -31,7 +31,7 @@ pub mod sensor {
 const STOP_ADMITTANCE: f64 = 1.0;
 /// Protective stop: fastest the reference yields to the foot, deg/s (below
 /// the 5 deg/s at which the ankle counts as at rest).
-const STOP_YIELD_SPEED: f64 = 3.0;
+pub const STOP_YIELD_SPEED: f64 = 3.0;
 /// Velocity estimate cut-off, rad/s (20 Hz).
 const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 20.0;
 
@@ -301,8 +301,11 @@ impl Controller for AnkleController {
                 self.reference = self.angles;
             }
         }
+        // The reference is never taken from the envelope in the stop: a
+        // window the platform is outside of would pull it there (a foot
+        // moved 11 deg at up to 136 deg/s into a narrowed dorsiflexion
+        // window). It only yields to the foot.
         self.yield_to_foot(io, STOP_ADMITTANCE, STOP_YIELD_SPEED);
-        self.clamp_reference(io);
         self.actuate(io);
     }
 

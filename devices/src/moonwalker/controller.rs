@@ -34,10 +34,10 @@ const VELOCITY_CUTOFF_RAD: f64 = std::f64::consts::TAU * 40.0;
 pub const MAX_REF_SPEED: f64 = 1.2;
 /// Largest acceleration of the beam reference, m/s².
 pub const MAX_REF_ACCEL: f64 = 25.0;
-/// Centre speed of the protective stop, m/s.
 /// Index of the beam position `x` in `SPEC.limits`.
 const X_LIMIT: usize = 0;
-const STOP_SPEED: f64 = 0.5;
+/// Centre speed of the protective stop, m/s.
+pub const STOP_SPEED: f64 = 0.5;
 
 /// Per report segment: what the summary gives.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -195,12 +195,20 @@ impl MoonWalkerController {
     /// with bounded speed and acceleration (it brakes in time to stop at the
     /// target, never overshooting it), and the PID acts on the error to that
     /// reference, with the holding force of eq. (4) fed forward.
-    fn pid(&mut self, io: &TickIo<'_>, target: f64, max_speed: f64) -> f64 {
-        // Never aim outside the beam's position envelope in force, nor keep
-        // a reference that a narrowed envelope has left behind.
-        let (lo, hi) = io.envelope.limit(X_LIMIT);
-        let target = target.clamp(lo, hi);
-        self.x_ref = self.x_ref.clamp(lo, hi);
+    fn pid(&mut self, io: &TickIo<'_>, target: f64, max_speed: f64, window: bool) -> f64 {
+        // Running (`window`): never aim outside the beam's position
+        // envelope in force, nor keep a reference that a narrowed envelope
+        // has left behind. The protective stop takes nothing from the
+        // envelope: it goes to the centre, as documented, wherever a window
+        // lies (one away from the centre drove the beam 50 mm off it at
+        // 1 m/s and held it there).
+        let target = if window {
+            let (lo, hi) = io.envelope.limit(X_LIMIT);
+            self.x_ref = self.x_ref.clamp(lo, hi);
+            target.clamp(lo, hi)
+        } else {
+            target
+        };
         let e_target = target - self.x_ref;
         let brake = (2.0 * MAX_REF_ACCEL * e_target.abs()).sqrt();
         let want = e_target.signum() * max_speed.min(brake);
@@ -289,7 +297,7 @@ impl Controller for MoonWalkerController {
             self.integral = 0.0;
             0.0
         } else {
-            self.pid(io, PINION_M * theta_d, MAX_REF_SPEED)
+            self.pid(io, PINION_M * theta_d, MAX_REF_SPEED, true)
         };
         io.command[0] = force;
         self.last_force = force;
@@ -315,7 +323,7 @@ impl Controller for MoonWalkerController {
                 self.x_ref = x;
                 self.v_ref = self.v;
             }
-            self.pid(io, 0.0, STOP_SPEED)
+            self.pid(io, 0.0, STOP_SPEED, false)
         };
         io.command[0] = force;
         self.last_force = force;
