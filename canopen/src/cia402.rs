@@ -210,6 +210,30 @@ pub const ABORT_CONNECTION: u16 = 0x6007;
 /// Object index of the quick stop option code.
 pub const QUICK_STOP_OPTION: u16 = 0x605A;
 
+/// Object index of the shutdown option code (INTEGER16): what the Shutdown
+/// command does from Operation enabled (transition 8) — 0 disables the
+/// drive function at once, 1 slows down on the slow-down ramp first.
+pub const SHUTDOWN_OPTION: u16 = 0x605B;
+
+/// Object index of the fault reaction option code (INTEGER16): what a
+/// drive does when it faults, before it is in Fault with its power stage
+/// off — 0 disables the drive function at once (the motor free), 1 slows
+/// down on the slow-down ramp, 2 on the quick stop ramp, 3 on the current
+/// limit, 4 on the voltage limit.
+pub const FAULT_REACTION_OPTION: u16 = 0x605E;
+
+/// The shutdown option code Thera writes to every drive (0x605B = 0): a
+/// session shuts a drive down only once its device is at rest (and
+/// lowered, where it must be), so the drive function is disabled at once
+/// and the declared hold takes the load.
+pub const SHUTDOWN_AT_ONCE: i16 = 0;
+
+/// The fault reaction option code Thera writes to every drive (0x605E =
+/// 2): a drive that faults while its axis moves slows it down on its quick
+/// stop ramp before its power stage goes off, rather than letting it run
+/// free into its hold.
+pub const FAULT_QUICK_STOP_RAMP: i16 = 2;
+
 /// The quick stop option code (0x605A, INTEGER16): what a drive does on the
 /// Quick stop command (the controlword's, or 0x6007's on a lost master).
 /// Codes 1 to 4 slow down (on the slow-down ramp, the quick stop ramp, the

@@ -65,6 +65,10 @@ pub mod obj {
     pub const ABORT_CONNECTION: u16 = crate::cia402::ABORT_CONNECTION;
     /// Quick stop option code (0x605A).
     pub const QUICK_STOP_OPTION: u16 = crate::cia402::QUICK_STOP_OPTION;
+    /// Shutdown option code.
+    pub const SHUTDOWN_OPTION: u16 = crate::cia402::SHUTDOWN_OPTION;
+    /// Fault reaction option code.
+    pub const FAULT_REACTION_OPTION: u16 = crate::cia402::FAULT_REACTION_OPTION;
     /// Auxiliary inputs (manufacturer specific): sub 1 … 8, raw INTEGER32
     /// values of the sensors wired to the drive (an analog input's ADC
     /// reading, an auxiliary encoder's count).
@@ -284,6 +288,16 @@ pub fn dictionary(node: u8) -> ObjectDictionary {
     od.insert(
         obj::ERROR_CODE,
         Object::Var(var("Error code", Unsigned16, ReadOnly, 0).mappable()),
+    );
+    // Manufacturers' usual defaults, 0 for both: shut down or faulted,
+    // the drive function off at once (the motor free).
+    od.insert(
+        obj::SHUTDOWN_OPTION,
+        Object::Var(var("Shutdown option code", Integer16, ReadWrite, 0).limited(0, 1)),
+    );
+    od.insert(
+        obj::FAULT_REACTION_OPTION,
+        Object::Var(var("Fault reaction option code", Integer16, ReadWrite, 0).limited(0, 4)),
     );
     // The profile's default, 2: after a quick stop, Switch on disabled.
     od.insert(

@@ -345,7 +345,9 @@ impl<T: Transport> Master<T> {
 
     /// Make `node` watch the master: its heartbeat consumer (0x1016 sub 1)
     /// on the heartbeat of node id `master` with `consumer_ms`, and, for a
-    /// drive, what a quick stop does (0x605A) and what it does when that
+    /// drive, what a quick stop does (0x605A), what Shutdown and a fault do
+    /// (0x605B = [`cia402::SHUTDOWN_AT_ONCE`], 0x605E =
+    /// [`cia402::FAULT_QUICK_STOP_RAMP`]) and what it does when that
     /// heartbeat is lost (0x6007); each read back. A drive so set stops on
     /// its own when the master dies, and a quick stop, the master's or its
     /// own, ends as 0x605A says rather than as the drive's default.
@@ -362,6 +364,16 @@ impl<T: Transport> Master<T> {
                 node,
                 Address::new(cia402::QUICK_STOP_OPTION, 0),
                 &quick_stop.code().to_le_bytes(),
+            )?;
+            self.write_verified(
+                node,
+                Address::new(cia402::SHUTDOWN_OPTION, 0),
+                &cia402::SHUTDOWN_AT_ONCE.to_le_bytes(),
+            )?;
+            self.write_verified(
+                node,
+                Address::new(cia402::FAULT_REACTION_OPTION, 0),
+                &cia402::FAULT_QUICK_STOP_RAMP.to_le_bytes(),
             )?;
             self.write_verified(
                 node,

@@ -1029,3 +1029,42 @@ fn a_drive_left_enabled_is_made_safe_before_anything_is_reconfigured() {
         .expect("PDOs configured");
     assert!(first_pdo > 1, "{writes:x?}");
 }
+
+/// Bring-up writes what a drive does on its own, and reads it back, on
+/// every drive of every kind: 0x6007 and 0x605A as its hold gives them,
+/// 0x605B = 0 (Shutdown comes only at rest, the hold takes the load) and
+/// 0x605E = 2 (a fault slows the axis on the quick stop ramp first, where
+/// the simulated drive's default, as many drives', lets it run free).
+#[test]
+fn every_drive_is_left_with_its_option_codes_read_back() {
+    use thera_canopen::cia402;
+    for kind in ["knee", "balance", "ankle", "moonwalker"] {
+        let (shared, started, map) = on_shared(kind, &[]);
+        let (_c, _rx) = started.unwrap_or_else(|e| panic!("{kind}: {e}"));
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
+        let Backend::Canopen(dev) = &Rig::load(&path).unwrap().devices[kind] else {
+            panic!("{kind} on CANopen")
+        };
+        let mut bus = shared.bus.lock().unwrap();
+        for n in bus.nodes().filter(|n| n.profile() == Profile::Drive) {
+            let node = n.node();
+            let hold = dev.drives.values().find(|d| d.node == node).unwrap().hold;
+            let end = map.end.with(hold);
+            let od = n.dictionary();
+            let get = |i: u16| od.get_number(Address::new(i, 0)).unwrap();
+            assert_eq!(
+                get(cia402::ABORT_CONNECTION),
+                i64::from(end.abort_option().code()),
+                "{kind} {node}"
+            );
+            assert_eq!(
+                get(cia402::QUICK_STOP_OPTION),
+                i64::from(end.quick_stop_option().code()),
+                "{kind} {node}"
+            );
+            assert_eq!(get(cia402::SHUTDOWN_OPTION), 0, "{kind} {node}");
+            assert_eq!(get(cia402::FAULT_REACTION_OPTION), 2, "{kind} {node}");
+        }
+    }
+}

@@ -187,7 +187,8 @@ impl SafeEnd {
         format!(
             "each drive watches the master's heartbeat (0x1016: the bus's master_node, every heartbeat_ms) and, \
              {CONSUMER_FACTOR} heartbeat times without it, does on its own what 0x6007 = {} says: {}, \
-             a quick stop being what 0x605A = {} says ({}) — {}",
+             a quick stop being what 0x605A = {} says ({}) — {}; a Shutdown disables the drive function at once \
+             (0x605B = 0: it comes only at rest), a fault first slows the axis on the quick stop ramp (0x605E = 2)",
             self.abort_option().code(),
             self.abort_option().name(),
             self.quick_stop_option().code(),
