@@ -204,6 +204,32 @@ pub fn known_code(code: u16) -> Option<&'static str> {
     }
 }
 
+/// An emergency error code in words, for a plant fault (static: told
+/// from the control thread): its own words where it is a code drives use
+/// most ([`known_code`]), else its class — a manufacturer-specific code
+/// (0xFF00 to 0xFFFF) said to be one.
+pub fn emergency_words(code: u16) -> &'static str {
+    if let Some(w) = known_code(code) {
+        return w;
+    }
+    match code >> 12 {
+        0x0 => "an emergency of the error reset class (0x0xxx)",
+        0x1 => "a generic error (emergency 0x1xxx)",
+        0x2 => "a current error (emergency 0x2xxx)",
+        0x3 => "a voltage error (emergency 0x3xxx)",
+        0x4 => "a temperature error (emergency 0x4xxx)",
+        0x5 => "a device hardware error (emergency 0x5xxx)",
+        0x6 => "a device software error (emergency 0x6xxx)",
+        0x7 => "an additional modules error (emergency 0x7xxx)",
+        0x8 => "a monitoring error (emergency 0x8xxx)",
+        0x9 => "an external error (emergency 0x9xxx)",
+        0xF if code >= 0xFF00 => {
+            "a manufacturer-specific emergency (0xFFxx: see the drive's manual)"
+        }
+        _ => "an additional functions error (emergency 0xFxxx)",
+    }
+}
+
 /// The class of an emergency error code (CiA 301 Table 21).
 pub fn code_class(code: u16) -> &'static str {
     match code >> 12 {
@@ -225,6 +251,29 @@ pub fn code_class(code: u16) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An emergency is told by its own words where it is a known code,
+    /// else by its CiA 301 class; a manufacturer-specific one as such.
+    #[test]
+    fn an_emergency_code_is_told_by_its_words_or_its_class() {
+        assert_eq!(emergency_words(0x2310), "continuous over-current");
+        assert_eq!(
+            emergency_words(0x2399),
+            "a current error (emergency 0x2xxx)"
+        );
+        assert_eq!(
+            emergency_words(0x5080),
+            "a device hardware error (emergency 0x5xxx)"
+        );
+        assert!(emergency_words(0xFF42).starts_with("a manufacturer-specific emergency"));
+        assert_eq!(
+            emergency_words(0xF010),
+            "an additional functions error (emergency 0xFxxx)"
+        );
+        for code in (0..=0xFFFFu16).step_by(0x0111) {
+            assert!(!emergency_words(code).is_empty(), "{code:#06x}");
+        }
+    }
 
     #[test]
     fn nmt_heartbeat_and_emcy_frames() {

@@ -367,10 +367,7 @@ impl CanopenPlant {
     fn take(&mut self, f: &Frame) -> Option<(usize, usize)> {
         match self.monitor.on_frame(f, self.tick) {
             Some(Alarm::Emergency(e)) => {
-                self.fault(
-                    e.code,
-                    nmt::known_code(e.code).unwrap_or("a drive sent an emergency (EMCY)"),
-                );
+                self.fault(e.code, nmt::emergency_words(e.code));
                 return None;
             }
             Some(Alarm::LeftOperational { .. }) => {
