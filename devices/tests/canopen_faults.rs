@@ -1068,3 +1068,107 @@ fn every_drive_is_left_with_its_option_codes_read_back() {
         }
     }
 }
+
+/// The loopback bus with the nodes' answers held back for the SYNCs in
+/// `stall` (as a drive that stalls, or a host that does not read its
+/// adapter in time): they all come at once after it.
+struct Stalling {
+    inner: SimulatedBus,
+    held: std::collections::VecDeque<Frame>,
+    stall: std::ops::Range<u64>,
+    syncs: Arc<std::sync::atomic::AtomicU64>,
+    /// Frames still waiting after each SYNC's tick: (sync, waiting).
+    waiting: Arc<Mutex<Vec<(u64, usize)>>>,
+}
+
+impl Transport for Stalling {
+    fn send(&mut self, f: &Frame) -> Result<(), TransportError> {
+        if f.id() == thera_canopen::nmt::SYNC_ID {
+            let n = self.syncs.load(Ordering::SeqCst);
+            // What waits after the last tick, before this one's SYNC.
+            while let Some(x) = self.inner.recv(std::time::Duration::ZERO)? {
+                self.held.push_back(x);
+            }
+            self.waiting.lock().expect("log").push((n, self.held.len()));
+            self.syncs.fetch_add(1, Ordering::SeqCst);
+        }
+        self.inner.send(f)
+    }
+    fn recv(&mut self, t: std::time::Duration) -> Result<Option<Frame>, TransportError> {
+        let n = self.syncs.load(Ordering::SeqCst);
+        while let Some(x) = self.inner.recv(std::time::Duration::ZERO)? {
+            self.held.push_back(x);
+        }
+        if self.stall.contains(&n) {
+            let _ = t;
+            return Ok(None);
+        }
+        Ok(self.held.pop_front())
+    }
+}
+
+impl thera_devices::canopen::PlantBus for Stalling {
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+/// Feedback is fresh after a stall: with the drive's answers held back
+/// for 8 SYNCs and then delivered all at once, the next tick takes every
+/// waiting sample (the newest of each TPDO wins, the older ones counted),
+/// and nothing is left waiting from then on. Before, each tick took the
+/// oldest complete set and stopped: 8 cycles of TPDOs stayed queued for
+/// the rest of the session, the knee's feedback 8 ticks old with no stop.
+/// (8 silent ticks are within the 10 ms stale bound: no stale stop.)
+#[test]
+fn feedback_late_after_a_stall_is_caught_up_at_once() {
+    let (_, bus, names, dev) = knee_bus(&[]).unwrap();
+    let syncs = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let waiting = Arc::new(Mutex::new(Vec::new()));
+    let stalling = Stalling {
+        inner: bus,
+        held: Default::default(),
+        stall: 500..508,
+        syncs: syncs.clone(),
+        waiting: waiting.clone(),
+    };
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let plant = CanopenPlant::start(
+        &knee::CANOPEN,
+        scaling,
+        Box::new(stalling),
+        0.001,
+        &dev,
+        names,
+    )
+    .unwrap();
+    let (mut c, rx) = rig(&KNEE, Box::new(KneeController::new()), Box::new(plant));
+    move_into_flexion(&mut c);
+    for _ in 0..1000 {
+        c.tick();
+    }
+    assert_eq!(c.stop_cause(), None, "{:?}", events(&rx));
+    let waiting = waiting.lock().unwrap().clone();
+    let during: usize = waiting
+        .iter()
+        .filter(|(n, _)| (500..508).contains(n))
+        .map(|(_, w)| *w)
+        .max()
+        .unwrap();
+    assert!(during > 10, "the stall held frames back: {during}");
+    let after: Vec<_> = waiting
+        .iter()
+        .filter(|(n, w)| *n >= 510 && *w > 0)
+        .collect();
+    assert!(
+        after.is_empty(),
+        "frames still waiting after the stall: {:?}",
+        &after[..after.len().min(5)]
+    );
+    c.finish_plants();
+    let (_, what) = plant_end(&events(&rx)).unwrap();
+    assert!(
+        what.contains("late TPDO samples were superseded by newer ones"),
+        "{what}"
+    );
+}

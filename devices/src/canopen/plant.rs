@@ -92,6 +92,9 @@ pub struct CanopenPlant {
     /// The master's heartbeat: its node id, and its period in ticks.
     master_node: u8,
     heartbeat_ticks: u64,
+    /// TPDO samples replaced within their tick by a newer one (a backlog
+    /// caught up).
+    superseded: u64,
 }
 
 /// The consumer time for a producer time of `heartbeat_ms`, ms (the rig
@@ -332,22 +335,33 @@ impl CanopenPlant {
             simulated,
             master_node,
             heartbeat_ticks: ((f64::from(heartbeat_ms) / 1000.0 / dt).round() as u64).max(1),
+            superseded: 0,
         })
     }
 
     /// This cycle's TPDOs, each once, and the heartbeats and emergencies
     /// that came with them; false when the bus is gone.
+    ///
+    /// Then whatever else already waits is taken too: after a stall the
+    /// TPDOs of several cycles queue up, and a tick that stopped at the
+    /// first complete set would take the oldest and leave the rest, so
+    /// the feedback stayed that many cycles old for the rest of the
+    /// session. Taken in the order they came, the newest sample of each
+    /// TPDO wins; each older one it replaces is counted (`superseded`).
     fn collect(&mut self) -> bool {
         self.got.fill(false);
         let mut waits = 0;
         while self.got.iter().any(|g| !g) && waits < 2 {
             match self.master.bus().recv(Duration::from_micros(500)) {
-                Ok(Some(f)) => {
-                    if let Some((k, n)) = self.take(&f) {
-                        self.got[self.tpdo_offsets[k] + n] = true;
-                    }
-                }
+                Ok(Some(f)) => self.note(&f),
                 Ok(None) => waits += 1,
+                Err(_) => return false,
+            }
+        }
+        loop {
+            match self.master.bus().recv(Duration::ZERO) {
+                Ok(Some(f)) => self.note(&f),
+                Ok(None) => break,
                 Err(_) => return false,
             }
         }
@@ -355,6 +369,18 @@ impl CanopenPlant {
             self.take(&f);
         }
         true
+    }
+
+    /// Take frame `f` of this cycle, marking its TPDO as come (and
+    /// counting the sample it replaces, if one came already).
+    fn note(&mut self, f: &Frame) {
+        if let Some((k, n)) = self.take(f) {
+            let got = &mut self.got[self.tpdo_offsets[k] + n];
+            if *got {
+                self.superseded += 1;
+            }
+            *got = true;
+        }
     }
 
     fn fault(&mut self, code: u16, what: &'static str) {

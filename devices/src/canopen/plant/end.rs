@@ -157,6 +157,12 @@ impl CanopenPlant {
         for l in &self.layouts {
             let _ = self.master.nmt(Nmt::Stop, l.node);
         }
+        if self.superseded > 0 {
+            said.push(format!(
+                "{} late TPDO samples were superseded by newer ones in their tick (a backlog caught up)",
+                self.superseded
+            ));
+        }
         PlantEnd {
             reached,
             what: format!("{}; nodes stopped", said.join(", ")),
