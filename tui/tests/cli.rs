@@ -47,3 +47,48 @@ fn missing_protocol_file_is_a_setup_error() {
         "{err}"
     );
 }
+
+/// `thera devices --rig` tells each drive's declared hold, its end state
+/// and what it does without the master, and marks a gravity-loaded device
+/// whose drive declares no hold as refused on a real bus.
+#[test]
+fn devices_rig_tells_each_drive_s_hold_and_what_a_real_bus_refuses() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let rig = root.join("rigs/sim-canopen.toml");
+    let o = thera(&["devices", "--rig", rig.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("knee.motor (node 2): hold = \"brake\": holding brake"),
+        "{text}"
+    );
+    assert!(text.contains("0x6007 = 2 says: Disable voltage"), "{text}");
+    assert!(!text.contains("REFUSED"), "{text}");
+    let bare = std::env::temp_dir().join(format!("thera-cli-rig-{}.toml", std::process::id()));
+    let shipped = std::fs::read_to_string(&rig).unwrap();
+    std::fs::write(
+        &bare,
+        shipped.replacen("hold = \"brake\"\n", "", 1).replacen(
+            "transport = \"loopback\"",
+            "transport = \"slcan:/dev/null\"\nserial_baud = 115200",
+            1,
+        ),
+    )
+    .unwrap();
+    let o = thera(&["devices", "--rig", bare.to_str().unwrap(), "--json"]);
+    let _ = std::fs::remove_file(&bare);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let knee = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["device"] == "knee")
+        .unwrap();
+    assert_eq!(knee["hold"], "none");
+    assert!(
+        knee["refused"]
+            .as_str()
+            .is_some_and(|r| r.contains("drives.motor.hold = \"none\" on bus knee (a real bus)")),
+        "{knee}"
+    );
+}
