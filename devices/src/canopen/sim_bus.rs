@@ -8,15 +8,15 @@
 //! A drive whose power stage is not in Operation enabled holds its axis as
 //! its rig declares ([`Hold`]): in Quick stop active the drive's own
 //! position loop holds it; with the power stage off a brake holds it (a
-//! stiff spring and damper about where it closed, within the brake's
-//! [`BRAKE_SHARE`] of rated torque), dynamic braking damps it (−k·ω from
+//! stiff spring and damper about where it closed, up to [`BRAKE_SHARE`]
+//! times the motor's rated effort), dynamic braking damps it (−k·ω from
 //! the motor's kt²/R), and with none it is free. A positioning axis (the
 //! ankle's legs) has a body that takes positions, not efforts: it stays
 //! where it is, whatever holds it. When the master is gone (a drive lost
 //! its heartbeat, or the session's end stopped every node, and none is
-//! enabled any more), the body goes
-//! on moving on the wall clock ([`SimulatedBus::idle`]), so what the axes
-//! do without Thera is measured ([`SimulatedBus::motion`]).
+//! enabled any more), the body goes on moving on the wall clock
+//! ([`SimulatedBus::idle`]), so what the axes do without Thera is measured
+//! ([`SimulatedBus::motion`]).
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -92,15 +92,17 @@ pub struct SimulatedBus {
     sensors: Vec<f64>,
     command: Vec<f64>,
     queue: VecDeque<Frame>,
-    /// Per drive: its position after the last period, its speed over that
-    /// period, and where its hold (brake, or the drive's own) closed, if it
-    /// is closed.
+    /// Per drive: its position after the last period.
     last: Vec<Option<f64>>,
+    /// Per drive: its speed over the last period (what dynamic braking
+    /// damps).
     speed: Vec<f64>,
     /// Per drive: its speed low-passed over [`SPEED_FILTER_S`] (the
     /// measured sensor's noise makes one period's difference tens of
     /// units a second), what [`Motion`] reports.
     smooth: Vec<f64>,
+    /// Per drive: where its hold (a brake, or the drive's own) closed,
+    /// while it is closed.
     held_at: Vec<Option<f64>>,
     /// Wall time given to [`idle`](Self::idle) not yet moved, s.
     idle_s: f64,
