@@ -144,9 +144,10 @@ impl Registry for SimRegistry {
         &self,
         kind: &str,
         device: &thera_engine::rig::CanopenDevice,
+        control_rate_hz: f64,
     ) -> Result<Option<&'static str>, DeviceError> {
         let map = map_of(kind)?;
-        canopen::check(map, device)?;
+        canopen::check(map, device, control_rate_hz)?;
         Ok(canopen::park_reason(
             map,
             device.drives.values().map(|d| d.hold),

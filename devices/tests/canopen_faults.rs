@@ -950,6 +950,8 @@ fn a_drive_without_the_rig_s_input_object_is_refused_naming_it() {
 struct Recording {
     bus: Shared,
     sent: Arc<Mutex<Vec<Frame>>>,
+    /// Frames the master has received.
+    received: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl Transport for Recording {
@@ -958,7 +960,11 @@ impl Transport for Recording {
         self.bus.send(f)
     }
     fn recv(&mut self, t: std::time::Duration) -> Result<Option<Frame>, TransportError> {
-        self.bus.recv(t)
+        let f = self.bus.recv(t)?;
+        if f.is_some() {
+            self.received.fetch_add(1, Ordering::SeqCst);
+        }
+        Ok(f)
     }
 }
 
@@ -996,6 +1002,7 @@ fn a_drive_left_enabled_is_made_safe_before_anything_is_reconfigured() {
     let rec = Recording {
         bus: shared.clone(),
         sent: Arc::new(Mutex::new(Vec::new())),
+        received: Default::default(),
     };
     let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
     let plant = CanopenPlant::start(
@@ -1170,5 +1177,92 @@ fn feedback_late_after_a_stall_is_caught_up_at_once() {
     assert!(
         what.contains("late TPDO samples were superseded by newer ones"),
         "{what}"
+    );
+}
+
+/// The bus load computed from a device's PDO layout is what its session
+/// puts on the bus: for each shipped kind at its rate, the frames each way
+/// counted over 2 s of a session on the loopback bus are the computed
+/// frames a second within 1 %, and the shares are the benchmark's (knee
+/// 42-50 %, balance 23-27 %, MoonWalker 49-60 %, ankle at 500 Hz 34-41 %).
+/// The ankle at 1 kHz (66-80 %) is refused, past the 70 % a rig may use.
+#[test]
+fn the_bus_load_computed_from_the_layout_is_what_the_session_sends() {
+    use thera_devices::canopen::check;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../rigs/sim-canopen.toml");
+    let rig_file = Rig::load(&path).unwrap();
+    for (kind, share) in [
+        ("knee", (0.42, 0.50)),
+        ("balance", (0.23, 0.27)),
+        ("moonwalker", (0.49, 0.60)),
+        ("ankle", (0.34, 0.41)),
+    ] {
+        let Backend::Canopen(dev) = &rig_file.devices[kind] else {
+            panic!("{kind}")
+        };
+        let (k, build, map) = DEVICES
+            .iter()
+            .find(|(k, _, _)| k.spec().kind == kind)
+            .unwrap();
+        let map = map.unwrap();
+        let rate = k.spec().control_rate_hz;
+        let load = check(map, dev, rate).unwrap_or_else(|e| panic!("{kind}: {e}"));
+        let (lo, hi) = load.share();
+        assert!(
+            (lo - share.0).abs() < 0.01 && (hi - share.1).abs() < 0.01,
+            "{kind}: {}",
+            load.describe()
+        );
+        // Counted in a session.
+        let scaling = Scaling::new(map, dev).unwrap();
+        let parts = build(&PatientProfile::default_patient(), 1).unwrap();
+        let names = parts.plant.sensor_names();
+        let bus = SimulatedBus::new(
+            map,
+            &scaling,
+            parts.plant,
+            1.0 / rate,
+            dev.heartbeat_ms,
+            &[],
+        )
+        .unwrap();
+        let rec = Recording {
+            bus: Shared::new(bus),
+            sent: Arc::new(Mutex::new(Vec::new())),
+            received: Default::default(),
+        };
+        let plant =
+            CanopenPlant::start(map, scaling, Box::new(rec.clone()), 1.0 / rate, dev, names)
+                .unwrap();
+        let (mut c, _rx) = rig(*k, parts.controller, Box::new(plant));
+        // From the first tick on: the bring-up's SDO is not cyclic.
+        let (sent0, recv0) = (
+            rec.sent.lock().unwrap().len() as f64,
+            rec.received.load(Ordering::SeqCst) as f64,
+        );
+        let ticks = (2.0 * rate) as usize;
+        for _ in 0..ticks {
+            c.tick();
+        }
+        let sent = rec.sent.lock().unwrap().len() as f64 - sent0;
+        let received = rec.received.load(Ordering::SeqCst) as f64 - recv0;
+        let (to, from) = load.frames_per_s;
+        assert!(
+            (sent / 2.0 - to).abs() <= 0.01 * to,
+            "{kind}: sent {sent} in 2 s, computed {to}/s"
+        );
+        assert!(
+            (received / 2.0 - from).abs() <= 0.01 * from,
+            "{kind}: received {received} in 2 s, computed {from}/s"
+        );
+    }
+    let Backend::Canopen(ankle) = &rig_file.devices["ankle"] else {
+        panic!("ankle")
+    };
+    let map = &thera_devices::ankle::CANOPEN;
+    let e = check(map, ankle, 1000.0).unwrap_err().to_string();
+    assert!(
+        e.contains("at 1000 Hz") && e.contains("past what a rig may use"),
+        "{e}"
     );
 }

@@ -393,16 +393,18 @@ pub trait Registry: Sync {
     }
     /// Check a rig's CANopen description of a `kind` without opening its
     /// bus: every drive and input the kind's map needs, their scaling and
-    /// their PDOs (what a dry-run does for a device on a real bus, which
-    /// it then runs simulated). Returns what its plant's
+    /// their PDOs and the bus load they make at `control_rate_hz` (what a
+    /// dry-run does for a device on a real bus, which it then runs
+    /// simulated). Returns what its plant's
     /// [`Plant::park_before_end`] would say on that bus, so that the
     /// simulated stand-in parks as the real plant would ([`StandIn`]).
     fn check_canopen(
         &self,
         kind: &str,
         device: &crate::rig::CanopenDevice,
+        control_rate_hz: f64,
     ) -> Result<Option<&'static str>, DeviceError> {
-        let _ = device;
+        let _ = (device, control_rate_hz);
         Err(DeviceError::Refused(format!(
             "the {kind} has no CANopen backend: run it simulated"
         )))

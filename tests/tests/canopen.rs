@@ -577,3 +577,63 @@ fn a_dry_run_on_a_real_bus_parks_the_knee_as_the_hardware_will() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// `thera check --rig` prints each CANopen device's PDO layout, node by
+/// node, and its bus load at the session's rate; a rig whose load would
+/// pass 70 % of its bit rate is refused with it (the ankle's four drives
+/// at 1 kHz on a 500 kbit/s bus).
+#[test]
+fn check_with_a_rig_prints_the_layout_and_refuses_a_bus_too_full() {
+    let o = thera()
+        .args([
+            "check",
+            "protocols/knee_progressive_stretch.rhai",
+            "--rig",
+            RIG,
+        ])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{out}");
+    assert!(
+        out.contains("node 2 (drive): RPDO1 0x6071:00/16; TPDO1 0x6064:00/32 0x2100:01/32;"),
+        "{out}"
+    );
+    assert!(
+        out.contains("bus knee at 1000 Hz: 2010 frames/s to the nodes, 3060 from them;")
+            && out.contains(": 42 % to 50 % of 1000 kbit/s (at most 70 % accepted)"),
+        "{out}"
+    );
+    let dir = scratch("slow-bus");
+    let rig = dir.join("rig.toml");
+    let good = std::fs::read_to_string(root().join(RIG)).unwrap();
+    std::fs::write(
+        &rig,
+        good.replacen(
+            "[buses.ankle]\ntransport = \"loopback\"\nbitrate = 1000000",
+            "[buses.ankle]\ntransport = \"loopback\"\nbitrate = 500000",
+            1,
+        ),
+    )
+    .unwrap();
+    let o = thera()
+        .args([
+            "check",
+            "protocols/ankle_range.rhai",
+            "--rig",
+            rig.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(1), "{said}");
+    assert!(
+        said.contains("bus ankle: the device's PDOs at 500 Hz:")
+            && said.contains("of 500 kbit/s (at most 70 % accepted) — past what a rig may use"),
+        "{said}"
+    );
+}

@@ -656,6 +656,9 @@ fn check(
         o.out_root = None;
         o.version = env!("CARGO_PKG_VERSION").to_string();
         let run = run_session(&o, &SimRegistry, &SessionControls::default(), None);
+        if let Some(rig) = &o.rig {
+            print_rig_layout(rig, &prep);
+        }
         let duration = run.as_ref().ok().map(|r| r.report.duration_s);
         let (errors, warnings) = print_lints(&o, &prep, duration);
         if errors > 0 || (deny_warnings && warnings > 0) {
@@ -948,6 +951,31 @@ fn run(
     print_runtime_error(&r.report, &opts.protocol_path);
     after_session(&r, common);
     Ok(ExitCode::from(r.report.outcome.exit_code as u8))
+}
+
+/// For `thera check --rig`: the PDO layout of each CANopen device the
+/// protocol uses, node by node, and its bus load at the session's rate
+/// (the fastest of its devices'). A device the rig refuses prints why (the
+/// session's own check refuses it the same way).
+fn print_rig_layout(rig: &Rig, prep: &thera_engine::prepare::Prepared) {
+    use thera_engine::rig::Backend;
+    let rate = thera_engine::session::session_rate(&prep.devices, 1000.0);
+    for (name, kind) in &prep.devices {
+        let kind_name = kind.spec().kind;
+        let (Some(Backend::Canopen(dev)), Some(map)) = (
+            rig.devices.get(kind_name),
+            thera_devices::DEVICES
+                .iter()
+                .find(|(k, _, _)| k.spec().kind == kind_name)
+                .and_then(|(_, _, m)| *m),
+        ) else {
+            continue;
+        };
+        match thera_devices::canopen::describe(map, dev, rate) {
+            Ok(text) => say_raw!("  {name} on CANopen ({}):\n{text}", rig.path.display()),
+            Err(e) => say!("  {name} on CANopen ({}): refused: {e}", rig.path.display()),
+        }
+    }
 }
 
 /// `thera devices`: the catalogue, or how a rig's drives hold their loads.

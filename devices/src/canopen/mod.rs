@@ -11,6 +11,7 @@
 //! | `scaling.rs` | drive units ↔ the device's SI units, from the rig's numbers |
 //! | `bus.rs` | [`PlantBus`]: the transport a plant runs on |
 //! | `layout.rs` | the PDO layout of each node, from the map and the scaling |
+//! | `load.rs` | the bus load of that layout at a control rate |
 //! | `frame_log.rs` | the candump log of a device's bus traffic, written off the control thread |
 //! | `plant.rs` | the [`Plant`] over a bus: bring-up, cycle, stale data (`plant/end.rs`: its end) |
 //! | `sim_bus.rs` | the loopback bus: simulated drive nodes with the simulated body behind them |
@@ -18,6 +19,7 @@
 mod bus;
 mod frame_log;
 mod layout;
+mod load;
 mod plant;
 mod scaling;
 mod sim_bus;
@@ -28,6 +30,7 @@ use thera_engine::device::{Controller, DeviceError, DeviceKind, DeviceParts, Pla
 use thera_engine::rig::{CanopenDevice, Hold, Transport};
 
 pub use bus::{PlantBus, PlantBusSend};
+pub use load::{frame_bits, BusLoad, MAX_BUS_SHARE};
 pub use plant::CanopenPlant;
 pub use scaling::Scaling;
 pub use sim_bus::{Motion, SimulatedBus};
@@ -233,10 +236,62 @@ pub type SimulatedPlant = Box<dyn Plant>;
 
 /// Check a rig's description of a device on CANopen against the kind's
 /// `map` without opening its bus: its drives, inputs, scaling and PDOs.
-pub fn check(map: &'static Map, device: &CanopenDevice) -> Result<(), DeviceError> {
+pub fn check(
+    map: &'static Map,
+    device: &CanopenDevice,
+    rate_hz: f64,
+) -> Result<BusLoad, DeviceError> {
     let scaling = Scaling::new(map, device)?;
     check_holds(map, device)?;
-    layout::layout(map, &scaling).map(|_| ())
+    let layouts = layout::layout(map, &scaling)?;
+    let load = load::bus_load(&layouts, device, rate_hz);
+    if load.share().1 > MAX_BUS_SHARE {
+        return Err(DeviceError::Refused(format!(
+            "bus {}: the device's PDOs {} — past what a rig may use, which leaves room for SDO, emergencies and frames resent after an error; run the session at a lower rate, or give the device a bus of its own or a faster bit rate",
+            device.bus.name,
+            load.describe()
+        )));
+    }
+    Ok(load)
+}
+
+/// The PDO layout of a device on CANopen, node by node, and its bus load
+/// at `rate_hz`, for `thera check --rig` (checked as [`check`] checks it).
+pub fn describe(
+    map: &'static Map,
+    device: &CanopenDevice,
+    rate_hz: f64,
+) -> Result<String, DeviceError> {
+    let load = check(map, device, rate_hz)?;
+    let scaling = Scaling::new(map, device)?;
+    let layouts = layout::layout(map, &scaling)?;
+    let entries = |v: &[thera_canopen::pdo::Entry]| {
+        v.iter()
+            .map(|e| format!("{}/{}", e.address, e.bits))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut s = String::new();
+    for l in &layouts {
+        s += &format!(
+            "    node {} ({}):",
+            l.node,
+            if l.is_io() { "I/O" } else { "drive" }
+        );
+        if !l.rpdo.is_empty() {
+            s += &format!(" RPDO1 {};", entries(&l.rpdo));
+        }
+        for (n, (e, _)) in l.tpdos.iter().enumerate() {
+            s += &format!(" TPDO{} {};", n + 1, entries(e));
+        }
+        if !l.is_io() {
+            s += " TPDO4 0x6041:00/16 on change;";
+        }
+        s.pop();
+        s += "\n";
+    }
+    s += &format!("    bus {} {}\n", device.bus.name, load.describe());
+    Ok(s)
 }
 
 /// What gravity does to a device of `map` whose drives hold as `holds`
@@ -318,8 +373,8 @@ pub fn build(
     body: SimulatedPlant,
     control_rate_hz: f64,
 ) -> Result<DeviceParts, DeviceError> {
+    check(map, device, control_rate_hz)?;
     let scaling = Scaling::new(map, device)?;
-    check_holds(map, device)?;
     let dt = 1.0 / control_rate_hz;
     let names = body.sensor_names();
     let bus: Box<dyn PlantBusSend> = match &device.bus.transport {

@@ -245,16 +245,16 @@ fn set_up_devices(
             opts.clock == ClockKind::Virtual && c.bus.transport != Transport::Loopback
         };
         let parts = match backend {
-            Some(Backend::Canopen(c)) if virtual_bus(c) => {
-                registry.check_canopen(kind_name, c).and_then(|park| {
+            Some(Backend::Canopen(c)) if virtual_bus(c) => registry
+                .check_canopen(kind_name, c, opts.control_rate_hz)
+                .and_then(|park| {
                     let mut parts = registry.build_simulated(kind_name, &opts.patient, seed)?;
                     parts.plant = Box::new(crate::device::StandIn {
                         plant: parts.plant,
                         park,
                     });
                     Ok(parts)
-                })
-            }
+                }),
             Some(Backend::Canopen(c)) => {
                 registry.build_canopen(kind_name, c, &opts.patient, seed, opts.control_rate_hz)
             }
