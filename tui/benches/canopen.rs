@@ -18,6 +18,8 @@ use std::time::Duration;
 
 use thera_canopen::frame::Frame;
 use thera_canopen::transport::{Transport, TransportError};
+// A frame's bits, nominal and with the most stuff bits: the rig check's count.
+use thera_devices::canopen::frame_bits;
 use thera_devices::canopen::{CanopenPlant, PlantBus, Scaling, SimulatedBus, Source, Target};
 use thera_devices::knee::KNEE;
 use thera_devices::{SimRegistry, DEVICES};
@@ -56,14 +58,6 @@ fn dry_run(with_rig: bool) -> (f64, f64) {
     let wall = w.elapsed_s();
     let _ = std::fs::remove_dir_all(out);
     (r.report.duration_s, wall)
-}
-
-/// Bits a standard data frame of `n` bytes takes on the bus: nominal, and
-/// with the most stuff bits it can carry.
-fn frame_bits(n: usize) -> (f64, f64) {
-    let nominal = 47 + 8 * n;
-    let stuff = (34 + 8 * n - 1) / 4;
-    (nominal as f64, (nominal + stuff) as f64)
 }
 
 /// What crossed the bus.
