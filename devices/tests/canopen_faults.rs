@@ -1266,3 +1266,55 @@ fn the_bus_load_computed_from_the_layout_is_what_the_session_sends() {
         "{e}"
     );
 }
+
+/// Bring-up identifies each node before it writes anything: a drive whose
+/// product code is not the one the rig names is refused, naming both
+/// (the simulated drive's is 0x54480001); the right one starts; a node
+/// whose device type is not a CiA 402 drive's, where the rig puts a drive,
+/// is refused with its profile.
+#[test]
+fn a_node_that_is_not_the_rig_s_drive_is_refused_before_anything_is_written() {
+    let (_, bus, names, mut dev) = knee_bus(&[]).unwrap();
+    dev.drives.get_mut("motor").unwrap().product_code = Some(0x0006_0000);
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let Err(e) = CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names)
+    else {
+        panic!("started another drive")
+    };
+    assert!(
+        e.to_string().contains(
+            "node 2: its identity 0x1018:02 (product_code) is 0x54480001, where the rig's drives.motor.product_code is 0x00060000"
+        ),
+        "{e}"
+    );
+    let (_, bus, names, mut dev) = knee_bus(&[]).unwrap();
+    dev.drives.get_mut("motor").unwrap().product_code = Some(thera_canopen::drive::PRODUCT_CODE);
+    dev.drives.get_mut("motor").unwrap().vendor_id = Some(thera_canopen::drive::VENDOR_ID);
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names)
+        .expect("the rig's drive starts");
+    let (_, mut bus, names, dev) = knee_bus(&[]).unwrap();
+    {
+        use thera_canopen::od::{Access, DataType, Default, Object, Variable};
+        // An I/O module's device type, kept through the boot's reset.
+        bus.nodes().next().unwrap().dictionary().insert(
+            0x1000,
+            Object::Var(Variable::new(
+                "Device type",
+                DataType::Unsigned32,
+                Access::ReadOnly,
+                Default::Number(i64::from(thera_canopen::drive::IO_DEVICE_TYPE)),
+            )),
+        );
+    }
+    let scaling = Scaling::new(&knee::CANOPEN, &dev).unwrap();
+    let Err(e) = CanopenPlant::start(&knee::CANOPEN, scaling, Box::new(bus), 0.001, &dev, names)
+    else {
+        panic!("started an I/O node as a drive")
+    };
+    assert!(
+        e.to_string()
+            .contains("node 2: device type 0x1000 = 0x00040191 (profile 401), where the rig puts a drive (CiA 402) on that node id"),
+        "{e}"
+    );
+}

@@ -23,6 +23,8 @@
 //! sign = 1
 //! rated_torque_nm = 0.4
 //! hold = "brake"                     # or "dynamic_braking", "drive", "none"
+//! vendor_id = 0x000000FB             # 0x1018, checked at bring-up (optional)
+//! product_code = 0x00060000
 //! [devices.knee.inputs.torque_nm]
 //! node = 2
 //! input = 1
@@ -113,6 +115,8 @@ struct DriveFile {
     hold: Option<String>,
     torque_constant_nm_per_a: Option<f64>,
     terminal_resistance_ohm: Option<f64>,
+    vendor_id: Option<i64>,
+    product_code: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -229,6 +233,12 @@ pub struct Drive {
     pub heartbeat_ms: u16,
     /// How its load is held when no controller runs (`hold`).
     pub hold: Hold,
+    /// The drive's identity as the rig names it (0x1018 sub 1 and 2,
+    /// `vendor_id` and `product_code`): a node that answers with another
+    /// refuses the start. None: not checked.
+    pub vendor_id: Option<u32>,
+    /// See `vendor_id`.
+    pub product_code: Option<u32>,
 }
 
 /// How a drive's load is held when no controller runs — the session
@@ -338,6 +348,16 @@ fn positive(key: &str, v: f64) -> Result<f64, String> {
     } else {
         Err(format!("{key} = {v}: a positive finite number is accepted"))
     }
+}
+
+/// An identity value of 0x1018 (32 bits; the rig may write it in hex).
+fn identity(key: &str, v: Option<i64>) -> Result<Option<u32>, String> {
+    v.map(|v| {
+        u32::try_from(v).map_err(|_| {
+            format!("{key} = {v}: a 32-bit unsigned value (0 to 0xFFFFFFFF) is accepted")
+        })
+    })
+    .transpose()
 }
 
 fn node_id(key: &str, v: i64) -> Result<u8, String> {
@@ -517,6 +537,11 @@ impl Rig {
                                     Some(v) => heartbeat(&k, v)?,
                                 },
                                 hold: parse_hold(&k, f)?,
+                                vendor_id: identity(&format!("{k}.vendor_id"), f.vendor_id)?,
+                                product_code: identity(
+                                    &format!("{k}.product_code"),
+                                    f.product_code,
+                                )?,
                             })
                         })()
                         .map_err(err)?;
@@ -900,6 +925,10 @@ backend = "simulated"
             (
                 ("sign = -1", "sign = -1\nhold = \"brake\"\ntorque_constant_nm_per_a = 0.05"),
                 "devices.knee.drives.motor: torque_constant_nm_per_a and terminal_resistance_ohm give a dynamic braking's damping; this drive's hold is \"brake\"",
+            ),
+            (
+                ("sign = -1", "sign = -1\nproduct_code = -1"),
+                "devices.knee.drives.motor.product_code = -1: a 32-bit unsigned value",
             ),
             (
                 ("scale = 0.001", "scale = 0"),

@@ -146,6 +146,9 @@ impl CanopenPlant {
         let nodes: Vec<u8> = layouts.iter().map(|l| l.node).collect();
         master.boot(&nodes).map_err(refused)?;
         for l in &layouts {
+            identify(&mut master, l, &scaling)?;
+        }
+        for l in &layouts {
             if let (Some(k), Some((target, _))) = (l.drive, l.target) {
                 make_safe(
                     &mut master,
@@ -448,6 +451,56 @@ impl CanopenPlant {
         }
         Some((k, n))
     }
+}
+
+/// Identify node `l` before anything is written to it: its device type
+/// (0x1000) must name the profile its place in the rig asks for — CiA 402
+/// for a drive, CiA 401 for an I/O node — and, where the rig names them,
+/// its vendor and product codes (0x1018 sub 1 and 2) must be the rig's.
+/// Another node on that id refuses the start, naming both.
+fn identify(
+    master: &mut Master<LoggedBus>,
+    l: &NodeLayout,
+    scaling: &Scaling,
+) -> Result<(), DeviceError> {
+    let node = l.node;
+    let device_type = u32::from_le_bytes(
+        master
+            .read_exact(node, Address::new(0x1000, 0))
+            .map_err(refused)?,
+    );
+    let (profile, what) = if l.is_io() {
+        (401, "an I/O node (CiA 401)")
+    } else {
+        (402, "a drive (CiA 402)")
+    };
+    if device_type & 0xFFFF != profile {
+        return Err(DeviceError::Refused(format!(
+            "node {node}: device type 0x1000 = {device_type:#010x} (profile {}), where the rig puts {what} on that node id",
+            device_type & 0xFFFF
+        )));
+    }
+    let Some(k) = l.drive else {
+        return Ok(());
+    };
+    let (name, _, d) = scaling.drives[k];
+    for (sub, key, wanted) in [
+        (1u8, "vendor_id", d.vendor_id),
+        (2, "product_code", d.product_code),
+    ] {
+        let Some(wanted) = wanted else { continue };
+        let found = u32::from_le_bytes(
+            master
+                .read_exact(node, Address::new(0x1018, sub))
+                .map_err(refused)?,
+        );
+        if found != wanted {
+            return Err(DeviceError::Refused(format!(
+                "node {node}: its identity 0x1018:{sub:02x} ({key}) is {found:#010x}, where the rig's drives.{name}.{key} is {wanted:#010x}: another drive is on that node id"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// A drive found in Operation enabled at bring-up — left so by a session

@@ -219,6 +219,8 @@ mod tests {
             zero_key: Some("zero_deg"),
             heartbeat_ms: 100,
             hold: thera_engine::rig::Hold::None,
+            vendor_id: None,
+            product_code: None,
         }
     }
 
