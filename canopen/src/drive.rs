@@ -90,7 +90,7 @@ fn communication(node: u8, device_type: u32, product_code: u32, name: &str) -> O
     use DataType::*;
     let mut od = ObjectDictionary::new(node);
     od.insert(
-        0x1000,
+        nmt::DEVICE_TYPE,
         Object::Var(var(
             "Device type",
             Unsigned32,
@@ -142,7 +142,7 @@ fn communication(node: u8, device_type: u32, product_code: u32, name: &str) -> O
         Object::Var(var("Producer heartbeat time", Unsigned16, ReadWrite, 0)),
     );
     od.insert(
-        0x1018,
+        nmt::IDENTITY,
         Object::Record {
             name: "Identity object".into(),
             subs: vec![

@@ -18,6 +18,14 @@ pub const HEARTBEAT_BASE: u32 = 0x700;
 /// missing (0 in either: entry off).
 pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
 
+/// Object index of the device type (CiA 301): the low 16 bits the device
+/// profile (402 a drive, 401 an I/O module), the high 16 its options.
+pub const DEVICE_TYPE: u16 = 0x1000;
+
+/// Object index of the identity object (CiA 301): sub 1 the vendor-ID, 2
+/// the product code, 3 the revision number, 4 the serial number.
+pub const IDENTITY: u16 = 0x1018;
+
 /// An NMT command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Command {

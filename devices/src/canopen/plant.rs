@@ -466,7 +466,7 @@ fn identify(
     let node = l.node;
     let device_type = u32::from_le_bytes(
         master
-            .read_exact(node, Address::new(0x1000, 0))
+            .read_exact(node, Address::new(nmt::DEVICE_TYPE, 0))
             .map_err(refused)?,
     );
     let (profile, what) = if l.is_io() {
@@ -491,7 +491,7 @@ fn identify(
         let Some(wanted) = wanted else { continue };
         let found = u32::from_le_bytes(
             master
-                .read_exact(node, Address::new(0x1018, sub))
+                .read_exact(node, Address::new(nmt::IDENTITY, sub))
                 .map_err(refused)?,
         );
         if found != wanted {
