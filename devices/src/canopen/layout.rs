@@ -50,6 +50,13 @@ impl NodeLayout {
     pub fn is_io(&self) -> bool {
         self.drive.is_none()
     }
+
+    /// The node's own producer heartbeat time, ms: its drive's, else the
+    /// device's `device_ms`.
+    pub fn heartbeat_ms(&self, scaling: &Scaling, device_ms: u16) -> u16 {
+        self.drive
+            .map_or(device_ms, |k| scaling.drives[k].2.heartbeat_ms)
+    }
 }
 
 /// The PDO layout of every node of `scaling` (each drive, then each I/O

@@ -18,6 +18,7 @@ use thera_engine::rig::CanopenDevice;
 
 use super::layout::{rpdo_groups, NodeLayout};
 use super::plant::STATUS_TIMER_MS;
+use super::scaling::Scaling;
 
 /// The share of the bit rate a device's cyclic traffic may take, counted
 /// with the most stuff bits its frames can carry: 70 %, the rest kept for
@@ -76,8 +77,14 @@ fn bytes(entries: &[thera_canopen::pdo::Entry]) -> usize {
     entries.iter().map(|e| usize::from(e.bits) / 8).sum()
 }
 
-/// The traffic of `layouts` (the nodes of `device`) at `rate_hz`.
-pub(super) fn bus_load(layouts: &[NodeLayout], device: &CanopenDevice, rate_hz: f64) -> BusLoad {
+/// The traffic of `layouts` (the nodes of `device`, by `scaling`) at
+/// `rate_hz`.
+pub(super) fn bus_load(
+    layouts: &[NodeLayout],
+    scaling: &Scaling,
+    device: &CanopenDevice,
+    rate_hz: f64,
+) -> BusLoad {
     let mut to_nodes = Vec::new(); // (frames per second, data bytes)
     let mut from_nodes = Vec::new();
     to_nodes.push((rate_hz, 0)); // SYNC
@@ -90,13 +97,7 @@ pub(super) fn bus_load(layouts: &[NodeLayout], device: &CanopenDevice, rate_hz: 
         for (entries, _) in &l.tpdos {
             from_nodes.push((rate_hz, bytes(entries)));
         }
-        let heartbeat_ms = l.drive.map_or(device.heartbeat_ms, |_| {
-            device
-                .drives
-                .values()
-                .find(|d| d.node == l.node)
-                .map_or(device.heartbeat_ms, |d| d.heartbeat_ms)
-        });
+        let heartbeat_ms = l.heartbeat_ms(scaling, device.heartbeat_ms);
         from_nodes.push((1000.0 / f64::from(heartbeat_ms), 1));
         if l.drive.is_some() {
             from_nodes.push((1000.0 / f64::from(STATUS_TIMER_MS), 2));

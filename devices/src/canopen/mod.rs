@@ -230,6 +230,15 @@ pub struct Map {
     pub doc: &'static str,
 }
 
+impl Map {
+    /// The index of the sensor that is drive `drive`'s position, if one is.
+    pub fn position_sensor(&self, drive: &str) -> Option<usize> {
+        self.sensors
+            .iter()
+            .position(|(_, s)| matches!(s, Source::Position { drive: d } if *d == drive))
+    }
+}
+
 /// The simulated plant of a kind, for the simulated drive nodes of the
 /// loopback bus.
 pub type SimulatedPlant = Box<dyn Plant>;
@@ -241,10 +250,19 @@ pub fn check(
     device: &CanopenDevice,
     rate_hz: f64,
 ) -> Result<BusLoad, DeviceError> {
+    checked(map, device, rate_hz).map(|(_, load)| load)
+}
+
+/// [`check`], and the layout it checked.
+fn checked(
+    map: &'static Map,
+    device: &CanopenDevice,
+    rate_hz: f64,
+) -> Result<(Vec<layout::NodeLayout>, BusLoad), DeviceError> {
     let scaling = Scaling::new(map, device)?;
     check_holds(map, device)?;
     let layouts = layout::layout(map, &scaling)?;
-    let load = load::bus_load(&layouts, device, rate_hz);
+    let load = load::bus_load(&layouts, &scaling, device, rate_hz);
     if load.share().1 > MAX_BUS_SHARE {
         return Err(DeviceError::Refused(format!(
             "bus {}: the device's PDOs {} — past what a rig may use, which leaves room for SDO, emergencies and frames resent after an error; run the session at a lower rate, or give the device a bus of its own or a faster bit rate",
@@ -252,7 +270,7 @@ pub fn check(
             load.describe()
         )));
     }
-    Ok(load)
+    Ok((layouts, load))
 }
 
 /// The PDO layout of a device on CANopen, node by node, and its bus load
@@ -262,9 +280,7 @@ pub fn describe(
     device: &CanopenDevice,
     rate_hz: f64,
 ) -> Result<String, DeviceError> {
-    let load = check(map, device, rate_hz)?;
-    let scaling = Scaling::new(map, device)?;
-    let layouts = layout::layout(map, &scaling)?;
+    let (layouts, load) = checked(map, device, rate_hz)?;
     let entries = |v: &[thera_canopen::pdo::Entry]| {
         v.iter()
             .map(|e| format!("{}/{}", e.address, e.bits))

@@ -121,10 +121,7 @@ impl CanopenPlant {
         let heartbeat_ms = device.heartbeat_ms;
         let master_node = device.bus.master_node;
         // Each node's own producer time: its drive's, else the device's.
-        let node_heartbeat_ms = |l: &NodeLayout| {
-            l.drive
-                .map_or(heartbeat_ms, |k| scaling.drives[k].2.heartbeat_ms)
-        };
+        let node_heartbeat_ms = |l: &NodeLayout| l.heartbeat_ms(&scaling, heartbeat_ms);
         let interface = device.bus.name.as_str();
         if names.len() != map.sensors.len()
             || names.iter().zip(map.sensors).any(|(a, (b, _))| a != b)

@@ -34,7 +34,7 @@ use thera_engine::rig::Hold;
 use super::bus::PlantBus;
 use super::layout::{layout, NodeLayout};
 use super::scaling::{self, Scaling};
-use super::{Axis, Map, SimulatedPlant, Source, Target};
+use super::{Axis, Map, SimulatedPlant, Target};
 
 /// A simulated brake's (and a drive's own hold's) stiffness and damping:
 /// 2000 Nm/rad and 20 Nm·s/rad on a joint (in Nm per deg and per deg/s), 20
@@ -179,9 +179,7 @@ impl SimulatedBus {
                 let (name, axis, d) = self.scaling.drives[k];
                 let counts = self
                     .map
-                    .sensors
-                    .iter()
-                    .position(|(_, s)| *s == (Source::Position { drive: name }))
+                    .position_sensor(name)
                     .map(|s| scaling::counts(&d, axis, self.sensors[s]));
                 if let Some(c) = counts {
                     if let Some(emcy) = sim.set_actual(c, 0, 0) {
@@ -206,11 +204,8 @@ impl SimulatedBus {
     /// The body's measured position of drive `k` (none when no sensor is
     /// its position).
     fn position_of(&self, k: usize) -> Option<f64> {
-        let name = self.scaling.drives[k].0;
         self.map
-            .sensors
-            .iter()
-            .position(|(_, s)| *s == (Source::Position { drive: name }))
+            .position_sensor(self.scaling.drives[k].0)
             .map(|s| self.sensors[s])
     }
 
@@ -236,12 +231,10 @@ impl SimulatedBus {
             let (_, axis, d) = self.scaling.drives[k];
             let power = sim.node().power_state();
             let od = sim.node().dictionary();
-            let here = self.map.sensors.iter().position(|(_, s)| {
-                *s == (Source::Position {
-                    drive: self.scaling.drives[k].0,
-                })
-            });
-            let here = here.map(|s| self.sensors[s]);
+            let here = self
+                .map
+                .position_sensor(self.scaling.drives[k].0)
+                .map(|s| self.sensors[s]);
             // Held: by the drive's own loop in Quick stop active, by a
             // brake with the power stage off.
             let holding = match power {

@@ -9,7 +9,7 @@ use thera_engine::device::PlantEnd;
 
 use thera_canopen::transport::Transport;
 
-use super::super::{SafeEnd, Source, Target};
+use super::super::{SafeEnd, Target};
 use super::{rpdo, CanopenPlant};
 
 /// How long a drive handed over to a hold that keeps its load (a brake,
@@ -49,9 +49,7 @@ impl CanopenPlant {
                 }
                 Target::Position { drive } => self
                     .map
-                    .sensors
-                    .iter()
-                    .position(|(_, s)| *s == Source::Position { drive })
+                    .position_sensor(drive)
                     .map_or(*last, |s| self.sensors[s]),
             })
             .collect();
@@ -172,11 +170,8 @@ impl CanopenPlant {
     /// The measured position of drive `k` (none when no sensor is its
     /// position).
     fn position_of(&self, k: usize) -> Option<f64> {
-        let name = self.scaling.drives[k].0;
         self.map
-            .sensors
-            .iter()
-            .position(|(_, s)| *s == Source::Position { drive: name })
+            .position_sensor(self.scaling.drives[k].0)
             .map(|s| self.sensors[s])
     }
 }
